@@ -1,0 +1,15 @@
+"""rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
+
+from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
+from .shooting import Solution, SolverOptions, solve
+
+__all__ = [
+    "Gravity",
+    "Scene",
+    "Solution",
+    "SolverOptions",
+    "TipFollowerForce",
+    "TipForce",
+    "eta_from_si",
+    "solve",
+]

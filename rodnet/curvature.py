@@ -1,0 +1,83 @@
+"""Natural curvature kappa0(s) as the solver sees it: values on a uniform grid, or a callable of s."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+
+def lagrange_weights(u: torch.Tensor, p: int) -> torch.Tensor:
+    """Weights of the p-point Lagrange interpolant on nodes 0..p-1 at local positions u.
+
+    u: any shape; returns shape u.shape + (p,).
+    """
+    weights = []
+    for j in range(p):
+        w = torch.ones_like(u)
+        for m in range(p):
+            if m != j:
+                w = w * (u - m) / (j - m)
+        weights.append(w)
+    return torch.stack(weights, dim=-1)
+
+
+class GridCurvature:
+    """kappa0 given on N uniform nodes over [0, S], shape (B, N).
+
+    Between nodes it is read off the local cubic through the four nearest nodes (one-sided at the ends).
+    Why cubic: RK4 samples kappa0 inside each step, and linear interpolation would cap the whole solve at
+    second order. The interpolant is linear in the nodal values, which the adjoint relies on.
+    """
+
+    def __init__(self, values: torch.Tensor, length: float):
+        if values.ndim != 2:
+            raise ValueError(f"kappa0 must have shape (B, N), got {tuple(values.shape)}")
+        if values.shape[1] < 2:
+            raise ValueError(f"kappa0 grid needs at least 2 nodes, got N={values.shape[1]}")
+        if not torch.isfinite(values).all():
+            raise ValueError("kappa0 contains non-finite values (NaN or inf)")
+        self.values = values
+        self.length = float(length)
+        self.n = values.shape[1]
+        self.h = self.length / (self.n - 1)
+        self.p = min(4, self.n)
+
+    @property
+    def batch_size(self) -> int:
+        return self.values.shape[0]
+
+    def stencil(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Node indices (M, p) and weights (M, p) that give kappa0 at positions s of shape (M,)."""
+        x = s.clamp(0.0, self.length) / self.h
+        j = torch.floor(x).long().clamp(0, self.n - 2)
+        base = (j - 1).clamp(0, self.n - self.p)
+        idx = base[:, None] + torch.arange(self.p, device=s.device)
+        return idx, lagrange_weights(x - base.to(x.dtype), self.p)
+
+    def __call__(self, s: torch.Tensor) -> torch.Tensor:
+        """kappa0 at positions s of shape (M,); returns (B, M)."""
+        idx, w = self.stencil(s)
+        return (self.values[:, idx] * w).sum(-1)
+
+
+class CallableCurvature:
+    """kappa0 as a callable of s. It gets s of shape (M,) and returns (M,) or (B, M)."""
+
+    def __init__(self, fn: Callable[[torch.Tensor], torch.Tensor], length: float, nodes: torch.Tensor):
+        self.fn = fn
+        self.length = float(length)
+        sample = self(nodes)
+        if not torch.isfinite(sample).all():
+            raise ValueError("kappa0 callable returned non-finite values (NaN or inf) on the grid")
+        self._batch = sample.shape[0]
+
+    @property
+    def batch_size(self) -> int:
+        return self._batch
+
+    def __call__(self, s: torch.Tensor) -> torch.Tensor:
+        out = torch.as_tensor(self.fn(s.clamp(0.0, self.length)), dtype=s.dtype, device=s.device)
+        if out.ndim == 0:
+            out = out.expand(s.shape)
+        return out if out.ndim == 2 else out.reshape(1, -1).expand(1, s.shape[0])

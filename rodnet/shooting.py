@@ -1,0 +1,367 @@
+"""Batched multiple shooting for the clamped-free rod, with damped Newton and load continuation.
+
+Why multiple shooting: on soft rods the map from the clamp unknowns to the tip residual is violently steep
+(notes, fact 3; it grows like exp(c sqrt(eta S^3))). Splitting [0, S] into K segments keeps each segment's
+sensitivity Phi_k moderate. The unknowns are the start states Z_k of all segments; the equations are
+continuity Y_k(end) = Z_{k+1}, the clamp angle and the free-end conditions. All segments of all B rods are
+integrated in one batched `torchdiffeq.odeint` call per Newton evaluation, with the variational equation
+Phi' = A Phi alongside, so the Newton matrix is exact.
+
+Why continuation: a soft rod has several equilibria. The one a real rod hangs in is reached by switching
+gravity on quasi-statically, so when a full-load Newton stalls, or would jump far from its starting shape,
+the load factor lambda (eta_eff = lambda * eta) is stepped up from 0 along the branch that starts at the
+natural shape.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torchdiffeq import odeint
+
+from .curvature import CallableCurvature, GridCurvature
+from .models import build_model
+from .scene import Scene
+
+METHODS = ("rk4", "dopri5")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Numerical settings of the forward solve."""
+
+    method: str = "rk4"  # "rk4": one fixed step per grid interval; "dopri5": adaptive, rtol/atol below
+    rtol: float = 1e-9  # dopri5 relative tolerance
+    atol: float = 1e-11  # dopri5 absolute tolerance
+    segments: int | None = None  # shooting segments K; None picks K from eta*S^3
+    tol: float | None = None  # max-abs residual for `converged`; None: 1e-10 in float64, 1e-5 in float32
+    max_newton: int = 30  # Newton iterations per load step
+    max_turn: float = 1.0  # rad: a load step whose answer turns further from its predictor is refused
+    min_load_step: float = 1e-4  # smallest load-factor step before a rod is declared not converged
+    max_load_steps: int = 400  # cap on continuation steps
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.segments is not None and self.segments < 1:
+            raise ValueError(f"segments must be >= 1, got {self.segments!r}")
+        for name in ("rtol", "atol", "max_turn", "min_load_step"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+
+
+@dataclass
+class Solution:
+    """Equilibria of B rods on N nodes. Profiles have shape (B, N); s has shape (N,)."""
+
+    s: torch.Tensor
+    theta: torch.Tensor
+    M: torch.Tensor
+    V: torch.Tensor
+    T: torch.Tensor
+    x: torch.Tensor
+    y: torch.Tensor
+    residual: torch.Tensor  # (B,) max-abs shooting residual
+    iterations: torch.Tensor  # (B,) Newton iterations, continuation included
+    converged: torch.Tensor  # (B,) bool
+    load_steps: torch.Tensor  # (B,) accepted continuation steps (0: warm start held)
+    kappa0: torch.Tensor  # (B, N) natural curvature on the nodes
+    starts: torch.Tensor = field(repr=False)  # (B, K, d) segment start states, for warm starts
+
+    @property
+    def positions(self) -> torch.Tensor:
+        """(B, N, 2) centre-line points."""
+        return torch.stack((self.x, self.y), dim=-1)
+
+
+@dataclass
+class _Evaluation:
+    residual: torch.Tensor  # (B, K*d)
+    jacobian: torch.Tensor  # (B, K*d, K*d)
+    out: torch.Tensor  # (m+1, B, K, D) odeint output
+
+
+def default_segments(eta_max: float, length: float, n_intervals: int) -> int:
+    """K from the rod's softness and the grid.
+
+    Conditioning needs segment sensitivity ~ exp(sqrt(eta S^3) / K) to stay O(e). Speed wants short
+    segments too (few RK4 steps in series per Newton evaluation), up to a dense Newton matrix of 2K-4K rows.
+    """
+    softness = math.ceil(1.5 * math.sqrt(max(eta_max, 0.0) * length**3))
+    speed = min(math.ceil(n_intervals / 5), 64)
+    return min(max(4, softness, speed), n_intervals)
+
+
+class Shooter:
+    """Multiple shooting for a batch of rods sharing one grid, one model and one set of options."""
+
+    def __init__(self, model, loads, length: float, n_nodes: int, opts: SolverOptions, dtype, device):
+        self.model, self.opts, self.length = model, opts, length
+        self.d = model.n_state
+        self.n = n_nodes
+        self.h = length / (n_nodes - 1)
+        intervals = n_nodes - 1
+        k = opts.segments or default_segments(float(loads["eta"].max()), length, intervals)
+        k = min(k, intervals)
+        self.m = math.ceil(intervals / k)  # steps per segment
+        self.k = math.ceil(intervals / self.m)
+        self.pad = self.k * self.m - intervals  # extra steps the last segment runs past S
+        kw = dict(dtype=dtype, device=device)
+        self.tau = torch.arange(self.m + 1, **kw) * self.h
+        self.seg_start = torch.arange(self.k, **kw) * (self.m * self.h)
+        self.theta0, self.eta = loads["theta0"], loads["eta"]
+        self.origin = loads["origin"]
+        self.dtype, self.device = dtype, device
+        self._cache = {}
+        self.tol = opts.tol if opts.tol is not None else (1e-10 if dtype == torch.float64 else 1e-5)
+
+    def coefficients(self, tau: torch.Tensor):
+        """The model's s-dependent terms at local position tau in every segment.
+
+        Why a cache: kappa0 and the loads do not change between Newton evaluations, and fixed-step RK4
+        visits the same 3m+1 local positions every time, so each is computed once per solve.
+        """
+        key = float(tau)
+        coef = self._cache.get(key)
+        if coef is None:
+            coef = self.model.coefficients(self.seg_start + tau)
+            if len(self._cache) < 4 * self.m + 8:
+                self._cache[key] = coef
+        return coef
+
+    # -- one Newton evaluation -------------------------------------------------------------------
+    def evaluate(self, z: torch.Tensor, eta: torch.Tensor) -> _Evaluation:
+        """Integrate all segments from starts z (B, K, d) at eta (B,); residual and exact Jacobian."""
+        b, k, d = z.shape
+        eye = torch.eye(d, dtype=z.dtype, device=z.device).expand(b, k, d, d)
+        y0 = torch.cat((z, eye.flatten(-2), z.new_zeros(b, k, 2)), dim=-1)
+        eta_col = eta[:, None]
+
+        def func(tau, y):
+            f, a = self.model.rhs(self.coefficients(tau), y[..., :d], eta_col)
+            phi = y[..., d:d + d * d].unflatten(-1, (d, d))
+            theta = y[..., 0]
+            return torch.cat((f, (a @ phi).flatten(-2), torch.cos(theta)[..., None],
+                              torch.sin(theta)[..., None]), dim=-1)
+
+        if self.opts.method == "rk4":
+            out = odeint(func, y0, self.tau, method="rk4")
+        else:
+            out = odeint(func, y0, self.tau, method="dopri5", rtol=self.opts.rtol, atol=self.opts.atol)
+
+        end = out[self.m, :, :-1]  # (B, K-1, D) ends of all but the last segment
+        last = out[self.m - self.pad, :, -1]  # (B, D) the last segment at s = S
+        g, dg = self.model.tip_residual(last[:, :d])
+        clamp = z[:, 0, 0] - self.theta0
+        residual = torch.cat((end[..., :d] - z[:, 1:], torch.cat((clamp[:, None], g), -1)[:, None]), 1)
+
+        jac = z.new_zeros(b, k, d, k, d)
+        ar = torch.arange(k - 1, device=z.device)
+        jac[:, ar, :, ar, :] = end[..., d:d + d * d].unflatten(-1, (d, d)).transpose(0, 1)
+        jac[:, ar, :, ar + 1, :] = -torch.eye(d, dtype=z.dtype, device=z.device)
+        jac[:, k - 1, 0, 0, 0] = 1.0
+        jac[:, k - 1, 1:, k - 1, :] = dg @ last[:, d:d + d * d].unflatten(-1, (d, d))
+        return _Evaluation(residual.flatten(1), jac.reshape(b, k * d, k * d), out)
+
+    # -- damped Newton ---------------------------------------------------------------------------
+    def newton(self, z, eta, active, reference=None):
+        """Damped Newton on the rods where `active` (B,) is true.
+
+        Returns z, evaluation, converged (B,), iterations (B,). With a `reference` (B, K, d), an iterate
+        whose angles leave it by more than `max_turn` is stopped as not converged: it is heading for
+        another branch.
+        """
+        b = z.shape[0]
+        ev = self.evaluate(z, eta)
+        iters = torch.zeros(b, dtype=torch.long, device=z.device)
+        failed = ~active
+        for _ in range(self.opts.max_newton):
+            rnorm = ev.residual.abs().amax(-1)
+            done = (rnorm <= self.tol) & torch.isfinite(rnorm)
+            work = ~done & ~failed
+            if not work.any():
+                break
+            step, info = torch.linalg.solve_ex(ev.jacobian, -ev.residual)
+            bad = (info != 0) | ~torch.isfinite(step).all(-1)
+            failed = failed | (work & bad)
+            work = work & ~bad
+            step = torch.where(work[:, None], step, 0.0).view_as(z)
+            merit = ev.residual.square().sum(-1)
+            alpha = torch.ones(b, dtype=z.dtype, device=z.device)
+            pending = work.clone()
+            for _ in range(12):
+                trial = z + alpha[:, None, None] * step
+                ev_t = self.evaluate(trial, eta)
+                merit_t = ev_t.residual.square().sum(-1)
+                ok = pending & torch.isfinite(merit_t) & (merit_t <= (1 - 1e-4 * alpha) * merit)
+                z = torch.where(ok[:, None, None], trial, z)
+                ev = _merge(ok, ev_t, ev)
+                pending = pending & ~ok
+                if not pending.any():
+                    break
+                alpha = torch.where(pending, alpha * 0.5, alpha)
+            iters += work.long()
+            failed = failed | pending  # no decrease along the Newton direction: stalled
+            if reference is not None:
+                turn = (z[..., 0] - reference[..., 0]).abs().amax(-1)
+                failed = failed | (turn > self.opts.max_turn)
+        rnorm = ev.residual.abs().amax(-1)
+        converged = (rnorm <= self.tol) & torch.isfinite(rnorm) & ~failed
+        return z, ev, converged, iters
+
+    # -- continuation ----------------------------------------------------------------------------
+    def continuation(self, z, rods: torch.Tensor):
+        """Follow the branch from lambda = 0 (natural shape) to 1 for the rods where `rods` (B,) is true."""
+        b = z.shape[0]
+        zero = torch.zeros_like(self.eta)
+        z, ev, conv, iters = self.newton(z, zero, rods)
+        lam = torch.where(rods & conv, 0.0, 1.0).to(self.dtype)
+        failed = rods & ~conv
+        step = torch.ones_like(lam)
+        z_prev, lam_prev = z.clone(), lam.clone()
+        n_steps = torch.zeros(b, dtype=torch.long, device=z.device)
+        for _ in range(self.opts.max_load_steps):
+            active = (lam < 1.0) & ~failed
+            if not active.any():
+                break
+            target = torch.where(active, torch.clamp(lam + step, max=1.0), lam)
+            gap = (lam - lam_prev).clamp(min=1e-300)
+            slope = torch.where((lam > lam_prev)[:, None, None], (z - z_prev) / gap[:, None, None], 0.0)
+            pred = torch.where(active[:, None, None], z + slope * (target - lam)[:, None, None], z)
+            z_new, ev_new, ok, it = self.newton(pred, target * self.eta, active, reference=pred)
+            iters += it
+            ok = ok & active
+            z_prev = torch.where(ok[:, None, None], z, z_prev)
+            lam_prev = torch.where(ok, lam, lam_prev)
+            z = torch.where(ok[:, None, None], z_new, z)
+            ev = _merge(ok, ev_new, ev)
+            lam = torch.where(ok, target, lam)
+            n_steps += ok.long()
+            grow = ok & (it <= 4)
+            step = torch.where(grow, torch.clamp(step * 2, max=1.0), step)
+            refused = active & ~ok
+            step = torch.where(refused, step * 0.5, step)
+            failed = failed | (refused & (step < self.opts.min_load_step))
+        failed = failed | (rods & (lam < 1.0))
+        return z, ev, ~failed, iters, n_steps
+
+    # -- results ---------------------------------------------------------------------------------
+    def natural_starts(self, kappa0, batch: int) -> torch.Tensor:
+        """Segment start states of the unloaded rod: theta = theta0 + int kappa0, forces zero."""
+        s = torch.arange(self.n, dtype=self.dtype, device=self.device) * self.h
+        kap = kappa0(s).expand(batch, self.n)
+        theta = self.theta0[:, None] + torch.cat(
+            (kap.new_zeros(batch, 1), torch.cumulative_trapezoid(kap, dx=self.h, dim=-1)), -1)
+        z = kap.new_zeros(batch, self.k, self.d)
+        z[..., 0] = theta[:, :: self.m][:, : self.k]
+        return z
+
+    def profiles(self, ev: _Evaluation):
+        """(B, N, D) states at the nodes and (B, N) x, y, stitched from the segments."""
+        out = ev.out
+        b = out.shape[1]
+        body = out[: self.m].permute(1, 2, 0, 3).reshape(b, self.k * self.m, -1)
+        full = torch.cat((body, out[self.m, :, -1:]), 1)[:, : self.n]
+        seg_dx = out[self.m, :, :-1, -2:]  # (B, K-1, 2) increments across whole segments
+        offsets = torch.cat((seg_dx.new_zeros(b, 1, 2), torch.cumsum(seg_dx, 1)), 1)  # (B, K, 2)
+        offsets = offsets.repeat_interleave(self.m, dim=1)
+        offsets = torch.cat((offsets, offsets[:, -1:]), 1)[:, : self.n]
+        xy = full[..., -2:] + offsets + self.origin
+        return full[..., : self.d], xy[..., 0], xy[..., 1]
+
+
+def _merge(mask, new: _Evaluation, old: _Evaluation) -> _Evaluation:
+    return _Evaluation(
+        torch.where(mask[:, None], new.residual, old.residual),
+        torch.where(mask[:, None, None], new.jacobian, old.jacobian),
+        torch.where(mask[None, :, None, None], new.out, old.out),
+    )
+
+
+def _as_curvature(kappa0, scene: Scene, n_nodes: int | None, dtype, device):
+    length = float(scene.length)
+    if isinstance(kappa0, torch.Tensor):
+        values = kappa0.to(device=device)
+        if values.ndim == 1:
+            values = values[None]
+        if values.ndim != 2:
+            raise ValueError(f"kappa0 must have shape (B, N) or (N,), got {tuple(kappa0.shape)}")
+        if n_nodes is not None and values.shape[1] != n_nodes:
+            raise ValueError(f"kappa0 has N={values.shape[1]} nodes but n_nodes={n_nodes}")
+        return GridCurvature(values, length), values.shape[1]
+    if callable(kappa0):
+        n = 101 if n_nodes is None else n_nodes
+        if n < 2:
+            raise ValueError(f"n_nodes must be >= 2, got {n}")
+        nodes = torch.linspace(0.0, length, n, dtype=dtype, device=device)
+        return CallableCurvature(kappa0, length, nodes), n
+    raise ValueError(f"kappa0 must be a tensor of shape (B, N) or a callable of s, got {type(kappa0).__name__}")
+
+
+def solve(
+    kappa0,
+    scene: Scene,
+    n_nodes: int | None = None,
+    options: SolverOptions | None = None,
+    init: Solution | None = None,
+    dtype: torch.dtype | None = None,
+    device=None,
+) -> Solution:
+    """Equilibria of a batch of clamped-free rods.
+
+    Args:
+        kappa0: natural curvature, a tensor (B, N) (or (N,)) on N uniform nodes over [0, S], or a callable
+            (an `nn.Module` included) mapping s of shape (M,) to (M,) or (B, M).
+        scene: the rod and its effects; a batched eta or theta0 of shape (B,) gives each rod its own.
+        n_nodes: grid size N when kappa0 is a callable (default 101).
+        options: `SolverOptions`.
+        init: a previous `Solution` on the same grid to warm-start Newton from (design loops). Rods where
+            it fails are solved again by continuation from the natural shape.
+        dtype, device: for callables; a tensor kappa0 brings its own.
+
+    Returns:
+        `Solution`; check `converged`: a rod whose equilibrium was not found has converged=False and its
+        last residual, never a silent answer.
+    """
+    opts = options or SolverOptions()
+    if isinstance(kappa0, torch.Tensor):
+        dtype = kappa0.dtype if kappa0.is_floating_point() else (dtype or torch.float64)
+        device = kappa0.device if device is None else device
+        kappa0 = kappa0.to(dtype)
+    dtype = dtype or torch.float64
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    curvature, n = _as_curvature(kappa0, scene, n_nodes, dtype, device)
+    b = max(curvature.batch_size, scene.batch_size)
+    if scene.batch_size not in (1, b) or curvature.batch_size not in (1, b):
+        raise ValueError(f"batch sizes disagree: kappa0 has {curvature.batch_size}, scene has {scene.batch_size}")
+    loads = scene.load_tensors(b, dtype, device)
+    model = build_model(scene, loads, curvature)
+    shooter = Shooter(model, loads, float(scene.length), n, opts, dtype, device)
+
+    with torch.no_grad():
+        natural = shooter.natural_starts(curvature, b)
+        iters = torch.zeros(b, dtype=torch.long, device=device)
+        steps = torch.zeros(b, dtype=torch.long, device=device)
+        if init is not None and init.starts.shape == natural.shape:
+            z, ev, conv, iters = shooter.newton(init.starts.to(natural), shooter.eta, torch.ones_like(iters, dtype=bool))
+            retry = ~conv
+        else:
+            z, ev, conv = natural, None, torch.zeros(b, dtype=torch.bool, device=device)
+            retry = ~conv
+        if retry.any():
+            z_c, ev_c, conv_c, it_c, steps = shooter.continuation(natural, retry)
+            iters += it_c
+            z = torch.where(retry[:, None, None], z_c, z)
+            ev = ev_c if ev is None else _merge(retry, ev_c, ev)
+            conv = torch.where(retry, conv_c, conv)
+        states, x, y = shooter.profiles(ev)
+        s = torch.arange(n, dtype=dtype, device=device) * shooter.h
+        theta = states[..., 0]
+        shear, tension = model.forces(s, theta, states)
+        residual = ev.residual.abs().amax(-1)
+        kap_nodes = curvature(s).expand(b, n)
+    return Solution(s=s, theta=theta, M=states[..., 1], V=shear, T=tension, x=x, y=y,
+                    residual=residual, iterations=iters, converged=conv & torch.isfinite(residual),
+                    load_steps=steps, kappa0=kap_nodes, starts=z)
