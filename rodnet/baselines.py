@@ -1,0 +1,194 @@
+"""Two non-iterative inverse designs and the paper's error metric.
+
+- `theory_inverse`: the paper's theoretical framework (`eq:inverse_theory`, `eq:inverse_BC`, `eq:inverse_IC`):
+  fit theta(s) by polynomial regression of a fixed degree, then solve a linear second-order boundary value
+  problem for kappa0' and integrate it from the free end.
+- `direct_inverse`: the statics shortcut of notes fact 2, kappa0 = theta' - eta * Mbar with
+  Mbar(s) = -int_s^S (x(t) - x(s)) dt = -int_s^S (S - t) cos(theta(t)) dt, on a noise-aware fit of theta.
+- `evaluate_e`: solve the forward rod for a designed kappa0 and score it as the paper does.
+
+A note on the two: for gravity alone the internal force is V = (S - s) cos(theta), T = (s - S) sin(theta)
+for *any* curve theta (notes, fact 1), and kappa0' = theta'' - eta V then solves `eq:inverse_theory` with its
+boundary conditions exactly. So on the same theta fit the two agree wherever the theory's boundary value
+problem is well posed; what makes the paper's theory fragile is the fit (a fixed degree from noisy tangent
+angles) and the ill-posed cases (below), not the formula.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.polynomial import legendre as L
+from scipy.interpolate import CubicHermiteSpline, CubicSpline
+
+from .scene import Scene
+from .shooting import Solution, SolverOptions, solve
+from .targets.base import Target
+from .targets.fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent, legendre_basis
+from .targets.geometry import Quadrature, distance_to_polyline
+
+THETA_SOURCES = ("tangent", "positions")
+
+
+def _check_common(target: Target, eta: float, n_nodes: int) -> None:
+    if not isinstance(target, Target):
+        raise ValueError(f"target must be a rodnet.targets.Target, got {type(target).__name__}")
+    if not (isinstance(eta, (int, float)) and math.isfinite(eta) and eta >= 0):
+        raise ValueError(f"eta must be a finite number >= 0, got {eta!r}")
+    if not (isinstance(n_nodes, (int, np.integer)) and n_nodes >= 2):
+        raise ValueError(f"n_nodes must be an integer >= 2, got {n_nodes!r}")
+
+
+def _hanging_moment(fit: ThetaFit, s: np.ndarray) -> np.ndarray:
+    """Mbar(s) = -int_s^S (S - t) cos(theta(t)) dt at sorted s (N,) (moment of the hanging part, fact 2)."""
+    length = fit.length
+    quad = Quadrature(np.append(s, length), length)
+    t = quad.nodes
+    cum = quad.cumulative((length - t) * np.cos(fit.theta(t)))
+    return -(cum[-1] - cum[:-1])
+
+
+def direct_kappa0(fit: ThetaFit, eta: float, n_nodes: int) -> torch.Tensor:
+    """kappa0 = theta' - eta * Mbar on N uniform nodes over [0, S] from a theta fit; (N,) float64."""
+    s = np.linspace(0.0, fit.length, n_nodes)
+    return torch.from_numpy(fit.theta(s, 1) - eta * _hanging_moment(fit, s))
+
+
+def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int | None = None,
+                   fit: ThetaFit | None = None, degrees=None) -> torch.Tensor:
+    """The direct statics inverse (notes, fact 2): kappa0 (N,) float64 on N uniform nodes over [0, S].
+
+    theta(s) is a Legendre-series fit on the positions (`fit_theta_positions`, clamp angle target.theta0),
+    whose degree is chosen from the noise unless `degree` is given: the discrepancy principle when
+    target.sigma is known and > 0, GCV otherwise (`fit_theta_auto`). When target.s is the chord length of the
+    measured points, one scale factor on s is fitted too (notes, fact 4). A ready `fit` can be passed instead.
+    """
+    _check_common(target, eta, n_nodes)
+    if fit is None:
+        chord = target.s_is_chord
+        if degree is None:
+            fit = fit_theta_auto(target.points, target.s, target.length, target.theta0, target.sigma,
+                                 s_is_chord=chord, degrees=degrees)
+        else:
+            fit = fit_theta_positions(target.points, target.s, target.length, degree, target.theta0,
+                                      fit_scale=chord)
+    return direct_kappa0(fit, eta, n_nodes)
+
+
+def theory_inverse(target: Target, eta: float, degree: int = 11, n_nodes: int = 101,
+                   theta_from: str = "tangent", modes: int | None = None,
+                   regularization: float = 1e-9) -> torch.Tensor:
+    """The paper's theoretical framework: kappa0 (N,) float64 on N uniform nodes over [0, S].
+
+    1. theta(s): Legendre polynomial regression of degree `degree` on target.s, with theta(0) = target.theta0,
+       from the tangent angles of the points (`theta_from="tangent"`, the paper's route) or by least squares
+       on the positions (`"positions"`).
+    2. With u = kappa0', solve `eq:inverse_theory`,
+           theta' u'' - theta'' u' + theta'^3 u = theta' theta'''' - theta'' theta'''
+                - theta'' (eta cos(theta) - theta'^3) - 2 eta theta'^2 sin(theta),
+       with `eq:inverse_BC` u(0) = theta''(0) - eta S cos(theta(0)), u(S) = theta''(S) (the paper writes
+       eta cos(theta0) for S = 1), and integrate with `eq:inverse_IC` kappa0(S) = theta'(S).
+       The sign of the last term is +2 eta theta'^2 sin(theta) once moved to the left, not the paper's -2:
+       re-deriving it from `eq:ODE` (T' = sin(theta) - V theta') gives +, and only + is solved by the exact
+       kappa0 of a known rod (tests/test_baselines.py checks this against the forward solver).
+
+    How it stays finite where theta' ~ 0: the printed equation comes from dividing by theta' (to eliminate T);
+    we never divide. u is a Legendre series with `modes` terms, and the equation is imposed in its
+    multiplied-out form above at oversampled Chebyshev points by least squares, with each row scaled to unit
+    size. Where theta' = 0 the row degenerates to the first-order condition -theta''(u' - theta''' - eta cos)
+    = 0, which the exact solution satisfies, instead of blowing up. A Tikhonov term `regularization` * |c|
+    on the series coefficients (relative to the equilibrated rows) keeps the least-squares problem full rank
+    where theta' and theta'' vanish together (straight stretches) and when theta(S) - theta(0) is a multiple
+    of pi: then the two boundary conditions do not fix the tip-load component of the force (a cos(theta) +
+    b sin(theta) solves the homogeneous equation), the framework itself is ill-posed, and the minimum-norm
+    answer it returns is generally wrong (e.g. a full circle).
+    """
+    _check_common(target, eta, n_nodes)
+    if theta_from not in THETA_SOURCES:
+        raise ValueError(f"theta_from must be one of {THETA_SOURCES}, got {theta_from!r}")
+    if theta_from == "tangent":
+        fit = fit_theta_tangent(target.points, target.s, target.length, degree, target.theta0)
+    else:
+        fit = fit_theta_positions(target.points, target.s, target.length, degree, target.theta0)
+    return theory_kappa0(fit, eta, n_nodes, modes, regularization)
+
+
+def theory_kappa0(fit: ThetaFit, eta: float, n_nodes: int, modes: int | None = None,
+                  regularization: float = 1e-9) -> torch.Tensor:
+    """Solve `eq:inverse_theory` + `eq:inverse_BC` + `eq:inverse_IC` for a theta fit; see `theory_inverse`."""
+    length = fit.length
+    probe = np.linspace(0.0, length, 2001)
+    turning = float(np.abs(fit.theta(probe, 1)).mean() * length)  # total turning of the fitted curve
+    p = modes or int(min(400, 40 + 2 * fit.degree + 2 * turning + 2 * math.sqrt(eta * length**3)))
+    m = 3 * p
+    sc = 0.5 * length * (1.0 - np.cos(np.pi * (np.arange(m) + 0.5) / m))  # Chebyshev points in (0, S)
+    th = [fit.theta(sc, k) for k in range(5)]
+    b0, b1, b2 = (legendre_basis(sc, length, p - 1, k) for k in range(3))
+    op = th[1][:, None] * b2 - th[2][:, None] * b1 + (th[1] ** 3)[:, None] * b0
+    rhs = (th[1] * th[4] - th[2] * th[3] - th[2] * (eta * np.cos(th[0]) - th[1] ** 3)
+           - 2.0 * eta * th[1] ** 2 * np.sin(th[0]))
+    row = np.abs(op).max(axis=1)
+    row = np.maximum(row, 1e-12 * row.max())
+    op, rhs = op / row[:, None], rhs / row
+    ends = np.array([0.0, length])
+    bc_op = legendre_basis(ends, length, p - 1)
+    bc_rhs = fit.theta(ends, 2) - np.array([eta * length * math.cos(fit.theta(ends[:1])[0]), 0.0])
+    bc_w = 1e3 * np.abs(bc_op).max()
+    a = np.vstack((op, bc_w * bc_op, regularization * np.eye(p)))
+    b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros(p)))
+    c, *_ = np.linalg.lstsq(a, b, rcond=None)
+    anti = L.legint(c) * (0.5 * length)  # antiderivative in s of u = sum c_j P_j(u(s))
+    s = np.linspace(0.0, length, n_nodes)
+    u_of = 2.0 * s / length - 1.0
+    kappa0 = fit.theta(ends[1:], 1)[0] - (L.legval(1.0, anti) - L.legval(u_of, anti))
+    return torch.from_numpy(kappa0)
+
+
+@dataclass
+class Evaluation:
+    """The paper's score of a design, and the truth when it is known.
+
+    e: mean_i |Gamma(s_i) - Gamma_m,i| / S against the measured points (index-matched, the paper's metric).
+    e_clean: mean distance from the clean points to the deformed curve / S (None without clean points).
+    converged: whether the forward solve found the equilibrium. solution: the forward `Solution`.
+    """
+
+    e: float
+    e_clean: float | None
+    converged: bool
+    solution: Solution
+
+
+def evaluate_e(kappa0: torch.Tensor, target: Target, eta: float, n_nodes: int | None = None,
+               options: SolverOptions | None = None) -> Evaluation:
+    """Solve the rod with natural curvature kappa0 (N,) on uniform nodes over [0, S] and score it.
+
+    The scene is gravity alone with eta, S = target.length and clamp angle target.theta0 at the origin.
+    n_nodes: the forward grid; kappa0 is interpolated onto it (cubic) when it differs from N.
+    Gamma(s_i) is read off the solution by cubic Hermite interpolation (x' = cos theta, y' = sin theta),
+    at s_i clipped to [0, S]. e_clean uses the deformed curve refined 16x by the same interpolant.
+    """
+    _check_common(target, eta, 2 if n_nodes is None else n_nodes)
+    kappa0 = torch.as_tensor(kappa0, dtype=torch.float64)
+    if kappa0.ndim != 1 or kappa0.numel() < 2:
+        raise ValueError(f"kappa0 must have shape (N,) with N >= 2, got {tuple(kappa0.shape)}")
+    length = target.length
+    if n_nodes is not None and n_nodes != kappa0.numel():
+        grid = np.linspace(0.0, length, kappa0.numel())
+        kappa0 = torch.from_numpy(CubicSpline(grid, kappa0.numpy())(np.linspace(0.0, length, n_nodes)))
+    sol = solve(kappa0[None], Scene(eta=float(eta), length=length, theta0=target.theta0), options=options)
+    s = sol.s.numpy()
+    th, x, y = sol.theta[0].numpy(), sol.x[0].numpy(), sol.y[0].numpy()
+    cx, cy = CubicHermiteSpline(s, x, np.cos(th)), CubicHermiteSpline(s, y, np.sin(th))
+    si = np.clip(target.s, 0.0, length)
+    gamma = np.stack((cx(si), cy(si)), axis=1)
+    e = float(np.linalg.norm(gamma - target.points, axis=1).mean() / length)
+    e_clean = None
+    if target.clean is not None:
+        fine = np.linspace(0.0, length, 16 * (len(s) - 1) + 1)
+        curve = np.stack((cx(fine), cy(fine)), axis=1)
+        e_clean = float(distance_to_polyline(target.clean, curve).mean() / length)
+    return Evaluation(e=e, e_clean=e_clean, converged=bool(sol.converged[0]), solution=sol)

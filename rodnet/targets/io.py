@@ -1,0 +1,116 @@
+"""Measured point lists on disk: read and write them, ordered from the clamped end.
+
+Formats:
+- "xy": two whitespace-separated columns ``x y``.
+- "xyz": three columns ``x y 0`` (a planar point cloud; the third column must be zero).
+- "csv": comma-separated with a header naming ``x`` and ``y`` and optionally ``s`` (other columns ignored).
+Lines starting with ``#`` are comments. `save_points` writes with 17 significant digits, so a file it wrote
+loads back bit for bit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .base import check_points
+
+FORMATS = ("xy", "xyz", "csv")
+
+
+def _format_for(path: Path, fmt: str | None) -> str:
+    if fmt is None:
+        fmt = {".csv": "csv", ".xyz": "xyz"}.get(path.suffix.lower(), "xy")
+    if fmt not in FORMATS:
+        raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
+    return fmt
+
+
+def save_points(path, points, s=None, fmt: str | None = None) -> Path:
+    """Write points (n, 2), and s (n,) in the csv format, to `path`; the format defaults from the suffix
+    (.csv -> csv, .xyz -> xyz, else xy). Returns the path."""
+    path = Path(path)
+    fmt = _format_for(path, fmt)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape (n, 2), got {pts.shape}")
+    if s is not None and fmt != "csv":
+        raise ValueError(f"only the csv format stores s; got fmt={fmt!r}")
+    if fmt == "xy":
+        np.savetxt(path, pts, fmt="%.17g")
+    elif fmt == "xyz":
+        np.savetxt(path, np.column_stack((pts, np.zeros(len(pts)))), fmt="%.17g")
+    else:
+        cols, header = (pts, "x,y") if s is None else (np.column_stack((pts, s)), "x,y,s")
+        np.savetxt(path, cols, fmt="%.17g", delimiter=",", header=header, comments="")
+    return path
+
+
+def _read_lines(path: Path) -> list[str]:
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read points file {str(path)!r}: {exc}") from None
+    lines = [ln.strip() for ln in text.splitlines()]
+    return [ln for ln in lines if ln and not ln.startswith("#")]
+
+
+def _parse(rows: list[str], delimiter: str | None, path: Path, first_line: int) -> np.ndarray:
+    values = []
+    for i, row in enumerate(rows):
+        fields = row.split(delimiter) if delimiter else row.split()
+        try:
+            values.append([float(f) for f in fields])
+        except ValueError:
+            raise ValueError(f"unreadable points file {str(path)!r}: data row {first_line + i} is not "
+                             f"numeric: {row[:60]!r}") from None
+    widths = {len(v) for v in values}
+    if len(widths) > 1:
+        raise ValueError(f"unreadable points file {str(path)!r}: rows have different numbers of columns "
+                         f"{sorted(widths)}")
+    return np.array(values, dtype=np.float64).reshape(len(values), -1)
+
+
+def _is_numeric(line: str) -> bool:
+    try:
+        [float(f) for f in line.replace(",", " ").split()]
+    except ValueError:
+        return False
+    return True
+
+
+def load_points(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a points file; returns points (n, 2) and s (n,) or None (csv with an ``s`` column only).
+
+    Raises ValueError for a missing or unreadable file, rows that are not numeric, a third column that is not
+    zero, NaN rows and fewer than 5 points; consecutive duplicate points are dropped with a warning.
+    """
+    path = Path(path)
+    lines = _read_lines(path)
+    if not lines:
+        raise ValueError(f"points file {str(path)!r} holds no data")
+    s = None
+    if not _is_numeric(lines[0]):
+        delimiter = "," if "," in lines[0] else None
+        names = [n.strip().lower() for n in (lines[0].split(delimiter) if delimiter else lines[0].split())]
+        if "x" not in names or "y" not in names:
+            raise ValueError(f"csv header of {str(path)!r} must name columns x and y, got {names}")
+        data = _parse(lines[1:], delimiter, path, 2)
+        if data.shape[1] != len(names):
+            raise ValueError(f"{str(path)!r}: header has {len(names)} columns but rows have {data.shape[1]}")
+        points = data[:, [names.index("x"), names.index("y")]]
+        if "s" in names:
+            s = data[:, names.index("s")]
+    else:
+        delimiter = "," if "," in lines[0] else None
+        data = _parse(lines, delimiter, path, 1)
+        if data.shape[1] not in (2, 3):
+            raise ValueError(f"{str(path)!r}: expected 2 columns (x y) or 3 (x y 0), got {data.shape[1]}")
+        if data.shape[1] == 3:
+            z = data[:, 2]
+            if np.any(np.isfinite(z) & (np.abs(z) > 0)):
+                raise ValueError(f"{str(path)!r}: third column must be 0 (a planar point cloud), "
+                                 f"max |z| = {np.nanmax(np.abs(z)):.3g}")
+        points = data[:, :2]
+    return check_points(points, s=s, name=f"points in {path.name}")

@@ -1,0 +1,103 @@
+"""Measurement effects, applied to a target only when asked: rotation, units, noise, pixel quantisation.
+
+The order is that of a real measurement: the shape is placed (rotated about the clamp, scaled), then seen by
+a sensor (Gaussian noise `eq:noise_gamma`, then rounding to the pixel grid), then arc lengths are assigned.
+
+What taking the rod length from the noisy polyline does (`arc_length="chord"`, the paper's protocol; notes,
+fact 4). A segment of true length h between two points with independent per-axis noise sigma has expected
+chord length ~ h + sigma^2 / h: the normal parts of the two errors add variance 2 sigma^2 and lengthen the
+chord by 2 sigma^2 / (2 h). Over n - 1 segments of h = S / (n - 1) the chord length of the whole polyline is
+    E[S_chord] ~ S (1 + (n - 1)^2 sigma^2 / S^2),
+i.e. 1.01, 1.04 and 1.09 for S = 1, n = 101 and sigma = 0.001, 0.002, 0.003, as in the authors' released
+files (1.007, 1.037, 1.09). A rod designed with that length is too long, the s_i of the points stretch with
+it, and the index-matched e picks up a tangential drift that grows along the rod, of order
+(S_chord - S) / 2 on average: it dominates e at sigma >= 0.002. Chord-length s_i also carry each point's own
+tangential noise (the cumulative chord telescopes), which lowers the floor of e to ~0.80 sigma instead of
+~1.25 sigma with exact s (fact 5). Keep the known length (`arc_length="chord-known-length"`), or better the
+known s (`"known"`), when you have it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from .base import Target
+from .geometry import chord_length
+
+ARC_LENGTHS = ("known", "chord", "chord-known-length")
+UNITS = ("keep", "unit")
+
+
+def rotate_points(points: np.ndarray, angle: float) -> np.ndarray:
+    """Rotate (n, 2) points by `angle` (rad, counter-clockwise) about the origin (the clamp)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return points @ np.array([[c, s], [-s, c]])
+
+
+def add_noise(points: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Independent Gaussian noise of standard deviation sigma on each coordinate (`eq:noise_gamma`)."""
+    return points + sigma * rng.standard_normal(points.shape)
+
+
+def quantize_points(points: np.ndarray, step: float) -> np.ndarray:
+    """Round each coordinate to the nearest multiple of `step` (a pixel grid), adding ~step/sqrt(12) noise."""
+    return np.round(points / step) * step
+
+
+def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quantize: float | None = None,
+            rotate: float = 0.0, *, seed: int | None = None, units: str = "keep",
+            arc_length: str = "known") -> Target:
+    """A measured copy of `target`.
+
+    Args:
+        sigma: per-axis standard deviation of the added Gaussian noise (0: none).
+        known_sigma: whether the returned target reports its noise level (sqrt(sigma0^2 + sigma^2 + q^2/12),
+            sigma0 the input's own, 0 if unknown) in `sigma`, or None (unknown to the design).
+        quantize: pixel size q in the target's units, or None for no rounding.
+        rotate: angle (rad) by which the true shape is turned about the clamp; theta0 turns with it.
+        seed: seed of the `numpy.random.default_rng` that draws the noise.
+        units: "keep" (physical units) or "unit": scale the shape to unit rod length (the paper's convention;
+            the clamp stays at the origin, which is the first point).
+        arc_length: "known" keeps the target's s and S; "chord" assigns the chord length of the measured
+            points as s and its total as S (the paper's protocol, see the module note); "chord-known-length"
+            takes chord-length s but keeps the known S.
+
+    Returns:
+        A new `Target`: points measured, clean the true points (the input's clean if it has them, else its
+        points), and meta["measure"] recording the arguments.
+    """
+    if not (math.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"sigma must be a finite number >= 0, got {sigma!r}")
+    if quantize is not None and not (math.isfinite(quantize) and quantize > 0):
+        raise ValueError(f"quantize must be None or a number > 0, got {quantize!r}")
+    if not math.isfinite(rotate):
+        raise ValueError(f"rotate must be finite, got {rotate!r}")
+    if units not in UNITS:
+        raise ValueError(f"units must be one of {UNITS}, got {units!r}")
+    if arc_length not in ARC_LENGTHS:
+        raise ValueError(f"arc_length must be one of {ARC_LENGTHS}, got {arc_length!r}")
+    points = rotate_points(target.points, rotate)
+    truth = rotate_points(target.clean if target.clean is not None else target.points, rotate)
+    s, length = target.s.copy(), target.length
+    if units == "unit":
+        points, truth, s, length = points / length, truth / length, s / length, 1.0
+    if sigma > 0:
+        points = add_noise(points, sigma, np.random.default_rng(seed))
+    if quantize is not None:
+        points = quantize_points(points, quantize)
+    if arc_length != "known":
+        s = chord_length(points)
+        length = float(s[-1]) if arc_length == "chord" else length
+    noise_var = sigma**2 + (quantize**2 / 12.0 if quantize else 0.0)
+    if known_sigma:
+        base = target.sigma or 0.0
+        reported = math.sqrt(base**2 + noise_var)
+    else:
+        reported = None
+    meta = dict(target.meta, measure=dict(sigma=sigma, known_sigma=known_sigma, quantize=quantize,
+                                          rotate=rotate, seed=seed, units=units, arc_length=arc_length))
+    return replace(target, points=points, s=s, length=length, theta0=target.theta0 + rotate, clean=truth,
+                   sigma=reported, meta=meta)
