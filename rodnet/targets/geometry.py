@@ -84,15 +84,23 @@ def resample_uniform(points: np.ndarray, n_points: int) -> np.ndarray:
     return np.stack((np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])), axis=1)
 
 
-def distance_to_polyline(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
-    """Distance from each of `points` (n, 2) to the polyline `curve` (m, 2), (n,)."""
-    a, b = curve[:-1], curve[1:]
+def distance_to_polyline(points: np.ndarray, curve: np.ndarray, candidates: int = 8) -> np.ndarray:
+    """Distance from each of `points` (n, 2) to the polyline `curve` (m, 2), (n,).
+
+    Exact for the segments next to each point's `candidates` nearest vertices (a KD-tree finds them), which
+    holds the nearest segment unless the polyline's segments are much longer than the point's distance.
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=np.float64)
+    curve = np.asarray(curve, dtype=np.float64)
+    k = min(candidates, len(curve))
+    _, idx = cKDTree(curve).query(points, k=k)
+    idx = idx.reshape(len(points), k)
+    seg = np.concatenate((idx - 1, idx), axis=1).clip(0, len(curve) - 2)  # (n, 2k) segment indices
+    a, b = curve[seg], curve[seg + 1]
     ab = b - a
-    denom = np.maximum((ab**2).sum(-1), 1e-300)
-    out = np.empty(len(points))
-    for lo in range(0, len(points), 256):  # chunks keep the (chunk, m) work array small
-        p = points[lo:lo + 256, None, :]
-        t = np.clip(((p - a) * ab).sum(-1) / denom, 0.0, 1.0)
-        d = p - (a + t[..., None] * ab)
-        out[lo:lo + 256] = np.sqrt((d**2).sum(-1)).min(-1)
-    return out
+    p = points[:, None, :]
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-300), 0.0, 1.0)
+    d = p - (a + t[..., None] * ab)
+    return np.sqrt((d**2).sum(-1)).min(-1)
