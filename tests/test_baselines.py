@@ -52,13 +52,15 @@ def test_theory_recovers_known_kappa0_to_its_degree(known_rod, degree, theta_fro
     # Tolerance: the theory cannot beat the best degree-d polynomial's theta' (kappa0 = theta' - eta*Mbar,
     # and the Mbar term only integrates theta's error). `best` is the error of numpy's own Legendre
     # least-squares fit of the solver's theta, differentiated, against theta' = eta*M + kappa0 from the
-    # solution. The fit to the positions (not to theta) costs a factor ~3, so we allow 5x. The tangent route
-    # also inherits the cubic-spline tangent error of points h = 0.005 apart, ~2e-5, hence a 5e-5 floor.
+    # solution. The fit to the positions (not to theta) costs a factor ~3, so we allow 5x, plus a 1e-7 floor:
+    # at degree 20 `best` is 1e-9, below what positions accurate to ~1e-13 (the solver's) can pin theta' to.
+    # The tangent route also inherits the cubic-spline tangent error of points h = 0.005 apart, ~2e-5,
+    # hence a 5e-5 floor.
     sol, kappa0, target = known_rod
     s, theta = sol.s.numpy(), sol.theta[0].numpy()
     dtheta = ETA * sol.M[0].numpy() + kappa0.numpy()
     best = np.abs(L.Legendre.fit(s, theta, degree, domain=[0, 1]).deriv()(s) - dtheta).max()
-    tol = 5 * best if theta_from == "positions" else max(5 * best, 5e-5)
+    tol = 5 * best + 1e-7 if theta_from == "positions" else max(5 * best, 5e-5)
     got = theory_inverse(target, ETA, degree=degree, n_nodes=N_FINE, theta_from=theta_from)
     err = (got - kappa0).abs().max().item()
     assert err <= tol, f"theory degree {degree} ({theta_from}) error {err:.2e} > tol {tol:.2e}"

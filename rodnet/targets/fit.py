@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.polynomial import legendre as L
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, make_smoothing_spline
 from scipy.optimize import least_squares
 
 from .geometry import Quadrature, positions_from_theta
@@ -102,26 +102,32 @@ def _check(points, s, length, degree):
     return points, s
 
 
-def tangent_angles(points: np.ndarray, s: np.ndarray, theta0: float | None = None) -> np.ndarray:
+def tangent_angles(points: np.ndarray, s: np.ndarray, theta0: float | None = None,
+                   smooth: bool = False) -> np.ndarray:
     """Unwrapped tangent angles (n,) at the points from cubic splines x(s), y(s) (as the paper's code).
 
-    The branch is chosen so that the first angle is nearest theta0 when it is given.
+    The branch is chosen so that the first angle is nearest theta0 when it is given. smooth=True uses
+    smoothing splines with a GCV-chosen penalty instead (scipy's make_smoothing_spline): the start of the
+    positions fit, where raw spline angles of noisy points (noise ~ sigma sqrt(2) / h) would mislead it.
     """
     ds = np.diff(s)
     if np.any(ds <= 0):
         raise ValueError("s must be strictly increasing to take tangent angles")
-    dx = CubicSpline(s, points[:, 0])(s, 1)
-    dy = CubicSpline(s, points[:, 1])(s, 1)
+    spline = make_smoothing_spline if smooth else CubicSpline
+    dx = spline(s, points[:, 0]).derivative()(s)
+    dy = spline(s, points[:, 1]).derivative()(s)
     angles = np.unwrap(np.arctan2(dy, dx))
     if theta0 is not None:
         angles += 2.0 * math.pi * round((theta0 - angles[0]) / (2.0 * math.pi))
     return angles
 
 
-def fit_theta_tangent(points, s, length: float, degree: int, theta0: float | None = None) -> ThetaFit:
-    """Linear least-squares Legendre fit of degree `degree` to the tangent angles of the points."""
+def fit_theta_tangent(points, s, length: float, degree: int, theta0: float | None = None,
+                      smooth: bool = False) -> ThetaFit:
+    """Linear least-squares Legendre fit of degree `degree` to the tangent angles of the points
+    (`tangent_angles`; smooth=False is the paper's route)."""
     points, s = _check(points, s, length, degree)
-    angles = tangent_angles(points, s, theta0)
+    angles = tangent_angles(points, s, theta0, smooth)
     basis, offset = _design(s, length, degree, theta0)
     c, *_ = np.linalg.lstsq(basis, angles - offset, rcond=None)
     rss = float(((basis @ c + offset - angles) ** 2).sum())
@@ -130,36 +136,49 @@ def fit_theta_tangent(points, s, length: float, degree: int, theta0: float | Non
 
 def fit_theta_positions(points, s, length: float, degree: int, theta0: float | None = None,
                         fit_scale: bool = False, init: ThetaFit | None = None,
-                        sorted_ok: bool = True) -> ThetaFit:
+                        sorted_ok: bool = True, angles: np.ndarray | None = None) -> ThetaFit:
     """Levenberg-Marquardt fit of theta (degree `degree`) to the positions, the clamp at the origin.
 
     Residuals: Gamma(scale * s_i) - points_i for all n points and both axes (2n residuals). With fit_scale the
     factor `scale` on s_i is a free parameter (start: S / s_n), else it is 1. `init` warm-starts from another
-    fit (its coefficients are padded or cut to `degree`); otherwise the tangent fit starts it (which needs
-    increasing s; pass sorted_ok=False with stations in any order and an `init`).
+    fit (its coefficients are padded or cut to `degree`); a fit to smoothed tangent angles (`angles`, computed
+    when not given) is the other start, and the better of the two is used. That needs increasing s; pass
+    sorted_ok=False with stations in any order and an `init`.
     """
     points, s = _check(points, s, length, degree)
     if not sorted_ok:
         order = np.argsort(s, kind="stable")
         points, s = points[order], s[order]
-    if init is None:
-        start = fit_theta_tangent(points, s, length, min(degree, max(1, len(s) // 3)), theta0)
-        coef0, scale0 = start.coef, (length / s[-1] if fit_scale else 1.0)
-    else:
-        coef0, scale0 = init.coef, (init.scale if fit_scale else 1.0)
-    coef0 = np.pad(coef0, (0, max(0, degree + 1 - len(coef0))))[: degree + 1]
-    if theta0 is not None:
-        coef0 = _coef(coef0[1:], degree, theta0)
-    x0 = _free(coef0, theta0)
-    if fit_scale:
-        x0 = np.append(x0, scale0)
-    n_c = len(x0) - int(fit_scale)
+    starts = []
+    if init is not None:
+        starts.append((init.coef, init.scale if fit_scale else 1.0))
+    if sorted_ok and np.all(np.diff(s) > 0):
+        if angles is None:
+            angles = tangent_angles(points, s, theta0, smooth=True)
+        basis, offset = _design(s, length, min(degree, max(1, len(s) // 3)), theta0)
+        c, *_ = np.linalg.lstsq(basis, angles - offset, rcond=None)
+        coef = _coef(c, basis.shape[1] - (theta0 is None), theta0)
+        starts.append((coef, length / s[-1] if fit_scale else 1.0))
+    if not starts:
+        raise ValueError("fit_theta_positions needs increasing s or an init to start from")
+    n_c = degree + (0 if theta0 is not None else 1)
+
+    def start_vector(coef0, scale0):
+        coef0 = np.pad(coef0, (0, max(0, degree + 1 - len(coef0))))[: degree + 1]
+        if theta0 is not None:
+            coef0 = _coef(coef0[1:], degree, theta0)
+        x0 = _free(coef0, theta0)
+        return np.append(x0, scale0) if fit_scale else x0
+
+    fixed = {}  # with s fixed the quadrature and the basis at its nodes never change: build them once
 
     def model(x):
         scale = x[n_c] if fit_scale else 1.0
         st = scale * s
-        quad = Quadrature(np.maximum(st, 0.0), length)
-        basis, offset = _design(quad.nodes, length, degree, theta0)
+        if fit_scale or not fixed:
+            quad = Quadrature(np.maximum(st, 0.0), length)
+            fixed.update(quad=quad, design=_design(quad.nodes, length, degree, theta0))
+        quad, (basis, offset) = fixed["quad"], fixed["design"]
         th = offset + basis @ x[:n_c]
         cos, sin = np.cos(th), np.sin(th)
         xy = quad.cumulative(np.stack((cos, sin)))  # (2, n)
@@ -185,9 +204,13 @@ def fit_theta_positions(points, s, length: float, degree: int, theta0: float | N
             fun(x)
         return cache["j"]
 
+    # Why two starts: a warm start from the previous degree is usually best, but after a poor fit (sharp
+    # features a low degree cannot follow) the tangent-angle fit at this degree is the safer one.
+    candidates = [start_vector(c0, l0) for c0, l0 in starts]
+    x0 = min(candidates, key=lambda x: float((fun(x) ** 2).sum()))
     method = "lm" if 2 * len(s) >= len(x0) else "trf"
     res = least_squares(fun, x0, jac=jac, method=method, xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                        max_nfev=100 * len(x0), x_scale="jac")
+                        max_nfev=50 * len(x0) if method == "lm" else 100, x_scale="jac")
     x = res.x
     scale = float(x[n_c]) if fit_scale else 1.0
     rss = float((res.fun**2).sum())
@@ -215,7 +238,8 @@ def project_stations(fit: ThetaFit, points: np.ndarray, stations: np.ndarray, st
 
 
 def fit_theta_projected(points, s, length: float, degree: int, theta0: float | None = None,
-                        init: ThetaFit | None = None, rounds: int = 4) -> ThetaFit:
+                        init: ThetaFit | None = None, rounds: int = 4,
+                        angles: np.ndarray | None = None) -> ThetaFit:
     """Positions fit that also places every point along the curve (orthogonal distance regression).
 
     For chord-length s_i of noisy points, whose tangential errors do not telescope on a strongly curved
@@ -224,7 +248,7 @@ def fit_theta_projected(points, s, length: float, degree: int, theta0: float | N
     count as free parameters, so a fit at the noise floor leaves rss ~ sigma^2 (n - p) (normal noise only).
     """
     points, s = _check(points, s, length, degree)
-    fit = fit_theta_positions(points, s, length, degree, theta0, fit_scale=True, init=init)
+    fit = fit_theta_positions(points, s, length, degree, theta0, fit_scale=True, init=init, angles=angles)
     stations = np.clip(fit.scale * s, 0.0, length)
     for _ in range(rounds):
         stations = project_stations(fit, points, stations)
@@ -237,8 +261,10 @@ def fit_theta_auto(points, s, length: float, theta0: float | None = None, sigma:
                    s_is_chord: bool = False, degrees=None) -> ThetaFit:
     """A positions fit whose degree is chosen from the noise.
 
-    - sigma > 0 known: the discrepancy principle, the lowest degree whose rss reaches
-      sigma^2 (n_obs - n_params), the expected rss of a fit at the noise floor.
+    - sigma > 0 known: the discrepancy principle, the lowest degree whose rss reaches the noise level:
+      rss <= sigma^2 (dof + 2 sqrt(2 dof)), dof = n_obs - n_params, i.e. the expected rss of a fit at the
+      noise floor plus two standard deviations of its chi-square spread (so that one unlucky draw does not
+      push the degree up).
     - sigma unknown (None) or 0 (clean data), or when no degree reaches the noise level: the degree with the
       smallest GCV score n_obs * rss / (n_obs - n_params)^2; with clean data this is where rss stops falling.
     With chord-length s (s_is_chord) every point's station is fitted too (`fit_theta_projected`).
@@ -250,13 +276,14 @@ def fit_theta_auto(points, s, length: float, theta0: float | None = None, sigma:
     if sigma is not None and not (math.isfinite(sigma) and sigma >= 0):
         raise ValueError(f"sigma must be None or a finite number >= 0, got {sigma!r}")
     best, best_score, since_best, fit = None, math.inf, 0, None
+    angles = tangent_angles(points, s, theta0, smooth=True)
     for d in degrees:
         if s_is_chord:
-            fit = fit_theta_projected(points, s, length, d, theta0, init=fit)
+            fit = fit_theta_projected(points, s, length, d, theta0, init=fit, angles=angles)
         else:
-            fit = fit_theta_positions(points, s, length, d, theta0, init=fit)
+            fit = fit_theta_positions(points, s, length, d, theta0, init=fit, angles=angles)
         dof = max(fit.n_obs - fit.n_params, 1)
-        if sigma and fit.rss <= sigma**2 * dof:
+        if sigma and fit.rss <= sigma**2 * (dof + 2.0 * math.sqrt(2.0 * dof)):
             return fit
         score = fit.n_obs * fit.rss / dof**2
         if score < best_score:

@@ -119,7 +119,7 @@ def letter_c(n_points: int = 101, eta: float = 10.0) -> Target:
 
 def letter_l(n_points: int = 101, eta: float = 10.0) -> Target:
     """L: down the stem from the top, a tight rounded corner, then along the base with a slight rise."""
-    turns = [(0.58, 0.025, math.pi / 2 + 0.12), (0.9, 0.05, 0.15)]
+    turns = [(0.58, 0.035, math.pi / 2 + 0.12), (0.9, 0.05, 0.15)]
     return _letter("letter_l", -math.pi / 2 + 0.06, turns, eta, n_points)
 
 
@@ -128,7 +128,7 @@ def letter_a(n_points: int = 101, eta: float = 10.0) -> Target:
 
     The bar leaves the loop up and to the left and crosses both legs, as in joined-up handwriting.
     """
-    turns = [(0.33, 0.018, -(math.pi - 0.75)), (0.67, 0.03, 3.75)]
+    turns = [(0.33, 0.03, -(math.pi - 0.75)), (0.67, 0.04, 3.75)]
     return _letter("letter_a", math.pi / 2 - 0.38, turns, eta, n_points)
 
 
