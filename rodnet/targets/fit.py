@@ -257,6 +257,21 @@ def fit_theta_projected(points, s, length: float, degree: int, theta0: float | N
     return replace(fit, rss=rss, n_params=fit.n_params + len(s), stations=stations, kind="projected")
 
 
+def _significant_successor(fit: ThetaFit, higher: list[ThetaFit], sigma: float) -> ThetaFit:
+    """The accepted fit, or a higher-degree one whose rss drop is more than noise could explain.
+
+    Why: the margin in the discrepancy test can accept a degree one short of the curve's (its rss sits just
+    above the noise level). k extra parameters that only fit noise lower rss by ~ sigma^2 chi2_k; a drop
+    beyond sigma^2 (k + 4 sqrt(2 k)) is signal, so that degree is taken instead.
+    """
+    chosen = fit
+    for cand in higher:
+        k = cand.n_params - chosen.n_params
+        if k > 0 and chosen.rss - cand.rss > sigma**2 * (k + 4.0 * math.sqrt(2.0 * k)):
+            chosen = cand
+    return chosen
+
+
 def fit_theta_auto(points, s, length: float, theta0: float | None = None, sigma: float | None = None,
                    s_is_chord: bool = False, degrees=None) -> ThetaFit:
     """A positions fit whose degree is chosen from the noise.
@@ -264,27 +279,30 @@ def fit_theta_auto(points, s, length: float, theta0: float | None = None, sigma:
     - sigma > 0 known: the discrepancy principle, the lowest degree whose rss reaches the noise level:
       rss <= sigma^2 (dof + 2 sqrt(2 dof)), dof = n_obs - n_params, i.e. the expected rss of a fit at the
       noise floor plus two standard deviations of its chi-square spread (so that one unlucky draw does not
-      push the degree up).
+      push the degree up), then up to three higher degrees are taken if their rss drop is significant
+      (`_significant_successor`).
     - sigma unknown (None) or 0 (clean data), or when no degree reaches the noise level: the degree with the
       smallest GCV score n_obs * rss / (n_obs - n_params)^2; with clean data this is where rss stops falling.
     With chord-length s (s_is_chord) every point's station is fitted too (`fit_theta_projected`).
     degrees: candidate degrees in increasing order (default 2 .. min(40, n / 3)).
     """
     points, s = _check(points, s, length, 1)
-    if degrees is None:
-        degrees = range(2, max(3, min(40, len(s) // 3)) + 1)
+    degrees = list(range(2, max(3, min(40, len(s) // 3)) + 1) if degrees is None else degrees)
     if sigma is not None and not (math.isfinite(sigma) and sigma >= 0):
         raise ValueError(f"sigma must be None or a finite number >= 0, got {sigma!r}")
     best, best_score, since_best, fit = None, math.inf, 0, None
     angles = tangent_angles(points, s, theta0, smooth=True)
-    for d in degrees:
+
+    def fit_at(d, init):
         if s_is_chord:
-            fit = fit_theta_projected(points, s, length, d, theta0, init=fit, angles=angles)
-        else:
-            fit = fit_theta_positions(points, s, length, d, theta0, init=fit, angles=angles)
+            return fit_theta_projected(points, s, length, d, theta0, init=init, angles=angles)
+        return fit_theta_positions(points, s, length, d, theta0, init=init, angles=angles)
+
+    for i, d in enumerate(degrees):
+        fit = fit_at(d, fit)
         dof = max(fit.n_obs - fit.n_params, 1)
         if sigma and fit.rss <= sigma**2 * (dof + 2.0 * math.sqrt(2.0 * dof)):
-            return fit
+            return _significant_successor(fit, [fit_at(e, fit) for e in degrees[i + 1:i + 4]], sigma)
         score = fit.n_obs * fit.rss / dof**2
         if score < best_score:
             best, best_score, since_best = fit, score, 0
