@@ -1,5 +1,6 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
+from .report import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .shooting import Solution, SolverOptions, solve
 
@@ -11,5 +12,6 @@ __all__ = [
     "TipFollowerForce",
     "TipForce",
     "eta_from_si",
+    "read_natural_curvature",
     "solve",
 ]

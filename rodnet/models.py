@@ -71,10 +71,11 @@ class GeneralRod:
 
     def coefficients(self, s: torch.Tensor):
         """What the right-hand side needs from s (M,): kappa0 (B, M)."""
-        return self.kappa0(s)
+        return (self.kappa0(s),)
 
-    def rhs(self, kappa0, state: torch.Tensor, eta: torch.Tensor):
-        """kappa0 (B, M), state (B, M, 4), eta (B, 1) -> f (B, M, 4), A (B, M, 4, 4)."""
+    def rhs(self, coef, state: torch.Tensor, eta: torch.Tensor):
+        """coef from `coefficients`, state (B, M, 4), eta (B, 1) -> f (B, M, 4), A (B, M, 4, 4)."""
+        (kappa0,) = coef
         theta, moment, shear, tension = state.unbind(-1)
         qx, qy = self.q[0], self.q[1]
         sin, cos = torch.sin(theta), torch.cos(theta)

@@ -36,7 +36,7 @@ class SolverOptions:
     rtol: float = 1e-9  # dopri5 relative tolerance
     atol: float = 1e-11  # dopri5 absolute tolerance
     segments: int | None = None  # shooting segments K; None picks K from eta*S^3
-    tol: float | None = None  # max-abs residual for `converged`; None: 1e-10 in float64, 1e-5 in float32
+    tol: float | None = None  # max-abs residual for `converged`; None: see `default_tol`
     max_newton: int = 30  # Newton iterations per load step
     max_turn: float = 1.0  # rad: a load step whose answer turns further from its predictor is refused
     min_load_step: float = 1e-4  # smallest load-factor step before a rod is declared not converged
@@ -83,6 +83,16 @@ class _Evaluation:
     out: torch.Tensor  # (m+1, B, K, D) odeint output
 
 
+def default_tol(opts: SolverOptions, dtype: torch.dtype) -> float:
+    """Residual tolerance for `converged`.
+
+    Why dopri5 gets a looser one: its step sizes change with the unknowns, so the residual is only a
+    smooth function of them down to about the integration tolerance; Newton cannot go below that.
+    """
+    base = 1e-10 if dtype == torch.float64 else 1e-5
+    return max(base, 10 * opts.rtol) if opts.method == "dopri5" else base
+
+
 def default_segments(eta_max: float, length: float, n_intervals: int) -> int:
     """K from the rod's softness and the grid.
 
@@ -115,32 +125,38 @@ class Shooter:
         self.origin = loads["origin"]
         self.dtype, self.device = dtype, device
         self._cache = {}
-        self.tol = opts.tol if opts.tol is not None else (1e-10 if dtype == torch.float64 else 1e-5)
+        self.batch = loads["eta"].shape[0]
+        self.tol = opts.tol if opts.tol is not None else default_tol(opts, dtype)
 
-    def coefficients(self, tau: torch.Tensor):
-        """The model's s-dependent terms at local position tau in every segment.
+    def coefficients(self, tau: torch.Tensor, rods: torch.Tensor):
+        """The model's s-dependent terms at local position tau in every segment, for rods (R,).
 
         Why a cache: kappa0 and the loads do not change between Newton evaluations, and fixed-step RK4
-        visits the same 3m+1 local positions every time, so each is computed once per solve.
+        visits the same 3m+1 local positions every time, so each is computed once per solve. Terms that
+        differ per rod are (B, K); shared ones are (K,).
         """
         key = float(tau)
         coef = self._cache.get(key)
         if coef is None:
-            coef = self.model.coefficients(self.seg_start + tau)
+            coef = tuple(c.expand(self.batch, -1) if c.ndim == 2 else c
+                         for c in self.model.coefficients(self.seg_start + tau))
             if len(self._cache) < 4 * self.m + 8:
                 self._cache[key] = coef
-        return coef
+        return tuple(c[rods] if c.ndim == 2 else c for c in coef)
 
     # -- one Newton evaluation -------------------------------------------------------------------
-    def evaluate(self, z: torch.Tensor, eta: torch.Tensor) -> _Evaluation:
-        """Integrate all segments from starts z (B, K, d) at eta (B,); residual and exact Jacobian."""
+    def evaluate(self, z: torch.Tensor, eta: torch.Tensor, rods: torch.Tensor) -> _Evaluation:
+        """Integrate all segments of rods (R,) from starts z (R, K, d) at eta (R,).
+
+        Returns the residual and the exact Jacobian of the multiple-shooting equations.
+        """
         b, k, d = z.shape
         eye = torch.eye(d, dtype=z.dtype, device=z.device).expand(b, k, d, d)
         y0 = torch.cat((z, eye.flatten(-2), z.new_zeros(b, k, 2)), dim=-1)
         eta_col = eta[:, None]
 
         def func(tau, y):
-            f, a = self.model.rhs(self.coefficients(tau), y[..., :d], eta_col)
+            f, a = self.model.rhs(self.coefficients(tau, rods), y[..., :d], eta_col)
             phi = y[..., d:d + d * d].unflatten(-1, (d, d))
             theta = y[..., 0]
             return torch.cat((f, (a @ phi).flatten(-2), torch.cos(theta)[..., None],
@@ -151,10 +167,10 @@ class Shooter:
         else:
             out = odeint(func, y0, self.tau, method="dopri5", rtol=self.opts.rtol, atol=self.opts.atol)
 
-        end = out[self.m, :, :-1]  # (B, K-1, D) ends of all but the last segment
-        last = out[self.m - self.pad, :, -1]  # (B, D) the last segment at s = S
+        end = out[self.m, :, :-1]  # (R, K-1, D) ends of all but the last segment
+        last = out[self.m - self.pad, :, -1]  # (R, D) the last segment at s = S
         g, dg = self.model.tip_residual(last[:, :d])
-        clamp = z[:, 0, 0] - self.theta0
+        clamp = z[:, 0, 0] - self.theta0[rods]
         residual = torch.cat((end[..., :d] - z[:, 1:], torch.cat((clamp[:, None], g), -1)[:, None]), 1)
 
         jac = z.new_zeros(b, k, d, k, d)
@@ -167,46 +183,50 @@ class Shooter:
 
     # -- damped Newton ---------------------------------------------------------------------------
     def newton(self, z, eta, active, reference=None):
-        """Damped Newton on the rods where `active` (B,) is true.
+        """Damped Newton on the rods where `active` (B,) is true; only those rods are integrated.
 
-        Returns z, evaluation, converged (B,), iterations (B,). With a `reference` (B, K, d), an iterate
-        whose angles leave it by more than `max_turn` is stopped as not converged: it is heading for
-        another branch.
+        eta (B,) is the load each rod is solved at. Returns z, evaluation (rows of inactive rods are
+        zero), converged (B,), iterations (B,). With a `reference` (B, K, d), an iterate whose angles leave
+        it by more than `max_turn` is stopped as not converged: it is heading for another branch.
         """
-        b = z.shape[0]
-        ev = self.evaluate(z, eta)
+        b, k, d = z.shape
+        z = z.clone()
+        ev = _Evaluation(z.new_zeros(b, k * d), z.new_zeros(b, k * d, k * d),
+                         z.new_zeros(self.m + 1, b, k, 2 + d + d * d))
         iters = torch.zeros(b, dtype=torch.long, device=z.device)
         failed = ~active
+        rods = active.nonzero().squeeze(-1)
+        if len(rods):
+            _put(ev, rods, self.evaluate(z[rods], eta[rods], rods))
         for _ in range(self.opts.max_newton):
             rnorm = ev.residual.abs().amax(-1)
             done = (rnorm <= self.tol) & torch.isfinite(rnorm)
-            work = ~done & ~failed
-            if not work.any():
+            rods = (~done & ~failed).nonzero().squeeze(-1)
+            if not len(rods):
                 break
-            step, info = torch.linalg.solve_ex(ev.jacobian, -ev.residual)
+            res, jac = ev.residual[rods], ev.jacobian[rods]
+            step, info = torch.linalg.solve_ex(jac, -res)
             bad = (info != 0) | ~torch.isfinite(step).all(-1)
-            failed = failed | (work & bad)
-            work = work & ~bad
-            step = torch.where(work[:, None], step, 0.0).view_as(z)
-            merit = ev.residual.square().sum(-1)
-            alpha = torch.ones(b, dtype=z.dtype, device=z.device)
-            pending = work.clone()
+            failed[rods[bad]] = True
+            rods, res, step = rods[~bad], res[~bad], step[~bad].view(-1, k, d)
+            iters[rods] += 1
+            merit = res.square().sum(-1)
+            alpha = torch.ones(len(rods), dtype=z.dtype, device=z.device)
             for _ in range(12):
-                trial = z + alpha[:, None, None] * step
-                ev_t = self.evaluate(trial, eta)
-                merit_t = ev_t.residual.square().sum(-1)
-                ok = pending & torch.isfinite(merit_t) & (merit_t <= (1 - 1e-4 * alpha) * merit)
-                z = torch.where(ok[:, None, None], trial, z)
-                ev = _merge(ok, ev_t, ev)
-                pending = pending & ~ok
-                if not pending.any():
+                if not len(rods):
                     break
-                alpha = torch.where(pending, alpha * 0.5, alpha)
-            iters += work.long()
-            failed = failed | pending  # no decrease along the Newton direction: stalled
+                trial = z[rods] + alpha[:, None, None] * step
+                ev_t = self.evaluate(trial, eta[rods], rods)
+                merit_t = ev_t.residual.square().sum(-1)
+                ok = torch.isfinite(merit_t) & (merit_t <= (1 - 1e-4 * alpha) * merit)
+                z[rods[ok]] = trial[ok]
+                _put(ev, rods[ok], _take(ev_t, ok))
+                keep = ~ok
+                rods, step, merit, alpha = rods[keep], step[keep], merit[keep], alpha[keep] * 0.5
+            failed[rods] = True  # no decrease along the Newton direction: stalled
             if reference is not None:
                 turn = (z[..., 0] - reference[..., 0]).abs().amax(-1)
-                failed = failed | (turn > self.opts.max_turn)
+                failed = failed | (active & (turn > self.opts.max_turn))
         rnorm = ev.residual.abs().amax(-1)
         converged = (rnorm <= self.tol) & torch.isfinite(rnorm) & ~failed
         return z, ev, converged, iters
@@ -219,7 +239,8 @@ class Shooter:
         z, ev, conv, iters = self.newton(z, zero, rods)
         lam = torch.where(rods & conv, 0.0, 1.0).to(self.dtype)
         failed = rods & ~conv
-        step = torch.ones_like(lam)
+        # First load step from linear theory: a straight cantilever's clamp-to-tip turn is eta S^3 / 6.
+        step = (self.opts.max_turn / (self.eta * self.length**3 / 6).clamp(min=1e-12)).clamp(max=1.0)
         z_prev, lam_prev = z.clone(), lam.clone()
         n_steps = torch.zeros(b, dtype=torch.long, device=z.device)
         for _ in range(self.opts.max_load_steps):
@@ -245,6 +266,9 @@ class Shooter:
             step = torch.where(refused, step * 0.5, step)
             failed = failed | (refused & (step < self.opts.min_load_step))
         failed = failed | (rods & (lam < 1.0))
+        if failed.any():  # report the residual of the full problem, not of a lighter load it did solve
+            rods = failed.nonzero().squeeze(-1)
+            _put(ev, rods, self.evaluate(z[rods], self.eta[rods], rods))
         return z, ev, ~failed, iters, n_steps
 
     # -- results ---------------------------------------------------------------------------------
@@ -270,6 +294,17 @@ class Shooter:
         offsets = torch.cat((offsets, offsets[:, -1:]), 1)[:, : self.n]
         xy = full[..., -2:] + offsets + self.origin
         return full[..., : self.d], xy[..., 0], xy[..., 1]
+
+
+def _take(ev: _Evaluation, sel) -> _Evaluation:
+    return _Evaluation(ev.residual[sel], ev.jacobian[sel], ev.out[:, sel])
+
+
+def _put(ev: _Evaluation, rods: torch.Tensor, sub: _Evaluation) -> None:
+    """Write the rows `rods` of ev in place from the evaluation `sub` of those rods."""
+    ev.residual[rods] = sub.residual
+    ev.jacobian[rods] = sub.jacobian
+    ev.out[:, rods] = sub.out
 
 
 def _merge(mask, new: _Evaluation, old: _Evaluation) -> _Evaluation:
@@ -345,7 +380,8 @@ def solve(
         iters = torch.zeros(b, dtype=torch.long, device=device)
         steps = torch.zeros(b, dtype=torch.long, device=device)
         if init is not None and init.starts.shape == natural.shape:
-            z, ev, conv, iters = shooter.newton(init.starts.to(natural), shooter.eta, torch.ones_like(iters, dtype=bool))
+            everyone = torch.ones(b, dtype=torch.bool, device=device)
+            z, ev, conv, iters = shooter.newton(init.starts.to(natural), shooter.eta, everyone)
             retry = ~conv
         else:
             z, ev, conv = natural, None, torch.zeros(b, dtype=torch.bool, device=device)

@@ -1,0 +1,51 @@
+"""Forward simulation of one scene: python scripts/simulate.py rod.eta=15 natural.kind=poly natural.coeffs=[0,6]"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import hydra
+from common import device_of, dtype_of, natural_from_cfg, scene_from_cfg, solver_from_cfg
+from omegaconf import DictConfig
+
+import rodnet
+from rodnet.report import plot_rod, write_csv
+
+log = logging.getLogger(__name__)
+
+
+def simulate(cfg: DictConfig, out_dir: Path) -> dict:
+    scene = scene_from_cfg(cfg)
+    options, n_nodes = solver_from_cfg(cfg)
+    kappa0 = natural_from_cfg(cfg, scene.length, n_nodes, dtype_of(cfg), device_of(cfg))
+    sol = rodnet.solve(kappa0, scene, options=options)
+    cols = {k: getattr(sol, k)[0].detach().cpu().numpy() for k in ("kappa0", "theta", "M", "V", "T", "x", "y")}
+    s = sol.s.cpu().numpy()
+    write_csv(out_dir / "rod.csv", {"s": s, **cols})
+    summary = dict(
+        eta=float(scene.eta), eta_S3=float(scene.eta) * scene.length**3, length=scene.length,
+        effects=[e.name for e in scene.effects], converged=bool(sol.converged[0]),
+        residual=float(sol.residual[0]), iterations=int(sol.iterations[0]), load_steps=int(sol.load_steps[0]),
+        tip=[float(cols["x"][-1]), float(cols["y"][-1])],
+    )
+    plot_rod(out_dir / "rod.png", s, cols["kappa0"], cols["x"], cols["y"], float(scene.theta0),
+             title=f"eta S^3 = {summary['eta_S3']:.3g}, " + ("converged" if summary["converged"] else "NOT converged"))
+    (out_dir / "simulate.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+@hydra.main(config_path="../configs", config_name="simulate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    summary = simulate(cfg, out_dir)
+    state = "converged" if summary["converged"] else "NOT CONVERGED"
+    print(f"{state}: residual {summary['residual']:.2e} after {summary['iterations']} Newton iterations; "
+          f"tip at ({summary['tip'][0]:.4f}, {summary['tip'][1]:.4f}); wrote rod.csv, rod.png in {out_dir}")
+    if not summary["converged"]:
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    main()
