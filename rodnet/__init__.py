@@ -1,10 +1,14 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
+from .gradients import GRADIENTS, NotConvergedError, deformed_curve
 from .report import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .shooting import Solution, SolverOptions, solve
 
 __all__ = [
+    "GRADIENTS",
+    "NotConvergedError",
+    "deformed_curve",
     "Gravity",
     "Scene",
     "Solution",

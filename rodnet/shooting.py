@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-from torchdiffeq import odeint
+from torchdiffeq import odeint, odeint_adjoint
 
 from .curvature import CallableCurvature, GridCurvature
 from .models import build_model
@@ -107,7 +107,8 @@ def default_segments(eta_max: float, length: float, n_intervals: int) -> int:
 class Shooter:
     """Multiple shooting for a batch of rods sharing one grid, one model and one set of options."""
 
-    def __init__(self, model, loads, length: float, n_nodes: int, opts: SolverOptions, dtype, device):
+    def __init__(self, model, loads, length: float, n_nodes: int, opts: SolverOptions, dtype, device,
+                 cache: bool = True):
         self.model, self.opts, self.length = model, opts, length
         self.d = model.n_state
         self.n = n_nodes
@@ -124,7 +125,8 @@ class Shooter:
         self.theta0, self.eta = loads["theta0"], loads["eta"]
         self.origin = loads["origin"]
         self.dtype, self.device = dtype, device
-        self._cache = {}
+        self._cache = {} if cache else None
+        self.use_odeint_adjoint = False  # integrate with torchdiffeq's adjoint (for gradient="odeint_adjoint")
         self.batch = loads["eta"].shape[0]
         self.tol = opts.tol if opts.tol is not None else default_tol(opts, dtype)
 
@@ -135,12 +137,12 @@ class Shooter:
         visits the same 3m+1 local positions every time, so each is computed once per solve. Terms that
         differ per rod are (B, K); shared ones are (K,).
         """
-        key = float(tau)
-        coef = self._cache.get(key)
+        key = float(tau.detach())
+        coef = None if self._cache is None else self._cache.get(key)
         if coef is None:
             coef = tuple(c.expand(self.batch, -1) if c.ndim == 2 else c
                          for c in self.model.coefficients(self.seg_start + tau))
-            if len(self._cache) < 4 * self.m + 8:
+            if self._cache is not None and len(self._cache) < 4 * self.m + 8:
                 self._cache[key] = coef
         return tuple(c[rods] if c.ndim == 2 else c for c in coef)
 
@@ -162,10 +164,13 @@ class Shooter:
             return torch.cat((f, (a @ phi).flatten(-2), torch.cos(theta)[..., None],
                               torch.sin(theta)[..., None]), dim=-1)
 
-        if self.opts.method == "rk4":
-            out = odeint(func, y0, self.tau, method="rk4")
+        kw = dict(method="rk4") if self.opts.method == "rk4" else dict(
+            method="dopri5", rtol=self.opts.rtol, atol=self.opts.atol)
+        if self.use_odeint_adjoint:
+            params = tuple(p for p in (getattr(self.model.kappa0, "values", None),) if p is not None)
+            out = odeint_adjoint(_Field(func), y0, self.tau, adjoint_params=params, **kw)
         else:
-            out = odeint(func, y0, self.tau, method="dopri5", rtol=self.opts.rtol, atol=self.opts.atol)
+            out = odeint(func, y0, self.tau, **kw)
 
         end = out[self.m, :, :-1]  # (R, K-1, D) ends of all but the last segment
         last = out[self.m - self.pad, :, -1]  # (R, D) the last segment at s = S
@@ -296,6 +301,17 @@ class Shooter:
         return full[..., : self.d], xy[..., 0], xy[..., 1]
 
 
+class _Field(torch.nn.Module):
+    """torchdiffeq's odeint_adjoint wants the vector field as a Module."""
+
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, t, y):
+        return self.fn(t, y)
+
+
 def _take(ev: _Evaluation, sel) -> _Evaluation:
     return _Evaluation(ev.residual[sel], ev.jacobian[sel], ev.out[:, sel])
 
@@ -335,6 +351,26 @@ def _as_curvature(kappa0, scene: Scene, n_nodes: int | None, dtype, device):
     raise ValueError(f"kappa0 must be a tensor of shape (B, N) or a callable of s, got {type(kappa0).__name__}")
 
 
+def prepare(kappa0, scene: Scene, options: SolverOptions | None = None, n_nodes: int | None = None,
+            dtype: torch.dtype | None = None, device=None, cache: bool = True):
+    """Validate the inputs and build (model, loads, shooter) for them."""
+    opts = options or SolverOptions()
+    if isinstance(kappa0, torch.Tensor):
+        dtype = kappa0.dtype if kappa0.is_floating_point() else (dtype or torch.float64)
+        device = kappa0.device if device is None else device
+        kappa0 = kappa0.to(dtype)
+    dtype = dtype or torch.float64
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    curvature, n = _as_curvature(kappa0, scene, n_nodes, dtype, device)
+    b = max(curvature.batch_size, scene.batch_size)
+    if scene.batch_size not in (1, b) or curvature.batch_size not in (1, b):
+        raise ValueError(f"batch sizes disagree: kappa0 has {curvature.batch_size}, scene has {scene.batch_size}")
+    loads = scene.load_tensors(b, dtype, device)
+    model = build_model(scene, loads, curvature)
+    shooter = Shooter(model, loads, float(scene.length), n, opts, dtype, device, cache=cache)
+    return model, loads, shooter
+
+
 def solve(
     kappa0,
     scene: Scene,
@@ -360,21 +396,9 @@ def solve(
         `Solution`; check `converged`: a rod whose equilibrium was not found has converged=False and its
         last residual, never a silent answer.
     """
-    opts = options or SolverOptions()
-    if isinstance(kappa0, torch.Tensor):
-        dtype = kappa0.dtype if kappa0.is_floating_point() else (dtype or torch.float64)
-        device = kappa0.device if device is None else device
-        kappa0 = kappa0.to(dtype)
-    dtype = dtype or torch.float64
-    device = torch.device(device) if device is not None else torch.device("cpu")
-    curvature, n = _as_curvature(kappa0, scene, n_nodes, dtype, device)
-    b = max(curvature.batch_size, scene.batch_size)
-    if scene.batch_size not in (1, b) or curvature.batch_size not in (1, b):
-        raise ValueError(f"batch sizes disagree: kappa0 has {curvature.batch_size}, scene has {scene.batch_size}")
-    loads = scene.load_tensors(b, dtype, device)
-    model = build_model(scene, loads, curvature)
-    shooter = Shooter(model, loads, float(scene.length), n, opts, dtype, device)
-
+    model, loads, shooter = prepare(kappa0, scene, options, n_nodes, dtype, device)
+    curvature, b, n = model.kappa0, loads["eta"].shape[0], shooter.n
+    dtype, device = shooter.dtype, shooter.device
     with torch.no_grad():
         natural = shooter.natural_starts(curvature, b)
         iters = torch.zeros(b, dtype=torch.long, device=device)
