@@ -1,0 +1,222 @@
+"""Surrogate models of the natural curvature kappa0(s; phi), batched over B rods with their own parameters.
+
+- `PolynomialCurvature`: kappa0(s) = sum_k c_k sqrt(2k + 1) P_k(u), u = 2 s / S - 1, the Legendre
+  polynomials normalised to unit mean square on [-1, 1].
+  Why not monomials (the paper's basis): on [0, 1] the monomial basis of degree 14 has a Vandermonde
+  condition number ~1e10, so Adam's per-coordinate steps and any least-squares solve are badly scaled
+  (notes, fact 6). The normalised Legendre basis spans the same polynomials with a condition number near 1
+  on a uniform grid.
+- `MLPCurvature`: a small fully connected network of u, with per-rod weights applied by batched matmuls.
+
+Both map s (N,) to kappa0 (B, N), offer `fit(kappa_target, s)` (least-squares regression, the
+initialisation of Algorithm 1) and report `n_parameters` per rod.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+ACTIVATIONS = {"tanh": torch.tanh, "sin": torch.sin, "softplus": nn.functional.softplus,
+               "gelu": nn.functional.gelu, "silu": nn.functional.silu}
+
+
+def _check_positive_int(name: str, value, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _check_length(length) -> float:
+    length = float(length)
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"length must be a finite number > 0, got {length!r}")
+    return length
+
+
+def legendre_features(u: torch.Tensor, degree: int) -> torch.Tensor:
+    """sqrt(2k + 1) P_k(u) for k = 0..degree at u (N,) in [-1, 1]; returns (N, degree + 1).
+
+    Bonnet's recurrence (k + 1) P_{k+1} = (2k + 1) u P_k - k P_{k-1}, stable on [-1, 1].
+    """
+    cols = [torch.ones_like(u)]
+    if degree >= 1:
+        cols.append(u)
+    for k in range(1, degree):
+        cols.append(((2 * k + 1) * u * cols[k] - k * cols[k - 1]) / (k + 1))
+    p = torch.stack(cols, dim=-1)
+    return p * torch.sqrt(2.0 * torch.arange(degree + 1, dtype=u.dtype, device=u.device) + 1.0)
+
+
+class _Surrogate(nn.Module):
+    """What both surrogates share: the batch, the rod length, and s -> normalised u."""
+
+    def __init__(self, batch: int, length: float):
+        super().__init__()
+        self.batch = _check_positive_int("batch", batch)
+        self.length = _check_length(length)
+
+    @property
+    def n_parameters(self) -> int:
+        """Number of parameters of one rod."""
+        return sum(p.numel() for p in self.parameters()) // self.batch
+
+    def normalised(self, s: torch.Tensor) -> torch.Tensor:
+        ref = next(self.parameters())
+        s = torch.as_tensor(s, dtype=ref.dtype, device=ref.device)
+        if s.ndim != 1:
+            raise ValueError(f"s must have shape (N,), got {tuple(s.shape)}")
+        return 2.0 * s / self.length - 1.0
+
+    def _check_target(self, kappa_target: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        ref = next(self.parameters())
+        kappa_target = torch.as_tensor(kappa_target, dtype=ref.dtype, device=ref.device)
+        s = torch.as_tensor(s, dtype=ref.dtype, device=ref.device)
+        if kappa_target.ndim == 1:
+            kappa_target = kappa_target.expand(self.batch, -1)
+        if s.ndim != 1 or kappa_target.shape != (self.batch, s.shape[0]):
+            raise ValueError(f"fit needs kappa_target (B={self.batch}, N) and s (N,), got "
+                             f"{tuple(kappa_target.shape)} and {tuple(s.shape)}")
+        if not torch.isfinite(kappa_target).all():
+            raise ValueError("kappa_target contains non-finite values (NaN or inf)")
+        return kappa_target, s
+
+
+class PolynomialCurvature(_Surrogate):
+    """kappa0(s) as a Legendre series of degree `degree` on u = 2 s / S - 1, one coefficient row per rod.
+
+    Parameters: coef (B, degree + 1), zero at construction.
+    """
+
+    def __init__(self, batch: int = 1, degree: int = 14, length: float = 1.0):
+        super().__init__(batch, length)
+        self.degree = _check_positive_int("degree", degree, minimum=0)
+        self.coef = nn.Parameter(torch.zeros(self.batch, self.degree + 1))
+
+    def basis(self, s: torch.Tensor) -> torch.Tensor:
+        """(N, degree + 1) design matrix at s (N,): d kappa0 / d coef for every rod."""
+        return legendre_features(self.normalised(s), self.degree)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """s (N,) -> kappa0 (B, N)."""
+        return self.coef @ self.basis(s).T
+
+    @torch.no_grad()
+    def fit(self, kappa_target: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        """Least-squares coefficients of kappa_target (B, N) or (N,) at s (N,), in closed form.
+
+        Returns the residual RMS per rod, shape (B,).
+        """
+        kappa_target, s = self._check_target(kappa_target, s)
+        if s.shape[0] < self.degree + 1:
+            raise ValueError(f"fit needs at least degree + 1 = {self.degree + 1} positions, got {s.shape[0]}")
+        a = self.basis(s)
+        coef = torch.linalg.lstsq(a, kappa_target.T).solution.T
+        self.coef.copy_(coef)
+        return (coef @ a.T - kappa_target).pow(2).mean(-1).sqrt()
+
+
+class MLPCurvature(_Surrogate):
+    """kappa0(s) = MLP(u), u = 2 s / S - 1, `depth` hidden layers of `width` units, one network per rod.
+
+    Weights are (B, fan_in, fan_out) and applied with batched matmuls; initialised like nn.Linear
+    (uniform in +-1/sqrt(fan_in)) from `generator` or torch's global RNG, except the first layer, whose
+    weights and biases are `first_layer_scale` times larger. Why: with the nn.Linear scale, tanh of u in
+    [-1, 1] is nearly linear and the features cannot resolve a kappa0 that changes sign several times.
+    """
+
+    def __init__(self, batch: int = 1, width: int = 32, depth: int = 2, activation: str = "tanh",
+                 length: float = 1.0, first_layer_scale: float = 3.0, generator: torch.Generator | None = None):
+        super().__init__(batch, length)
+        self.width = _check_positive_int("width", width)
+        self.depth = _check_positive_int("depth", depth)
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        self.activation = activation
+        sizes = [1] + [width] * depth + [1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            bound = (first_layer_scale if i == 0 else 1.0) / math.sqrt(fan_in)
+            w = (torch.rand(self.batch, fan_in, fan_out, generator=generator) * 2 - 1) * bound
+            b = (torch.rand(self.batch, 1, fan_out, generator=generator) * 2 - 1) * bound
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def hidden(self, s: torch.Tensor) -> torch.Tensor:
+        """Last hidden layer's features at s (N,): (B, N, width)."""
+        act = ACTIVATIONS[self.activation]
+        h = self.normalised(s)[None, :, None].expand(self.batch, -1, 1)
+        for w, b in zip(list(self.weights)[:-1], list(self.biases)[:-1]):
+            h = act(torch.baddbmm(b, h, w))
+        return h
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """s (N,) -> kappa0 (B, N)."""
+        return torch.baddbmm(self.biases[-1], self.hidden(s), self.weights[-1])[..., 0]
+
+    def fit(self, kappa_target: torch.Tensor, s: torch.Tensor, steps: int = 200, lr: float = 1e-3,
+            ridge: float = 1e-8) -> torch.Tensor:
+        """Least-squares regression onto kappa_target (B, N) or (N,) at s (N,).
+
+        First the output layer alone in closed form, the hidden layers taken as random features (ridge
+        `ridge` relative to the mean feature energy: without it the output weights reach ~1e6 and every later
+        gradient step is badly scaled). Then `steps` Adam steps and an L-BFGS polish on all weights, keeping
+        the best iterate. Returns the residual RMS per rod, shape (B,).
+        """
+        kappa_target, s = self._check_target(kappa_target, s)
+        scale = kappa_target.abs().amax(-1, keepdim=True).clamp(min=1.0)
+        with torch.no_grad():
+            feats = torch.cat((self.hidden(s), torch.ones_like(kappa_target)[..., None]), dim=-1)
+            gram = feats.transpose(1, 2) @ feats
+            lam = ridge * gram.diagonal(dim1=1, dim2=2).mean(-1)[:, None, None]
+            eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
+            sol = torch.linalg.solve(gram + lam * eye, feats.transpose(1, 2) @ kappa_target[..., None])
+            self.weights[-1].copy_(sol[:, :-1])
+            self.biases[-1].copy_(sol[:, -1:].transpose(1, 2))
+
+        def loss_fn():
+            return ((self(s) - kappa_target) / scale).pow(2).mean(-1).sum()
+
+        best = [float(loss_fn().detach()), [p.detach().clone() for p in self.parameters()]]
+
+        def keep_best(loss):
+            if float(loss) < best[0]:
+                best[0], best[1] = float(loss), [p.detach().clone() for p in self.parameters()]
+
+        opt = torch.optim.Adam(self.parameters(), lr=lr)
+        for _ in range(steps):
+            opt.zero_grad()
+            loss = loss_fn()
+            keep_best(loss.detach())
+            loss.backward()
+            opt.step()
+        lbfgs = torch.optim.LBFGS(self.parameters(), max_iter=100, line_search_fn="strong_wolfe")
+
+        def closure():
+            lbfgs.zero_grad()
+            loss = loss_fn()
+            loss.backward()
+            return loss
+
+        lbfgs.step(closure)
+        with torch.no_grad():
+            keep_best(loss_fn())
+            for p, b in zip(self.parameters(), best[1]):
+                p.copy_(b)
+            return (self(s) - kappa_target).pow(2).mean(-1).sqrt()
+
+
+SURROGATES = {"poly": PolynomialCurvature, "mlp": MLPCurvature}
+
+
+def make_surrogate(name: str, **params) -> _Surrogate:
+    """A surrogate by name ("poly" or "mlp") with its constructor's parameters."""
+    if name not in SURROGATES:
+        raise ValueError(f"unknown surrogate {name!r}; expected one of {sorted(SURROGATES)}")
+    return SURROGATES[name](**params)
+
+
+__all__ = ["MLPCurvature", "PolynomialCurvature", "SURROGATES", "legendre_features", "make_surrogate"]
