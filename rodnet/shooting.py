@@ -69,6 +69,7 @@ class Solution:
     load_steps: torch.Tensor  # (B,) accepted continuation steps (0: warm start held)
     kappa0: torch.Tensor  # (B, N) natural curvature on the nodes
     starts: torch.Tensor = field(repr=False)  # (B, K, d) segment start states, for warm starts
+    newton_matrix: torch.Tensor = field(repr=False)  # (B, Kd, Kd) shooting Jacobian at the answer (adjoint)
 
     @property
     def positions(self) -> torch.Tensor:
@@ -424,4 +425,4 @@ def solve(
         kap_nodes = curvature(s).expand(b, n)
     return Solution(s=s, theta=theta, M=states[..., 1], V=shear, T=tension, x=x, y=y,
                     residual=residual, iterations=iters, converged=conv & torch.isfinite(residual),
-                    load_steps=steps, kappa0=kap_nodes, starts=z)
+                    load_steps=steps, kappa0=kap_nodes, starts=z, newton_matrix=ev.jacobian)
