@@ -121,9 +121,19 @@ def _backward(saved: _Saved, grad_out: torch.Tensor) -> torch.Tensor:
         inside = (s <= length * (1 + 1e-12)).to(dtype)
         return q, a * inside[:, None, None], f * inside, e * inside
 
+    # Fixed-step RK4 visits local positions i*h/3 only: evaluate the fields there in one vectorised call.
+    thirds = torch.arange(3 * m + 1, dtype=dtype, device=device) * (h / 3)
+    table = None
+    if sh.opts.method == "rk4":
+        _, a_t, f_t, e_t = fields((sh.seg_start[:, None] + thirds).reshape(-1))
+        table = (a_t.unflatten(1, (k, 3 * m + 1)), f_t.unflatten(1, (k, 3 * m + 1)), e_t.unflatten(1, (k, 3 * m + 1)))
+
     def func(tau, state):
-        s = sh.seg_start + tau
-        _, a, f, e = fields(s)
+        i = round(float(tau.detach()) * 3 / h)
+        if table is not None and abs(i * h / 3 - float(tau)) < 1e-9 * h and 0 <= i <= 3 * m:
+            a, f, e = (v[:, :, i] for v in table)
+        else:
+            _, a, f, e = fields(sh.seg_start + tau)
         lam, psi = state[..., :d], state[..., d:].unflatten(-1, (d, d))
         at = a.transpose(-1, -2)
         shifted = lam.clone()
