@@ -116,7 +116,8 @@ def _backward(saved: _Saved, grad_out: torch.Tensor) -> torch.Tensor:
         pos = hermite_curve(h, x, y, theta_nodes, sc.expand(bb, -1))
         jj = j.expand(bb, -1)
         at = lambda v, idx: torch.gather(v, 1, idx)  # noqa: E731
-        f = at(f_nodes, jj + 1) - at(mux, jj) * (at(y, jj + 1) - pos[..., 1]) + at(muy, jj) * (at(x, jj + 1) - pos[..., 0])
+        f = (at(f_nodes, jj + 1) - at(mux, jj) * (at(y, jj + 1) - pos[..., 1])
+             + at(muy, jj) * (at(x, jj + 1) - pos[..., 0]))
         e = at(e_nodes, jj) - eta[:, None] * at(hj, jj) * (sc - j * h)
         inside = (s <= length * (1 + 1e-12)).to(dtype)
         return q, a * inside[:, None, None], f * inside, e * inside
