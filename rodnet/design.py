@@ -606,6 +606,50 @@ def design(
     return result
 
 
+def assess(kappa0: torch.Tensor, target: Target, eta: float, label: str = "given", n_nodes: int | None = None,
+           solver_options: SolverOptions | None = None, effects: tuple = (Gravity(),),
+           device: str | torch.device = "cpu", dtype: torch.dtype = torch.float64) -> DesignResult:
+    """Score a ready kappa0 (N,) on uniform nodes over [0, S] as a `DesignResult` with no iterations, e.g.
+    a baseline alone (label "theory" / "direct"). The points sit at the target's s (placement "fixed")."""
+    t_start = time.perf_counter()
+    if not isinstance(target, Target):
+        raise ValueError(f"target must be a rodnet.targets.Target, got {type(target).__name__}")
+    kw = dict(dtype=dtype, device=torch.device(device))
+    kappa0 = torch.as_tensor(kappa0, **kw)
+    if kappa0.ndim != 1 or kappa0.numel() < 4 or not torch.isfinite(kappa0).all():
+        raise ValueError(f"kappa0 must be a finite (N,) tensor with N >= 4, got shape {tuple(kappa0.shape)}")
+    if n_nodes is not None and n_nodes != kappa0.numel():
+        raise ValueError(f"kappa0 has {kappa0.numel()} nodes but n_nodes={n_nodes}")
+    length = float(target.length)
+    n = kappa0.numel()
+    scene = Scene(eta=float(eta), length=length, theta0=float(target.theta0), effects=tuple(effects))
+    s_nodes = torch.linspace(0.0, length, n, **kw)
+    s_pts = torch.as_tensor(target.s, **kw).clamp(0.0, length)
+    sol = solve(kappa0[None], scene, options=solver_options)
+    curve = hermite_curve(length / (n - 1), sol.x, sol.y, sol.theta, s_pts[None])[0]
+    points = torch.as_tensor(target.points, **kw)
+    r = curve - points
+    e = float(r.norm(dim=-1).mean()) / length
+    loss = float(r.square().sum(-1).mean())
+    e_clean = None
+    if target.clean is not None:
+        fine = torch.linspace(0.0, length, 16 * (n - 1) + 1, **kw)[None]
+        dense = hermite_curve(length / (n - 1), sol.x, sol.y, sol.theta, fine)[0].cpu().numpy()
+        e_clean = float(distance_to_polyline(target.clean, dense).mean() / length)
+    ok = bool(sol.converged[0])
+    history = dict(iteration=[0], loss=[loss], e=[e], grad_norm=[float("nan")], lr=[0.0],
+                   residual=[float(sol.residual[0])], newton_iterations=[int(sol.iterations[0])],
+                   placement_scale=[1.0])
+    return DesignResult(
+        kappa0=kappa0.cpu(), s=s_nodes.cpu(), curve=curve.cpu(), s_points=s_pts.cpu(), solution=sol,
+        history=history, e=e, e_clean=e_clean, e_init=e, e_theory=e if label == "theory" else None,
+        e_direct=e if label == "direct" else None, loss=loss, iterations=0, best_iteration=0, converged=ok,
+        stop_reason=label, message=f"{label} kappa0 scored without optimisation", interrupted=False,
+        wall_time_s=time.perf_counter() - t_start, placement="fixed", placement_scale=1.0, reached=ok,
+        reach_distance=0.0 if ok else float("inf"), surrogate=label, optimizer="none", eta=float(eta),
+        sigma=target.sigma, n_points=target.n, n_parameters=n)
+
+
 def _run(settings, prob: _Problem, state: _State, record, check_stop, note, max_iter: int) -> None:
     """Iterate until a `_Stop` is raised. Iteration 0 records the initial design."""
     if isinstance(settings, GaussNewton):
@@ -742,4 +786,4 @@ def _gauss_newton(settings: GaussNewton, prob, state, record, check_stop, note) 
 
 
 __all__ = ["Adam", "Callback", "DesignResult", "GaussNewton", "INITS", "IterationRecord", "LBFGS", "OPTIMIZERS",
-           "PLACEMENTS", "PaperAdam", "design"]
+           "PLACEMENTS", "PaperAdam", "assess", "design"]

@@ -9,7 +9,7 @@ target:
   n_points: 101
   seed: ${seed}
 noise:             # measurement effects (rodnet.targets.measure), applied only when set
-  sigma: 0.0       # per-axis Gaussian noise (m)
+  sigma: 0.001     # per-axis Gaussian noise (m); the trainer's default scene (the paper sweeps 0.0005-0.003)
   known_sigma: true # whether the design is told sigma
   quantize: null    # pixel size (m) to round to, or null
   rotate: 0.0       # rad: turns the true shape about the clamp (theta0 turns with it)

@@ -1,0 +1,6 @@
+# Adam on the surrogate parameters.
+_target_: rodnet.design.Adam
+lr: 1.0e-3
+betas: [0.9, 0.999]
+eps: 1.0e-8
+patience: 20

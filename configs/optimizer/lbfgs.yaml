@@ -1,0 +1,6 @@
+# torch.optim.LBFGS with strong-Wolfe line search, one quasi-Newton iteration per design iteration.
+_target_: rodnet.design.LBFGS
+lr: 1.0
+history_size: 20
+max_eval: 25
+patience: 3
