@@ -1,0 +1,429 @@
+"""Is an equilibrium the shape a real rod hangs in? The second variation and an independent loading path.
+
+Two questions, two checks (notes, facts 2 and 3):
+
+- `stability`: is the equilibrium theta(s) a local minimum of the energy? For dead loads the scaled energy is
+  a local functional of theta alone. With x, y integrated by parts (int_0^S y ds = int_0^S (S - t) sin theta dt),
+
+      E[theta] = int_0^S 0.5 (theta' - kappa0)^2 / eta + W(t, theta) dt,
+      W(t, theta) = -f_x(t) cos theta - f_y(t) sin theta,   f(t) = (S - t) q + P,
+
+  where q is the distributed dead load (gravity: q = (0, -1)) and P the dead tip force, both in rho*A*g units;
+  f(t) is the load carried beyond t. The Euler-Lagrange equation is M' = W_theta with M = (theta' - kappa0)/eta,
+  i.e. `eq:ODE` with V, T in closed form (fact 1). Over admissible variations u (u(0) = 0 at the clamp, free
+  at S) the second variation is
+
+      d2E[u] = int_0^S u'^2 / eta + W_tt(t, theta) u^2 dt,   W_tt = f_x cos theta + f_y sin theta,
+
+  and the equilibrium is stable when d2E is positive definite. We report the lowest eigenvalue of the
+  Sturm-Liouville problem -u'' + eta W_tt u = lambda u, u(0) = 0, u'(S) = 0, made dimensionless by S^2:
+  `min_eigenvalue` = S^2 lambda_1 = S^2 min_u (eta d2E[u]) / int u^2. It is pi^2/4 for an unloaded rod
+  and crosses zero where the rod buckles; its sign is that of the Jacobi conjugate-point test (a conjugate
+  point in (0, S] exists iff lambda_1 < 0), and `morse_index` counts the unstable directions.
+
+  Why an eigenvalue and not the bare conjugate-point test: it says *how* stable (a margin that can be
+  tracked along a design), and on the grid it is one symmetric tridiagonal eigenvalue (O(N), LAPACK).
+
+  Discretisation: linear finite elements for u on the solver's grid with the mass and potential lumped on
+  the nodes (trapezoid rule), i.e. the standard second-order finite-difference operator with the half cell at
+  the free end. The eigenvalue error is O(h^2); when N - 1 is even the value on every other node is used
+  for one Richardson step, (4 lambda_h - lambda_2h) / 3, which is O(h^4). Greenhill's column (straight rod
+  clamped upward) is reproduced to ~1e-7 relative on N = 101 (tests/test_stability.py).
+
+- `reached_by_loading`: does quasi-static loading from eta = 0 end on that equilibrium? An independent
+  path-following that shares no code with `rodnet.shooting`: the energy above, discretised with linear
+  elements in theta on a fine grid, is *minimised* at each of a sequence of loads eta_k from 0 (where the
+  minimiser is the natural shape) up to eta. Each minimisation is a damped Newton with a Levenberg shift on
+  the tridiagonal Hessian (banded Cholesky); a point where the Hessian is indefinite is left along its
+  negative-curvature direction, so every load ends in a local minimum. Why minimise instead of solving the
+  equilibrium equations: an overdamped real rod follows a local minimum of its energy and, where that
+  minimum disappears (a fold), snaps to another one. A descent method does the same; a root finder may
+  follow an unstable branch or stall at the fold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.interpolate import CubicSpline
+from scipy.linalg import cholesky_banded, cho_solve_banded, eigh_tridiagonal
+
+from .scene import Scene
+
+
+@dataclass
+class StabilityReport:
+    """Second-variation verdict for B rods.
+
+    stable (B,) bool; min_eigenvalue (B,) float64, S^2 times the lowest eigenvalue of eta * d2E (module
+    docstring; pi^2/4 for an unloaded rod, < 0 when unstable); morse_index (B,) number of negative discrete
+    eigenvalues (unstable directions); mode (B, N) the lowest eigenfunction on the nodes (u(0) = 0, max
+    |u| = 1); equilibrium_residual (B,) max |theta' - kappa0 - eta M| on the nodes with theta' by second-order
+    differences and M the moment of the loads beyond s: how far theta is from an equilibrium of kappa0
+    (O(h^2) for a true one).
+    """
+
+    stable: torch.Tensor
+    min_eigenvalue: torch.Tensor
+    morse_index: torch.Tensor
+    mode: torch.Tensor
+    equilibrium_residual: torch.Tensor
+
+
+@dataclass
+class LoadingReport:
+    """Outcome of quasi-static loading from eta = 0 for B rods.
+
+    reached (B,) bool: the end shape lies within `tol` of the target everywhere; distance (B,) max
+    |Gamma_loaded(s) - Gamma_target(s)| over the fine grid; theta (B, n) the loaded end shape on the fine grid
+    s (n,); steps (B,) accepted load steps; snaps (B,) load steps across which the minimum the rod sat in
+    disappeared and it jumped to another one (a fold, buckling).
+    """
+
+    reached: torch.Tensor
+    distance: torch.Tensor
+    theta: torch.Tensor
+    s: torch.Tensor
+    steps: torch.Tensor
+    snaps: torch.Tensor
+
+
+# -- inputs ---------------------------------------------------------------------------------------------
+def _loads(scene: Scene, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """eta (B,), theta0 (B,), q (2,) distributed dead load, p (2,) dead tip force, as numpy float64."""
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a rodnet.Scene, got {type(scene).__name__}")
+    if scene.needs_general_shooting:
+        raise ValueError("scene has a follower force: it is not conservative, so the energy test does not apply")
+    if scene.batch_size not in (1, batch):
+        raise ValueError(f"scene has batch size {scene.batch_size} but the rods have B={batch}")
+    t = scene.load_tensors(batch, torch.float64, "cpu")
+    return t["eta"].numpy(), t["theta0"].numpy(), t["q"].numpy(), t["tip"].numpy()
+
+
+def _as_rows(value, name: str) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().double().numpy()
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(f"{name} must have shape (B, N) or (N,) with N >= 3, got {tuple(arr.shape)}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains non-finite values (NaN or inf)")
+    return arr
+
+
+def _kappa_rows(kappa0, n: int, length: float, batch: int) -> np.ndarray:
+    """kappa0 (B, n) on n uniform nodes from a (B, N)/(N,) tensor or a callable of s."""
+    if callable(kappa0) and not isinstance(kappa0, torch.Tensor):
+        s = torch.linspace(0.0, length, n, dtype=torch.float64)
+        out = torch.as_tensor(kappa0(s), dtype=torch.float64)
+        arr = _as_rows(out.expand(n) if out.ndim == 0 else out, "kappa0")
+    else:
+        arr = _as_rows(kappa0, "kappa0")
+        if arr.shape[1] != n:
+            arr = CubicSpline(np.linspace(0.0, length, arr.shape[1]), arr, axis=1)(np.linspace(0.0, length, n))
+    if arr.shape[0] not in (1, batch):
+        raise ValueError(f"kappa0 has B={arr.shape[0]} rods but theta has B={batch}")
+    return np.broadcast_to(arr, (batch, n))
+
+
+def _carried(s: np.ndarray, length: float, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """f(s) = (S - s) q + P, the dead load carried beyond s: (fx, fy), each (n,)."""
+    return (length - s) * q[0] + p[0], (length - s) * q[1] + p[1]
+
+
+# -- second variation ------------------------------------------------------------------------------------
+def _lowest(w_tt: np.ndarray, eta: float, h: float, length: float) -> tuple[float, int, np.ndarray]:
+    """S^2 lambda_1 of -u'' + eta W_tt u on the nodes 1..n-1 of a uniform grid, the count of negative
+    eigenvalues, and the eigenvector (n,) with u(0) = 0."""
+    n = len(w_tt)
+    mass = np.full(n - 1, h)
+    mass[-1] = h / 2
+    diag = np.full(n - 1, 2.0 / h)
+    diag[-1] = 1.0 / h
+    diag = diag + eta * mass * w_tt[1:]
+    off = -1.0 / h / np.sqrt(mass[:-1] * mass[1:])
+    diag = diag / mass
+    values, vectors = eigh_tridiagonal(diag, off, select="i", select_range=(0, 0))
+    negative = eigh_tridiagonal(diag, off, eigvals_only=True, select="v", select_range=(-np.inf, 0.0))
+    u = np.concatenate(([0.0], vectors[:, 0] / np.sqrt(mass)))
+    u = u / u[np.argmax(np.abs(u))]
+    return float(values[0]) * length**2, len(negative), u
+
+
+def _equilibrium_residual(theta, kappa, eta, h, length, q, p) -> float:
+    """max |theta' - kappa0 - eta M| with M(s) = ((Gamma(S) - Gamma(s)) x P + int_s^S (Gamma(t) - Gamma(s)) x q dt)_z."""
+    x = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.cos(theta[1:]) + np.cos(theta[:-1])))))
+    y = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.sin(theta[1:]) + np.sin(theta[:-1])))))
+
+    def tail(v):  # int_s^S v dt by the trapezoid rule
+        c = np.concatenate(([0.0], np.cumsum(0.5 * h * (v[1:] + v[:-1]))))
+        return c[-1] - c
+
+    rest = length - np.arange(len(theta)) * h
+    dx = tail(x) - rest * x
+    dy = tail(y) - rest * y
+    moment = dx * q[1] - dy * q[0] + (x[-1] - x) * p[1] - (y[-1] - y) * p[0]
+    return float(np.abs(np.gradient(theta, h, edge_order=2) - kappa - eta * moment).max())
+
+
+def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityReport:
+    """Second-variation stability of the equilibria theta of B rods (module docstring).
+
+    Args:
+        kappa0: (B, N) or (N,) natural curvature on the N uniform nodes of theta, or a callable of s. Only the
+            equilibrium check uses it: the second variation depends on theta and the loads alone.
+        scene: the rods' `Scene` (dead loads only; a follower force is not conservative).
+        theta: (B, N) or (N,) equilibrium angles on N >= 3 uniform nodes over [0, S].
+        margin: a rod is `stable` when min_eigenvalue > margin.
+
+    Returns:
+        `StabilityReport`.
+    """
+    th = _as_rows(theta, "theta")
+    b, n = th.shape
+    length = float(scene.length)
+    eta, _, q, p = _loads(scene, b)
+    kap = _kappa_rows(kappa0, n, length, b)
+    h = length / (n - 1)
+    s = np.linspace(0.0, length, n)
+    fx, fy = _carried(s, length, q, p)
+    lam, index, modes, resid = np.empty(b), np.empty(b, dtype=np.int64), np.empty((b, n)), np.empty(b)
+    for r in range(b):
+        w_tt = fx * np.cos(th[r]) + fy * np.sin(th[r])
+        lam[r], index[r], modes[r] = _lowest(w_tt, eta[r], h, length)
+        if n >= 21 and (n - 1) % 2 == 0:  # one Richardson step with the every-other-node grid
+            coarse, _, _ = _lowest(w_tt[::2], eta[r], 2 * h, length)
+            lam[r] = (4 * lam[r] - coarse) / 3
+        resid[r] = _equilibrium_residual(th[r], kap[r], eta[r], h, length, q, p)
+    lam_t = torch.from_numpy(lam)
+    return StabilityReport(stable=lam_t > margin, min_eigenvalue=lam_t, morse_index=torch.from_numpy(index),
+                           mode=torch.from_numpy(modes), equilibrium_residual=torch.from_numpy(resid))
+
+
+# -- loading path by energy minimisation -------------------------------------------------------------------
+class _Energy:
+    """eta * E_h for one rod on a uniform grid of n nodes; unknowns theta_1..theta_{n-1} (theta_0 clamped).
+
+    eta E_h = sum_e (theta_{e+1} - theta_e - h k_e)^2 / (2h) + eta sum_i w_i W(s_i, theta_i), with k_e the
+    element mean of kappa0 and w the trapezoid weights. Scaling by eta keeps eta = 0 regular.
+    """
+
+    def __init__(self, kappa_mean: np.ndarray, theta0: float, s: np.ndarray, length: float, q, p):
+        self.h = s[1] - s[0]
+        self.hk = self.h * kappa_mean
+        self.theta0 = theta0
+        self.w = np.full(len(s), self.h)
+        self.w[0] = self.w[-1] = self.h / 2
+        self.fx, self.fy = _carried(s, length, q, p)
+
+    def full(self, u: np.ndarray) -> np.ndarray:
+        return np.concatenate(([self.theta0], u))
+
+    def value(self, u: np.ndarray, eta: float) -> float:
+        th = self.full(u)
+        bend = np.sum((np.diff(th) - self.hk) ** 2) / (2 * self.h)
+        return bend + eta * np.sum(self.w * (-self.fx * np.cos(th) - self.fy * np.sin(th)))
+
+    def derivatives(self, u: np.ndarray, eta: float):
+        """Gradient (n-1,) and the Hessian as the upper band (2, n-1) for scipy's banded routines."""
+        th = self.full(u)
+        strain = (np.diff(th) - self.hk) / self.h
+        grad = np.zeros(len(th))
+        grad[1:] += strain
+        grad[:-1] -= strain
+        c, sn = np.cos(th), np.sin(th)
+        grad += eta * self.w * (self.fx * sn - self.fy * c)
+        diag = np.full(len(th), 2.0 / self.h)
+        diag[-1] = 1.0 / self.h
+        diag += eta * self.w * (self.fx * c + self.fy * sn)
+        band = np.zeros((2, len(th) - 1))
+        band[0, 1:] = -1.0 / self.h
+        band[1] = diag[1:]
+        return grad[1:], band
+
+
+def _minimise(energy: _Energy, u: np.ndarray, eta: float, max_iter: int = 100) -> tuple[np.ndarray, bool]:
+    """A local minimum of energy near u at load eta: Levenberg-damped Newton with a backtracking line search,
+    leaving saddles along the Hessian's negative-curvature direction. Returns (u, converged)."""
+    f = energy.value(u, eta)
+    escapes = 0
+    for _ in range(max_iter):
+        grad, band = energy.derivatives(u, eta)
+        shift = 0.0
+        for _ in range(60):
+            shifted = band.copy()
+            shifted[1] += shift
+            try:
+                factor = cholesky_banded(shifted)
+                break
+            except np.linalg.LinAlgError:
+                shift = max(4 * shift, 1e-6 * float(np.abs(band[1]).max()))
+        step = -cho_solve_banded((factor, False), grad)
+        small = np.abs(step).max() < 1e-11
+        if small and shift == 0.0:
+            return u, True
+        if small:
+            # a saddle with zero gradient (e.g. a perfectly straight column past buckling): leave it along
+            # the negative-curvature direction, which lowers the energy to second order
+            if escapes >= 4:
+                return u, False
+            escapes += 1
+            _, vec = eigh_tridiagonal(band[1], band[0, 1:], select="i", select_range=(0, 0))
+            step = 0.1 * vec[:, 0] / np.abs(vec[:, 0]).max()
+        elif shift == 0.0 and np.abs(step).max() < 1e-6:
+            # quadratic convergence: energy differences are below rounding, so take the step unchecked
+            u = u + step
+            f = energy.value(u, eta)
+            continue
+        alpha = 1.0
+        for _ in range(40):
+            trial = u + alpha * step
+            f_trial = energy.value(trial, eta)
+            if np.isfinite(f_trial) and f_trial <= f + 1e-4 * alpha * float(grad @ step):
+                break
+            alpha *= 0.5
+        else:
+            return u, False
+        u, f = trial, f_trial
+    return u, False
+
+
+def _positions(theta: np.ndarray, h: float) -> np.ndarray:
+    """(n, 2) positions from the clamp by the trapezoid rule."""
+    x = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.cos(theta[1:]) + np.cos(theta[:-1])))))
+    y = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.sin(theta[1:]) + np.sin(theta[:-1])))))
+    return np.stack((x, y), axis=-1)
+
+
+def _load_path(energy: _Energy, u: np.ndarray, eta_end: float, length: float, max_turn: float,
+               max_steps: int) -> tuple[np.ndarray, int, int, bool]:
+    """Follow the minimum from eta = 0 (natural shape u) to eta_end. Returns (u, steps, snaps, ok).
+
+    Steps in eta start at 0.25 / S^3, grow by 1.5 after an easy step and halve when the minimum found turns
+    by more than `max_turn` from the predictor; a step still refused at a 1e-4 fraction of the load is
+    accepted as a snap (the minimum the rod sat in has gone).
+    """
+    eta, step = 0.0, min(eta_end, 0.25 / length**3)
+    u_prev, eta_prev = u.copy(), 0.0
+    steps = snaps = 0
+    floor = 1e-4 * max(eta_end, 1e-12)
+    while eta < eta_end:
+        if steps >= max_steps:
+            return u, steps, snaps, False
+        target = min(eta + step, eta_end)
+        slope = (u - u_prev) / (eta - eta_prev) if eta > eta_prev else 0.0 * u
+        pred = u + slope * (target - eta)
+        new, ok = _minimise(energy, pred, target)
+        turn = np.abs(new - pred).max() if ok else np.inf
+        if turn > max_turn and step > floor:
+            step *= 0.5
+            continue
+        if not ok:
+            return u, steps, snaps, False
+        snaps += turn > max_turn
+        u_prev, eta_prev, u, eta = u, eta, new, target
+        steps += 1
+        if turn < 0.5 * max_turn:
+            step *= 1.5
+    return u, steps, snaps, True
+
+
+def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_nodes: int | None = None,
+                       max_turn: float = 0.3, max_steps: int = 2000) -> LoadingReport:
+    """Whether quasi-static loading from eta = 0 ends on the equilibrium theta_target (module docstring).
+
+    Args:
+        kappa0: (B, N) or (N,) natural curvature on the N uniform nodes of theta_target, or a callable of s.
+        scene: the rods' `Scene` (dead loads only).
+        theta_target: (B, N) or (N,) target equilibrium angles on N >= 3 uniform nodes over [0, S].
+        tol: a rod has `reached` when max_s |Gamma_loaded - Gamma_target| <= tol * S.
+        n_nodes: the path's fine grid (default: the first multiple of N - 1 intervals with >= 400 intervals).
+            kappa0 and theta_target are carried onto it by cubic splines.
+        max_turn: rad; the largest change of angle accepted in one load step without refining it.
+        max_steps: cap on accepted load steps per rod.
+
+    Returns:
+        `LoadingReport`. The loaded shape is accurate to O(h^2) on the fine grid (~1e-4 S at n = 401 for
+        curvatures ~ 10/S), far below the default tol.
+    """
+    th = _as_rows(theta_target, "theta_target")
+    b, n = th.shape
+    length = float(scene.length)
+    eta, theta0, q, p = _loads(scene, b)
+    if n_nodes is None:
+        n_nodes = (n - 1) * math.ceil(400 / (n - 1)) + 1
+    if not (isinstance(n_nodes, int) and n_nodes >= 3):
+        raise ValueError(f"n_nodes must be an integer >= 3, got {n_nodes!r}")
+    if not tol > 0:
+        raise ValueError(f"tol must be > 0, got {tol!r}")
+    s_fine = np.linspace(0.0, length, n_nodes)
+    h = s_fine[1] - s_fine[0]
+    kap = _kappa_rows(kappa0, 2 * n_nodes - 1, length, b)  # nodes and element midpoints
+    kappa_mean = (kap[:, 0:-2:2] + 4 * kap[:, 1::2] + kap[:, 2::2]) / 6  # Simpson: element means
+    target = CubicSpline(np.linspace(0.0, length, n), th, axis=1)(s_fine)
+    out = np.empty((b, n_nodes))
+    dist = np.empty(b)
+    steps, snaps = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
+    for r in range(b):
+        energy = _Energy(kappa_mean[r], float(theta0[r]), s_fine, length, q, p)
+        natural = theta0[r] + np.concatenate(([0.0], np.cumsum(h * kappa_mean[r])))
+        u, steps[r], snaps[r], ok = _load_path(energy, natural[1:], float(eta[r]), length, max_turn, max_steps)
+        out[r] = energy.full(u)
+        dist[r] = np.linalg.norm(_positions(out[r], h) - _positions(target[r], h), axis=-1).max() if ok else np.inf
+    dist_t = torch.from_numpy(dist)
+    return LoadingReport(reached=dist_t <= tol * length, distance=dist_t, theta=torch.from_numpy(out),
+                         s=torch.from_numpy(s_fine), steps=torch.from_numpy(steps), snaps=torch.from_numpy(snaps))
+
+
+# -- the verdict -------------------------------------------------------------------------------------------
+def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: float = 0.0) -> dict:
+    """Will the designed rod really hang in its designed equilibrium? For metrics.json and the summary.
+
+    Args:
+        kappa0: (B, N) or (N,) the designed natural curvature on the solution's nodes (None: solution.kappa0).
+        scene: the design's `Scene`.
+        solution: the `rodnet.Solution` of the designed rod (its theta on N nodes is the equilibrium judged).
+        tol, margin: as in `reached_by_loading` and `stability`.
+
+    Returns:
+        dict(stable, reached_by_loading, min_eigenvalue, loading_distance, morse_index, warning): plain Python
+        values for one rod, lists for B > 1; warning is None when both checks pass, else a sentence that says
+        what fails and what a real rod would do.
+    """
+    kappa0 = solution.kappa0 if kappa0 is None else kappa0
+    theta = solution.theta
+    st = stability(kappa0, scene, theta, margin=margin)
+    ld = reached_by_loading(kappa0, scene, theta, tol=tol)
+    warnings = []
+    for r in range(theta.shape[0]):
+        parts = []
+        if not bool(solution.converged[r]):
+            parts.append(f"the forward solve did not converge (residual {float(solution.residual[r]):.3g})")
+        if not bool(st.stable[r]):
+            parts.append(f"the designed equilibrium is unstable (lowest second-variation eigenvalue "
+                         f"{float(st.min_eigenvalue[r]):.3g} <= {margin:g}, {int(st.morse_index[r])} unstable "
+                         "direction(s)): the slightest disturbance moves the rod out of it")
+        if not bool(ld.reached[r]):
+            parts.append(f"loading the rod quasi-statically from eta = 0 ends {float(ld.distance[r]):.3g} away "
+                         f"from the designed shape (tolerance {tol * float(scene.length):.3g}): a real rod would "
+                         "hang differently")
+        prefix = f"rod {r}: " if theta.shape[0] > 1 else ""
+        warnings.append(prefix + "; ".join(parts) if parts else None)
+
+    def plain(values):
+        out = [v.item() for v in values]
+        return out[0] if len(out) == 1 else out
+
+    text = [w for w in warnings if w]
+    return dict(stable=plain(st.stable), reached_by_loading=plain(ld.reached),
+                min_eigenvalue=plain(st.min_eigenvalue), loading_distance=plain(ld.distance),
+                morse_index=plain(st.morse_index), warning=" | ".join(text) if text else None)
+
+
+__all__ = ["LoadingReport", "StabilityReport", "reached_by_loading", "stability", "verify_design"]
