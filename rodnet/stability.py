@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
-from scipy.linalg import cholesky_banded, cho_solve_banded, eigh_tridiagonal
+from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal
 
 from .scene import Scene
 
@@ -157,9 +157,8 @@ def _lowest(w_tt: np.ndarray, eta: float, h: float, length: float) -> tuple[floa
 
 
 def _equilibrium_residual(theta, kappa, eta, h, length, q, p) -> float:
-    """max |theta' - kappa0 - eta M| with M(s) = ((Gamma(S) - Gamma(s)) x P + int_s^S (Gamma(t) - Gamma(s)) x q dt)_z."""
-    x = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.cos(theta[1:]) + np.cos(theta[:-1])))))
-    y = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.sin(theta[1:]) + np.sin(theta[:-1])))))
+    """max |theta' - kappa0 - eta M|, M(s) = ((Gamma(S) - Gamma(s)) x P + int_s^S (Gamma(t) - Gamma(s)) x q dt)_z."""
+    x, y = _positions(theta, h).T
 
     def tail(v):  # int_s^S v dt by the trapezoid rule
         c = np.concatenate(([0.0], np.cumsum(0.5 * h * (v[1:] + v[:-1]))))
