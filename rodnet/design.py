@@ -591,6 +591,10 @@ def design(
     e_direct = _baseline_e(base.get("direct"), target, eta, solver_options) if baselines else None
     iterations = history["iteration"][-1] if history["iteration"] else 0
     converged = stop_reason in CONVERGED_STOPS and bool(sol.converged[0])
+    rms = math.sqrt(st.rss / (2 * n_pts))
+    if converged and sigma and rms > 3.0 * sigma:  # stalled in a local minimum, far above the noise
+        converged = False
+        note(f"not converged: the optimiser stalled ({stop_reason}) with RMS residual {rms:.3g} > 3 sigma")
     result = DesignResult(
         kappa0=st.kappa0.cpu(), s=s_nodes.cpu(), curve=st.curve.cpu(), s_points=st.s_points.cpu(), solution=sol,
         history=history, e=st.e, e_clean=e_clean, e_init=e_init,
