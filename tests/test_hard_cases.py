@@ -10,7 +10,9 @@ of query points. Each asserts:
 - the verdict of `rodnet.stability.verify_design`: the solved equilibrium is stable and is the one an
   independent quasi-static loading (energy minimisation, no shared code) reaches;
 - the case's own geometric claim (e.g. "loops over itself"), checked on the solved shape.
-Design cases run `rodnet.design.design` on targets and assert convergence and e within a stated bound.
+Design cases run `rodnet.design.design` on targets and assert convergence, e within a stated bound and the
+expected verdict (one case is designed onto an unstable equilibrium that loading never reaches, and must be
+flagged with a warning); the design's own cold-solve reach check must agree with the independent one.
 
 `run_case` / `run_design` return a record instead of asserting, so scripts/hard_cases.py tabulates the same
 catalogue. Slow members (marked `slow`) are the real rubber rod (eta S^3 = 1e4 on N = 1001 and 2001), a
@@ -118,6 +120,8 @@ CASES = {
                             note="1 m rubber rod, r = 2 mm"),
     "soft_rubber_1e4_fine": Case((0.5, 0.3, 0.0, 0.0), 1e4, n_nodes=2001, slow=True, grad_tol=1e-4,
                                  note="the same on N = 2001"),
+    "soft_rubber_1e4_curled": Case((2 * math.pi, 2 * math.pi, 0.0, 0.0), 1e4, n_nodes=1001, slow=True,
+                                   grad_tol=1e-4, note="rubber rod with kappa0 = 4 pi s (two natural turns)"),
     "straight_stretches": Case((0.0, 0.0, 0.0, 0.0), 10.0, claim=long_straight_stretches,
                                note="kappa0 = 0: theta' ~ 0 over most of the rod"),
     "circle": Case((2 * math.pi, 0.2, 0.0, 0.0), 15.0, note="a full turn"),
@@ -218,6 +222,8 @@ class DesignCase:
     eta: float
     e_bound: float  # e (mean |Gamma(s_i) - P_i| / S against the measured points) must be <= this
     kwargs: dict = field(default_factory=dict)
+    expect_stable: bool = True  # the verdict verify_design must give
+    expect_reached: bool = True
     slow: bool = False
     note: str = ""
 
@@ -236,6 +242,11 @@ DESIGNS = {
                                    kwargs=dict(surrogate_options={"degree": 20}), note="high surrogate degree"),
     "design_few_points_12": DesignCase(lambda: _targets()[0]("random", seed=3, n_points=12), 5.0, e_bound=1e-5,
                                        kwargs=dict(surrogate_options={"degree": 8}), note="12 points, degree 8"),
+    # the direct inverse makes this target an exact equilibrium, but an unstable one that loading never reaches
+    # (notes, fact 2): the design converges onto it, and the verdict must say that the rod will not hang so
+    "design_unreached_unstable": DesignCase(lambda: _targets()[0]("random", seed=5), 15.0, e_bound=1e-5,
+                                            expect_stable=False, expect_reached=False,
+                                            note="random seed 5 at eta 15: unstable, not reached"),
     "design_straight_letter_l": DesignCase(lambda: _targets()[0]("letter_l", eta=10.0), 10.0, e_bound=2e-3,
                                            slow=True, note="long straight stretches and a tight corner"),
     "design_circle": DesignCase(lambda: _targets()[0]("circle"), 15.0, e_bound=1e-8, slow=True,
@@ -264,13 +275,21 @@ def run_design(name: str, case: DesignCase) -> dict:
         failures.append(f"residual {residual:.2e} > 1e-10")
     scene = Scene(eta=case.eta, length=float(target.length), theta0=float(target.theta0))
     verdict = verify_design(res.kappa0, scene, sol)
-    if not (verdict["stable"] and verdict["reached_by_loading"]):
-        failures.append(f"verdict: {verdict['warning']}")
+    if (verdict["stable"], verdict["reached_by_loading"]) != (case.expect_stable, case.expect_reached):
+        failures.append(f"verdict stable={verdict['stable']}, reached={verdict['reached_by_loading']}, expected "
+                        f"{case.expect_stable}, {case.expect_reached}: {verdict['warning']}")
+    expect_warning = not (case.expect_stable and case.expect_reached)
+    if (verdict["warning"] is not None) != expect_warning:
+        failures.append(f"warning {verdict['warning']!r}")
+    if verdict["reached_by_loading"] != res.reached:
+        failures.append(f"design's own reach check ({res.reach_distance:.2g}) disagrees with the loading path "
+                        f"({verdict['loading_distance']:.2g})")
     return dict(case=name, kind="design", passed=not failures, failures=failures,
                 newton_iterations=int(sol.iterations.max()), load_steps=int(sol.load_steps.max()),
                 design_iterations=res.iterations, wall_s=wall, residual=residual, residual_tol=1e-10,
                 e=res.e, e_bound=case.e_bound, stable=verdict["stable"], reached=verdict["reached_by_loading"],
-                min_eigenvalue=verdict["min_eigenvalue"], note=case.note, stop_reason=res.stop_reason)
+                min_eigenvalue=verdict["min_eigenvalue"], note=case.note, stop_reason=res.stop_reason,
+                retries=sum("did not converge" in ev for ev in res.events))
 
 
 def _params(table):
