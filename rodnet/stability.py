@@ -28,7 +28,7 @@ Two questions, two checks (notes, facts 2 and 3):
   the nodes (trapezoid rule), i.e. the standard second-order finite-difference operator with the half cell at
   the free end. The eigenvalue error is O(h^2); when N - 1 is even the value on every other node is used
   for one Richardson step, (4 lambda_h - lambda_2h) / 3, which is O(h^4). Greenhill's column (straight rod
-  clamped upward) is reproduced to ~1e-7 relative on N = 101 (tests/test_stability.py).
+  clamped upward) is reproduced to ~1e-8 relative on N = 101 (tests/test_stability.py).
 
 - `reached_by_loading`: does quasi-static loading from eta = 0 end on that equilibrium? An independent
   path-following that shares no code with `rodnet.shooting`: the energy above, discretised with linear
@@ -348,8 +348,9 @@ def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_
         max_steps: cap on accepted load steps per rod.
 
     Returns:
-        `LoadingReport`. The loaded shape is accurate to O(h^2) on the fine grid (~1e-4 S at n = 401 for
-        curvatures ~ 10/S), far below the default tol.
+        `LoadingReport`. The loaded shape is accurate to O(h^2) on the fine grid: ~5e-6 S at n = 401 over
+        the hard-case catalogue (tests/test_hard_cases.py, up to eta S^3 = 1e4 and four turns), far below the
+        default tol.
     """
     th = _as_rows(theta_target, "theta_target")
     b, n = th.shape

@@ -164,6 +164,10 @@ def test_batched_rods_match_one_at_a_time():
     report = stability(torch.zeros(2, n), Scene(eta=eta, theta0=UP), torch.full((2, n), UP))
     assert report.stable.tolist() == [True, False]
     assert abs(float(report.min_eigenvalue[1]) - upward_eigenvalue(8.7, n=n)) < 1e-12
+    scene = Scene(eta=torch.tensor([5.0, 10.0]))
+    verdict = verify_design(None, scene, rodnet.solve(torch.ones(2, 101), scene))
+    assert verdict["stable"] == [True, True] and verdict["reached_by_loading"] == [True, True]
+    assert verdict["warning"] is None
 
 
 @pytest.mark.parametrize(
