@@ -4,6 +4,7 @@ from .gradients import GRADIENTS, NotConvergedError, deformed_curve
 from .report import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .shooting import Solution, SolverOptions, solve
+from .stability import reached_by_loading, stability, verify_design
 
 __all__ = [
     "GRADIENTS",
@@ -16,6 +17,9 @@ __all__ = [
     "TipFollowerForce",
     "TipForce",
     "eta_from_si",
+    "reached_by_loading",
     "read_natural_curvature",
     "solve",
+    "stability",
+    "verify_design",
 ]

@@ -90,7 +90,7 @@ def default_tol(opts: SolverOptions, dtype: torch.dtype) -> float:
     Why dopri5 gets a looser one: its step sizes change with the unknowns, so the residual is only a
     smooth function of them down to about the integration tolerance; Newton cannot go below that.
     """
-    base = 1e-10 if dtype == torch.float64 else 1e-5
+    base = 1e-10 if dtype == torch.float64 else 1e-6
     return max(base, 10 * opts.rtol) if opts.method == "dopri5" else base
 
 

@@ -138,10 +138,8 @@ CASES = {
     "clustered_at_clamp": Case((2.0, -1.0, 0.5, 0.0), 10.0, query=lambda: 0.1 * torch.linspace(0.02, 1.0, 40) ** 3),
     "float32": Case((1.0, 0.5, 0.0, 0.0), 10.0, dtype=torch.float32, residual_tol=1e-6, grad_tol=1e-3,
                     options=SolverOptions(tol=1e-6), note="float32 adjoint vs float64 differences, tol 1e-6"),
-    "float32_default_tol": Case((1.0, 0.5, 0.0, 0.0), 10.0, dtype=torch.float32, residual_tol=1e-5, grad_tol=1e-3,
-                                known_issue="the float32 default tol 1e-5 stops Newton at a residual ~7e-6, which "
-                                "leaves the curve ~3e-4 off and the loss gradient ~1e-2 off; tol=1e-6 reaches "
-                                "1e-7 in two more iterations", note="float32 with the default tolerance"),
+    "float32_default_tol": Case((1.0, 0.5, 0.0, 0.0), 10.0, dtype=torch.float32, residual_tol=1e-6, grad_tol=1e-3,
+                                note="float32 with the default tolerance (1e-6)"),
     "float32_soft_eta100": Case((0.5, 0.3, 0.0, 0.0), 100.0, n_nodes=401, dtype=torch.float32, residual_tol=1e-6,
                                 grad_tol=1e-3, options=SolverOptions(tol=1e-6)),
 }
