@@ -12,6 +12,7 @@ method: learn      # learn: the design loop | theory | direct: that baseline alo
 init: direct       # theory | direct | zero: the baseline kappa0 the surrogate is first regressed onto
 gradient: adjoint  # adjoint | autograd | odeint_adjoint | finite_difference: d positions / d kappa0
 max_iter: 100      # optimiser iterations
+branch: target     # target: follow the equilibrium nearest the target | loading: the one loading reaches
 placement: auto    # auto | fixed | scale: measured points at the target's s, or at a fitted c * s
 arc_length: known  # known | chord | chord-known-length: the s assigned to measured points (targets.measure)
 stopping:

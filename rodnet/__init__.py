@@ -1,13 +1,19 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve
+from .inverse_design import DesignResult, design
 from .report import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .shooting import Solution, SolverOptions, solve
 from .stability import reached_by_loading, stability, verify_design
+from .surrogates import MLPCurvature, PolynomialCurvature
 
 __all__ = [
     "GRADIENTS",
+    "DesignResult",
+    "MLPCurvature",
+    "PolynomialCurvature",
+    "design",
     "NotConvergedError",
     "deformed_curve",
     "Gravity",

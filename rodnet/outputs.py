@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .design import Callback, DesignResult, IterationRecord  # noqa: E402
+from .inverse_design import Callback, DesignResult, IterationRecord  # noqa: E402
 from .report import natural_shape, write_csv  # noqa: E402
 from .targets.base import Target  # noqa: E402
 
@@ -46,7 +46,8 @@ def metrics(result: DesignResult, **extra) -> dict:
              surrogate=result.surrogate, optimizer=result.optimizer, stop_reason=result.stop_reason,
              interrupted=result.interrupted, loss=result.loss, best_iteration=result.best_iteration,
              message=result.message, placement=result.placement, placement_scale=result.placement_scale,
-             n_parameters=result.n_parameters, reached=result.reached, reach_distance=result.reach_distance,
+             n_parameters=result.n_parameters, stable=result.stable, reached_by_loading=result.reached,
+             loading_distance=result.reach_distance, min_eigenvalue=result.min_eigenvalue, warning=result.warning,
              e_over_floor=(result.e / (math.sqrt(math.pi / 2) * result.sigma)) if result.sigma else None)
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}

@@ -277,6 +277,28 @@ class Shooter:
             _put(ev, rods, self.evaluate(z[rods], self.eta[rods], rods))
         return z, ev, ~failed, iters, n_steps
 
+    def guess_starts(self, theta: torch.Tensor) -> torch.Tensor:
+        """Segment start states of a guessed shape theta (B, N) on the grid: M, V, T from its statics.
+
+        M(s) = int_s^S (Gamma(t) - Gamma(s)) x q dt + (Gamma(S) - Gamma(s)) x P (dead loads), by trapezoids;
+        a guess for Newton, so follower loads are left out.
+        """
+        q, tip, h = self.model.q, self.model.tip, self.h
+        cum = lambda v: torch.cat((v.new_zeros(v.shape[0], 1), torch.cumulative_trapezoid(v, dx=h, dim=-1)), -1)  # noqa: E731
+        x, y = cum(torch.cos(theta)), cum(torch.sin(theta))
+        rest = self.length - torch.arange(self.n, dtype=self.dtype, device=self.device) * h
+        tail = lambda v: v[:, -1:] - v  # noqa: E731  int_s^S of the integrand whose cumulative integral is v
+        ix, iy = tail(cum(x)) - x * rest, tail(cum(y)) - y * rest  # int_s^S (x(t) - x(s)) dt, same for y
+        dx, dy = x[:, -1:] - x, y[:, -1:] - y
+        moment = ix * q[1] - iy * q[0] + dx * tip[1] - dy * tip[0]
+        states = [theta, moment]
+        if self.d == 4:
+            nx, ny = q[0] * rest + tip[0], q[1] * rest + tip[1]
+            states += [nx * torch.sin(theta) - ny * torch.cos(theta), nx * torch.cos(theta) + ny * torch.sin(theta)]
+        z = torch.stack(states, -1)[:, :: self.m][:, : self.k]
+        z[..., 0] = z[..., 0] - z[:, :1, 0] + self.theta0[:, None]
+        return z
+
     # -- results ---------------------------------------------------------------------------------
     def natural_starts(self, kappa0, batch: int) -> torch.Tensor:
         """Segment start states of the unloaded rod: theta = theta0 + int kappa0, forces zero."""
@@ -377,7 +399,7 @@ def solve(
     scene: Scene,
     n_nodes: int | None = None,
     options: SolverOptions | None = None,
-    init: Solution | None = None,
+    init: Solution | torch.Tensor | None = None,
     dtype: torch.dtype | None = None,
     device=None,
 ) -> Solution:
@@ -389,8 +411,10 @@ def solve(
         scene: the rod and its effects; a batched eta or theta0 of shape (B,) gives each rod its own.
         n_nodes: grid size N when kappa0 is a callable (default 101).
         options: `SolverOptions`.
-        init: a previous `Solution` on the same grid to warm-start Newton from (design loops). Rods where
-            it fails are solved again by continuation from the natural shape.
+        init: a previous `Solution` on the same grid to warm-start Newton from (design loops), or a guessed
+            shape theta (B, N) on the grid (its M, V, T from statics). Newton then seeks the equilibrium near
+            it, which need not be the one loading from eta = 0 reaches. Rods where it fails are solved again
+            by continuation from the natural shape.
         dtype, device: for callables; a tensor kappa0 brings its own.
 
     Returns:
@@ -404,9 +428,17 @@ def solve(
         natural = shooter.natural_starts(curvature, b)
         iters = torch.zeros(b, dtype=torch.long, device=device)
         steps = torch.zeros(b, dtype=torch.long, device=device)
-        if init is not None and init.starts.shape == natural.shape:
+        start = None
+        if isinstance(init, torch.Tensor):
+            if init.shape[-1] != n or not torch.isfinite(init).all():
+                raise ValueError(f"init as a shape guess must be finite theta of shape (B, N={n}), got "
+                                 f"{tuple(init.shape)}")
+            start = shooter.guess_starts(init.to(natural).expand(b, n))
+        elif init is not None and init.starts.shape == natural.shape:
+            start = init.starts.to(natural)
+        if start is not None:
             everyone = torch.ones(b, dtype=torch.bool, device=device)
-            z, ev, conv, iters = shooter.newton(init.starts.to(natural), shooter.eta, everyone)
+            z, ev, conv, iters = shooter.newton(start, shooter.eta, everyone)
             retry = ~conv
         else:
             z, ev, conv = natural, None, torch.zeros(b, dtype=torch.bool, device=device)

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from common import device_of, dtype_of, scene_from_cfg, solver_from_cfg  # noqa: E402
 
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
-from rodnet.design import Callback, assess, design  # noqa: E402
+from rodnet.inverse_design import Callback, assess, design  # noqa: E402
 from rodnet.outputs import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
@@ -97,7 +97,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
                             loss_threshold=float(st.loss_threshold), rel_tol=float(st.rel_tol),
                             discrepancy=None if st.discrepancy is None else float(st.discrepancy),
                             placement=cfg.placement, callbacks=callbacks, device=device, dtype=dtype,
-                            n_nodes=n_nodes, solver_options=options, effects=effects, seed=int(cfg.seed))
+                            n_nodes=n_nodes, solver_options=options, effects=effects, seed=int(cfg.seed),
+                            branch=cfg.branch)
         finally:
             if tb is not None:
                 tb.close()
@@ -118,7 +119,10 @@ def summary_line(m: dict) -> str:
     return (f"{m['scene']} eta={m['eta']:g} sigma={m['sigma']}: {m['method']} {m['surrogate']}/{m['optimizer']} "
             f"{state} ({m['stop_reason']}) after {m['iterations']} iterations in {m['wall_time_s']:.1f} s: "
             f"e = {m['e']:.4g}{floor}{clean}; e_init = {m['e_init']:.4g}"
-            + (" [INTERRUPTED]" if m["interrupted"] else ""))
+            + (" [INTERRUPTED]" if m["interrupted"] else "")
+            + (f"; stable={m.get('stable')}, reached_by_loading={m.get('reached_by_loading')}"
+               if m.get("stable") is not None else "")
+            + (f"\nWARNING: {m['warning']}" if m.get("warning") else ""))
 
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")

@@ -113,7 +113,7 @@ def test_overrides_from_the_issue(tmp_path):
 
 
 @pytest.mark.parametrize("overrides, match", [
-    (["optimizer._target_=rodnet.design.Nope"], "Nope|rodnet.design"),
+    (["optimizer._target_=rodnet.inverse_design.Nope"], "Nope|rodnet.inverse_design"),
     (["init=guess"], "unknown init"),
     (["method=magic"], "method must be"),
     (["dtype=float16"], "dtype must be"),
@@ -121,12 +121,12 @@ def test_overrides_from_the_issue(tmp_path):
     (["noise.sigma=-1"], "sigma must be"),
 ])
 def test_bad_config_errors_before_solving(tmp_path, overrides, match, monkeypatch):
-    import rodnet.design
+    import rodnet.inverse_design
 
     def no_solve(*a, **k):
         raise AssertionError("solved before validating")
 
-    monkeypatch.setattr(rodnet.design, "solve", no_solve)
-    monkeypatch.setattr(rodnet.design, "deformed_curve", no_solve)
+    monkeypatch.setattr(rodnet.inverse_design, "solve", no_solve)
+    monkeypatch.setattr(rodnet.inverse_design, "deformed_curve", no_solve)
     with pytest.raises(Exception, match=match):
         train(cfg_for(*overrides), tmp_path, progress=False)

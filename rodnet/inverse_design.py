@@ -39,8 +39,10 @@ from .baselines import direct_inverse, evaluate_e, theory_inverse
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve, hermite_curve
 from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, solve
+from .stability import verify_design
 from .surrogates import SURROGATES, make_surrogate
 from .targets.base import Target
+from .targets.fit import fit_theta_auto
 from .targets.geometry import distance_to_polyline
 
 log = logging.getLogger(__name__)
@@ -140,8 +142,9 @@ class DesignResult:
     the measured points; e_clean the mean distance from the clean points to the deformed curve / S (None
     without clean points); e_init the initial design's e; e_theory, e_direct the baselines' own scores
     (`evaluate_e`, None when their forward solve fails). history: one list per quantity, one entry per
-    iteration (0 = initial). reached: whether a cold solve (load ramped from zero, no warm start) ends on
-    the designed shape, i.e. whether the rod actually hangs in it (notes, fact 2).
+    iteration (0 = initial). stable, reached: `rodnet.verify_design`'s verdicts, whether the designed
+    shape is a stable equilibrium and whether quasi-static loading from eta = 0 ends on it, i.e. whether the
+    rod actually hangs in it (notes, fact 2); warning says what fails (None when both hold).
     """
 
     kappa0: torch.Tensor
@@ -165,8 +168,11 @@ class DesignResult:
     interrupted: bool
     placement: str
     placement_scale: float
-    reached: bool
-    reach_distance: float
+    reached: bool | None
+    reach_distance: float | None
+    stable: bool | None = None
+    min_eigenvalue: float | None = None
+    warning: str | None = None
     events: list[str] = field(default_factory=list)
     surrogate: str = ""
     optimizer: str = ""
@@ -222,6 +228,7 @@ class _Problem:
         self.points, self.s_meas, self.weights = points, s_meas, weights
         self.gradient, self.options, self.length = gradient, options, length
         self.last_solution: Solution | None = None
+        self.shape_guess: torch.Tensor | None = None  # (1, N) theta to start the first solve from
         self.iteration = 0  # set by the loops, for messages
 
     def placed(self) -> torch.Tensor:
@@ -247,7 +254,9 @@ class _Problem:
                                    "non-finite")
             s_pl = self.placed()
             curve, sol = deformed_curve(kappa, self.scene, s_pl.detach()[None], gradient=self.gradient,
-                                        options=self.options, init=self.last_solution, return_solution=True)
+                                        options=self.options, return_solution=True,
+                                        init=self.last_solution if self.last_solution is not None
+                                        else self.shape_guess)
             curve = curve[0]
             if self.model.fit_scale:  # value at s_pl, slope tangent * dc s_i: a linear term zero in value
                 curve = curve + self.tangents(sol, s_pl.detach()) * (s_pl - s_pl.detach())[:, None]
@@ -401,6 +410,8 @@ def design(
     theory_degree: int = 11,
     seed: int = 0,
     baselines: bool = True,
+    branch: str = "target",
+    verify: bool = True,
 ) -> DesignResult:
     """Design kappa0 so that the rod with stiffness ratio eta hangs in the target's shape.
 
@@ -425,11 +436,19 @@ def design(
         theory_degree: polynomial degree of the paper's theory baseline.
         seed: seeds the MLP's initial weights.
         baselines: also score the theory and direct baselines (e_theory, e_direct).
+        branch: "target": the first forward solve starts from the target's own shape (a smooth fit), so the
+            design follows the equilibrium nearest the target, as the paper's BVP solves do; "loading": it
+            starts cold, on the equilibrium that loading from eta = 0 reaches. Either way `verify` says
+            whether the rod really hangs in the designed shape.
+        verify: check the design with `rodnet.verify_design`: `stable` (second variation of the energy) and
+            `reached` (an independent quasi-static loading from eta = 0 ends on it), with a warning if not.
 
     Returns:
         `DesignResult` of the best iterate. Ctrl-C or SIGTERM during the loop returns the best iterate so far
         with interrupted=True rather than raising.
     """
+    if branch not in ("target", "loading"):
+        raise ValueError(f"branch must be 'target' or 'loading', got {branch!r}")
     _check_inputs(target, eta, surrogate, optimizer, init, gradient, placement, max_iter, point_sigma,
                   n_nodes, discrepancy)
     t_start = time.perf_counter()
@@ -489,6 +508,10 @@ def design(
     scale0 = min(1.0, length / float(s_meas.max())) if placement == "scale" else 1.0
     model = _Model(module, scale0, placement == "scale").to(**kw)
     prob = _Problem(model, scene, s_nodes, points, s_meas, weights, gradient, solver_options, length)
+    if branch == "target":
+        fit = fit_theta_auto(target.points, target.s, length, target.theta0, target.sigma,
+                             s_is_chord=target.s_is_chord)
+        prob.shape_guess = torch.as_tensor(fit.theta(s_nodes.cpu().numpy()), **kw)[None]
 
     history = {k: [] for k in ("iteration", "loss", "e", "grad_norm", "lr", "residual", "newton_iterations",
                                "placement_scale")}
@@ -575,13 +598,13 @@ def design(
     st = best["state"]
     prob.set_vector(best["vector"])
     sol = st.solution
-    # does the rod hang in this shape when loaded from scratch? (notes, fact 2)
-    cold = solve(st.kappa0[None], scene, options=solver_options)
-    reach = float((cold.positions - sol.positions).norm(dim=-1).max()) if bool(cold.converged[0]) else float("inf")
-    reached = reach <= 1e-6 * length
-    if not reached:
-        note(f"warning: loaded quasi-statically from eta = 0 the designed rod ends {reach:.3g} away from the "
-             "designed shape: the target is an equilibrium it does not reach")
+    # is the shape a stable equilibrium, and does the rod hang in it when loaded from scratch? (notes, fact 2)
+    verdict = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
+    if verify and not scene.needs_general_shooting:
+        verdict = verify_design(st.kappa0[None].double().cpu(), scene, sol)
+        if verdict["warning"]:
+            note(f"warning: {verdict['warning']}")
+    reached, reach = verdict["reached_by_loading"], verdict["loading_distance"]
     e_clean = None
     if target.clean is not None:
         fine = torch.linspace(0.0, length, 16 * (n_nodes - 1) + 1, **kw)[None]
@@ -602,7 +625,8 @@ def design(
         best_iteration=best["iteration"], converged=converged, stop_reason=stop_reason, message=message,
         wall_time_s=time.perf_counter() - t_start, interrupted=interrupted, placement=placement,
         placement_scale=history["placement_scale"][best["iteration"]] if history["placement_scale"] else 1.0,
-        reached=reached, reach_distance=reach, events=events, surrogate=sur_name, optimizer=settings.name,
+        reached=reached, reach_distance=reach, stable=verdict["stable"], min_eigenvalue=verdict["min_eigenvalue"],
+        warning=verdict["warning"], events=events, surrogate=sur_name, optimizer=settings.name,
         eta=eta, sigma=sigma, n_points=n_pts, n_parameters=n_params)
     for cb in callbacks:
         if hasattr(cb, "on_end"):
