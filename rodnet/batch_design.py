@@ -28,10 +28,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
+import torch.autograd.forward_ad as fwAD
 
 from .adjoint import curve_jacobian
 from .baselines import direct_inverse, theory_inverse
-from .gradients import NotConvergedError, hermite_curve
+from .gradients import NotConvergedError, deformed_curve, hermite_curve
 from .inverse_design import CONVERGED_STOPS, GaussNewton
 from .scene import Scene
 from .shooting import Solution, SolverOptions, solve
@@ -95,6 +96,19 @@ def _put(sol: Solution, idx: torch.Tensor, sub: Solution) -> Solution:
     return Solution(**out)
 
 
+def _forward_jacobian(kappa, basis, scene, s, options, sol) -> torch.Tensor:
+    """d Gamma(s_i) / d coef (b, 2n, P) by forward-mode AD through the implicit solve, P copies per rod."""
+    b, p = kappa.shape[0], basis.shape[1]
+    rep = torch.arange(b).repeat_interleave(p)
+    big = Scene(eta=scene.eta[rep], length=scene.length, theta0=scene.theta0[rep])
+    tangent = basis.T.repeat(b, 1).contiguous()  # (b P, N): column k of rod r at row r P + k
+    with fwAD.dual_level():
+        dual = fwAD.make_dual(kappa[rep].contiguous(), tangent)
+        out = deformed_curve(dual, big, s[rep], gradient="autograd", options=options, init=_take(sol, rep))
+        jt = fwAD.unpack_dual(out).tangent  # (b P, n, 2)
+    return jt.reshape(b, p, -1).transpose(1, 2).detach()
+
+
 def _check(targets, etas, degree, n_nodes, max_iter):
     if not isinstance(targets, (list, tuple)) or not targets:
         raise ValueError(f"targets must be a non-empty list of Target, got {type(targets).__name__}")
@@ -105,6 +119,10 @@ def _check(targets, etas, degree, n_nodes, max_iter):
     if etas.shape != (len(targets),) or not np.isfinite(etas).all() or (etas < 0).any():
         raise ValueError(f"etas must be {len(targets)} finite numbers >= 0 (one per target), got shape "
                          f"{etas.shape}")
+    chord = [i for i, t in enumerate(targets) if t.s_is_chord and t.sigma]
+    if chord:
+        raise ValueError(f"targets {chord[:10]} carry chord-length s of noisy points; design_batch uses placement "
+                         f"'fixed' (s as arc lengths): use rodnet.design(placement='scale') for them")
     lengths = {float(t.length) for t in targets}
     if len(lengths) != 1:
         raise ValueError(f"all targets must share one rod length (one surrogate basis), got {sorted(lengths)}")
@@ -132,6 +150,7 @@ def design_batch(
     solver_options: SolverOptions | None = None,
     baselines: bool = False,
     theory_degree: int = 11,
+    jacobian: str = "adjoint",
     dtype: torch.dtype = torch.float64,
 ) -> BatchResult:
     """Design kappa0 for B targets at once (module docstring).
@@ -148,11 +167,16 @@ def design_batch(
         settings: `GaussNewton` damping schedule (initial lambda, increase, decrease, max_tries).
         baselines: also score the theory and direct inverses (one batched cold solve each).
         theory_degree: polynomial degree of the theory baseline.
+        jacobian: "adjoint": d Gamma / d kappa0 by one adjoint sweep with all 2n cotangents per rod
+            (`curve_jacobian`, what `rodnet.design` uses); "forward": forward-mode AD along the P basis
+            columns, batched as P copies of each rod (cheaper when P << 2n, the same derivative to ~1e-9).
 
     Returns:
         `BatchResult` with one entry per target, in order; wall_time_s covers the whole call.
     """
     t_start = time.perf_counter()
+    if jacobian not in ("adjoint", "forward"):
+        raise ValueError(f"jacobian must be 'adjoint' or 'forward', got {jacobian!r}")
     etas, length = _check(targets, etas, degree, n_nodes, max_iter)
     b = len(targets)
     kw = dict(dtype=dtype)
@@ -180,10 +204,14 @@ def design_batch(
     reason = ["running"] * b
     kappa_init = torch.zeros(b, n_nodes, **kw)
     guess = torch.zeros(b, n_nodes, **kw)
+    fits = {}  # one theta fit per distinct measurement (a grid reuses the points across eta)
     for i, t in enumerate(targets):
         try:
-            kappa_init[i] = direct_inverse(t, float(etas[i]), n_nodes=n_nodes).to(**kw)
-            fit = fit_theta_auto(t.points, t.s, length, t.theta0, t.sigma, s_is_chord=False)
+            key = (t.points.tobytes(), t.s.tobytes(), float(t.theta0), t.sigma)
+            if key not in fits:
+                fits[key] = fit_theta_auto(t.points, t.s, length, t.theta0, t.sigma, s_is_chord=False)
+            fit = fits[key]
+            kappa_init[i] = direct_inverse(t, float(etas[i]), n_nodes=n_nodes, fit=fit).to(**kw)
             guess[i] = torch.as_tensor(fit.theta(s_nodes.numpy()), **kw)
         except (ValueError, np.linalg.LinAlgError):
             failed[i], reason[i] = True, "init_failed"
@@ -236,17 +264,23 @@ def design_batch(
         it += 1
         idx = active.nonzero().flatten()
         sub = _take(sol, idx)
+        bsz, nq = idx.numel(), n_max
         try:
-            jk, _ = curve_jacobian(coef[idx] @ basis.T, sub_scene(idx), s_pts[idx], options=solver_options,
-                                   init=sub)
+            if jacobian == "adjoint":
+                jk, _ = curve_jacobian(coef[idx] @ basis.T, sub_scene(idx), s_pts[idx], options=solver_options,
+                                       init=sub)
+                jac = jk.reshape(bsz, 2 * nq, n_nodes) @ basis  # (b', 2n, P)
+            else:
+                jac = _forward_jacobian(coef[idx] @ basis.T, basis, sub_scene(idx), s_pts[idx], solver_options, sub)
         except NotConvergedError as err:  # a warm-started re-solve failed: mark those rods, go on
-            for j in (~err.solution.converged).nonzero().flatten().tolist():
+            conv = err.solution.converged
+            if conv.shape[0] != bsz:  # forward mode: P copies per rod
+                conv = conv.view(bsz, -1).all(1)
+            for j in (~conv).nonzero().flatten().tolist():
                 i = int(idx[j])
                 failed[i], reason[i], active[i] = True, "forward_failed", False
             it -= 1
             continue
-        bsz, nq = idx.numel(), n_max
-        jac = jk.reshape(bsz, 2 * nq, n_nodes) @ basis  # (b', 2n, P)
         w = weights[idx].repeat_interleave(2, dim=1)  # (b', 2n)
         r = resid[idx].reshape(bsz, -1)
         jw = jac * w[..., None]

@@ -3,7 +3,7 @@
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.0015, 0.002, 0.003} x 10 seeded random targets (the paper's
 generator: theta a random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points) = 150 targets,
 all designed together by `rodnet.batch_design.design_batch` (batched Levenberg-Marquardt, Legendre degree 14,
-direct init, discrepancy-principle stop with each target's sigma).
+direct init, discrepancy-principle stop with each target's sigma, rel_tol 1e-6, forward-mode Jacobian).
 
 Protocol (primary): arc_length="known": the points carry the generator's exact arc lengths s_i, placement
 fixed, rod length S = 1 known. Its floor is E[e] = 1.2533 sigma (notes, fact 5). The chord protocol
@@ -55,7 +55,7 @@ def _ms(values):
     return f"{m:.5f} ± {sd:.5f}", m, sd
 
 
-def error_grid(seeds: int, out: Path, max_iter: int) -> dict:
+def error_grid(seeds: int, out: Path, max_iter: int, rel_tol: float = 1e-6, jacobian: str = "forward") -> dict:
     from rodnet.batch_design import design_batch
     from rodnet.targets import make_target, measure
 
@@ -63,7 +63,8 @@ def error_grid(seeds: int, out: Path, max_iter: int) -> dict:
     targets = [measure(make_target("random", seed=seed), sigma=sig, seed=seed, arc_length="known")
                for _, sig, seed in cases]
     t0 = time.perf_counter()
-    res = design_batch(targets, [c[0] for c in cases], degree=14, n_nodes=201, max_iter=max_iter, baselines=True)
+    res = design_batch(targets, [c[0] for c in cases], degree=14, n_nodes=201, max_iter=max_iter, rel_tol=rel_tol,
+                       jacobian=jacobian, baselines=True)
     wall = time.perf_counter() - t0
     rows = []
     for (eta, sig, seed), r in zip(cases, res.rows()):
@@ -185,13 +186,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--max-iter", type=int, default=50)
+    ap.add_argument("--rel-tol", type=float, default=1e-6, help="per-rod stop on the relative loss decrease")
+    ap.add_argument("--jacobian", choices=("forward", "adjoint"), default="forward")
     ap.add_argument("--out", default="outputs/paper")
     ap.add_argument("--extra", action="store_true", help="also the noise, model and pattern/UCLA figures")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     torch.set_default_dtype(torch.float64)
     out = Path(args.out)
-    summary = error_grid(args.seeds, out, args.max_iter)
+    summary = error_grid(args.seeds, out, args.max_iter, args.rel_tol, args.jacobian)
     if args.extra:
         extra_figures(out)
     return 0 if summary["failed"] == 0 else 1

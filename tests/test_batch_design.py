@@ -77,3 +77,14 @@ def test_bad_input_raises():
         design_batch(t, [1.0, 2.0])
     with pytest.raises(ValueError, match="targets"):
         design_batch([], [])
+
+
+def test_forward_mode_jacobian_matches_adjoint():
+    """Both are the derivative of the same solve; the adjoint is the discretised continuous adjoint, so they
+    differ at the solver's truncation level (measured ~1e-6 relative in e after a few steps)."""
+    targets = _targets(CASES[1:3])
+    etas = [c[0] for c in CASES[1:3]]
+    a = design_batch(targets, etas, max_iter=10, discrepancy=None, rel_tol=0.0, jacobian="adjoint")
+    f = design_batch(targets, etas, max_iter=10, discrepancy=None, rel_tol=0.0, jacobian="forward")
+    assert f.e == pytest.approx(a.e, rel=1e-5)
+    assert f.iterations == a.iterations
