@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import torch
@@ -35,10 +35,10 @@ from .baselines import direct_inverse, theory_inverse
 from .gradients import NotConvergedError, deformed_curve, hermite_curve
 from .inverse_design import CONVERGED_STOPS, GaussNewton
 from .scene import Scene
-from .shooting import Solution, SolverOptions, solve
+from .shooting import Solution, SolverOptions, default_segments, solve
 from .surrogates import PolynomialCurvature
 from .targets.base import Target
-from .targets.fit import fit_theta_auto
+from .targets.fit import fit_theta_auto, fit_theta_positions, tangent_angles
 from .targets.geometry import distance_to_polyline
 
 
@@ -151,6 +151,7 @@ def design_batch(
     baselines: bool = False,
     theory_degree: int = 11,
     jacobian: str = "adjoint",
+    fit_degree: int | None = None,
     dtype: torch.dtype = torch.float64,
 ) -> BatchResult:
     """Design kappa0 for B targets at once (module docstring).
@@ -169,7 +170,10 @@ def design_batch(
         theory_degree: polynomial degree of the theory baseline.
         jacobian: "adjoint": d Gamma / d kappa0 by one adjoint sweep with all 2n cotangents per rod
             (`curve_jacobian`, what `rodnet.design` uses); "forward": forward-mode AD along the P basis
-            columns, batched as P copies of each rod (cheaper when P << 2n, the same derivative to ~1e-9).
+            columns, batched as P copies of each rod (cheaper when P << 2n, the same derivative to ~1e-6).
+        fit_degree: None: theta(s) for the direct init and the shape guess is `fit_theta_auto` (degree from
+            the noise, as `rodnet.design`); an integer: a fixed-degree `fit_theta_positions` started from raw
+            (unsmoothed) tangent angles, much cheaper, for speed when that degree is known to suffice.
 
     Returns:
         `BatchResult` with one entry per target, in order; wall_time_s covers the whole call.
@@ -209,7 +213,10 @@ def design_batch(
         try:
             key = (t.points.tobytes(), t.s.tobytes(), float(t.theta0), t.sigma)
             if key not in fits:
-                fits[key] = fit_theta_auto(t.points, t.s, length, t.theta0, t.sigma, s_is_chord=False)
+                fits[key] = (fit_theta_auto(t.points, t.s, length, t.theta0, t.sigma, s_is_chord=False)
+                             if fit_degree is None else
+                             fit_theta_positions(t.points, t.s, length, fit_degree, t.theta0,
+                                                 angles=tangent_angles(t.points, t.s, t.theta0, smooth=False)))
             fit = fits[key]
             kappa_init[i] = direct_inverse(t, float(etas[i]), n_nodes=n_nodes, fit=fit).to(**kw)
             guess[i] = torch.as_tensor(fit.theta(s_nodes.numpy()), **kw)
@@ -232,6 +239,12 @@ def design_batch(
         e = r.norm(dim=-1).sum(1) / n_pts[idx] / length
         return sol, r, rss, rss / n_pts[idx], e
 
+    # one segment count K for every solve: the default K depends on the batch size, and a warm start from a
+    # Solution with another K is silently dropped (a cold solve by continuation, slower, maybe another branch)
+    opts = solver_options or SolverOptions()
+    if opts.segments is None:
+        opts = replace(opts, segments=default_segments(float(etas.max()), length, n_nodes - 1, batch=b))
+    solver_options = opts
     everyone = torch.arange(b)
     sol, resid, rss, loss, e = evaluate(coef, everyone, guess)
     bad = ~sol.converged | ~torch.isfinite(loss)
