@@ -99,7 +99,9 @@ def error_grid(seeds: int, out: Path, max_iter: int, rel_tol: float = 1e-6, jaco
         w.writeheader()
         w.writerows(cells)
     lines = [f"Fig. error grid: {len(cases)} targets in one `design_batch` call, {wall:.1f} s wall "
-             f"({wall / len(cases) * 1e3:.0f} ms per case; baselines {res.baseline_time_s:.1f} s of it), "
+             f"({wall / len(cases) * 1e3:.0f} ms per case): design {wall - res.baseline_time_s:.1f} s "
+             f"({(wall - res.baseline_time_s) / len(cases) * 1e3:.0f} ms per case), baselines (theory, direct; cold "
+             f"solves) {res.baseline_time_s:.1f} s; "
              f"{torch.get_num_threads()} thread(s). Protocol: known arc length, placement fixed, S = 1. "
              f"Failures: {res.n_failed}; not converged: {sum(not c for c in res.converged)}. "
              f"e_opt below the paper's mean in {beats} of {compared} cells with a released number.", "",
