@@ -94,14 +94,18 @@ def default_tol(opts: SolverOptions, dtype: torch.dtype) -> float:
     return max(base, 10 * opts.rtol) if opts.method == "dopri5" else base
 
 
-def default_segments(eta_max: float, length: float, n_intervals: int) -> int:
-    """K from the rod's softness and the grid.
+def default_segments(eta_max: float, length: float, n_intervals: int, batch: int = 1, method: str = "rk4") -> int:
+    """K from the rod's softness, the grid and the batch size.
 
-    Conditioning needs segment sensitivity ~ exp(sqrt(eta S^3) / K) to stay O(e). Speed wants short
-    segments too (few RK4 steps in series per Newton evaluation), up to a dense Newton matrix of 2K-4K rows.
+    Conditioning needs segment sensitivity ~ exp(sqrt(eta S^3) / K) to stay O(e). Speed: a Newton evaluation
+    runs the RK4 steps of one segment in series (Python overhead per step), then factors a dense matrix of
+    dK rows per rod. Few rods are overhead-bound and want short segments (2 steps); many rods are
+    compute-bound and want a smaller matrix (5 steps). Measured with scripts/bench_forward.py. dopri5 keeps
+    5-step segments: its continuity residual only reaches ~rtol, and each segment seam adds that much.
     """
     softness = math.ceil(1.5 * math.sqrt(max(eta_max, 0.0) * length**3))
-    speed = min(math.ceil(n_intervals / 5), 64)
+    steps = 5 if method != "rk4" else (2 if batch <= 4 else (3 if batch <= 64 else 5))
+    speed = min(math.ceil(n_intervals / steps), 64)
     return min(max(4, softness, speed), n_intervals)
 
 
@@ -115,7 +119,8 @@ class Shooter:
         self.n = n_nodes
         self.h = length / (n_nodes - 1)
         intervals = n_nodes - 1
-        k = opts.segments or default_segments(float(loads["eta"].max()), length, intervals)
+        k = opts.segments or default_segments(float(loads["eta"].max()), length, intervals, loads["eta"].shape[0],
+                                                opts.method)
         k = min(k, intervals)
         self.m = math.ceil(intervals / k)  # steps per segment
         self.k = math.ceil(intervals / self.m)

@@ -37,8 +37,10 @@ def main() -> None:
     ap.add_argument("--n-nodes", type=int, default=101)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 32, 1024])
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (small tensors: 1 is fastest)")
     args = ap.parse_args()
     torch.set_default_dtype(torch.float64)
+    torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, eta = {args.eta}, N = {args.n_nodes}")
     print(f"{'method':<14} {'B':>5} {'cold/solve':>12} {'cold/rod':>10} {'warm/solve':>12} {'warm/rod':>10} "
           f"{'converged':>10}")
