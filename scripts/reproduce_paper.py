@@ -146,39 +146,54 @@ def _plot(cells, path):
 
 
 def extra_figures(out: Path) -> None:
-    """Noise influence, model influence and pattern/UCLA figures with the single-target design."""
+    """Noise influence, model influence and pattern/UCLA figures with the single-target design.
+
+    Letters here are the package's generated letters (no camera), measured at known arc length; the paper's
+    UCLA letters were camera-captured, so their numbers are context, not a like-for-like reference.
+    """
     from rodnet import design
     from rodnet.baselines import evaluate_e, theory_inverse
     from rodnet.targets import make_target, measure
 
-    lines = ["| figure | target | η | σ | e_opt | e_clean | converged | time s | paper |", "|" + "---|" * 9]
+    def run(target, eta):
+        """rodnet's default design (direct init); if it does not converge, the paper's theory init as well."""
+        r = design(target, eta, max_iter=50, verify=False, baselines=False)
+        if r.converged:
+            return r, "direct"
+        r2 = design(target, eta, max_iter=50, init="theory", verify=False, baselines=False)
+        r2.wall_time_s += r.wall_time_s
+        return (r2, "direct ✗ → theory") if r2.e < r.e else (r, "direct ✗, theory ✗")
+
+    lines = ["| figure | target | η | σ | e_opt | e_clean | converged | init | time s | paper |", "|" + "---|" * 10]
     paper_noise = {0.0: 0.00009, 0.001: 0.0031, 0.0015: 0.0040, 0.002: 0.0126, 0.003: 0.0150}
     base = make_target("letter_a")
     for sig, ref in paper_noise.items():
         t = measure(base, sigma=sig, seed=0, arc_length="known")
-        r = design(t, 15.0, max_iter=50, verify=False, baselines=False)
-        lines.append(f"| noise | letter_a | 15 | {sig:g} | {r.e:.5f} | {r.e_clean:.5f} | {r.converged} | "
+        r, how = run(t, 15.0)
+        lines.append(f"| noise | letter_a | 15 | {sig:g} | {r.e:.5f} | {r.e_clean:.5f} | {r.converged} | {how} | "
                      f"{r.wall_time_s:.1f} | {ref} (random path) |")
     t = measure(make_target("random", seed=0), sigma=0.001, seed=0, arc_length="known")
     for deg in (6, 11, 16):
         ev = evaluate_e(theory_inverse(t, 10.0, degree=deg, n_nodes=201), t, 10.0)
         lines.append(f"| model (theory θ-fit degree {deg}) | random 0 | 10 | 0.001 | {ev.e:.5f} | "
-                     f"{ev.e_clean:.5f} | {ev.converged} | - | - |")
+                     f"{ev.e_clean:.5f} | {ev.converged} | - | - | - |")
     paper_pat = {("circle", 15.0): "0.0034", ("spiral", 15.0): "0.0038", ("cross", 5.0): "0.0062–0.0081"}
-    for name in ("circle", "spiral", "cross"):
-        for eta in ETAS:
-            tt = measure(make_target(name), sigma=0.002, seed=0, arc_length="known")
-            r = design(tt, eta, max_iter=50, verify=False, baselines=False)
-            lines.append(f"| pattern | {name} | {eta:g} | 0.002 | {r.e:.5f} | {r.e_clean:.5f} | {r.converged} | "
-                         f"{r.wall_time_s:.1f} | {paper_pat.get((name, eta), '-')} |")
+    runs = [(name, eta, {}) for name in ("circle", "spiral", "cross") for eta in ETAS]
+    runs += [("cross", 5.0, dict(rotation=k * math.pi / 2)) for k in (1, 2, 3)]  # the paper's four rotations
+    for name, eta, params in runs:
+        tt = measure(make_target(name, **params), sigma=0.002, seed=0, arc_length="known")
+        r, how = run(tt, eta)
+        label = name + (f" rot {params['rotation']:.2f}" if params else "")
+        lines.append(f"| pattern | {label} | {eta:g} | 0.002 | {r.e:.5f} | {r.e_clean:.5f} | {r.converged} | "
+                     f"{how} | {r.wall_time_s:.1f} | {paper_pat.get((name, eta), '-')} |")
     paper_ucla = {"u": (0.0004, 0.0005, 0.0008), "c": (0.0001, 0.0025, 0.0017), "l": (0.0010, 0.0008, 0.0007),
                   "a": (0.0021, 0.0021, 0.0021)}
     for letter, refs in paper_ucla.items():
         for eta, ref in zip(ETAS, refs):
             tt = make_target(f"letter_{letter}")
-            r = design(tt, eta, max_iter=50, verify=False, baselines=False)
+            r, how = run(tt, eta)
             ec = f"{r.e_clean:.5f}" if r.e_clean is not None else "-"
-            lines.append(f"| UCLA | letter_{letter} | {eta:g} | 0 | {r.e:.5f} | {ec} | {r.converged} | "
+            lines.append(f"| UCLA | letter_{letter} | {eta:g} | 0 | {r.e:.5f} | {ec} | {r.converged} | {how} | "
                          f"{r.wall_time_s:.1f} | {ref} |")
     (out / "extra.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
