@@ -163,7 +163,7 @@ def optimizer_axis(cfg) -> list[dict]:
                 ("design_batch (direct init, fit degree 12, poly 10, N=51)",
                  dict(n_nodes=51, degree=10, fit_degree=12)))
         rnd = [(n, t) for n, t in suite if n.startswith("random")]
-        for name, target in rnd:  # one target per call: the time is that target's own
+        for name, target in suite:  # one target per call: the time is that target's own
             for label, kw in fast:
                 res = design_batch([target], [eta], rel_tol=1e-6, jacobian="forward", **kw)
                 rows.append(_row("optimizer", label, res.wall_time_s, res.e[0], "design e", target=name,
