@@ -15,9 +15,11 @@ Between nodes the curve is the cubic Hermite interpolant of the node positions w
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
-from .shooting import Shooter, Solution, SolverOptions, prepare, solve
+from .shooting import Solution, SolverOptions, prepare, solve
 
 GRADIENTS = ("adjoint", "autograd", "odeint_adjoint", "finite_difference")
 
@@ -111,8 +113,6 @@ def _finite_difference_curve(kappa0, scene, s, options, init, eps: float = 1e-6)
         minus = (k[:, None, :] - bumps).reshape(b * n, n)
         eta = torch.as_tensor(scene.eta, dtype=k.dtype).expand(b).repeat_interleave(n)
         theta0 = torch.as_tensor(scene.theta0, dtype=k.dtype).expand(b).repeat_interleave(n)
-        from dataclasses import replace
-
         big = replace(scene, eta=eta, theta0=theta0)
         both = solve(torch.cat((plus, minus)), replace(big, eta=torch.cat((eta, eta)),
                                                        theta0=torch.cat((theta0, theta0))), options=options)
@@ -163,4 +163,4 @@ def deformed_curve(
     return (curve, sol) if return_solution else curve
 
 
-__all__ = ["GRADIENTS", "NotConvergedError", "Shooter", "deformed_curve", "hermite_curve"]
+__all__ = ["GRADIENTS", "NotConvergedError", "deformed_curve", "hermite_curve"]
