@@ -16,7 +16,15 @@ error_kind):
 Writes results.csv, results.md and pareto.png under out_dir. Timings are wall-clock, best of `repeats`.
 """
 
+# ruff: noqa: E402 (the BLAS thread setting below must precede the numpy and torch imports)
 from __future__ import annotations
+
+import os
+
+# one BLAS thread, set before numpy loads: numpy's lstsq (theta fits, baselines) on small matrices
+# slows down several-fold when its BLAS threads contend for the 2 cores with torch's
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import csv
 import logging
