@@ -1,5 +1,6 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
+from .batch_design import BatchResult, design_batch
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve
 from .inverse_design import DesignResult, design
 from .report import read_natural_curvature
@@ -9,6 +10,8 @@ from .stability import reached_by_loading, stability, verify_design
 from .surrogates import MLPCurvature, PolynomialCurvature
 
 __all__ = [
+    "BatchResult",
+    "design_batch",
     "GRADIENTS",
     "DesignResult",
     "MLPCurvature",

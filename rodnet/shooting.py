@@ -441,6 +441,9 @@ def solve(
             start = shooter.guess_starts(init.to(natural).expand(b, n))
         elif init is not None and init.starts.shape == natural.shape:
             start = init.starts.to(natural)
+        elif init is not None and init.theta.shape[-1] == n and init.theta.shape[0] in (1, b):
+            # other segments (another batch size or eta): restart Newton from the previous shape itself
+            start = shooter.guess_starts(init.theta.to(natural).expand(b, n))
         if start is not None:
             everyone = torch.ones(b, dtype=torch.bool, device=device)
             z, ev, conv, iters = shooter.newton(start, shooter.eta, everyone)

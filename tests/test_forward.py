@@ -220,3 +220,13 @@ def test_not_found_is_reported_not_converged():
     sol = solve(lambda s: 8 * math.pi * s, Scene(eta=60.0), n_nodes=201, options=opts)
     assert not sol.converged.any()
     assert (sol.residual > 1e-10).all()
+
+
+def test_warm_start_across_segment_counts():
+    # one rod (short segments) warm-starts a batch of 100 (longer segments): Newton from the shape, no continuation
+    kappa = (3 - 4 * torch.linspace(0, 1, 101))[None]
+    one = solve(kappa, Scene(eta=10.0))
+    many = solve(kappa.repeat(100, 1), Scene(eta=10.0), init=one)
+    assert one.starts.shape[1] != many.starts.shape[1]
+    assert (many.load_steps == 0).all() and many.converged.all()
+    assert (many.x - one.x).abs().max() < 1e-12
