@@ -95,11 +95,7 @@ def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray |
     if clean is not None:
         ax.plot(clean[:, 0], clean[:, 1], "-", color="0.6", lw=1, label="clean target")
     ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", lw=1.5, label="designed, deformed")
-    ax.plot([deformed[0, 0]], [deformed[0, 1]], "ks", ms=6)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.legend(loc="best", fontsize=8)
+    _shape_axes(ax, deformed[0])
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return fig
@@ -109,13 +105,18 @@ def natural_figure(natural: np.ndarray, deformed: np.ndarray):
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     ax.plot(natural[:, 0], natural[:, 1], "--", color="tab:blue", label="natural shape (unloaded)")
     ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", alpha=0.6, label="deformed under gravity")
-    ax.plot([natural[0, 0]], [natural[0, 1]], "ks", ms=6)
+    _shape_axes(ax, natural[0])
+    fig.tight_layout()
+    return fig
+
+
+def _shape_axes(ax, clamp) -> None:
+    """Clamp marker, equal axes in metres, legend."""
+    ax.plot([clamp[0]], [clamp[1]], "ks", ms=6)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    return fig
 
 
 def kappa_figure(s: np.ndarray, kappa: np.ndarray):
