@@ -18,7 +18,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.sparse.csgraph import dijkstra
 
-from .geometry import resample_uniform
+from .geometry import chord_length, resample_uniform
 
 
 def _grey(image) -> np.ndarray:
@@ -105,3 +105,100 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         path = gaussian_filter1d(path, smooth_px, axis=0, mode="nearest")
     xy = np.column_stack((path[:, 1], -path[:, 0])) * px_to_m
     return resample_uniform(xy, n_points)
+
+
+def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: float = 60.0, camera: bool = True,
+                  blur_px: float = 1.0, light=(0.55, 1.0), vignette: float = 0.3, noise: float = 0.04,
+                  jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, seed: int = 0):
+    """Draw a curve as a dark pen stroke on paper, optionally as a phone camera would see it (tests, demos).
+
+    Args:
+        points: (m, 2) x, y (y up) of the curve's centreline, ordered from the clamped end, in any units; it
+            is scaled to fit `shape` less `margin_px` on each side (aspect kept). Give it densely sampled: the
+            stroke follows the polyline through these points.
+        shape: (rows, cols) of the page.
+        width_px: stroke width; the ends are round, as a pen leaves them. Edges are anti-aliased.
+        camera: add the camera effects below; False gives the clean grey drawing (uint8 (H, W)).
+        blur_px: Gaussian blur (focus, motion), in pixels.
+        light: brightness (min, max) of a linear illumination gradient across the page, in a random direction.
+        vignette: relative darkening of the corners.
+        noise: standard deviation of Gaussian sensor noise, in [0, 1] grey.
+        jpeg_quality: JPEG compression quality (1-95), or None for none.
+        specks: small ink specks (1-2 px discs) scattered away from the stroke.
+        spur_px: length of a small bump sticking out of the stroke at mid-length (0: none).
+        seed: seed of the random direction, noise and specks.
+
+    Returns (image, curve): the image, uint8 (H, W, 3) colour with `camera` or (H, W) grey without, and the
+    drawn centreline as (m', 2) points in pixels in `trace_image`'s frame (x = column, y = -row), so that
+    ``trace_image(image)`` should match ``curve`` with px_to_m = 1.
+    """
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
+        raise ValueError(f"points must be a finite (m >= 2, 2) array, got shape {pts.shape}")
+    rows, cols = int(shape[0]), int(shape[1])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = np.maximum(hi - lo, 1e-12)
+    scale = min((cols - 2 * margin_px) / span[0], (rows - 2 * margin_px) / span[1])
+    if not scale > 0:
+        raise ValueError(f"margin_px {margin_px} leaves no room on a {rows} x {cols} page")
+    centre = 0.5 * (lo + hi)
+    col = (pts[:, 0] - centre[0]) * scale + 0.5 * (cols - 1)
+    row = 0.5 * (rows - 1) - (pts[:, 1] - centre[1]) * scale
+    curve_rc = np.stack((row, col), axis=1)
+    n_dense = max(int(np.ceil(chord_length(curve_rc)[-1] / 0.2)), 2)
+    dense = resample_uniform(curve_rc, n_dense)
+    ink = [dense]
+    if spur_px > 0:  # a bump at mid-length, perpendicular to the stroke
+        i = n_dense // 2
+        tangent = dense[min(i + 5, n_dense - 1)] - dense[max(i - 5, 0)]
+        normal = np.array((-tangent[1], tangent[0])) / np.linalg.norm(tangent)
+        t = np.linspace(0.0, 0.5 * width_px + spur_px, max(int(4 * (0.5 * width_px + spur_px)), 2))
+        ink.append(dense[i] + t[:, None] * normal)
+    for _ in range(int(specks)):
+        while True:
+            p = rng.uniform((margin_px / 2, margin_px / 2), (rows - margin_px / 2, cols - margin_px / 2))
+            if np.min(np.linalg.norm(dense - p, axis=1)) > 3 * width_px:
+                break
+        r = rng.uniform(1.0, 2.0)
+        ink.append(p + r * np.stack((np.cos(a := np.linspace(0, 2 * np.pi, 12)), np.sin(a)), axis=1) * 0.5)
+    samples = np.concatenate(ink)
+    half = 0.5 * width_px
+    # The exact distance to the samples only near the stroke: a coarse distance transform picks the band.
+    grid = np.ones((rows, cols), dtype=bool)
+    idx = np.round(samples).astype(int)
+    ok = (idx[:, 0] >= 0) & (idx[:, 0] < rows) & (idx[:, 1] >= 0) & (idx[:, 1] < cols)
+    grid[idx[ok, 0], idx[ok, 1]] = False
+    band = np.argwhere(distance_transform_edt(grid) < half + 2.5)
+    dist, _ = cKDTree(samples).query(band.astype(np.float64))
+    coverage = np.zeros((rows, cols))
+    coverage[band[:, 0], band[:, 1]] = np.clip(half + 0.5 - dist, 0.0, 1.0)
+    paper, pen = 0.92, 0.12
+    grey = paper - (paper - pen) * coverage
+    truth = np.stack((dense[:, 1], -dense[:, 0]), axis=1)
+    if not camera:
+        return np.round(255 * grey).astype(np.uint8), truth
+    if blur_px > 0:
+        grey = gaussian_filter(grey, blur_px)
+    rr, cc = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    u, v = (rr - 0.5 * rows) / rows, (cc - 0.5 * cols) / cols
+    angle = rng.uniform(0.0, 2 * np.pi)
+    ramp = np.cos(angle) * u + np.sin(angle) * v
+    ramp = (ramp - ramp.min()) / max(np.ptp(ramp), 1e-12)
+    illum = (light[0] + (light[1] - light[0]) * ramp) * (1.0 - vignette * 2.0 * (u**2 + v**2))
+    tint = np.array((1.0, 0.96, 0.88))  # warm indoor light
+    rgb = grey[..., None] * illum[..., None] * tint + rng.normal(0.0, noise, (rows, cols, 3))
+    img = np.round(255 * np.clip(rgb, 0.0, 1.0)).astype(np.uint8)
+    if jpeg_quality is not None:
+        import io as _io
+
+        from PIL import Image
+
+        buf = _io.BytesIO()
+        Image.fromarray(img).save(buf, format="JPEG", quality=int(jpeg_quality))
+        img = np.asarray(Image.open(_io.BytesIO(buf.getvalue())).convert("RGB"))
+    return img, truth
+
