@@ -56,12 +56,41 @@ def from_file(path, **params) -> Target:
     return from_points(points, s=s, **params)
 
 
-def from_image(path, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
-               **params) -> Target:
-    """A `Target` from a photo or scan of one dark stroke (`trace_image`); params as for `from_points`."""
-    points = trace_image(path, px_to_m=px_to_m, clamp=clamp, n_points=n_points, threshold=threshold)
+def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 101,
+               threshold: float | None = None, method: str = "flatten", smooth_px: float = 2.5,
+               denoise_px: float = 1.0, background_px: float | None = None, min_area_fraction: float = 0.05,
+               units: str = "unit", **params) -> Target:
+    """A `Target` from a photo or scan of one dark stroke (`trace_image`, which takes the tracing params).
+
+    Scale: with px_to_m (metres per pixel) the target is in metres, points = pixels * px_to_m, whatever
+    `units` says; without it (None), units="unit" scales the curve to unit length and units="physical" is
+    refused (an image alone has no physical size). Other params (theta0, sigma, eta, length, name) are as
+    for `from_points`; `scale` is refused (px_to_m is the image's scale).
+
+    meta["trace"] reports the tracing: traced_length_px, traced_length (in the target's units), n_points,
+    stroke_width_px, threshold (the method used), units and per_px (target units per pixel), with the rest of
+    `trace_image`'s info.
+    """
+    import dataclasses
+
+    if units not in UNITS:
+        raise ValueError(f"units must be one of {UNITS}, got {units!r}")
+    if "scale" in params:
+        raise ValueError("an image target is scaled by px_to_m (metres per pixel), not scale")
+    if px_to_m is None and units == "physical":
+        raise ValueError("units='physical' needs px_to_m (metres per pixel) for an image target: give "
+                         "px_to_m=..., or units='unit' for a curve of unit length")
+    points, info = trace_image(path, px_to_m=1.0 if px_to_m is None else px_to_m, clamp=clamp,
+                               n_points=n_points, threshold=threshold, method=method, smooth_px=smooth_px,
+                               denoise_px=denoise_px, background_px=background_px,
+                               min_area_fraction=min_area_fraction, return_info=True)
     params.setdefault("name", f"image:{path}")
-    return from_points(points, **params)
+    physical = px_to_m is not None
+    target = from_points(points, units="physical" if physical else "unit", scale=1.0, **params)
+    per_px = float(px_to_m) if physical else float(target.s[-1] / chord_length(points)[-1])
+    info.update(units="physical" if physical else "unit", per_px=per_px,
+                traced_length=info["traced_length_px"] * per_px)
+    return dataclasses.replace(target, meta={**target.meta, "trace": info})
 
 
 KINDS = {"random": random_target, **PATTERNS, "file": from_file, "image": from_image}
