@@ -30,6 +30,7 @@ path only. Strokes wider than about a third of `background_px` need a larger `ba
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, map_coordinates
@@ -52,7 +53,9 @@ def _read(path) -> np.ndarray:
     if os.path.isdir(name):
         raise ValueError(f"cannot read image {name!r}: it is a folder, not an image file")
     try:
-        return io.imread(name)
+        with warnings.catch_warnings():  # imageio's legacy plugins warn about themselves while it probes
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return io.imread(name)
     except Exception as exc:  # imageio raises OSError, ValueError, ... with pip hints for plugins: drop them
         reason = str(exc).splitlines()[0].strip() if str(exc).strip() else type(exc).__name__
         raise ValueError(f"cannot read image {name!r}: not an image file skimage can decode (PNG, JPEG, TIFF, "

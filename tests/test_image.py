@@ -1,0 +1,221 @@
+"""Image targets as a phone camera gives them: `trace_image` on rendered photos of known curves.
+
+Every image is made here by `render_stroke`: a known smooth curve drawn as an anti-aliased round-capped pen
+stroke, then blurred, lit unevenly (0.55 to 1 across the page and a vignette, warm tint), noised and JPEG
+compressed, with ink specks and a spur bump on the stroke.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from rodnet.targets import make_target
+from rodnet.targets.geometry import chord_length, distance_to_polyline
+from rodnet.targets.image import render_stroke, trace_image
+
+SHAPE = (720, 720)
+CURVES = {  # C- and U-shaped, a near-corner, a random smooth curve
+    "letter_u": lambda: make_target("letter_u", n_points=2001).points,
+    "letter_c": lambda: make_target("letter_c", n_points=2001).points,
+    "letter_l": lambda: make_target("letter_l", n_points=2001).points,
+    "random-1": lambda: make_target("random", seed=1, n_points=2001).points,
+}
+_CACHE: dict = {}
+
+
+def photo(name: str, **kw):
+    """(image uint8 (H, W, 3), true centreline (m, 2) in trace_image's pixel frame, its length in px)."""
+    key = (name, tuple(sorted(kw.items())))
+    if key not in _CACHE:
+        args = dict(shape=SHAPE, width_px=7.0, blur_px=1.0, light=(0.55, 1.0), vignette=0.3, noise=0.04,
+                    jpeg_quality=65, specks=5, spur_px=4.0, seed=3)
+        args.update(kw)
+        img, truth = render_stroke(CURVES[name](), **args)
+        _CACHE[key] = img, truth, float(chord_length(truth)[-1])
+    return _CACHE[key]
+
+
+def rms_over_length(points, truth, length):
+    return float(np.sqrt(np.mean(distance_to_polyline(points, truth) ** 2)) / length)
+
+
+def save_jpeg(path, img, quality=90):
+    from PIL import Image
+
+    Image.fromarray(img).save(path, format="JPEG", quality=quality)
+    return path
+
+
+# -- accuracy on photos ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", sorted(CURVES))
+def test_photo_of_a_known_curve_traces_within_one_percent(name):
+    img, truth, length = photo(name)
+    pts, info = trace_image(img, n_points=201, return_info=True)
+    rms = rms_over_length(pts, truth, length)
+    assert rms <= 0.01, f"{name}: RMS distance / length {rms:.2e}"
+    assert info["traced_length_px"] == pytest.approx(length, rel=0.01)
+    assert chord_length(pts)[-1] == pytest.approx(length, rel=0.01)
+    # Tighter than the requirement, so that a regression shows long before it reaches 1 %.
+    assert rms <= 1e-3 and abs(info["traced_length_px"] / length - 1) <= 2e-3
+    # The ends are rebuilt to the drawn centreline's ends (the skeleton alone stops short of them).
+    assert np.linalg.norm(pts[0] - truth[0]) <= 2.0 and np.linalg.norm(pts[-1] - truth[-1]) <= 2.0
+    assert info["threshold"] == "flatten" and info["n_points"] == 201
+    assert info["stroke_width_px"] == pytest.approx(7.0, abs=2.0)
+    assert info["specks_ignored"] >= 5  # the specks were seen and dropped, not traced
+
+
+def test_sauvola_threshold_also_traces_a_photo():
+    img, truth, length = photo("letter_l")
+    pts, info = trace_image(img, n_points=201, method="sauvola", return_info=True)
+    assert info["threshold"] == "sauvola"
+    assert rms_over_length(pts, truth, length) <= 0.01
+    assert info["traced_length_px"] == pytest.approx(length, rel=0.01)
+
+
+def test_one_global_otsu_level_is_not_enough_for_a_photo():
+    """Why "flatten" is the default: Otsu's single level takes the dim side of the page for ink."""
+    img, truth, length = photo("letter_u")
+    try:
+        pts = trace_image(img, n_points=201, method="otsu")
+    except ValueError:
+        return
+    assert rms_over_length(pts, truth, length) > 0.01 or abs(chord_length(pts)[-1] / length - 1) > 0.01
+
+
+def test_fixed_threshold_still_works_on_an_evenly_lit_drawing():
+    img, truth = render_stroke(CURVES["letter_c"](), shape=SHAPE, width_px=7.0, camera=False)
+    length = chord_length(truth)[-1]
+    pts, info = trace_image(img, n_points=201, threshold=0.5, return_info=True)
+    assert info["threshold"] == "fixed" and info["threshold_level"] == 0.5
+    assert rms_over_length(pts, truth, length) <= 1e-3
+    assert info["traced_length_px"] == pytest.approx(length, rel=0.005)
+    with pytest.raises(ValueError, match="threshold must be a grey level"):
+        trace_image(img, threshold=2.0)
+    with pytest.raises(ValueError, match="method must be one of"):
+        trace_image(img, method="kmeans")
+
+
+def test_a_thick_marker_stroke_is_traced_to_its_centreline():
+    img, truth, length = photo("letter_u", width_px=21.0)
+    pts, info = trace_image(img, n_points=201, return_info=True)
+    assert info["stroke_width_px"] == pytest.approx(21.0, abs=3.0)
+    assert rms_over_length(pts, truth, length) <= 1e-3
+    assert info["traced_length_px"] == pytest.approx(length, rel=0.005)
+
+
+# -- scale and the clamp end -------------------------------------------------------------------------------
+
+def test_px_to_m_is_honoured_whatever_units_says(tmp_path):
+    img, truth, length = photo("letter_c")
+    path = save_jpeg(tmp_path / "c.jpg", img)
+    px_to_m = 2.5e-4
+    physical = make_target("image", path=str(path), px_to_m=px_to_m, units="physical")
+    assert physical.length == pytest.approx(length * px_to_m, rel=0.01)
+    trace = physical.meta["trace"]
+    assert trace["traced_length"] == pytest.approx(trace["traced_length_px"] * px_to_m)
+    assert trace["traced_length_px"] == pytest.approx(length, rel=0.01)
+    assert trace["units"] == "physical" and trace["per_px"] == px_to_m and trace["n_points"] == physical.n
+    assert trace["threshold"] == "flatten" and trace["stroke_width_px"] > 0
+    # units="unit" does not silently drop px_to_m: the target is in metres all the same.
+    unit_asked = make_target("image", path=str(path), px_to_m=px_to_m, units="unit")
+    assert unit_asked.length == pytest.approx(physical.length) and np.allclose(unit_asked.points, physical.points)
+    # Without px_to_m: unit length as before, and physical units are refused, naming px_to_m.
+    unit = make_target("image", path=str(path))
+    assert unit.length == pytest.approx(1.0) and unit.meta["trace"]["units"] == "unit"
+    assert unit.meta["trace"]["traced_length"] == pytest.approx(1.0, rel=1e-3)
+    assert np.allclose(unit.points * length, physical.points / px_to_m, atol=0.02 * length)
+    with pytest.raises(ValueError, match="px_to_m"):
+        make_target("image", path=str(path), units="physical")
+    with pytest.raises(ValueError, match="px_to_m"):
+        make_target("image", path=str(path), px_to_m=px_to_m, scale=2.0)
+    with pytest.raises(ValueError, match="px_to_m must be a finite number > 0"):
+        trace_image(img, px_to_m=-1.0)
+
+
+def test_trace_in_metres_is_pixels_times_px_to_m():
+    img, truth, length = photo("letter_c")
+    px, info = trace_image(img, n_points=201, return_info=True)
+    m, info_m = trace_image(img, n_points=201, px_to_m=1e-3, return_info=True)
+    assert np.allclose(m, 1e-3 * px)
+    assert info_m["traced_length"] == pytest.approx(1e-3 * info["traced_length_px"])
+    assert chord_length(m)[-1] == pytest.approx(1e-3 * length, rel=0.01)
+
+
+def test_the_clamp_end_is_the_right_end(tmp_path):
+    img, truth, length = photo("letter_l")  # starts at the top of the stem
+    top = trace_image(img, n_points=201)
+    assert np.linalg.norm(top[0] - truth[0]) <= 2.0
+    far_end = (-truth[-1, 1], truth[-1, 0])  # (row, col) of the end of the base
+    flipped = trace_image(img, n_points=201, clamp=far_end)
+    assert np.linalg.norm(flipped[0] - truth[-1]) <= 2.0 and np.linalg.norm(flipped[-1] - truth[0]) <= 2.0
+    assert np.allclose(flipped[::-1], top, atol=0.5)
+    t = make_target("image", path=str(save_jpeg(tmp_path / "l.jpg", img)), clamp=list(far_end))
+    assert np.array_equal(t.points[0], [0.0, 0.0])
+    direction = (truth[-2] - truth[-1]) / np.linalg.norm(truth[-2] - truth[-1])  # leaving the base's end
+    assert np.dot(t.points[5] / np.linalg.norm(t.points[5]), direction) > 0.95
+
+
+# -- clear errors ------------------------------------------------------------------------------------------
+
+def test_an_image_too_small_for_a_stroke_says_so():
+    img = np.full((5, 5), 255, dtype=np.uint8)
+    img[:, 1:4] = 20  # a 3-px stroke
+    with pytest.raises(ValueError, match=r"image too small to hold a stroke: 5 x 5 px"):
+        trace_image(img)
+
+
+def test_an_unreadable_file_says_so_without_a_pip_hint(tmp_path):
+    fake = tmp_path / "scan.png"
+    fake.write_text("x y\n0 0\n1 1\n")
+    with pytest.raises(ValueError, match="not an image file skimage can decode") as err:
+        trace_image(fake)
+    assert str(fake) in str(err.value) and "pip" not in str(err.value)
+    with pytest.raises(ValueError, match="cannot read image .*: no such file"):
+        trace_image(tmp_path / "missing.png")
+    with pytest.raises(ValueError, match="folder"):
+        trace_image(tmp_path)
+
+
+def test_a_photo_of_a_blank_page_has_no_curve():
+    rng = np.random.default_rng(0)
+    rows, cols = np.mgrid[0:300, 0:400]
+    page = 0.85 * (0.55 + 0.45 * cols / 399) + rng.normal(0.0, 0.04, (300, 400))  # uneven light, noise
+    with pytest.raises(ValueError, match="no dark curve"):
+        trace_image(np.clip(page, 0, 1))
+    with pytest.raises(ValueError, match="no curve"):
+        trace_image(np.full((50, 60), 0.9))
+    img, _, _ = photo("letter_u")
+    with pytest.raises(ValueError, match="light ink on dark paper"):
+        trace_image(255 - img)
+
+
+def test_two_comparable_strokes_are_refused_but_specks_are_not():
+    img, _, _ = photo("letter_u")
+    two = np.concatenate((img, img[:, ::-1]), axis=1)
+    with pytest.raises(ValueError, match="2 disconnected strokes"):
+        trace_image(two)
+    _, info = trace_image(img, return_info=True)  # the five specks are far smaller: ignored
+    assert info["specks_ignored"] >= 5
+
+
+def test_render_stroke_checks_its_points():
+    with pytest.raises(ValueError, match="points must be"):
+        render_stroke(np.zeros((1, 2)))
+    img, truth = render_stroke(CURVES["letter_u"](), shape=(200, 300), width_px=5.0, camera=False, margin_px=20)
+    assert img.shape == (200, 300) and img.dtype == np.uint8 and img.min() < 60 and img.max() > 200
+    assert (-truth[:, 1]).min() >= 19 and truth[:, 0].max() <= 300 - 19
+
+
+def test_a_jpeg_file_reads_as_well_as_the_array(tmp_path):
+    img, truth, length = photo("random-1")
+    buf = io.BytesIO()
+    from PIL import Image
+
+    Image.fromarray(img).save(buf, format="JPEG", quality=90)
+    (tmp_path / "r.jpg").write_bytes(buf.getvalue())
+    pts = trace_image(tmp_path / "r.jpg", n_points=201)
+    assert rms_over_length(pts, truth, length) <= 1e-3
