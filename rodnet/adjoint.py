@@ -34,6 +34,11 @@ whose forcing F, E is continuous (F is exact between nodes from the Hermite posi
 homogeneous boundary conditions. lam is found by multiple shooting over the forward's segments: one batched
 backward odeint of the particular solutions and the propagators Psi' = -A^T Psi, then one solve with the
 transposed forward Newton matrix J^T, whose structure is exactly the segment continuity of lam.
+
+Many cotangents at once (`curve_jacobian`): everything above is linear in the node cotangents, and Psi, A
+do not depend on them, so C cotangents are C extra columns of the propagator's state. The full Jacobian
+d Gamma(s_i) / d kappa0 takes the 3(N-1) unit node cotangents (O(N^2) work, independent of the number of
+points n), then the Hermite interpolant's 4 non-zero node weights per point (O(n N)).
 """
 
 from __future__ import annotations
@@ -70,55 +75,56 @@ class _Saved:
 
 
 def _node_cotangents(saved: _Saved, grad_out: torch.Tensor):
-    """dL/dx_j, dL/dy_j, dL/dtheta_j (B', N) from dL/dGamma(s_i) (B', n, 2) through the Hermite interpolant."""
+    """dL/dx_j, dL/dy_j, dL/dtheta_j (B, N) from dL/dGamma(s_i) (B, n, 2) through the Hermite interpolant."""
     sol, h = saved.solution, saved.shooter.h
-    reps = grad_out.shape[0] // sol.x.shape[0]
     with torch.enable_grad():
-        x, y, th = (v.detach().repeat_interleave(reps, 0).requires_grad_(True) for v in (sol.x, sol.y, sol.theta))
-        curve = hermite_curve(h, x, y, th, saved.s_query.repeat_interleave(reps, 0))
+        x, y, th = (v.detach().requires_grad_(True) for v in (sol.x, sol.y, sol.theta))
+        curve = hermite_curve(h, x, y, th, saved.s_query)
         return torch.autograd.grad(curve, (x, y, th), grad_out)
 
 
-def _backward(saved: _Saved, grad_out: torch.Tensor) -> torch.Tensor:
-    """dL/dkappa0 (B', N) for cotangents grad_out (B', n, 2); B' may be a multiple r*B (rod-major repeats)."""
+def _flip_cumsum(v: torch.Tensor) -> torch.Tensor:
+    """Sums over the last axis from each position to the end."""
+    return torch.flip(torch.cumsum(torch.flip(v, (-1,)), -1), (-1,))
+
+
+def _adjoint_nodes(saved: _Saved, gx: torch.Tensor, gy: torch.Tensor, gth: torch.Tensor) -> torch.Tensor:
+    """dL/dkappa0 (B, C, N) for C node cotangents per rod: dL/dx_j, dL/dy_j, dL/dtheta_j, each (B, C, N).
+
+    The adjoint is linear in the cotangents and its propagators Psi and the model Jacobian A are the same for
+    all of them, so the C particular solutions ride along as extra columns of the propagator's state: one
+    backward odeint of (B, K, d, d + C), one solve with J^T for C right-hand sides.
+    """
     sh, model, sol = saved.shooter, saved.model, saved.solution
-    b = sol.x.shape[0]
-    bb = grad_out.shape[0]
-    reps = bb // b
+    b, c = gx.shape[:2]
     d, k, m, n, h = sh.d, sh.k, sh.m, sh.n, sh.h
-    dtype, device = grad_out.dtype, grad_out.device
-    eta = sh.eta.repeat_interleave(reps)  # (B',)
+    dtype, device = gx.dtype, gx.device
+    eta = sh.eta  # (B,)
+    eta3 = eta[:, None, None]
     length = sh.length
 
-    gx, gy, gth = _node_cotangents(saved, grad_out)
     # mu_j, H_j on interval j = [s_j, s_j+1]: the sums over nodes i >= j + 1
-    tail = lambda v: torch.flip(torch.cumsum(torch.flip(v[:, 1:], (1,)), 1), (1,))  # noqa: E731
-    mux, muy, hj = tail(gx), tail(gy), tail(gth)  # (B', N-1)
-    x, y = (v.repeat_interleave(reps, 0) for v in (sol.x, sol.y))
-    dx, dy = x[:, 1:] - x[:, :-1], y[:, 1:] - y[:, :-1]
+    mux, muy, hj = (_flip_cumsum(v[..., 1:]) for v in (gx, gy, gth))  # (B, C, N-1)
+    x, y = sol.x, sol.y
+    dx, dy = (x[:, 1:] - x[:, :-1])[:, None], (y[:, 1:] - y[:, :-1])[:, None]
     f_step = -mux * dy + muy * dx  # int over interval j of mu_j . n
-    f_nodes = torch.cat((torch.flip(torch.cumsum(torch.flip(f_step, (1,)), 1), (1,)), f_step.new_zeros(bb, 1)), 1)
-    e_nodes = torch.cat((hj.new_zeros(bb, 1), -eta[:, None] * h * torch.cumsum(hj, 1)), 1)  # (B', N)
+    f_nodes = torch.cat((_flip_cumsum(f_step), f_step.new_zeros(b, c, 1)), -1)  # (B, C, N)
+    e_nodes = torch.cat((hj.new_zeros(b, c, 1), -eta3 * h * torch.cumsum(hj, -1)), -1)  # (B, C, N)
 
-    states = torch.stack((sol.theta, sol.M, sol.V, sol.T), -1)[..., :d].repeat_interleave(reps, 0)  # (B', N, d)
-    state_interp = GridCurvature(states.permute(0, 2, 1).reshape(bb * d, n), length)
-    theta_nodes = sol.theta.repeat_interleave(reps, 0)
-    kappa_rep = model.kappa0.values.repeat_interleave(reps, 0)
-    interp_kappa = GridCurvature(kappa_rep, length)
+    states = torch.stack((sol.theta, sol.M, sol.V, sol.T), -1)[..., :d]  # (B, N, d)
+    state_interp = GridCurvature(states.permute(0, 2, 1).reshape(b * d, n), length)
+    interp_kappa = model.kappa0
 
     def fields(s: torch.Tensor):
-        """Forward state q, Jacobian A, and forcing F, E at positions s (M,), for all B' rods."""
-        q = state_interp(s).view(bb, d, -1).permute(0, 2, 1)  # (B', M, d)
-        coef = tuple(interp_kappa(s) if i == 0 else c for i, c in enumerate(model.coefficients(s)))
-        _, a = model.rhs(coef, q, eta[:, None])
+        """Forward state q (B, M, d), Jacobian A (B, M, d, d), and forcing F, E (B, C, M) at positions s (M,)."""
+        q = state_interp(s).view(b, d, -1).permute(0, 2, 1)
+        _, a = model.rhs(model.coefficients(s), q, eta[:, None])
         sc = s.clamp(0.0, length)
         j = torch.floor(sc / h).long().clamp(0, n - 2)
-        pos = hermite_curve(h, x, y, theta_nodes, sc.expand(bb, -1))
-        jj = j.expand(bb, -1)
-        at = lambda v, idx: torch.gather(v, 1, idx)  # noqa: E731
-        f = (at(f_nodes, jj + 1) - at(mux, jj) * (at(y, jj + 1) - pos[..., 1])
-             + at(muy, jj) * (at(x, jj + 1) - pos[..., 0]))
-        e = at(e_nodes, jj) - eta[:, None] * at(hj, jj) * (sc - j * h)
+        pos = hermite_curve(h, x, y, sol.theta, sc.expand(b, -1))
+        f = (f_nodes[..., j + 1] - mux[..., j] * (y[:, j + 1] - pos[..., 1])[:, None]
+             + muy[..., j] * (x[:, j + 1] - pos[..., 0])[:, None])
+        e = e_nodes[..., j] - eta3 * hj[..., j] * (sc - j * h)
         inside = (s <= length * (1 + 1e-12)).to(dtype)
         return q, a * inside[:, None, None], f * inside, e * inside
 
@@ -127,29 +133,30 @@ def _backward(saved: _Saved, grad_out: torch.Tensor) -> torch.Tensor:
     table = None
     if sh.opts.method == "rk4":
         _, a_t, f_t, e_t = fields((sh.seg_start[:, None] + thirds).reshape(-1))
-        table = (a_t.unflatten(1, (k, 3 * m + 1)), f_t.unflatten(1, (k, 3 * m + 1)), e_t.unflatten(1, (k, 3 * m + 1)))
+        table = (a_t.unflatten(1, (k, 3 * m + 1)),  # (B, K, 3m+1, d, d)
+                 f_t.unflatten(2, (k, 3 * m + 1)).permute(0, 2, 3, 1),  # (B, K, 3m+1, C)
+                 e_t.unflatten(2, (k, 3 * m + 1)).permute(0, 2, 3, 1))
 
-    def func(tau, state):
+    def func(tau, state):  # state (B, K, d, d + C): propagator columns, then the C particular solutions
         i = round(float(tau.detach()) * 3 / h)
         if table is not None and abs(i * h / 3 - float(tau)) < 1e-9 * h and 0 <= i <= 3 * m:
             a, f, e = (v[:, :, i] for v in table)
         else:
             _, a, f, e = fields(sh.seg_start + tau)
-        lam, psi = state[..., :d], state[..., d:].unflatten(-1, (d, d))
-        at = a.transpose(-1, -2)
-        shifted = lam.clone()
-        shifted[..., 1] = shifted[..., 1] + e
-        dlam = -(at @ shifted[..., None])[..., 0]
-        dlam[..., 1] = dlam[..., 1] - eta[:, None] * f
-        return torch.cat((dlam, (-(at @ psi)).flatten(-2)), -1)
+            f, e = f.transpose(1, 2), e.transpose(1, 2)  # (B, K, C)
+        shifted = state.clone()
+        shifted[..., 1, d:] += e
+        out = -(a.transpose(-1, -2) @ shifted)
+        out[..., 1, d:] -= eta3 * f
+        return out
 
     # backward in local tau over every segment: nodes and 3 Gauss points per interval
     gauss = _GAUSS_U.to(dtype=dtype, device=device)
     local = torch.cat((torch.arange(m + 1, dtype=dtype, device=device),
                        (torch.arange(m, dtype=dtype, device=device)[:, None] + (gauss + 1) / 2).flatten()))
     local, order = torch.sort(local * h, descending=True)
-    eye = torch.eye(d, dtype=dtype, device=device).expand(bb, k, d, d)
-    y0 = torch.cat((grad_out.new_zeros(bb, k, d), eye.flatten(-2)), -1)
+    eye = torch.eye(d, dtype=dtype, device=device).expand(b, k, d, d)
+    y0 = torch.cat((eye, gx.new_zeros(b, k, d, c)), -1)
     if sh.opts.method == "rk4":
         out = odeint(func, y0, local, method="rk4", options=dict(step_size=h, interp="cubic"))
     else:
@@ -158,37 +165,38 @@ def _backward(saved: _Saved, grad_out: torch.Tensor) -> torch.Tensor:
     node_out, gauss_out = out[: m + 1], out[m + 1:].unflatten(0, (m, 3))
 
     # multiple-shooting combination: lam = Psi nu + p on each segment; J^T xi = -p(start)
-    jac = sol.newton_matrix.repeat_interleave(reps, 0)
-    p_start = node_out[0, ..., :d]  # (B', K, d)
-    xi = torch.linalg.solve(jac.transpose(-1, -2), -p_start.reshape(bb, k * d)).view(bb, k, d)
-    end_state = states[:, -1, :]
-    _, dg = model.tip_residual(end_state)
+    jac = sol.newton_matrix
+    p_start = node_out[0, ..., d:]  # (B, K, d, C)
+    xi = torch.linalg.solve(jac.transpose(-1, -2), -p_start.reshape(b, k * d, c)).view(b, k, d, c)
+    _, dg = model.tip_residual(states[:, -1, :])
     nu = xi.clone()
-    nu[:, -1] = (dg.transpose(-1, -2) @ xi[:, -1, 1:, None])[..., 0]
+    nu[:, -1] = dg.transpose(-1, -2) @ xi[:, -1, 1:]
 
-    def lam_at(o):  # o (..., B', K, d + d^2) -> lam (..., B', K, d)
-        psi = o[..., d:].unflatten(-1, (d, d))
-        return (psi @ nu[..., None])[..., 0] + o[..., :d]
-
-    lam_g = lam_at(gauss_out)  # (m, 3, B', K, d)
-    # quadrature points in s, per interval (segment k, step i, Gauss l) -> (B', K, m, 3)
+    # lam = Psi nu + p at the Gauss points: (m, 3, B, K, d, C)
+    lam_g = gauss_out[..., :d] @ nu + gauss_out[..., d:]
+    # quadrature points in s, per interval (segment k, step i, Gauss l) -> (B, C, K, m, 3)
     steps = torch.arange(m, dtype=dtype, device=device)[:, None]
     s_g = sh.seg_start[:, None, None] + (steps + (gauss + 1) / 2) * h
     s_flat = s_g.reshape(-1)  # (K*m*3,)
-    q, _, f, e = fields(s_flat)
-    lam_flat = lam_g.permute(2, 3, 0, 1, 4).reshape(bb, -1, d)  # (B', K*m*3, d)
+    q, _, f, _ = fields(s_flat)
+    lam_flat = lam_g.permute(2, 5, 3, 0, 1, 4).reshape(b, c, -1, d)  # (B, C, K*m*3, d)
     j = torch.floor(s_flat.clamp(0.0, length) / h).long().clamp(0, n - 2)
-    big_lam_theta = lam_flat[..., 0] + f + hj[:, j]
-    density = big_lam_theta
+    density = lam_flat[..., 0] + f + hj[..., j]
     if d == 4:  # general model: kappa0 also enters V' = ... + kappa T and T' = ... - kappa V
-        density = density + lam_flat[..., 2] * q[..., 3] - lam_flat[..., 3] * q[..., 2]
+        density = density + lam_flat[..., 2] * q[:, None, :, 3] - lam_flat[..., 3] * q[:, None, :, 2]
     weights = (_GAUSS_W.to(dtype=dtype, device=device) * h / 2).repeat(k * m)
     valid = (s_flat <= length * (1 + 1e-12)).to(dtype)
     idx, phi = interp_kappa.stencil(s_flat)  # (M, 4)
-    contrib = (density * weights * valid)[..., None] * phi  # (B', M, 4)
-    grad = grad_out.new_zeros(bb, n)
-    grad.index_add_(1, idx.reshape(-1), contrib.reshape(bb, -1))
+    contrib = (density * weights * valid)[..., None] * phi  # (B, C, M, 4)
+    grad = gx.new_zeros(b, c, n)
+    grad.index_add_(2, idx.reshape(-1), contrib.reshape(b, c, -1))
     return grad
+
+
+def _backward(saved: _Saved, grad_out: torch.Tensor) -> torch.Tensor:
+    """dL/dkappa0 (B, N) for the cotangent grad_out = dL/dGamma(s_i) (B, n, 2)."""
+    gx, gy, gth = _node_cotangents(saved, grad_out)
+    return _adjoint_nodes(saved, gx[:, None], gy[:, None], gth[:, None])[:, 0]
 
 
 class _AdjointCurve(torch.autograd.Function):
@@ -215,7 +223,13 @@ def adjoint_curve(kappa0, scene, s, options=None, init=None):
 
 
 def curve_jacobian(kappa0: torch.Tensor, scene, s, options: SolverOptions | None = None, init=None):
-    """d Gamma(s_i) / d kappa_j, shape (B, n, 2, N), by one adjoint backward with all 2n cotangents at once."""
+    """d Gamma(s_i) / d kappa_j, shape (B, n, 2, N), and the forward Solution.
+
+    Gamma(s_i) depends on kappa0 only through the node values x_j, y_j, theta_j that the Hermite interpolant
+    reads, so one adjoint backward with the 3(N-1) node cotangents (node 0 is clamped) gives their Jacobian
+    (B, 3(N-1), N); each point then combines the rows of its interval's two end nodes. Cost and memory are
+    O(N^2) for the adjoint plus O(n N) for the output, whatever the number of points n.
+    """
     from .gradients import check_query
 
     s = check_query(kappa0, scene, s)
@@ -223,6 +237,35 @@ def curve_jacobian(kappa0: torch.Tensor, scene, s, options: SolverOptions | None
     model, _, shooter = prepare(kappa0.detach(), scene, options)
     saved = _Saved(shooter, model, sol, s)
     b, nq = s.shape
-    basis = torch.eye(2 * nq, dtype=kappa0.dtype, device=kappa0.device).view(2 * nq, nq, 2)
-    grads = _backward(saved, basis.repeat(b, 1, 1))  # (B*2n, N), rod-major
-    return grads.view(b, nq, 2, -1), sol
+    n, h = shooter.n, shooter.h
+    dtype, device = kappa0.dtype, kappa0.device
+
+    # node cotangents: unit dL/dx_j, dL/dy_j, dL/dtheta_j for j = 1..N-1
+    unit = torch.eye(n, dtype=dtype, device=device)[1:]
+    zero = torch.zeros_like(unit)
+    cot = (torch.cat((unit, zero, zero)), torch.cat((zero, unit, zero)), torch.cat((zero, zero, unit)))
+    nodes = _adjoint_nodes(saved, *(v.expand(b, -1, -1) for v in cot))  # (B, 3(N-1), N)
+    first = nodes.new_zeros(b, 1, n)  # x_0, y_0, theta_0 are fixed by the clamp
+    jx, jy, jth = (torch.cat((first, part), 1) for part in nodes.split(n - 1, 1))  # each (B, N nodes, N)
+
+    # chain with the Hermite interpolant (`hermite_curve`): point i reads nodes j_i and j_i + 1
+    u_all = s / h
+    j = torch.floor(u_all).long().clamp(0, n - 2)
+    u = u_all - j
+    h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+    h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+    th0, th1 = torch.gather(sol.theta, 1, j), torch.gather(sol.theta, 1, j + 1)
+    coef = torch.stack((h00, h01, -h * h10 * torch.sin(th0), -h * h11 * torch.sin(th1),  # d x(s_i) / d(x, theta)
+                        h * h10 * torch.cos(th0), h * h11 * torch.cos(th1)), -1)[..., None]  # d y / d theta
+    out = nodes.new_empty(b, nq, 2, n)
+    rods = torch.arange(b, device=device)[:, None]
+    chunk = max(1, (1 << 20) // max(1, b * n))  # points per pass: ~8 MB float64 temporaries each
+    for lo in range(0, nq, chunk):
+        hi = min(lo + chunk, nq)
+        j0, j1, w = j[:, lo:hi], j[:, lo:hi] + 1, coef[:, lo:hi]
+        t0, t1 = jth[rods, j0], jth[rods, j1]
+        out[:, lo:hi, 0] = w[..., 0, :] * jx[rods, j0] + w[..., 1, :] * jx[rods, j1] + w[..., 2, :] * t0 \
+            + w[..., 3, :] * t1
+        out[:, lo:hi, 1] = w[..., 0, :] * jy[rods, j0] + w[..., 1, :] * jy[rods, j1] + w[..., 4, :] * t0 \
+            + w[..., 5, :] * t1
+    return out, sol
