@@ -67,9 +67,11 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     refused (an image alone has no physical size). Other params (theta0, sigma, eta, length, name) are as
     for `from_points`; `scale` is refused (px_to_m is the image's scale).
 
-    meta["trace"] reports the tracing: traced_length_px, traced_length (in the target's units), n_points,
-    stroke_width_px, threshold (the method used), units and per_px (target units per pixel), with the rest of
-    `trace_image`'s info.
+    meta["trace"] reports the tracing: traced_length_px (the traced centreline's length in pixels),
+    traced_length (the same in the target's units), n_points, stroke_width_px, threshold (the method used),
+    units and per_px (target units per pixel), with the rest of `trace_image`'s info. The target's own length
+    is its n_points polyline's, a little shorter than traced_length on a curved stroke (chords cut the
+    bends: about 0.1 % for a U at 101 points).
     """
     import dataclasses
 
