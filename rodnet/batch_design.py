@@ -122,7 +122,7 @@ def _check(targets, etas, degree, n_nodes, max_iter):
     chord = [i for i, t in enumerate(targets) if t.s_is_chord and t.sigma]
     if chord:
         raise ValueError(f"targets {chord[:10]} carry chord-length s of noisy points; design_batch uses placement "
-                         f"'fixed' (s as arc lengths): use rodnet.design(placement='scale') for them")
+                         f"'fixed' (s as arc lengths): use rodnet.design (placement 'project') for them")
     lengths = {float(t.length) for t in targets}
     if len(lengths) != 1:
         raise ValueError(f"all targets must share one rod length (one surrogate basis), got {sorted(lengths)}")
@@ -297,6 +297,18 @@ def design_batch(
         w = weights[idx].repeat_interleave(2, dim=1)  # (b', 2n)
         r = resid[idx].reshape(bsz, -1)
         jw = jac * w[..., None]
+        # first-order test, as rodnet.design's: max_j |cos(r, J_j)| <= gtol (or a residual at round-off)
+        r_norm = torch.sqrt((w * r.square()).sum(1))
+        cos = ((jw.transpose(1, 2) @ r[..., None])[..., 0].abs()
+               / (torch.sqrt((w[..., None] * jac.square()).sum(1)) * r_norm[:, None]).clamp(min=1e-300)).amax(1)
+        exact = r_norm <= 1e-10 * length * torch.sqrt(n_pts[idx].to(r.dtype))
+        stationary = exact | (cos <= settings.gtol)
+        if stationary.any():
+            for j in stationary.nonzero().flatten().tolist():
+                i = int(idx[j])
+                reason[i], active[i] = "first_order", False
+            it -= 1
+            continue
         hess = jac.transpose(1, 2) @ jw  # (b', P, P)
         grad = (jw.transpose(1, 2) @ r[..., None])[..., 0]  # (b', P)
         diag = hess.diagonal(dim1=1, dim2=2)

@@ -50,6 +50,37 @@ def hermite_curve(s_nodes_h: float, x, y, theta, s_query: torch.Tensor) -> torch
     return torch.stack((px, py), dim=-1)
 
 
+def project_feet(sol: Solution, eta, points: torch.Tensor, s: torch.Tensor, steps: int = 4) -> torch.Tensor:
+    """Arc lengths (B, n) of the feet of points (B, n, 2) on the deformed curves of `sol`, from stations s.
+
+    Newton steps along each curve on the stationarity of |p - Gamma(s)|^2: s += t.r / (1 - kappa n.r), with
+    r = p - Gamma(s), t, n the unit tangent and normal and kappa = theta' = eta M + kappa0 the curvature
+    (linear between nodes). Local steps keep every point on its own stretch of a self-crossing curve; the
+    stations stay in [0, S]. No gradient flows through the feet (at a foot d|r|/ds = 0).
+    """
+    with torch.no_grad():
+        n_nodes = sol.theta.shape[1]
+        length = float(sol.s[-1])
+        h = length / (n_nodes - 1)
+        eta = torch.as_tensor(eta, dtype=sol.theta.dtype, device=sol.theta.device).reshape(-1, 1)
+        kap = eta * sol.M + sol.kappa0
+        s = s.clamp(0.0, length).clone()
+        for _ in range(steps):
+            u = (s / h).clamp(0, n_nodes - 1 - 1e-12)
+            j = u.floor().long().clamp(max=n_nodes - 2)
+            w = u - j
+            th = torch.gather(sol.theta, 1, j) * (1 - w) + torch.gather(sol.theta, 1, j + 1) * w
+            kp = torch.gather(kap, 1, j) * (1 - w) + torch.gather(kap, 1, j + 1) * w
+            r = points - hermite_curve(h, sol.x, sol.y, sol.theta, s)
+            c, sn = torch.cos(th), torch.sin(th)
+            tr = c * r[..., 0] + sn * r[..., 1]
+            nr = -sn * r[..., 0] + c * r[..., 1]
+            denom = 1.0 - kp * nr
+            ok = denom > 0.3
+            s = (s + torch.where(ok, tr / torch.where(ok, denom, torch.ones_like(denom)), tr)).clamp(0.0, length)
+    return s
+
+
 def check_query(kappa0: torch.Tensor, scene, s: torch.Tensor) -> torch.Tensor:
     """Validate kappa0 (B, N) and s ((B, n) or (n,)); return s as (B, n) in kappa0's dtype/device."""
     if not isinstance(kappa0, torch.Tensor) or kappa0.ndim != 2:
@@ -163,4 +194,4 @@ def deformed_curve(
     return (curve, sol) if return_solution else curve
 
 
-__all__ = ["GRADIENTS", "NotConvergedError", "deformed_curve", "hermite_curve"]
+__all__ = ["GRADIENTS", "NotConvergedError", "deformed_curve", "hermite_curve", "project_feet"]

@@ -10,10 +10,18 @@
    (RMS residual per coordinate <= discrepancy * sigma, when the target knows its sigma), and return the
    best iterate seen.
 
-Where the measured points sit on the rod ("placement", notes fact 4): "fixed" uses the target's s_i as they
-are (right when they are exact arc lengths, e.g. generated data); "scale" fits one factor c on them,
-s_i -> c s_i, jointly with phi (right for chord-length s_i of noisy points with a known rod length: the
-chord length is inflated by the noise). "auto" picks "scale" when the target's s is its chord length.
+Where the measured points sit on the rod ("placement", docs/physics.md §5): "fixed" uses the target's s_i as
+they are (right when they are exact arc lengths, e.g. generated data); "project" puts every point at its foot
+on the current deformed rod, re-projected at every evaluation (orthogonal distance regression: right for
+chord-length s_i of measured points, whose chord length carries the noise). "auto" picks "project" when the
+target's s is its chord length or its rod length is unknown. Such targets are read first by one smooth fit
+(`rodnet.targets.curvefit`), which estimates what the data leave open: the rod length, the clamp angle and
+the noise level sigma (reported as sigma_estimated, and used for the discrepancy stop and e/floor).
+
+A design never returns something worse than a start it computed: the best iterate, the initial design and the
+theory and direct baselines are scored alike, and the best is returned (`DesignResult.chosen`). `converged`
+means a first-order optimum (Levenberg-Marquardt's gradient test) or the discrepancy level was reached; a
+stall (no step decreased the loss, rel_tol, max_iter) is reported as not converged.
 
 Optimisers are small frozen settings dataclasses (`Adam`, `PaperAdam`, `LBFGS`, `GaussNewton`), or their
 names. The loop reports to callbacks (objects with optional `on_start(info)`, `on_iteration(record)`,
@@ -35,21 +43,26 @@ import torch
 import torch.autograd.forward_ad as fwAD
 from torch import nn
 
-from .baselines import direct_inverse, evaluate_e, theory_inverse
-from .gradients import GRADIENTS, NotConvergedError, deformed_curve, hermite_curve
+from .baselines import direct_kappa0, theory_inverse
+from .adjoint import curve_jacobian
+from .gradients import GRADIENTS, NotConvergedError, deformed_curve, hermite_curve, project_feet
 from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, solve
 from .stability import verify_design
 from .surrogates import SURROGATES, make_surrogate
+from .surrogates import _Surrogate as _SurrogateBase
 from .targets.base import Target
+from .targets.curvefit import fit_target
 from .targets.fit import fit_theta_auto
 from .targets.geometry import distance_to_polyline
 
 log = logging.getLogger(__name__)
 
 INITS = ("theory", "direct", "zero")
-PLACEMENTS = ("auto", "fixed", "scale")
-CONVERGED_STOPS = ("discrepancy", "loss_threshold", "rel_tol", "paper_threshold", "no_decrease")
+PLACEMENTS = ("auto", "fixed", "project")
+# stops that are convergence: the discrepancy level, the user's loss threshold or the paper's, or a first-order
+# optimum (Levenberg-Marquardt's gradient test). A stall (rel_tol, no_decrease, max_iter) is not.
+CONVERGED_STOPS = ("discrepancy", "loss_threshold", "paper_threshold", "first_order")
 
 
 # -- optimiser settings -------------------------------------------------------------------------------
@@ -106,6 +119,7 @@ class GaussNewton:
     decrease: float = 0.3
     min_damping: float = 1e-9
     max_tries: int = 12  # rejected steps per iteration before stopping with "no_decrease"
+    gtol: float = 1e-6  # first-order test: max_j |cos(angle between r and column j of J)| <= gtol
     patience: int = 1
     name: ClassVar[str] = "gauss_newton"
 
@@ -125,7 +139,6 @@ class IterationRecord:
     lr: float  # step size (first-order, L-BFGS) or damping lambda (Gauss-Newton)
     residual: float  # forward solver's max-abs shooting residual
     newton_iterations: int  # forward solver's Newton iterations (warm-started)
-    placement_scale: float  # the fitted factor on s_i (1 when placement is "fixed")
     kappa0: np.ndarray  # (N,) on the nodes s_nodes
     s_nodes: np.ndarray  # (N,)
     curve: np.ndarray  # (n, 2) designed positions at the measured points' s_i
@@ -167,13 +180,18 @@ class DesignResult:
     wall_time_s: float
     interrupted: bool
     placement: str
-    placement_scale: float
     reached: bool | None
     reach_distance: float | None
     stable: bool | None = None
     min_eigenvalue: float | None = None
     warning: str | None = None
     events: list[str] = field(default_factory=list)
+    sigma_estimated: float | None = None  # sigma from the fit residuals, when the target gave none
+    length: float = 1.0  # the rod length designed for
+    length_source: str = "given"  # "given" or "estimated" from the points
+    theta0: float = 0.0  # the clamp angle designed for
+    theta0_source: str = "given"
+    chosen: str = "iterate"  # what was returned: the best "iterate", the "initial" design, "theory" or "direct"
     surrogate: str = ""
     optimizer: str = ""
     eta: float = 0.0
@@ -197,16 +215,11 @@ class Callback:
 
 # -- the problem ----------------------------------------------------------------------------------------
 class _Model(nn.Module):
-    """The surrogate plus the placement factor c on s_i (a parameter only when placement is "scale")."""
+    """The surrogate whose parameters the optimisers move."""
 
-    def __init__(self, surrogate: nn.Module, scale0: float, fit_scale: bool):
+    def __init__(self, surrogate: nn.Module):
         super().__init__()
         self.surrogate = surrogate
-        self.fit_scale = fit_scale
-        if fit_scale:
-            self.scale = nn.Parameter(torch.tensor([scale0]))
-        else:
-            self.register_buffer("scale", torch.tensor([1.0]))
 
 
 @dataclass
@@ -223,17 +236,17 @@ class _State:
 
 
 class _Problem:
-    def __init__(self, model: _Model, scene: Scene, s_nodes, points, s_meas, weights, gradient, options, length):
+    def __init__(self, model: _Model, scene: Scene, s_nodes, points, s_meas, weights, gradient, options, length,
+                 project: bool = False):
         self.model, self.scene, self.s_nodes = model, scene, s_nodes
         self.points, self.s_meas, self.weights = points, s_meas, weights
         self.gradient, self.options, self.length = gradient, options, length
+        self.project = project  # placement "project": every point at its foot on the current deformed curve
+        self.stations = s_meas.clamp(0.0, length).clone()  # the feet of the last evaluation (project)
         self.last_solution: Solution | None = None
         self.shape_guess: torch.Tensor | None = None  # (1, N) theta to start the first solve from
+        self.offset = torch.zeros_like(s_nodes)[None]  # (1, N) fixed part of kappa0 (keep_remainder)
         self.iteration = 0  # set by the loops, for messages
-
-    def placed(self) -> torch.Tensor:
-        """s_i on the rod: c * s_i clamped to [0, S]; differentiable in c (zero slope where clamped)."""
-        return (self.model.scale * self.s_meas).clamp(0.0, self.length)
 
     def tangents(self, sol: Solution, s: torch.Tensor) -> torch.Tensor:
         """(n, 2) unit tangents at s from the solution's node angles (linear interpolation)."""
@@ -243,73 +256,107 @@ class _Problem:
         th = sol.theta[0, j] + (u - j) * (sol.theta[0, (j + 1).clamp(max=sol.theta.shape[1] - 1)] - sol.theta[0, j])
         return torch.stack((torch.cos(th), torch.sin(th)), -1)
 
+    def _init(self):
+        return self.last_solution if self.last_solution is not None else self.shape_guess
+
+    def state_of(self, kappa: torch.Tensor, with_grad: bool = False, loss_scale: float = 1.0,
+                 keep: bool = True) -> _State:
+        """Solve for kappa (1, N) (warm-started), place the points, score; with_grad: backprop the loss.
+
+        Placement "project" first solves, then moves every station to its point's foot on the new curve
+        (`project_feet`), and reads the curve there: the residuals are then normal to the curve, and the loss
+        is the mean squared distance from the points to the deformed rod (orthogonal distance regression).
+        """
+        if self.project:
+            with torch.no_grad():
+                _, sol = deformed_curve(kappa.detach(), self.scene, self.stations[None], gradient="autograd",
+                                        options=self.options, return_solution=True, init=self._init())
+            stations = project_feet(sol, self.scene.eta, self.points[None], self.stations[None])[0]
+            if with_grad:
+                curve, sol = deformed_curve(kappa, self.scene, stations[None], gradient=self.gradient,
+                                            options=self.options, return_solution=True, init=sol)
+                curve = curve[0]
+            else:
+                h = self.length / (sol.theta.shape[1] - 1)
+                curve = hermite_curve(h, sol.x, sol.y, sol.theta, stations[None])[0]
+            s_pl = stations
+        else:
+            s_pl = self.stations
+            curve, sol = deformed_curve(kappa, self.scene, s_pl[None], gradient=self.gradient,
+                                        options=self.options, return_solution=True, init=self._init())
+            curve = curve[0]
+        r = curve - self.points
+        rss = (self.weights[:, None] * r.square()).sum()
+        loss = rss / self.points.shape[0]
+        if with_grad:
+            (loss / loss_scale).backward()
+        if keep:
+            self.last_solution = sol
+            if self.project:
+                self.stations = s_pl.detach()
+        e = float(r.detach().norm(dim=-1).mean()) / self.length
+        return _State(float(loss.detach()), float(rss.detach()), e, r.detach(), curve.detach(),
+                      s_pl.detach(), kappa.detach()[0], sol)
+
     def evaluate(self, with_grad: bool, loss_scale: float = 1.0) -> _State:
-        """Forward solve (warm-started), positions and loss; with_grad: backprop loss / loss_scale into phi."""
+        """The surrogate's kappa0 scored by `state_of`; with_grad: backprop loss / loss_scale into phi."""
         for p in self.model.parameters():
             p.grad = None
         with torch.set_grad_enabled(with_grad):
-            kappa = self.model.surrogate(self.s_nodes)
-            if not torch.isfinite(kappa).all() or not torch.isfinite(self.model.scale).all():
+            kappa = self.model.surrogate(self.s_nodes) + self.offset
+            if not torch.isfinite(kappa).all():
                 raise _Stop("nan", f"iteration {self.iteration}: the optimiser step made the surrogate's kappa0 "
                                    "non-finite")
-            s_pl = self.placed()
-            curve, sol = deformed_curve(kappa, self.scene, s_pl.detach()[None], gradient=self.gradient,
-                                        options=self.options, return_solution=True,
-                                        init=self.last_solution if self.last_solution is not None
-                                        else self.shape_guess)
-            curve = curve[0]
-            if self.model.fit_scale:  # value at s_pl, slope tangent * dc s_i: a linear term zero in value
-                curve = curve + self.tangents(sol, s_pl.detach()) * (s_pl - s_pl.detach())[:, None]
-            r = curve - self.points
-            rss = (self.weights[:, None] * r.square()).sum()
-            loss = rss / self.points.shape[0]
-            if with_grad:
-                (loss / loss_scale).backward()
-        self.last_solution = sol
+            state = self.state_of(kappa, with_grad, loss_scale)
         grads = [p.grad for p in self.model.parameters() if p.grad is not None]
-        gnorm = float(torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))) * loss_scale if grads \
-            else float("nan")
-        e = float(r.detach().norm(dim=-1).mean()) / self.length
-        return _State(float(loss.detach()), float(rss.detach()), e, r.detach(), curve.detach(),
-                      s_pl.detach(), kappa.detach()[0], sol, gnorm)
+        state.grad_norm = float(torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))) * loss_scale \
+            if grads else float("nan")
+        return state
+
+    def surrogate_jacobian(self) -> torch.Tensor:
+        """d kappa0(s_nodes) / d phi, (N, P_sur), in the order of surrogate.parameters()."""
+        sur = self.model.surrogate
+        if hasattr(sur, "basis") and len(list(sur.parameters())) == 1:  # linear in its one coefficient tensor
+            return sur.basis(self.s_nodes).detach()
+        params = [p for p in sur.parameters()]
+        with torch.enable_grad():
+            out = sur(self.s_nodes)[0]
+            rows = [torch.cat([g.reshape(-1) if g is not None else torch.zeros_like(p).reshape(-1)
+                               for g, p in zip(torch.autograd.grad(out[i], params, retain_graph=True,
+                                                                   allow_unused=True), params)])
+                    for i in range(out.shape[0])]
+        return torch.stack(rows).detach()
 
     def jacobian(self, state: _State) -> torch.Tensor:
         """d r / d theta of shape (2n, P): d Gamma / d kappa0 (from torch) chained with d kappa0 / d phi.
 
         With gradient="adjoint", d Gamma / d kappa0 (2n, N) comes from `rodnet.adjoint.curve_jacobian` (one
-        adjoint sweep with all 2n cotangents). Otherwise it is forward-mode AD through `deformed_curve` along
-        the P columns of d kappa0 / d phi, batched as P copies of the rod: one batched solve instead of 2n
-        backward passes, since P << 2n.
+        adjoint sweep with all cotangents). Otherwise it is forward-mode AD through `deformed_curve` along
+        the P columns of d kappa0 / d phi, batched as P copies of the rod. Columns follow the order of
+        `vector()`. With placement "project" each point's rows
+        are projected onto the curve's normal there: a tangential move is taken up by the point's foot
+        (variable projection), so only the normal part of d Gamma / d phi changes the distance.
         """
         kappa = state.kappa0[None]
         s = state.s_points[None]
-        sur = self.model.surrogate
-        params = {k: v.detach() for k, v in sur.named_parameters()}
-        jp = torch.func.jacrev(lambda p: torch.func.functional_call(sur, p, (self.s_nodes,)))(params)
-        jphi = torch.cat([jp[k].reshape(kappa.shape[1], -1) for k in params], dim=1)  # (N, P_sur)
-        curve_jacobian = None
+        jphi = self.surrogate_jacobian()  # (N, P_sur)
         if self.gradient == "adjoint":
-            from . import adjoint
-
-            curve_jacobian = getattr(adjoint, "curve_jacobian", None)
-        if curve_jacobian is not None:
-            out = curve_jacobian(kappa, self.scene, s, options=self.options, init=state.solution)
-            jk = out[0] if isinstance(out, tuple) else out
+            jk, _ = curve_jacobian(kappa, self.scene, s, options=self.options, init=state.solution)
             jac = jk.reshape(-1, kappa.shape[1]) @ jphi
         else:
-            method = "autograd" if self.gradient == "adjoint" else self.gradient
             p = jphi.shape[1]
             init = replace(state.solution, starts=state.solution.starts.expand(p, -1, -1).contiguous())
             with fwAD.dual_level():
                 dual = fwAD.make_dual(kappa.expand(p, -1).contiguous(), jphi.T.contiguous())
-                out = deformed_curve(dual, self.scene, s.expand(p, -1), gradient=method, options=self.options,
+                out = deformed_curve(dual, self.scene, s.expand(p, -1), gradient=self.gradient, options=self.options,
                                      init=init)
                 tangent = fwAD.unpack_dual(out).tangent  # (P, n, 2)
             jac = tangent.reshape(p, -1).T
-        if self.model.fit_scale:
-            inside = (self.model.scale * self.s_meas > 0) & (self.model.scale * self.s_meas < self.length)
-            col = self.tangents(state.solution, state.s_points) * (self.s_meas * inside)[:, None]
-            jac = torch.cat((jac, col.reshape(-1, 1)), dim=1)
+        if self.project:
+            t = self.tangents(state.solution, state.s_points)
+            nrm = torch.stack((-t[:, 1], t[:, 0]), -1)  # (n, 2)
+            j3 = jac.reshape(-1, 2, jac.shape[1])
+            jac = (nrm[:, :, None] * (nrm[:, :, None] * j3).sum(1, keepdim=True)).reshape(jac.shape)
         return jac.detach()
 
     def vector(self) -> torch.Tensor:
@@ -346,6 +393,10 @@ def _check_inputs(target, eta, surrogate, optimizer, init, gradient, placement, 
         raise ValueError(f"unknown init {init!r}; expected one of {INITS}")
     if gradient not in GRADIENTS:
         raise ValueError(f"unknown gradient {gradient!r}; expected one of {GRADIENTS}")
+    if placement == "scale":
+        raise ValueError("placement 'scale' is gone: one fitted factor on chord-length s stalls, and from a far "
+                         "start it collapses every point onto the clamp; use placement='project' (each point at "
+                         "its nearest point of the rod, docs/physics.md §5), which 'auto' picks for such targets")
     if placement not in PLACEMENTS:
         raise ValueError(f"unknown placement {placement!r}; expected one of {PLACEMENTS}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:
@@ -361,23 +412,25 @@ def _check_inputs(target, eta, surrogate, optimizer, init, gradient, placement, 
                              f"got shape {ps.shape}")
 
 
-def _baseline(kind: str, target: Target, eta: float, n_nodes: int, theory_degree: int) -> torch.Tensor:
+def _baseline(kind: str, target: Target, eta: float, n_nodes: int, theory_degree: int, fit) -> torch.Tensor:
     if kind == "theory":
         return theory_inverse(target, eta, degree=theory_degree, n_nodes=n_nodes)
     if kind == "direct":
-        return direct_inverse(target, eta, n_nodes=n_nodes)
+        return direct_kappa0(fit, eta, n_nodes)
     return torch.zeros(n_nodes, dtype=torch.float64)
 
 
-def _baseline_e(kappa0: torch.Tensor | None, target, eta, options) -> float | None:
+def _score(prob: _Problem, kappa0: torch.Tensor | None, kw: dict, note) -> _State | None:
+    """A ready kappa0 (N,) scored like the iterates (None when it is missing or its solve fails)."""
     if kappa0 is None or not torch.isfinite(kappa0).all():
         return None
     try:
-        ev = evaluate_e(kappa0, target, eta, options=options)
-    except (ValueError, RuntimeError) as err:
-        log.warning("baseline evaluation failed: %s", err)
+        with torch.no_grad():
+            st = prob.state_of(kappa0.to(**kw)[None], keep=False)
+    except (NotConvergedError, ValueError, RuntimeError) as err:
+        note(f"baseline scoring failed: {err}")
         return None
-    return ev.e if ev.converged else None
+    return st if bool(st.solution.converged[0]) else None
 
 
 class _Stop(Exception):
@@ -412,6 +465,7 @@ def design(
     baselines: bool = True,
     branch: str = "target",
     verify: bool = True,
+    keep_remainder: bool = True,
 ) -> DesignResult:
     """Design kappa0 so that the rod with stiffness ratio eta hangs in the target's shape.
 
@@ -428,7 +482,7 @@ def design(
         discrepancy: stop once RMS residual per coordinate <= discrepancy * target.sigma (when sigma is known
             and > 0); None or 0 disables it.
         point_sigma: optional (n,) per-point noise levels; weights w_i = (mean sigma / sigma_i)^2 (mean 1).
-        placement: "auto" | "fixed" | "scale" (module docstring).
+        placement: "auto" | "fixed" | "project" (module docstring).
         callbacks: objects with optional on_start / on_iteration / on_end.
         device, dtype: where and in which precision to compute.
         n_nodes: N, the solver grid; solver_options: `SolverOptions` of the forward solves.
@@ -440,6 +494,9 @@ def design(
             design follows the equilibrium nearest the target, as the paper's BVP solves do; "loading": it
             starts cold, on the equilibrium that loading from eta = 0 reaches. Either way `verify` says
             whether the rod really hangs in the designed shape.
+        keep_remainder: kappa0 = surrogate(s) + (init kappa0 - the surrogate's fit of it): the detail of the
+            init that the surrogate cannot follow (a corner, say) stays as a fixed offset, so iteration 0 is
+            the init itself and the optimiser learns a correction. False: the surrogate's fit alone.
         verify: check the design with `rodnet.verify_design`: `stable` (second variation of the energy) and
             `reached` (an independent quasi-static loading from eta = 0 ends on it), with a warning if not.
 
@@ -468,12 +525,39 @@ def design(
         if getattr(module, "batch", 1) != 1:
             raise ValueError(f"a design fits one rod: surrogate batch must be 1, got {module.batch}")
     if placement == "auto":
-        placement = "scale" if target.s_is_chord else "fixed"
-    n_params = sum(p.numel() for p in module.parameters()) + (placement == "scale")
+        placement = "project" if target.needs_placement else "fixed"
+    n_params = sum(p.numel() for p in module.parameters())
     if target.n < n_params:
         raise ValueError(f"the target has {target.n} points but the design has {n_params} parameters "
-                         f"({sur_name}{' + placement scale' if placement == 'scale' else ''}); use a smaller "
-                         f"surrogate or more points")
+                         f"({sur_name}); use a smaller surrogate or more points")
+    events: list[str] = []
+
+    def note(msg: str) -> None:
+        events.append(msg)
+        log.info(msg)
+
+    # what the data say about the rod (docs/physics.md §5): its length and clamp angle when they are not
+    # known, the noise level when it is not given, and where the points sit; one fit, reused below
+    curve_fit, sigma_estimated = None, None
+    length_given, theta0_given = bool(target.length_known), bool(target.theta0_known)
+    if target.needs_placement or not target.theta0_known:
+        curve_fit = fit_target(target)
+        updates = {}
+        if not target.length_known:
+            updates.update(length=curve_fit.length, length_known=True)
+            note(f"rod length estimated from the points: {curve_fit.length:.6g} (the polyline is "
+                 f"{float(target.s[-1]):.6g} long); give the length to fix it")
+        if not target.theta0_known:
+            updates.update(theta0=curve_fit.theta0, theta0_known=True)
+        if target.sigma is None:
+            sigma_estimated = curve_fit.sigma
+            note(f"sigma estimated from the fit residuals: {sigma_estimated:.3g}")
+        if placement == "project":
+            updates.update(s=np.minimum(np.maximum.accumulate(curve_fit.stations), curve_fit.length))
+        target = replace(target, **updates)
+        length = float(target.length)
+        if isinstance(module, _SurrogateBase):
+            module.length = length
     module = module.to(**kw)
     scene = Scene(eta=eta, length=length, theta0=float(target.theta0), effects=tuple(effects))
     s_nodes = torch.linspace(0.0, length, n_nodes, **kw)
@@ -484,41 +568,42 @@ def design(
     else:
         ps = torch.as_tensor(np.asarray(point_sigma, dtype=float), **kw)
         weights = ps.square().mean() / ps.square()
-    sigma = target.sigma
-    events: list[str] = []
-
-    def note(msg: str) -> None:
-        events.append(msg)
-        log.info(msg)
+    sigma = target.sigma if target.sigma is not None else sigma_estimated
+    theta_fit = curve_fit
+    if theta_fit is None and ("direct" in ({init, "direct"} if baselines else {init}) or branch == "target"):
+        theta_fit = fit_theta_auto(target.points, target.s, length, target.theta0, target.sigma,
+                                   s_is_chord=target.s_is_chord)
 
     # initial design: the baselines, the one we start from regressed onto the surrogate
     base = {}
     kinds = {init, "theory", "direct"} if baselines else {init}
     for kind in sorted(kinds):
         try:
-            base[kind] = _baseline(kind, target, eta, n_nodes, theory_degree)
+            base[kind] = _baseline(kind, target, eta, n_nodes, theory_degree, theta_fit)
         except (ValueError, np.linalg.LinAlgError) as err:
             note(f"baseline {kind} failed: {err}")
             base[kind] = None
     if base.get(init) is None or not torch.isfinite(base[init]).all():
-        raise RuntimeError(f"init={init!r}: the baseline gave no finite kappa0; try another init")
+        why = next((m for m in events if m.startswith(f"baseline {init} failed")), "it is not finite")
+        raise RuntimeError(f"init={init!r}: the baseline gave no finite kappa0 ({why}); try another init")
     fit_rms = module.fit(base[init].to(**kw), s_nodes)
     note(f"init={init}: surrogate {sur_name} ({n_params} parameters) fitted to the baseline kappa0, "
-         f"RMS {float(fit_rms[0]):.3g} 1/m")
-    scale0 = min(1.0, length / float(s_meas.max())) if placement == "scale" else 1.0
-    model = _Model(module, scale0, placement == "scale").to(**kw)
-    prob = _Problem(model, scene, s_nodes, points, s_meas, weights, gradient, solver_options, length)
+         f"RMS {float(fit_rms[0]):.3g} 1/m" + ("; the rest is kept as a fixed offset" if keep_remainder else ""))
+    model = _Model(module).to(**kw)
+    prob = _Problem(model, scene, s_nodes, points, s_meas, weights, gradient, solver_options, length,
+                    project=placement == "project")
+    if keep_remainder:
+        with torch.no_grad():
+            prob.offset = (base[init].to(**kw)[None] - module(s_nodes)).detach()
     if branch == "target":
-        fit = fit_theta_auto(target.points, target.s, length, target.theta0, target.sigma,
-                             s_is_chord=target.s_is_chord)
-        prob.shape_guess = torch.as_tensor(fit.theta(s_nodes.cpu().numpy()), **kw)[None]
+        prob.shape_guess = torch.as_tensor(theta_fit.theta(s_nodes.cpu().numpy()), **kw)[None]
 
-    history = {k: [] for k in ("iteration", "loss", "e", "grad_norm", "lr", "residual", "newton_iterations",
-                               "placement_scale")}
+    history = {k: [] for k in ("iteration", "loss", "e", "grad_norm", "lr", "residual", "newton_iterations")}
     best: dict = {}
     callbacks = list(callbacks)
     n_pts = target.n
     target_rms = (discrepancy or 0.0) * (sigma or 0.0)
+    per_point = 1 if placement == "project" else 2  # residual components per point: normal only, or both
 
     def record(it: int, st: _State, lr: float) -> None:
         if not (math.isfinite(st.loss) and math.isfinite(st.grad_norm)):
@@ -529,8 +614,7 @@ def design(
             best.update(state=st, vector=prob.vector(), iteration=it)
         sol = st.solution
         vals = dict(iteration=it, loss=st.loss, e=st.e, grad_norm=st.grad_norm, lr=lr,
-                    residual=float(sol.residual[0]), newton_iterations=int(sol.iterations[0]),
-                    placement_scale=float(model.scale.detach()[0]))
+                    residual=float(sol.residual[0]), newton_iterations=int(sol.iterations[0]))
         for k, v in vals.items():
             history[k].append(v)
         rec = IterationRecord(**vals, kappa0=st.kappa0.cpu().numpy(), s_nodes=s_nodes.cpu().numpy(),
@@ -540,7 +624,7 @@ def design(
                 cb.on_iteration(rec)
 
     def check_stop(it: int, st: _State) -> None:
-        rms = math.sqrt(st.rss / (2 * n_pts))
+        rms = math.sqrt(st.rss / (per_point * n_pts))
         if target_rms > 0 and rms <= target_rms:
             raise _Stop("discrepancy", f"RMS residual {rms:.3g} per coordinate reached {discrepancy:g} x sigma "
                                        f"= {target_rms:.3g}")
@@ -568,6 +652,7 @@ def design(
             cb.on_start(info)
 
     stop_reason, message, interrupted, e_init = "max_iter", "", False, None
+    initial: dict = {}
     old_handler = None
     if threading.current_thread() is threading.main_thread():
         def on_sigterm(signum, frame):
@@ -580,6 +665,7 @@ def design(
         except NotConvergedError as err:
             raise RuntimeError(f"the initial design (init={init!r}) has no converged forward solve: {err}") from None
         e_init = state.e
+        initial["state"] = state
         try:
             _run(settings, prob, state, record, check_stop, note, max_iter)
         except _Stop as stop:
@@ -595,10 +681,35 @@ def design(
         log.warning("design stopped: %s; keeping the best iterate (iteration %d)", message, best["iteration"])
     note(f"stop: {stop_reason}: {message}")
 
+    # never return a design worse than a start we computed: the best iterate, the initial design and the
+    # baselines, all scored alike (same placement, same e)
     st = best["state"]
     prob.set_vector(best["vector"])
+    loop_converged = stop_reason in CONVERGED_STOPS and bool(st.solution.converged[0])
+    scores = {}
+    if baselines:
+        for kind in ("theory", "direct"):
+            scores[kind] = _score(prob, base.get(kind), kw, note)
+    e_theory = scores["theory"].e if scores.get("theory") is not None else None
+    e_direct = scores["direct"].e if scores.get("direct") is not None else None
+    chosen = "iterate"
+    for name, cand in [("initial", initial.get("state")), *scores.items()]:
+        if cand is not None and cand.e < st.e * (1.0 - 1e-12):
+            st, chosen = cand, name
+    if chosen != "iterate":
+        note(f"the {chosen} design scores better (e = {st.e:.4g}) than the optimiser's best iterate "
+             f"(e = {best['state'].e:.4g}); returning it")
     sol = st.solution
-    # is the shape a stable equilibrium, and does the rod hang in it when loaded from scratch? (notes, fact 2)
+    rms = math.sqrt(st.rss / (per_point * n_pts))
+    meets_discrepancy = target_rms > 0 and rms <= target_rms
+    converged = bool(sol.converged[0]) and (meets_discrepancy or loop_converged)
+    if not converged and stop_reason not in ("interrupted",):
+        note(f"not converged: the stop ({stop_reason}) is neither a first-order optimum nor the discrepancy "
+             f"level" + (f" (RMS residual {rms:.3g} > {target_rms:.3g})" if target_rms > 0 else ""))
+    if converged and sigma and rms > 3.0 * sigma:  # stalled in a local minimum, far above the noise
+        converged = False
+        note(f"not converged: the optimiser stalled ({stop_reason}) with RMS residual {rms:.3g} > 3 sigma")
+    # is the shape a stable equilibrium, and does the rod hang in it when loaded from scratch? (docs §3)
     verdict = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
     if verify and not scene.needs_general_shooting:
         verdict = verify_design(st.kappa0[None].double().cpu(), scene, sol)
@@ -610,24 +721,18 @@ def design(
         fine = torch.linspace(0.0, length, 16 * (n_nodes - 1) + 1, **kw)[None]
         curve = hermite_curve(length / (n_nodes - 1), sol.x, sol.y, sol.theta, fine)[0].cpu().numpy()
         e_clean = float(distance_to_polyline(target.clean, curve).mean() / length)
-    e_theory = _baseline_e(base.get("theory"), target, eta, solver_options) if baselines else None
-    e_direct = _baseline_e(base.get("direct"), target, eta, solver_options) if baselines else None
     iterations = history["iteration"][-1] if history["iteration"] else 0
-    converged = stop_reason in CONVERGED_STOPS and bool(sol.converged[0])
-    rms = math.sqrt(st.rss / (2 * n_pts))
-    if converged and sigma and rms > 3.0 * sigma:  # stalled in a local minimum, far above the noise
-        converged = False
-        note(f"not converged: the optimiser stalled ({stop_reason}) with RMS residual {rms:.3g} > 3 sigma")
     result = DesignResult(
         kappa0=st.kappa0.cpu(), s=s_nodes.cpu(), curve=st.curve.cpu(), s_points=st.s_points.cpu(), solution=sol,
         history=history, e=st.e, e_clean=e_clean, e_init=e_init,
         e_theory=e_theory, e_direct=e_direct, loss=st.loss, iterations=iterations,
         best_iteration=best["iteration"], converged=converged, stop_reason=stop_reason, message=message,
         wall_time_s=time.perf_counter() - t_start, interrupted=interrupted, placement=placement,
-        placement_scale=history["placement_scale"][best["iteration"]] if history["placement_scale"] else 1.0,
         reached=reached, reach_distance=reach, stable=verdict["stable"], min_eigenvalue=verdict["min_eigenvalue"],
         warning=verdict["warning"], events=events, surrogate=sur_name, optimizer=settings.name,
-        eta=eta, sigma=sigma, n_points=n_pts, n_parameters=n_params)
+        eta=eta, sigma=sigma, n_points=n_pts, n_parameters=n_params, sigma_estimated=sigma_estimated,
+        length=length, length_source="given" if length_given else "estimated", theta0=float(target.theta0),
+        theta0_source="given" if theta0_given else "estimated", chosen=chosen)
     for cb in callbacks:
         if hasattr(cb, "on_end"):
             cb.on_end(result)
@@ -666,14 +771,13 @@ def assess(kappa0: torch.Tensor, target: Target, eta: float, label: str = "given
         e_clean = float(distance_to_polyline(target.clean, dense).mean() / length)
     ok = bool(sol.converged[0])
     history = dict(iteration=[0], loss=[loss], e=[e], grad_norm=[float("nan")], lr=[0.0],
-                   residual=[float(sol.residual[0])], newton_iterations=[int(sol.iterations[0])],
-                   placement_scale=[1.0])
+                   residual=[float(sol.residual[0])], newton_iterations=[int(sol.iterations[0])])
     return DesignResult(
         kappa0=kappa0.cpu(), s=s_nodes.cpu(), curve=curve.cpu(), s_points=s_pts.cpu(), solution=sol,
         history=history, e=e, e_clean=e_clean, e_init=e, e_theory=e if label == "theory" else None,
         e_direct=e if label == "direct" else None, loss=loss, iterations=0, best_iteration=0, converged=ok,
         stop_reason=label, message=f"{label} kappa0 scored without optimisation", interrupted=False,
-        wall_time_s=time.perf_counter() - t_start, placement="fixed", placement_scale=1.0, reached=ok,
+        wall_time_s=time.perf_counter() - t_start, placement="fixed", reached=ok,
         reach_distance=0.0 if ok else float("inf"), surrogate=label, optimizer="none", eta=float(eta),
         sigma=target.sigma, n_points=target.n, n_parameters=n)
 
@@ -769,10 +873,27 @@ def _gauss_newton(settings: GaussNewton, prob, state, record, check_stop, note) 
     def gradient_norm(jac, r):
         return float(torch.linalg.vector_norm(2.0 / n * jac.T @ (w * r)))
 
+    def cosine(jac, r):
+        """max_j |J_j^T W r| / (|J_j|_W |r|_W): 0 at a stationary point, scale-free (MINPACK's gtol test)."""
+        r_norm = torch.sqrt((w * r.square()).sum())
+        if float(r_norm) <= 1e-10 * prob.length * math.sqrt(n):  # an exact fit: the residual is round-off
+            return 0.0
+        g = (jac * w[:, None]).T @ r
+        norms = torch.sqrt((w[:, None] * jac.square()).sum(0)) * r_norm
+        return float((g.abs() / norms.clamp(min=1e-300)).max())
+
+    def first_order(it, jac, st):
+        c = cosine(jac, st.residual.reshape(-1))
+        if c <= settings.gtol:
+            raise _Stop("first_order", f"first-order optimum at iteration {it}: the residual is orthogonal to "
+                                       f"every Jacobian column to {c:.2g} <= gtol {settings.gtol:g}")
+        return c
+
     jac = prob.jacobian(state)
     state.grad_norm = gradient_norm(jac, state.residual.reshape(-1))
     record(0, state, lam)
     check_stop(0, state)
+    first_order(0, jac, state)
     it = 0
     while True:
         it += 1
@@ -783,7 +904,7 @@ def _gauss_newton(settings: GaussNewton, prob, state, record, check_stop, note) 
         g = jw.T @ r
         diag = h.diagonal().clamp(min=1e-12 * float(h.diagonal().max()))
         prev = prob.vector()
-        prev_solution = prob.last_solution
+        prev_solution, prev_stations = prob.last_solution, prob.stations
         for k in range(settings.max_tries):
             delta = torch.linalg.solve(h + lam * torch.diag(diag), -g)
             prob.set_vector(prev + delta)
@@ -791,7 +912,7 @@ def _gauss_newton(settings: GaussNewton, prob, state, record, check_stop, note) 
                 trial = prob.evaluate(with_grad=False)
             except NotConvergedError:
                 prob.set_vector(prev)
-                prob.last_solution = prev_solution
+                prob.last_solution, prob.stations = prev_solution, prev_stations
                 lam *= settings.increase
                 note(f"iteration {it}: forward solve did not converge; damping -> {lam:.3g}")
                 continue
@@ -799,18 +920,21 @@ def _gauss_newton(settings: GaussNewton, prob, state, record, check_stop, note) 
                 lam = max(lam * settings.decrease, settings.min_damping)
                 break
             prob.set_vector(prev)
-            prob.last_solution = prev_solution
+            prob.last_solution, prob.stations = prev_solution, prev_stations
             lam *= settings.increase
         else:
             prob.set_vector(prev)
-            prob.last_solution = prev_solution
-            raise _Stop("no_decrease", f"iteration {it}: no step decreased the loss with damping up to "
-                                       f"{lam:.3g} (a local minimum to working precision)")
+            prob.last_solution, prob.stations = prev_solution, prev_stations
+            c = cosine(jac, r)
+            raise _Stop("no_decrease", f"iteration {it}: no step decreased the loss with damping up to {lam:.3g}; "
+                                       f"gradient cosine {c:.2g} > gtol {settings.gtol:g}, so this is a stall, "
+                                       "not a first-order optimum")
         state = trial
         jac = prob.jacobian(state)
         state.grad_norm = gradient_norm(jac, state.residual.reshape(-1))
         record(it, state, lam)
         check_stop(it, state)
+        first_order(it, jac, state)
 
 
 __all__ = ["Adam", "Callback", "DesignResult", "GaussNewton", "INITS", "IterationRecord", "LBFGS", "OPTIMIZERS",

@@ -45,7 +45,7 @@ def metrics(result: DesignResult, **extra) -> dict:
              wall_time_s=result.wall_time_s, eta=result.eta, sigma=result.sigma, n_points=result.n_points,
              surrogate=result.surrogate, optimizer=result.optimizer, stop_reason=result.stop_reason,
              interrupted=result.interrupted, loss=result.loss, best_iteration=result.best_iteration,
-             message=result.message, placement=result.placement, placement_scale=result.placement_scale,
+             message=result.message, placement=result.placement,
              n_parameters=result.n_parameters, stable=result.stable, reached_by_loading=result.reached,
              loading_distance=result.reach_distance, min_eigenvalue=result.min_eigenvalue, warning=result.warning,
              e_over_floor=(result.e / (math.sqrt(math.pi / 2) * result.sigma)) if result.sigma else None)
@@ -165,7 +165,7 @@ class TensorBoardCallback(Callback):
 
     def on_iteration(self, record: IterationRecord) -> None:
         w, i = self.writer, record.iteration
-        for name in ("loss", "e", "grad_norm", "lr", "placement_scale"):
+        for name in ("loss", "e", "grad_norm", "lr"):
             value = getattr(record, name)
             if math.isfinite(value):
                 w.add_scalar(name, value, i)

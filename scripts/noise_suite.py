@@ -9,7 +9,7 @@ Two protocols (notes, fact 4), both with the known rod length S = 1:
 - "known": the points carry the generator's exact arc lengths s_i (`measure(arc_length="known")`); placement
   fixed. This is what a synthetic benchmark can give, but a real measurement cannot.
 - "chord": the points carry the chord length of the noisy polyline (`arc_length="chord-known-length"`), as a
-  real measurement would, and the design fits one scale factor on s (placement "scale"). Its floor is lower
+  real measurement would, and the design places each point at its foot on the rod (placement "project"). Its floor is lower
   (~0.80 sigma, the normal noise only), so the same ratio means a better fit.
 The paper used chord-length s *and* took S from it (inflated by the noise); neither protocol here copies that,
 because it is that choice which dominates the paper's error.
@@ -56,7 +56,7 @@ def run_case(eta, sigma, seed, protocol, optimizer, gradient, max_iter):
     ref = PAPER_E_OPT.get((eta, sigma))
     return dict(protocol=protocol, eta=eta, sigma=sigma, seed=seed, e=res.e, ratio=res.e / (FLOOR * sigma),
                 e_clean_over_sigma=res.e_clean / sigma, converged=res.converged, stop_reason=res.stop_reason,
-                iterations=res.iterations, placement_scale=res.placement_scale, reached=res.reached,
+                iterations=res.iterations, reached=res.reached,
                 paper_e=ref, beats_paper=None if ref is None else res.e <= ref,
                 wall_time_s=time.perf_counter() - t0)
 

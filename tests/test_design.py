@@ -100,8 +100,15 @@ def test_noisy_design_reaches_noise_floor_with_chord_placement():
     clean = make_target("random", seed=0)
     target = measure(clean, sigma=0.002, seed=0, arc_length="chord-known-length")
     res = design(target, 10.0, optimizer=GaussNewton(), gradient=GRAD, max_iter=20)
-    assert res.placement == "scale" and res.converged
-    assert res.e < 1.1 * 1.2533 * 0.002 and res.placement_scale < 1.0
+    assert res.placement == "project" and res.converged and res.length_source == "given"
+    # nearest-point placement: a fit at the noise keeps only the normal noise, 0.80 sigma (docs/physics.md §6)
+    assert res.e < 0.85 * 1.2533 * 0.002 and res.e_clean < 0.5 * 0.002
+
+
+def test_scale_placement_is_refused_with_the_replacement():
+    target = measure(make_target("random", seed=0), sigma=0.002, seed=0, arc_length="chord-known-length")
+    with pytest.raises(ValueError, match="placement='project'"):
+        design(target, 10.0, placement="scale")
 
 
 @pytest.mark.parametrize("kwargs, match", [

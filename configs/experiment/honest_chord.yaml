@@ -1,5 +1,5 @@
 # @package _global_
 # Measured points carry chord-length s (as from a real polyline) but the rod length is known; the design
-# fits one scale on s (notes, fact 4). python scripts/train.py +experiment=honest_chord
+# places every point at its nearest point of the rod (docs/physics.md §5). python scripts/train.py +experiment=honest_chord
 arc_length: chord-known-length
-placement: scale
+placement: project

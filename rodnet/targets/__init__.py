@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from .base import Target, check_points
+from .base import Target, check_order, check_points
+from .curvefit import CurveFit, fit_curve, fit_target
 from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_projected, fit_theta_tangent
 from .geometry import chord_length, positions_from_theta
 from .image import trace_image
@@ -28,25 +29,39 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
                 name: str = "points") -> Target:
     """A `Target` from a measured polyline (n, 2) ordered from the clamped end.
 
-    The points are validated (`check_points`) and moved so the first point, the clamp, is at the origin.
-    units="unit" scales them to unit length (the paper's convention), "physical" multiplies them by `scale`
-    (e.g. metres per file unit). s: given arc lengths (scaled alike) or None for chord length; length: the
-    rod length in the output units (default: the last s). theta0: the clamp angle, or None to estimate it
-    from a low-degree tangent fit at s = 0.
+    The points are validated (`check_points`, which also refuses points that are not in order along a
+    curve) and moved so the first point, the clamp, is at the origin. units="unit" divides them by their
+    polyline length (the paper's code does this; noise makes that length longer than the rod, so the rod is
+    then a little shorter than 1 and its length is estimated by the design), "physical" multiplies them by
+    `scale` (e.g. metres per file unit). s: given arc lengths (scaled alike) or None for chord length.
+    length: the rod length in the output units when it is known; None: unknown, estimated from the points
+    (`rodnet.targets.curvefit`). theta0: the clamp angle, or None to estimate it from the same fit.
+    sigma: the sensor's noise level in the file's units, when known (scaled with the points).
+    meta["units"] records the factor the points were multiplied by.
     """
     if units not in UNITS:
         raise ValueError(f"units must be one of {UNITS}, got {units!r}")
     if not (math.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
     pts, s = check_points(points, s=s, name=name)
+    check_order(pts, name=name)
     pts = pts - pts[0]
     s = chord_length(pts) if s is None else s - s[0]
-    factor = 1.0 / (s[-1] if length is None else length) if units == "unit" else scale
+    factor = 1.0 / float(s[-1]) if units == "unit" else scale
+    if units == "unit" and length is not None:
+        raise ValueError("length is given in the file's units but units='unit' rescales the points to unit "
+                         "polyline length; use units='physical' (with scale) to give a rod length")
     pts, s = pts * factor, s * factor
-    length = float(s[-1]) if (length is None or units == "unit") else float(length) * scale
+    length_known = length is not None
+    length = float(length) * factor if length_known else float(s[-1])
+    sigma = None if sigma is None else float(sigma) * factor
+    meta = {"units": {"units": units, "factor": factor}}
+    target = Target(points=pts, s=s, length=length, theta0=0.0 if theta0 is None else float(theta0),
+                    sigma=sigma, eta=eta, name=name, meta=meta, length_known=length_known,
+                    theta0_known=theta0 is not None)
     if theta0 is None:
-        theta0 = float(fit_theta_tangent(pts, s, length, min(6, len(pts) // 4 + 1)).theta(np.zeros(1))[0])
-    return Target(points=pts, s=s, length=length, theta0=theta0, sigma=sigma, eta=eta, name=name)
+        target.theta0 = fit_target(target).theta0
+    return target
 
 
 def from_file(path, **params) -> Target:
@@ -112,7 +127,11 @@ __all__ = [
     "KINDS",
     "Target",
     "ThetaFit",
+    "check_order",
     "check_points",
+    "CurveFit",
+    "fit_curve",
+    "fit_target",
     "chord_length",
     "circle",
     "cross",

@@ -58,6 +58,27 @@ def check_points(points, s=None, name: str = "points") -> tuple[np.ndarray, np.n
     return pts, s
 
 
+def check_order(points: np.ndarray, name: str = "points") -> None:
+    """Refuse points that are not in order along a curve (a shuffled file, a scan sorted by x).
+
+    Along an ordered curve, points k apart are much farther apart than neighbours; in a shuffled set every
+    pair is as far apart as any other. The test: the median distance between neighbours must stay below half
+    the median distance between points n/8 apart. (Dense noisy points pass: their neighbours are about
+    sigma apart.)
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n < 16:
+        return
+    k = max(2, n // 8)
+    near = float(np.median(np.linalg.norm(pts[1:] - pts[:-1], axis=1)))
+    far = float(np.median(np.linalg.norm(pts[k:] - pts[:-k], axis=1)))
+    if near > 0.5 * far:
+        raise ValueError(f"{name} are not in order along a curve: neighbouring points are {near:.3g} apart "
+                         f"(median), about as far as points {k} apart ({far:.3g}); list them in order from "
+                         "the clamped end")
+
+
 @dataclass
 class Target:
     """A measured target curve for a rod clamped at the origin of the target's frame.
@@ -67,8 +88,11 @@ class Target:
             accepted and converted).
         s: (n,) arc-length position assigned to each point. Default: the chord length of `points`; a
             generator that knows the exact s of its samples passes it.
-        length: rod length S. Default: the last chord-length station (the paper's convention).
+        length: rod length S. Default: the last station of s (the paper's convention).
         theta0: clamp angle (rad from +x).
+        length_known, theta0_known: whether length and theta0 are known facts about the rod (a generator's, or
+            the user's) or only first guesses from the points (a polyline's length, a fitted angle), which a
+            design then estimates from the data (`rodnet.targets.curvefit`).
         clean: (n, 2) ground-truth points when known (synthetic data), else None.
         sigma: the sensor's known per-axis noise standard deviation, or None when unknown.
         eta: suggested eta = rho*A*g/(E*I) for this target (the paper's value), or None.
@@ -85,6 +109,8 @@ class Target:
     eta: float | None = None
     name: str = "target"
     meta: dict = field(default_factory=dict)
+    length_known: bool | None = None
+    theta0_known: bool = True
 
     def __post_init__(self):
         self.points = _as_array(self.points, "points", (2,))
@@ -97,6 +123,8 @@ class Target:
         if self.s.shape != (n,) or not np.isfinite(self.s).all() or np.any(np.diff(self.s) < 0):
             raise ValueError(f"s must be a finite non-decreasing array of shape ({n},), "
                              f"got shape {self.s.shape}")
+        if self.length_known is None:
+            self.length_known = self.length is not None
         self.length = float(self.s[-1]) if self.length is None else float(self.length)
         if not (math.isfinite(self.length) and self.length > 0):
             raise ValueError(f"length must be finite and > 0, got {self.length!r}")
@@ -123,3 +151,8 @@ class Target:
     def s_is_chord(self) -> bool:
         """True when `s` is the chord length of the measured points (so it carries their tangential noise)."""
         return bool(np.allclose(self.s, chord_length(self.points), rtol=0.0, atol=1e-12 * self.length))
+
+    @property
+    def needs_placement(self) -> bool:
+        """True when where the points sit on the rod must be fitted: chord-length s, or an unknown length."""
+        return self.s_is_chord or not self.length_known

@@ -67,7 +67,9 @@ def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quanti
 
     Returns:
         A new `Target`: points measured, clean the true points (the input's clean if it has them, else its
-        points), and meta["measure"] recording the arguments.
+        points when noise or rounding was added, else None: a file's points are not a truth), and
+        meta["measure"] recording the arguments. sigma stays None (unknown) when the input's is unknown and
+        nothing was added. With arc_length="chord" the length is no longer known (length_known=False).
     """
     if not (math.isfinite(sigma) and sigma >= 0):
         raise ValueError(f"sigma must be a finite number >= 0, got {sigma!r}")
@@ -80,24 +82,29 @@ def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quanti
     if arc_length not in ARC_LENGTHS:
         raise ValueError(f"arc_length must be one of {ARC_LENGTHS}, got {arc_length!r}")
     points = rotate_points(target.points, rotate)
-    truth = rotate_points(target.clean if target.clean is not None else target.points, rotate)
+    changed = sigma > 0 or quantize is not None
+    truth = target.clean if target.clean is not None else (target.points if changed else None)
+    truth = None if truth is None else rotate_points(truth, rotate)
     s, length = target.s.copy(), target.length
     if units == "unit":
-        points, truth, s, length = points / length, truth / length, s / length, 1.0
+        points, s, length = points / length, s / length, 1.0
+        truth = None if truth is None else truth / target.length
     if sigma > 0:
         points = add_noise(points, sigma, np.random.default_rng(seed))
     if quantize is not None:
         points = quantize_points(points, quantize)
+    length_known = target.length_known
     if arc_length != "known":
         s = chord_length(points)
-        length = float(s[-1]) if arc_length == "chord" else length
+        if arc_length == "chord":
+            length, length_known = float(s[-1]), False
     noise_var = sigma**2 + (quantize**2 / 12.0 if quantize else 0.0)
-    if known_sigma:
-        base = target.sigma or 0.0
-        reported = math.sqrt(base**2 + noise_var)
-    else:
+    if known_sigma and (target.sigma is not None or noise_var > 0):
+        reported = math.sqrt((target.sigma or 0.0) ** 2 + noise_var)
+    else:  # told to report it, but nothing is known: an unknown sensor stays unknown
         reported = None
     meta = dict(target.meta, measure=dict(sigma=sigma, known_sigma=known_sigma, quantize=quantize,
                                           rotate=rotate, seed=seed, units=units, arc_length=arc_length))
+    meta.pop("curve_fit", None)
     return replace(target, points=points, s=s, length=length, theta0=target.theta0 + rotate, clean=truth,
-                   sigma=reported, meta=meta)
+                   sigma=reported, meta=meta, length_known=length_known)
