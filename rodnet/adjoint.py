@@ -245,8 +245,9 @@ def curve_jacobian(kappa0: torch.Tensor, scene, s, options: SolverOptions | None
     zero = torch.zeros_like(unit)
     cot = (torch.cat((unit, zero, zero)), torch.cat((zero, unit, zero)), torch.cat((zero, zero, unit)))
     nodes = _adjoint_nodes(saved, *(v.expand(b, -1, -1) for v in cot))  # (B, 3(N-1), N)
-    first = nodes.new_zeros(b, 1, n)  # x_0, y_0, theta_0 are fixed by the clamp
-    jx, jy, jth = (torch.cat((first, part), 1) for part in nodes.split(n - 1, 1))  # each (B, N nodes, N)
+    table = nodes.new_zeros(b, 3, n, n)  # rows x_j, y_j, theta_j of all nodes; node 0 is fixed by the clamp
+    table[:, :, 1:] = nodes.view(b, 3, n - 1, n)
+    table = table.view(b, 3 * n, n)
 
     # chain with the Hermite interpolant (`hermite_curve`): point i reads nodes j_i and j_i + 1
     u_all = s / h
@@ -255,17 +256,16 @@ def curve_jacobian(kappa0: torch.Tensor, scene, s, options: SolverOptions | None
     h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
     h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
     th0, th1 = torch.gather(sol.theta, 1, j), torch.gather(sol.theta, 1, j + 1)
-    coef = torch.stack((h00, h01, -h * h10 * torch.sin(th0), -h * h11 * torch.sin(th1),  # d x(s_i) / d(x, theta)
-                        h * h10 * torch.cos(th0), h * h11 * torch.cos(th1)), -1)[..., None]  # d y / d theta
+    ht0, ht1 = h * h10, h * h11
+    weights = torch.stack((torch.stack((h00, h01, -ht0 * torch.sin(th0), -ht1 * torch.sin(th1)), -1),
+                           torch.stack((h00, h01, ht0 * torch.cos(th0), ht1 * torch.cos(th1)), -1)), -2)
+    rows = torch.stack((torch.stack((j, j + 1, 2 * n + j, 2 * n + j + 1), -1),
+                        torch.stack((n + j, n + j + 1, 2 * n + j, 2 * n + j + 1), -1)), -2)  # (B, n, 2, 4)
     out = nodes.new_empty(b, nq, 2, n)
-    rods = torch.arange(b, device=device)[:, None]
-    chunk = max(1, (1 << 20) // max(1, b * n))  # points per pass: ~8 MB float64 temporaries each
+    rod = torch.arange(b, device=device)[:, None, None, None]
+    chunk = max(1, (1 << 20) // (8 * b * n))  # points per pass: the gathered rows stay ~8 MB (float64)
     for lo in range(0, nq, chunk):
-        hi = min(lo + chunk, nq)
-        j0, j1, w = j[:, lo:hi], j[:, lo:hi] + 1, coef[:, lo:hi]
-        t0, t1 = jth[rods, j0], jth[rods, j1]
-        out[:, lo:hi, 0] = w[..., 0, :] * jx[rods, j0] + w[..., 1, :] * jx[rods, j1] + w[..., 2, :] * t0 \
-            + w[..., 3, :] * t1
-        out[:, lo:hi, 1] = w[..., 0, :] * jy[rods, j0] + w[..., 1, :] * jy[rods, j1] + w[..., 4, :] * t0 \
-            + w[..., 5, :] * t1
+        sel = slice(lo, min(lo + chunk, nq))
+        gathered = table[rod, rows[:, sel]]  # (B, c, 2, 4, N)
+        out[:, sel] = (weights[:, sel, :, None, :] @ gathered)[..., 0, :]
     return out, sol

@@ -212,3 +212,208 @@ def test_not_converged_raises():
     opts = rodnet.SolverOptions(max_newton=1, max_load_steps=1)
     with pytest.raises(rodnet.NotConvergedError):
         deformed_curve(torch.full((1, 101), 25.0), Scene(eta=60.0), torch.tensor([0.5]), options=opts)
+
+
+# -- curve_jacobian through the node cotangents, against the dense implementation it replaced ----------------
+
+def _reference_curve_jacobian(kappa0, scene, s, options=None, init=None):
+    """The former curve_jacobian, verbatim in substance: one adjoint backward with all 2n point cotangents.
+
+    Kept here only as the reference: it builds eye(2n) and repeats the whole adjoint state (propagators, model
+    Jacobian, forcing) for every cotangent, so its memory grows as n^2.
+    """
+    from torchdiffeq import odeint
+
+    from rodnet.adjoint import _GAUSS_U, _GAUSS_W, _Saved
+    from rodnet.curvature import GridCurvature
+    from rodnet.gradients import check_query, converged_solution, hermite_curve
+    from rodnet.shooting import prepare
+
+    s = check_query(kappa0, scene, s)
+    sol = converged_solution(kappa0, scene, options, init)
+    model, _, sh = prepare(kappa0.detach(), scene, options)
+    saved = _Saved(sh, model, sol, s)
+    b, nq = s.shape
+    grad_out = torch.eye(2 * nq, dtype=kappa0.dtype).view(2 * nq, nq, 2).repeat(b, 1, 1)
+    bb = grad_out.shape[0]
+    reps = bb // b
+    d, k, m, n, h = sh.d, sh.k, sh.m, sh.n, sh.h
+    dtype = grad_out.dtype
+    eta = sh.eta.repeat_interleave(reps)
+    length = sh.length
+    with torch.enable_grad():
+        xg, yg, tg = (v.detach().repeat_interleave(reps, 0).requires_grad_(True) for v in (sol.x, sol.y, sol.theta))
+        curve = hermite_curve(h, xg, yg, tg, saved.s_query.repeat_interleave(reps, 0))
+        gx, gy, gth = torch.autograd.grad(curve, (xg, yg, tg), grad_out)
+    tail = lambda v: torch.flip(torch.cumsum(torch.flip(v[:, 1:], (1,)), 1), (1,))  # noqa: E731
+    mux, muy, hj = tail(gx), tail(gy), tail(gth)
+    x, y = (v.repeat_interleave(reps, 0) for v in (sol.x, sol.y))
+    dx, dy = x[:, 1:] - x[:, :-1], y[:, 1:] - y[:, :-1]
+    f_step = -mux * dy + muy * dx
+    f_nodes = torch.cat((torch.flip(torch.cumsum(torch.flip(f_step, (1,)), 1), (1,)), f_step.new_zeros(bb, 1)), 1)
+    e_nodes = torch.cat((hj.new_zeros(bb, 1), -eta[:, None] * h * torch.cumsum(hj, 1)), 1)
+    states = torch.stack((sol.theta, sol.M, sol.V, sol.T), -1)[..., :d].repeat_interleave(reps, 0)
+    state_interp = GridCurvature(states.permute(0, 2, 1).reshape(bb * d, n), length)
+    theta_nodes = sol.theta.repeat_interleave(reps, 0)
+    interp_kappa = GridCurvature(model.kappa0.values.repeat_interleave(reps, 0), length)
+
+    def fields(sq):
+        q = state_interp(sq).view(bb, d, -1).permute(0, 2, 1)
+        coef = tuple(interp_kappa(sq) if i == 0 else c for i, c in enumerate(model.coefficients(sq)))
+        _, a = model.rhs(coef, q, eta[:, None])
+        sc = sq.clamp(0.0, length)
+        j = torch.floor(sc / h).long().clamp(0, n - 2)
+        pos = hermite_curve(h, x, y, theta_nodes, sc.expand(bb, -1))
+        jj = j.expand(bb, -1)
+        at = lambda v, idx: torch.gather(v, 1, idx)  # noqa: E731
+        f = (at(f_nodes, jj + 1) - at(mux, jj) * (at(y, jj + 1) - pos[..., 1])
+             + at(muy, jj) * (at(x, jj + 1) - pos[..., 0]))
+        e = at(e_nodes, jj) - eta[:, None] * at(hj, jj) * (sc - j * h)
+        inside = (sq <= length * (1 + 1e-12)).to(dtype)
+        return q, a * inside[:, None, None], f * inside, e * inside
+
+    def func(tau, state):
+        _, a, f, e = fields(sh.seg_start + tau)
+        lam, psi = state[..., :d], state[..., d:].unflatten(-1, (d, d))
+        at = a.transpose(-1, -2)
+        shifted = lam.clone()
+        shifted[..., 1] = shifted[..., 1] + e
+        dlam = -(at @ shifted[..., None])[..., 0]
+        dlam[..., 1] = dlam[..., 1] - eta[:, None] * f
+        return torch.cat((dlam, (-(at @ psi)).flatten(-2)), -1)
+
+    gauss = _GAUSS_U.to(dtype)
+    local = torch.cat((torch.arange(m + 1, dtype=dtype), (torch.arange(m, dtype=dtype)[:, None] + (gauss + 1) / 2).flatten()))
+    local, order = torch.sort(local * h, descending=True)
+    y0 = torch.cat((grad_out.new_zeros(bb, k, d), torch.eye(d, dtype=dtype).expand(bb, k, d, d).flatten(-2)), -1)
+    if sh.opts.method == "rk4":
+        out = odeint(func, y0, local, method="rk4", options=dict(step_size=h, interp="cubic"))
+    else:
+        out = odeint(func, y0, local, method="dopri5", rtol=sh.opts.rtol, atol=sh.opts.atol)
+    out = torch.empty_like(out).index_copy_(0, order, out)
+    node_out, gauss_out = out[: m + 1], out[m + 1:].unflatten(0, (m, 3))
+    jac = sol.newton_matrix.repeat_interleave(reps, 0)
+    xi = torch.linalg.solve(jac.transpose(-1, -2), -node_out[0, ..., :d].reshape(bb, k * d)).view(bb, k, d)
+    _, dg = model.tip_residual(states[:, -1, :])
+    nu = xi.clone()
+    nu[:, -1] = (dg.transpose(-1, -2) @ xi[:, -1, 1:, None])[..., 0]
+    lam_g = (gauss_out[..., d:].unflatten(-1, (d, d)) @ nu[..., None])[..., 0] + gauss_out[..., :d]
+    s_flat = (sh.seg_start[:, None, None] + (torch.arange(m, dtype=dtype)[:, None] + (gauss + 1) / 2) * h).reshape(-1)
+    q, _, f, _ = fields(s_flat)
+    lam_flat = lam_g.permute(2, 3, 0, 1, 4).reshape(bb, -1, d)
+    j = torch.floor(s_flat.clamp(0.0, length) / h).long().clamp(0, n - 2)
+    density = lam_flat[..., 0] + f + hj[:, j]
+    if d == 4:
+        density = density + lam_flat[..., 2] * q[..., 3] - lam_flat[..., 3] * q[..., 2]
+    weights = (_GAUSS_W.to(dtype) * h / 2).repeat(k * m)
+    valid = (s_flat <= length * (1 + 1e-12)).to(dtype)
+    idx, phi = interp_kappa.stencil(s_flat)
+    grad = grad_out.new_zeros(bb, n)
+    grad.index_add_(1, idx.reshape(-1), ((density * weights * valid)[..., None] * phi).reshape(bb, -1))
+    return grad.view(b, nq, 2, -1), sol
+
+
+def _jacobian_case(eta, n_points, batch, length=2.5, n_nodes=81, seed=0, **scene_kw):
+    """kappa0 (B, N), a scene and per-rod points s (B, n) in [0, S]: both ends, a node, the rest random."""
+    g = torch.linspace(0, 1, n_nodes)
+    kappa = torch.stack([(1.0 + 2 * g - g**2) / length, (0.5 - 1.5 * g) / length])[:batch]
+    scene = Scene(eta=torch.tensor([eta, eta / 3])[:batch], length=length, **scene_kw)
+    s = torch.rand(batch, n_points, generator=torch.Generator().manual_seed(seed)) * length
+    s[:, 0], s[:, -1] = 0.0, length
+    s[:, n_points // 2] = 7 * length / (n_nodes - 1)  # exactly on a node (interval boundary)
+    if batch > 1:
+        s[1] = s[1].flip(0) ** 2 / length  # the second rod gets its own, differently spread points
+    return kappa, scene, s
+
+
+@pytest.mark.parametrize("batch", [1, 2])
+@pytest.mark.parametrize("n_points", [7, 101])
+@pytest.mark.parametrize("eta", [1.0, 10.0, 30.0])
+def test_curve_jacobian_matches_dense_reference(eta, n_points, batch):
+    # the node-cotangent Jacobian is the same linear map as the 2n point cotangents, summed in another order:
+    # they agree to roundoff (measured 2e-16..4e-15)
+    kappa, scene, s = _jacobian_case(eta, n_points, batch)
+    jac, sol = curve_jacobian(kappa, scene, s)
+    ref, _ = _reference_curve_jacobian(kappa, scene, s)
+    assert jac.shape == ref.shape == (batch, n_points, 2, 81) and jac.dtype == ref.dtype
+    assert jac.is_contiguous() and isinstance(sol, rodnet.Solution)
+    assert _rel(jac, ref) <= 1e-9
+    # the clamp point does not move
+    assert (s == 0).sum() == batch and jac[s == 0].abs().max() == 0.0
+
+
+def test_curve_jacobian_general_model_matches_dense_reference():
+    # follower + dead tip force: the 4-state model (kappa0 enters V', T' too), unit length
+    kappa, scene, s = _jacobian_case(10.0, 31, 2, length=1.0, n_nodes=61, tip_follower_force=0.4,
+                                     tip_force=(0.2, -0.3))
+    assert scene.needs_general_shooting
+    jac, _ = curve_jacobian(kappa, scene, s)
+    ref, _ = _reference_curve_jacobian(kappa, scene, s)
+    assert _rel(jac, ref) <= 1e-9
+
+
+def test_curve_jacobian_dopri5_matches_dense_reference():
+    # dopri5 picks its steps from the error norm of the whole batched state, so two ways of batching the
+    # cotangents differ at the integration tolerance: ~1e-8 at the default rtol 1e-9, 5e-11 at rtol 1e-12
+    kappa, scene, s = _jacobian_case(10.0, 7, 1, n_nodes=41)
+    for opts, tol in ((rodnet.SolverOptions(method="dopri5"), 1e-6),
+                      (rodnet.SolverOptions(method="dopri5", rtol=1e-12, atol=1e-14), 1e-9)):
+        jac, _ = curve_jacobian(kappa, scene, s, options=opts)
+        ref, _ = _reference_curve_jacobian(kappa, scene, s, options=opts)
+        assert _rel(jac, ref) <= tol
+
+
+def test_curve_jacobian_rows_do_not_depend_on_the_other_points():
+    # the node Jacobian is computed once whatever the points; each row only reads its own interval
+    kappa, scene, s = _jacobian_case(10.0, 2000, 2, n_nodes=101)
+    jac, _ = curve_jacobian(kappa, scene, s)
+    pick = torch.tensor([0, 3, 1000, 1999])
+    sub, _ = curve_jacobian(kappa, scene, s[:, pick])
+    assert _rel(jac[:, pick], sub) <= 1e-14
+    one, _ = curve_jacobian(kappa[1:], Scene(eta=scene.eta[1:], length=scene.length), s[1:, pick[:2]])
+    assert _rel(jac[1:, pick[:2]], one) <= 1e-14
+
+
+_MEMORY_SCRIPT = r"""
+import sys, time
+import torch
+torch.set_num_threads(1)
+torch.set_default_dtype(torch.float64)
+import rodnet
+from rodnet.adjoint import curve_jacobian
+
+def mib(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) / 1024
+
+grid = torch.linspace(0, 1, 201)
+kappa = (1.0 + 2 * grid - grid**2)[None]
+scene = rodnet.Scene(eta=10.0)
+sol = rodnet.solve(kappa, scene)
+curve_jacobian(kappa, scene, grid[None, :7], init=sol)  # warm up
+for n in map(int, sys.argv[1:]):
+    s = torch.linspace(0, 1, n)
+    open("/proc/self/clear_refs", "w").write("5")  # reset the peak RSS (VmHWM) to the current RSS
+    before = mib("VmRSS")
+    t = time.perf_counter()
+    jac, _ = curve_jacobian(kappa, scene, s, init=sol)
+    seconds = time.perf_counter() - t
+    assert jac.shape == (1, n, 2, 201) and bool(torch.isfinite(jac).all())
+    print(n, mib("VmHWM") - before, seconds, flush=True)
+    del jac
+"""
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/clear_refs"), reason="needs Linux /proc")
+def test_curve_jacobian_memory_is_bounded_for_many_points():
+    # the dense version needed eye(2n) and 2n copies of the adjoint state: 0.9 GB at n = 1000, > 24 GB at
+    # n = 10 000. Now: node Jacobian O(N^2) + output 2n*N doubles (32 MB at n = 10 000, 320 MB at 100 000).
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, "10000", "100000"], capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    peaks = {int(n): (float(mb), float(sec)) for n, mb, sec in (line.split() for line in run.stdout.split("\n") if line)}
+    assert peaks[10000][0] < 1536 and peaks[100000][0] < 1536, peaks
