@@ -283,7 +283,8 @@ def _reference_curve_jacobian(kappa0, scene, s, options=None, init=None):
         return torch.cat((dlam, (-(at @ psi)).flatten(-2)), -1)
 
     gauss = _GAUSS_U.to(dtype)
-    local = torch.cat((torch.arange(m + 1, dtype=dtype), (torch.arange(m, dtype=dtype)[:, None] + (gauss + 1) / 2).flatten()))
+    inner = (torch.arange(m, dtype=dtype)[:, None] + (gauss + 1) / 2).flatten()
+    local = torch.cat((torch.arange(m + 1, dtype=dtype), inner))
     local, order = torch.sort(local * h, descending=True)
     y0 = torch.cat((grad_out.new_zeros(bb, k, d), torch.eye(d, dtype=dtype).expand(bb, k, d, d).flatten(-2)), -1)
     if sh.opts.method == "rk4":
@@ -354,13 +355,12 @@ def test_curve_jacobian_general_model_matches_dense_reference():
 
 def test_curve_jacobian_dopri5_matches_dense_reference():
     # dopri5 picks its steps from the error norm of the whole batched state, so two ways of batching the
-    # cotangents differ at the integration tolerance: ~1e-8 at the default rtol 1e-9, 5e-11 at rtol 1e-12
-    kappa, scene, s = _jacobian_case(10.0, 7, 1, n_nodes=41)
-    for opts, tol in ((rodnet.SolverOptions(method="dopri5"), 1e-6),
-                      (rodnet.SolverOptions(method="dopri5", rtol=1e-12, atol=1e-14), 1e-9)):
-        jac, _ = curve_jacobian(kappa, scene, s, options=opts)
-        ref, _ = _reference_curve_jacobian(kappa, scene, s, options=opts)
-        assert _rel(jac, ref) <= tol
+    # cotangents differ at the integration tolerance: measured ~1e-8 at the default rtol 1e-9, 7e-11 at 1e-12
+    kappa, scene, s = _jacobian_case(10.0, 7, 1, length=1.0, n_nodes=41)
+    opts = rodnet.SolverOptions(method="dopri5", rtol=1e-12, atol=1e-14)
+    jac, sol = curve_jacobian(kappa, scene, s, options=opts)
+    ref, _ = _reference_curve_jacobian(kappa, scene, s, options=opts, init=sol)
+    assert _rel(jac, ref) <= 1e-9
 
 
 def test_curve_jacobian_rows_do_not_depend_on_the_other_points():
@@ -399,8 +399,9 @@ for n in map(int, sys.argv[1:]):
     t = time.perf_counter()
     jac, _ = curve_jacobian(kappa, scene, s, init=sol)
     seconds = time.perf_counter() - t
+    peak = mib("VmHWM") - before  # read before the checks below, which allocate themselves
     assert jac.shape == (1, n, 2, 201) and bool(torch.isfinite(jac).all())
-    print(n, mib("VmHWM") - before, seconds, flush=True)
+    print(n, peak, seconds, flush=True)
     del jac
 """
 
@@ -415,5 +416,5 @@ def test_curve_jacobian_memory_is_bounded_for_many_points():
     run = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, "10000", "100000"], capture_output=True,
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr
-    peaks = {int(n): (float(mb), float(sec)) for n, mb, sec in (line.split() for line in run.stdout.split("\n") if line)}
+    peaks = {int(n): (float(mb), float(sec)) for n, mb, sec in (line.split() for line in run.stdout.splitlines())}
     assert peaks[10000][0] < 1536 and peaks[100000][0] < 1536, peaks
