@@ -22,7 +22,8 @@ stopping:
 
 rod:
   eta: 10.0        # rho*A*g/(E*I) in 1/m^3; ignored when rod.si is set
-  length: 1.0      # arc length S (m); the design takes S from the target
+  length: null     # the rod length in the target's units when known; null: the target's own (generated), or estimated
+                   # from the points (files, images: their polyline is longer than the rod)
   theta0: 0.0      # unused by the design: the clamp angle comes from the target
   origin: [0.0, 0.0]
   si: null         # {youngs_modulus, density, radius | (area, second_moment), g}: eta from SI units

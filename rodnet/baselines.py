@@ -3,12 +3,12 @@
 - `theory_inverse`: the paper's theoretical framework (`eq:inverse_theory`, `eq:inverse_BC`, `eq:inverse_IC`):
   fit theta(s) by polynomial regression of a fixed degree, then solve a linear second-order boundary value
   problem for kappa0' and integrate it from the free end.
-- `direct_inverse`: the statics shortcut of notes fact 2, kappa0 = theta' - eta * Mbar with
+- `direct_inverse`: the statics shortcut of docs/physics.md §3, kappa0 = theta' - eta * Mbar with
   Mbar(s) = -int_s^S (x(t) - x(s)) dt = -int_s^S (S - t) cos(theta(t)) dt, on a noise-aware fit of theta.
 - `evaluate_e`: solve the forward rod for a designed kappa0 and score it as the paper does.
 
 A note on the two: for gravity alone the internal force is V = (S - s) cos(theta), T = (s - S) sin(theta)
-for *any* curve theta (notes, fact 1), and kappa0' = theta'' - eta V then solves `eq:inverse_theory` with its
+for *any* curve theta (docs/physics.md §2), and kappa0' = theta'' - eta V then solves `eq:inverse_theory` with its
 boundary conditions exactly. So on the same theta fit the two agree wherever the theory's boundary value
 problem is well posed; what makes the paper's theory fragile is the fit (a fixed degree from noisy tangent
 angles) and the ill-posed cases (below), not the formula.
@@ -59,12 +59,12 @@ def direct_kappa0(fit: ThetaFit, eta: float, n_nodes: int) -> torch.Tensor:
 
 def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int | None = None,
                    fit: ThetaFit | None = None, degrees=None) -> torch.Tensor:
-    """The direct statics inverse (notes, fact 2): kappa0 (N,) float64 on N uniform nodes over [0, S].
+    """The direct statics inverse (docs/physics.md §3): kappa0 (N,) float64 on N uniform nodes over [0, S].
 
     theta(s) is a Legendre-series fit on the positions (`fit_theta_positions`, clamp angle target.theta0),
     whose degree is chosen from the noise unless `degree` is given: the discrepancy principle when
     target.sigma is known and > 0, GCV otherwise (`fit_theta_auto`). When target.s is the chord length of the
-    measured points, one scale factor on s is fitted too (notes, fact 4). A ready `fit` can be passed instead.
+    measured points, one scale factor on s is fitted too (docs/physics.md §5). A ready `fit` can be passed instead.
     """
     _check_common(target, eta, n_nodes)
     if fit is None:

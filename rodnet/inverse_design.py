@@ -1,7 +1,7 @@
 """Inverse design: fit a surrogate kappa0(s; phi) so that the rod's deformed shape meets measured points.
 
 `design(target, eta, ...)` runs the paper's learning framework (Sec. 4.3-4.4, Algorithm 1):
-1. initialise kappa0 from a baseline (`init="theory"`, the paper's; `"direct"`, notes fact 2; or `"zero"`) and
+1. initialise kappa0 from a baseline (`init="theory"`, the paper's; `"direct"`, docs/physics.md §3; or `"zero"`) and
    regress the surrogate onto it;
 2. loop: kappa0 = surrogate(s_nodes) -> forward solve (warm-started from the previous iterate) -> positions
    Gamma(s_i) -> the MSE loss `eq:MSE`, L = (1/n) sum_i w_i |Gamma(s_i) - Gamma_m,i|^2 -> a step of the chosen
@@ -79,7 +79,7 @@ class Adam:
 
 @dataclass(frozen=True)
 class PaperAdam:
-    """The paper's Algorithm 1 settings (notes, fact 6): Adam on 100 x the gradient, norm-clipped to 1, and
+    """The paper's Algorithm 1 settings (docs/physics.md §7): Adam on 100 x the gradient, norm-clipped to 1, and
     the stop 0.5 * sum_i |r_i|^2 < `half_sse_threshold` checked only after `min_iter` iterations."""
 
     lr: float = 1e-3
@@ -157,7 +157,7 @@ class DesignResult:
     (`evaluate_e`, None when their forward solve fails). history: one list per quantity, one entry per
     iteration (0 = initial). stable, reached: `rodnet.verify_design`'s verdicts, whether the designed
     shape is a stable equilibrium and whether quasi-static loading from eta = 0 ends on it, i.e. whether the
-    rod actually hangs in it (notes, fact 2); warning says what fails (None when both hold).
+    rod actually hangs in it (docs/physics.md §3); warning says what fails (None when both hold).
     """
 
     kappa0: torch.Tensor
@@ -603,6 +603,11 @@ def design(
     callbacks = list(callbacks)
     n_pts = target.n
     target_rms = (discrepancy or 0.0) * (sigma or 0.0)
+    if sigma_estimated is not None and curve_fit is not None and placement == "project":
+        # an estimated sigma: stop where the smooth fit itself stands (its RMS normal residual), not at
+        # sigma, which the estimate may put a little high
+        # (plus 5%: the design has fewer degrees of freedom than the fit)
+        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
     per_point = 1 if placement == "project" else 2  # residual components per point: normal only, or both
 
     def record(it: int, st: _State, lr: float) -> None:
@@ -709,7 +714,7 @@ def design(
     if converged and sigma and rms > 3.0 * sigma:  # stalled in a local minimum, far above the noise
         converged = False
         note(f"not converged: the optimiser stalled ({stop_reason}) with RMS residual {rms:.3g} > 3 sigma")
-    # is the shape a stable equilibrium, and does the rod hang in it when loaded from scratch? (docs §3)
+    # is the shape a stable equilibrium, and does the rod hang in it when loaded from scratch? (docs/physics.md §3)
     verdict = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
     if verify and not scene.needs_general_shooting:
         verdict = verify_design(st.kappa0[None].double().cpu(), scene, sol)

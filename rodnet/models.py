@@ -3,7 +3,7 @@
 Both models share the paper's constitutive law theta' = eta*M + kappa0 (`eq:constitituve_law`) and
 M' = V (`eq:moment_balance`). They differ in how the internal force (V, T) is found:
 
-- `ReducedRod` (dead loads only, notes fact 1): the force on the hanging part [s, S] is
+- `ReducedRod` (dead loads only, docs/physics.md §2): the force on the hanging part [s, S] is
   N(s) = q (S - s) + P, so V = Nx sin(theta) - Ny cos(theta) and T = Nx cos(theta) + Ny sin(theta) are closed
   form. State (theta, M); one unknown at the clamp, M(0). For gravity alone, q = (0, -1) and P = 0 give the
   paper's V = (S - s) cos(theta), T = (s - S) sin(theta).

@@ -48,7 +48,12 @@ def metrics(result: DesignResult, **extra) -> dict:
              message=result.message, placement=result.placement,
              n_parameters=result.n_parameters, stable=result.stable, reached_by_loading=result.reached,
              loading_distance=result.reach_distance, min_eigenvalue=result.min_eigenvalue, warning=result.warning,
-             e_over_floor=(result.e / (math.sqrt(math.pi / 2) * result.sigma)) if result.sigma else None)
+             e_over_floor=(result.e * result.length / (math.sqrt(math.pi / 2) * result.sigma))
+             if result.sigma else None,
+             sigma_estimated=result.sigma_estimated, sigma_source="estimated" if result.sigma_estimated is not None
+             else ("given" if result.sigma is not None else None), length=result.length,
+             length_source=result.length_source, theta0=result.theta0, theta0_source=result.theta0_source,
+             chosen=result.chosen, events=list(result.events))
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}
 
@@ -70,6 +75,18 @@ def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, **e
     out.mkdir(parents=True, exist_ok=True)
     m = metrics(result, **extra)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    try:
+        _write_shapes(result, target, out)
+    except KeyboardInterrupt:  # the metrics must not claim a complete, converged run
+        m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*FIGURES, "natural_shape.csv",
+                                                                                   "deformed_shape.csv")
+                                                                      if not (out / f).exists()])
+        (out / "metrics.json").write_text(json.dumps(m, indent=2))
+        raise
+    return m
+
+
+def _write_shapes(result: DesignResult, target: Target, out: Path) -> None:
     s, kappa, natural, deformed = _shapes(result, target)
     write_csv(out / "natural_shape.csv", {"s": s, "kappa0": kappa, "x": natural[:, 0], "y": natural[:, 1]})
     curve = result.curve.numpy()
@@ -80,7 +97,6 @@ def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, **e
     save_figure(natural_figure(natural, deformed), out / "natural_shape.png")
     save_figure(kappa_figure(s, kappa), out / "kappa0.png")
     save_figure(loss_figure(result.history), out / "loss.png")
-    return m
 
 
 def save_figure(fig, path: Path) -> None:

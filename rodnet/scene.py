@@ -6,7 +6,7 @@ material group left is eta = rho*A*g / (E*I) in 1/m^3; with a physical length L 
 eta*L^3.
 
 An effect is a small frozen dataclass. Dead loads (fixed in space) contribute a distributed load q and a
-tip force P; the internal force is then known in closed form (notes, fact 1) and the solver shoots on one
+tip force P; the internal force is then known in closed form (docs/physics.md §2) and the solver shoots on one
 unknown. A load that turns with the rod (a follower force) makes the internal force depend on the unknown
 shape, and the solver switches to the paper's full 3-unknown shooting.
 """

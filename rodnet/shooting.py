@@ -1,7 +1,7 @@
 """Batched multiple shooting for the clamped-free rod, with damped Newton and load continuation.
 
 Why multiple shooting: on soft rods the map from the clamp unknowns to the tip residual is violently steep
-(notes, fact 3; it grows like exp(c sqrt(eta S^3))). Splitting [0, S] into K segments keeps each segment's
+(docs/physics.md §4; it grows like exp(c sqrt(eta S^3))). Splitting [0, S] into K segments keeps each segment's
 sensitivity Phi_k moderate. The unknowns are the start states Z_k of all segments; the equations are
 continuity Y_k(end) = Z_{k+1}, the clamp angle and the free-end conditions. All segments of all B rods are
 integrated in one batched `torchdiffeq.odeint` call per Newton evaluation, with the variational equation

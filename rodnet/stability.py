@@ -1,6 +1,6 @@
 """Is an equilibrium the shape a real rod hangs in? The second variation and an independent loading path.
 
-Two questions, two checks (notes, facts 2 and 3):
+Two questions, two checks (docs/physics.md §3 and §4):
 
 - `stability`: is the equilibrium theta(s) a local minimum of the energy? For dead loads the scaled energy is
   a local functional of theta alone. With x, y integrated by parts (int_0^S y ds = int_0^S (S - t) sin theta dt),

@@ -4,7 +4,7 @@
   polynomials normalised to unit mean square on [-1, 1].
   Why not monomials (the paper's basis): on [0, 1] the monomial basis of degree 14 has a Vandermonde
   condition number ~1e10, so Adam's per-coordinate steps and any least-squares solve are badly scaled
-  (notes, fact 6). The normalised Legendre basis spans the same polynomials with a condition number near 1
+  (docs/physics.md §7). The normalised Legendre basis spans the same polynomials with a condition number near 1
   on a uniform grid.
 - `MLPCurvature`: a small fully connected network of u, with per-rod weights applied by batched matmuls.
 

@@ -28,7 +28,8 @@ def device_of(cfg: DictConfig) -> torch.device:
 def scene_from_cfg(cfg: DictConfig) -> rodnet.Scene:
     rod = cfg.rod
     effects = tuple(make_effect(**OmegaConf.to_container(e)) for e in cfg.effects)
-    kw = dict(length=float(rod.length), theta0=float(rod.theta0), origin=tuple(rod.origin), effects=effects)
+    length = 1.0 if rod.get("length") is None else float(rod.length)  # train: the target sets the length
+    kw = dict(length=length, theta0=float(rod.theta0), origin=tuple(rod.origin), effects=effects)
     if rod.get("si"):
         return rodnet.Scene.from_si(**{**OmegaConf.to_container(rod.si), "length": kw.pop("length")}, **kw)
     return rodnet.Scene(eta=float(rod.eta), **kw)

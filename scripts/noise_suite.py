@@ -3,9 +3,9 @@
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.002, 0.003} x seeds {0, 1, 2}; the paper's generator (theta a
 random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points). For every case it reports
 e / (1.2533 sigma) (1.2533 sigma = sigma sqrt(pi/2) is E[e] of the clean curve itself against points at exact
-arc length, notes fact 5), whether it converged, and the paper's released mean for the cell.
+arc length, docs/physics.md §6), whether it converged, and the paper's released mean for the cell.
 
-Two protocols (notes, fact 4), both with the known rod length S = 1:
+Two protocols (docs/physics.md §5), both with the known rod length S = 1:
 - "known": the points carry the generator's exact arc lengths s_i (`measure(arc_length="known")`); placement
   fixed. This is what a synthetic benchmark can give, but a real measurement cannot.
 - "chord": the points carry the chord length of the noisy polyline (`arc_length="chord-known-length"`), as a

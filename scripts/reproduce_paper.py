@@ -6,10 +6,10 @@ all designed together by `rodnet.batch_design.design_batch` (batched Levenberg-M
 direct init, discrepancy-principle stop with each target's sigma, rel_tol 1e-6, forward-mode Jacobian).
 
 Protocol (primary): arc_length="known": the points carry the generator's exact arc lengths s_i, placement
-fixed, rod length S = 1 known. Its floor is E[e] = 1.2533 sigma (notes, fact 5). The chord protocol
+fixed, rod length S = 1 known. Its floor is E[e] = 1.2533 sigma (docs/physics.md §6). The chord protocol
 (`arc_length="chord-known-length"`, placement "scale", floor ~0.80 sigma) needs the single-target
 `rodnet.design`; see scripts/noise_suite.py --protocol chord. The paper itself used chord-length s and the
-inflated chord length as S (notes, fact 4).
+inflated chord length as S (docs/physics.md §5).
 
 Per cell: e_theory, e_direct (baselines), e_opt as mean +- std, median e_opt / (1.2533 sigma), failures, next
 to the paper's released numbers. Writes outputs/paper/error_grid.{md,csv,png}; --extra also runs the noise,
@@ -41,7 +41,7 @@ SIGMAS = (0.0005, 0.001, 0.0015, 0.002, 0.003)
 FLOOR = math.sqrt(math.pi / 2)  # E[e] / sigma of the clean curve against points at exact arc length
 
 # The authors' released results for the random-target study (their Fig. error), copied from the project's
-# physics notes (NOTES-physics.md, fact 5): (n kept, e_opt mean, e_opt std, e_theory mean) per (eta, sigma).
+# physics notes (docs/physics.md §6.3): (n kept, e_opt mean, e_opt std, e_theory mean) per (eta, sigma).
 # Failed runs are absent from their files; the cell (5, 0.003) has no released result.
 PAPER = {
     (5.0, 0.0005): (10, 0.00216, 0.00102, 0.103), (10.0, 0.0005): (9, 0.00254, 0.00297, 0.072),

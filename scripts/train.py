@@ -13,7 +13,9 @@ directory: config.yaml, metrics.json, natural_shape.csv, deformed_shape.csv, PNG
 from __future__ import annotations
 
 import logging
+import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import hydra
@@ -54,9 +56,16 @@ def build_target(cfg: DictConfig):
     kind = params.pop("kind")
     clean = make_target(kind, **params)
     noise = cfg.noise
-    return measure(clean, sigma=float(noise.sigma), known_sigma=bool(noise.known_sigma),
-                   quantize=None if noise.quantize is None else float(noise.quantize),
-                   rotate=float(noise.rotate), seed=int(cfg.seed), arc_length=str(cfg.get("arc_length", "known")))
+    target = measure(clean, sigma=float(noise.sigma), known_sigma=bool(noise.known_sigma),
+                     quantize=None if noise.quantize is None else float(noise.quantize),
+                     rotate=float(noise.rotate), seed=int(cfg.seed), arc_length=str(cfg.get("arc_length", "known")))
+    rod_length = cfg.rod.get("length")
+    if rod_length is not None:  # the user knows the rod's length (in the target's units): no estimate
+        rod_length = float(rod_length)
+        if not (rod_length > 0 and math.isfinite(rod_length)):
+            raise ValueError(f"rod.length must be a number > 0 or null, got {rod_length!r}")
+        target = replace(target, length=rod_length, length_known=True)
+    return target
 
 
 def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = True) -> dict:
@@ -114,11 +123,16 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
 
 def summary_line(m: dict) -> str:
     floor = f", e/(1.2533 sigma) = {m['e_over_floor']:.2f}" if m.get("e_over_floor") else ""
+    sig = m.get("sigma")
+    sigma = "unknown" if sig is None else f"{sig:.3g}" + (" (estimated)" if m.get("sigma_source") == "estimated"
+                                                         else "")
+    rod = f", length {m['length']:.4g} ({m['length_source']})" if m.get("length") is not None else ""
+    chosen = f"; returned the {m['chosen']} design" if m.get("chosen") not in (None, "iterate") else ""
     clean = f", e_clean = {m['e_clean']:.3g}" if m.get("e_clean") is not None else ""
     state = "converged" if m["converged"] else "NOT converged"
-    return (f"{m['scene']} eta={m['eta']:g} sigma={m['sigma']}: {m['method']} {m['surrogate']}/{m['optimizer']} "
-            f"{state} ({m['stop_reason']}) after {m['iterations']} iterations in {m['wall_time_s']:.1f} s: "
-            f"e = {m['e']:.4g}{floor}{clean}; e_init = {m['e_init']:.4g}"
+    return (f"{m['scene']} eta={m['eta']:g} sigma={sigma}{rod}: {m['method']} {m['surrogate']}/{m['optimizer']} "
+            f"{state} ({m['stop_reason']}) after {m['iterations']} iterations in {m['wall_time_s']:.2f} s: "
+            f"e = {m['e']:.4g}{floor}{clean}; e_init = {m['e_init']:.4g}{chosen}"
             + (" [INTERRUPTED]" if m["interrupted"] else "")
             + (f"; stable={m.get('stable')}, reached_by_loading={m.get('reached_by_loading')}"
                if m.get("stable") is not None else "")
@@ -128,9 +142,19 @@ def summary_line(m: dict) -> str:
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    m = train(cfg, out_dir)
+    try:
+        m = train(cfg, out_dir)
+    except KeyboardInterrupt:
+        print(f"interrupted; outputs so far in {out_dir}", file=sys.stderr)
+        sys.exit(130)
     print(summary_line(m))
     print(f"outputs in {out_dir}")
+    if m.get("interrupted"):
+        sys.exit(130)
+    if not m["converged"]:  # the outputs are written; the exit status says the design is not trustworthy
+        why = next((e for e in reversed(m.get("events") or []) if e.startswith("not converged")), m["message"])
+        print(f"NOT CONVERGED: {why}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

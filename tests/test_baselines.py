@@ -131,7 +131,7 @@ def test_model_influence_degree_6_underfits_degree_16_overfits():
 
 
 def test_direct_reaches_the_noise_floor():
-    # Exact s: a fit equal to the clean curve scores E[e] = sigma sqrt(pi/2) (notes, fact 5); the truth
+    # Exact s: a fit equal to the clean curve scores E[e] = sigma sqrt(pi/2) (docs/physics.md §6); the truth
     # figure e_clean should sit well below sigma.
     sigma = 0.002
     target = measure(random_target(0), sigma=sigma, seed=3)

@@ -77,7 +77,7 @@ def test_internal_force_closed_form(tip):
 
 
 def test_moment_is_weight_of_hanging_part():
-    # notes fact 2: M(s) = -int_s^S (x(t) - x(s)) dt, by quadrature on a fine grid
+    # docs/physics.md §3: M(s) = -int_s^S (x(t) - x(s)) dt, by quadrature on a fine grid
     sol = solve(lambda s: _poly(s), Scene(eta=12.0), n_nodes=2001)
     x = sol.x[0].numpy()
     s = sol.s.numpy()

@@ -241,7 +241,7 @@ DESIGNS = {
     "design_few_points_12": DesignCase(lambda: _targets()[0]("random", seed=3, n_points=12), 5.0, e_bound=1e-5,
                                        kwargs=dict(surrogate_options={"degree": 8}), note="12 points, degree 8"),
     # the direct inverse makes this target an exact equilibrium, but an unstable one that loading never reaches
-    # (notes, fact 2): the design converges onto it, and the verdict must say that the rod will not hang so
+    # (docs/physics.md §3): the design converges onto it, and the verdict must say that the rod will not hang so
     "design_unreached_unstable": DesignCase(lambda: _targets()[0]("random", seed=5), 15.0, e_bound=1e-5,
                                             expect_stable=False, expect_reached=False,
                                             note="random seed 5 at eta 15: unstable, not reached"),

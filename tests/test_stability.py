@@ -2,7 +2,7 @@
 
 Independent answers used here: Greenhill's self-weight column (first zero of the Bessel function J_{-1/3}),
 Euler's tip-loaded column (pi^2/4), the collocation oracle of tests/oracles.py, and designs built with the
-direct statics inverse by plain quadrature (notes, fact 2), not with rodnet.baselines.
+direct statics inverse by plain quadrature (docs/physics.md §3), not with rodnet.baselines.
 """
 
 import math
@@ -123,7 +123,7 @@ def direct_design(seed: int, eta: float, n: int = 201):
 
 
 def test_design_of_an_unreached_equilibrium_is_flagged():
-    # notes fact 2: the direct inverse makes every clean target an equilibrium, but some are never reached.
+    # docs/physics.md §3: the direct inverse makes every clean target an equilibrium, but some are never reached.
     # With this package's generator, seeds 2, 3, 5 at eta = 15 are such cases (seed 5 is even unstable);
     # seed 0 is benign.
     kappa, theta, scene = direct_design(0, 15.0)

@@ -1,5 +1,5 @@
 # The paper's Algorithm 1: Adam on 100 x the gradient clipped to norm 1; stop at 0.5 sum|r|^2 < 1e-3 after
-# 100 iterations (notes, fact 6). For the full preset (theory init, no discrepancy stop): +experiment=paper_preset
+# 100 iterations (docs/physics.md §7). For the full preset (theory init, no discrepancy stop): +experiment=paper_preset
 _target_: rodnet.inverse_design.PaperAdam
 lr: 1.0e-3
 betas: [0.9, 0.999]

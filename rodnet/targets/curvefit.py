@@ -175,6 +175,15 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
         raise ValueError(f"points must have shape (n, 2) with n >= 5, got {pts.shape}")
     chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
     s0 = chord if s is None else np.asarray(s, dtype=np.float64)
+    smooth = pts
+    if n > 400:  # dense points: their chord length is mostly noise; start from a running mean's instead
+        w = n // 200
+        kernel = np.ones(2 * w + 1) / (2 * w + 1)
+        smooth = np.stack([np.convolve(np.pad(pts[:, k], w, mode="edge"), kernel, mode="valid") for k in (0, 1)], 1)
+        smooth[0] = pts[0]
+        smooth_chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(smooth, axis=0), axis=1))))
+        if s is None or np.allclose(s0, chord):
+            s0 = smooth_chord
     if length is not None and not (math.isfinite(length) and length > 0):
         raise ValueError(f"length must be None or a finite number > 0, got {length!r}")
     free_length = length is None
@@ -191,7 +200,7 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
     free = np.arange(1 if fixed0 else 0, nb)
 
     # start: the penalised spline through the polyline's segment angles (GCV on that linear problem)
-    seg = np.diff(pts, axis=0)
+    seg = np.diff(smooth, axis=0)
     ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
     if fixed0:
         ang += 2.0 * math.pi * round((theta0 - ang[0]) / (2.0 * math.pi))

@@ -9,7 +9,7 @@ Two ways to fit, both with the clamp angle theta(0) = theta0 imposed when it is 
   linear least squares. Fast, but the angles carry noise ~ sigma * sqrt(2) / h, so it amplifies noise.
 - `fit_theta_positions`: nonlinear least squares on the positions, Gamma(s_i) = int_0^{s_i} (cos, sin)(theta),
   by Levenberg-Marquardt with the exact Jacobian. Optionally one scale factor on the s_i is fitted as well,
-  which removes the drift that chord-length s_i of noisy points carry (notes, fact 4).
+  which removes the drift that chord-length s_i of noisy points carry (docs/physics.md §5).
 `fit_theta_auto` picks the degree of a positions fit from the noise: the discrepancy principle when sigma is
 known, generalised cross-validation (GCV) when it is not.
 """
