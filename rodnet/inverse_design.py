@@ -43,8 +43,8 @@ import torch
 import torch.autograd.forward_ad as fwAD
 from torch import nn
 
-from .baselines import direct_kappa0, theory_inverse
 from .adjoint import curve_jacobian
+from .baselines import direct_kappa0, theory_inverse
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve, hermite_curve, project_feet
 from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, solve

@@ -9,7 +9,8 @@ Two protocols (docs/physics.md §5), both with the known rod length S = 1:
 - "known": the points carry the generator's exact arc lengths s_i (`measure(arc_length="known")`); placement
   fixed. This is what a synthetic benchmark can give, but a real measurement cannot.
 - "chord": the points carry the chord length of the noisy polyline (`arc_length="chord-known-length"`), as a
-  real measurement would, and the design places each point at its foot on the rod (placement "project"). Its floor is lower
+  real measurement would, and the design places each point at its foot on the rod (placement "project").
+  Its floor is lower
   (~0.80 sigma, the normal noise only), so the same ratio means a better fit.
 The paper used chord-length s *and* took S from it (inflated by the noise); neither protocol here copies that,
 because it is that choice which dominates the paper's error.

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .base import Target, check_order, check_points
 from .curvefit import CurveFit, fit_curve, fit_target
 from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_projected, fit_theta_tangent

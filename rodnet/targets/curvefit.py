@@ -189,8 +189,8 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
     free_length = length is None
     big_l = float(s0[-1] if free_length else length)
     u = np.clip(s0 / max(float(s0[-1]), 1e-300), 0.0, 1.0)
-    if not free_length:
-        u = np.clip(s0 / big_l, 0.0, 1.0)
+    # with a known length the stations still start as the chord length rescaled to it: clipping the chord
+    # at L would pile the last points (the inflation, ~(n-1)^2 sigma^2) onto the tip
     k_int = default_knots(n) if knots is None else int(knots)
     t = np.concatenate(([0.0] * 3, np.linspace(0.0, 1.0, k_int + 1), [1.0] * 3))
     nb = len(t) - 4
