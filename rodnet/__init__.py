@@ -2,7 +2,18 @@
 
 from .batch_design import BatchResult, design_batch
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve
-from .inverse_design import DesignResult, design
+from .inverse_design import (
+    LBFGS,
+    OPTIMIZERS,
+    Adam,
+    Callback,
+    DesignResult,
+    GaussNewton,
+    IterationRecord,
+    PaperAdam,
+    assess,
+    design,
+)
 from .report import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .shooting import Solution, SolverOptions, solve
@@ -10,6 +21,14 @@ from .stability import reached_by_loading, stability, verify_design
 from .surrogates import MLPCurvature, PolynomialCurvature
 
 __all__ = [
+    "OPTIMIZERS",
+    "LBFGS",
+    "Adam",
+    "Callback",
+    "GaussNewton",
+    "IterationRecord",
+    "PaperAdam",
+    "assess",
     "BatchResult",
     "design_batch",
     "GRADIENTS",

@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .inverse_design import Callback, DesignResult, IterationRecord  # noqa: E402
+from . import Callback, DesignResult, IterationRecord  # noqa: E402
 from .report import natural_shape, write_csv  # noqa: E402
 from .targets.base import Target  # noqa: E402
 

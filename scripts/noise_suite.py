@@ -30,7 +30,7 @@ import time
 
 import torch
 
-from rodnet.inverse_design import OPTIMIZERS, design
+from rodnet import OPTIMIZERS, design
 from rodnet.targets import make_target, measure
 
 ETAS = (5.0, 10.0, 15.0)

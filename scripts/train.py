@@ -26,8 +26,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 from common import device_of, dtype_of, scene_from_cfg, solver_from_cfg  # noqa: E402
 
+from rodnet import Callback, assess, design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
-from rodnet.inverse_design import Callback, assess, design  # noqa: E402
 from rodnet.outputs import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
