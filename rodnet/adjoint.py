@@ -50,7 +50,7 @@ import torch
 from torchdiffeq import odeint
 
 from .curvature import GridCurvature
-from .gradients import converged_solution, hermite_curve
+from .curve import check_query, converged_solution, hermite_curve
 from .shooting import Solution, SolverOptions, prepare
 
 _GAUSS_U, _GAUSS_W = (torch.from_numpy(a) for a in np.polynomial.legendre.leggauss(3))
@@ -230,8 +230,6 @@ def curve_jacobian(kappa0: torch.Tensor, scene, s, options: SolverOptions | None
     (B, 3(N-1), N); each point then combines the rows of its interval's two end nodes. Cost and memory are
     O(N^2) for the adjoint plus O(n N) for the output, whatever the number of points n.
     """
-    from .gradients import check_query
-
     s = check_query(kappa0, scene, s)
     sol = converged_solution(kappa0, scene, options, init)
     model, _, shooter = prepare(kappa0.detach(), scene, options)
