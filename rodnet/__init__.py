@@ -14,7 +14,7 @@ from .inverse_design import (
     assess,
     design,
 )
-from .report import read_natural_curvature
+from .io_kappa import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .shooting import Solution, SolverOptions, solve
 from .stability import reached_by_loading, stability, verify_design

@@ -1,18 +1,32 @@
-"""Files a run writes: CSV tables and PNG figures. Plotting uses matplotlib's Agg backend (no screen)."""
+"""What a run writes: metrics.json, CSV tables, PNG figures, and a TensorBoard callback.
+
+`write_outputs(result, target, out_dir, ...)` writes everything for a finished (or interrupted) design.
+`TensorBoardCallback(log_dir, every=k)` is handed to `rodnet.design(..., callbacks=[...])`; the design loop
+itself never opens a writer. `plot_rod` draws one forward simulation.
+
+Why `matplotlib.figure.Figure` and no pyplot: importing rodnet must not switch a notebook's backend, and a
+figure that pyplot never registered needs no backend to be saved and no `close` to be freed.
+"""
 
 from __future__ import annotations
 
 import csv
+import json
+import math
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy.interpolate import CubicSpline  # noqa: E402
+from . import Callback, DesignResult, IterationRecord
+from .targets.base import Target
+
+METRIC_KEYS = ("e", "e_clean", "e_init", "e_theory", "e_direct", "iterations", "converged", "wall_time_s", "eta",
+               "sigma", "n_points", "surrogate", "optimizer", "stop_reason", "interrupted")
+FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")
+FLOOR = math.sqrt(math.pi / 2)  # E|r| / sigma for 2-D Gaussian noise of sigma per axis (docs/physics.md §5)
 
 
+# -- tables ------------------------------------------------------------------------------------------------
 def write_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
     """One column per key, all of the same length."""
     path = Path(path)
@@ -25,27 +39,8 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
     return path
 
 
-def read_natural_curvature(path: str | Path, s: np.ndarray) -> np.ndarray:
-    """kappa0 from a CSV with columns s,kappa0, resampled (cubic) onto positions s."""
-    path = Path(path)
-    try:
-        table = np.genfromtxt(path, delimiter=",", names=True)
-    except OSError as err:
-        raise ValueError(f"cannot read natural-curvature file {str(path)!r}: {err}") from None
-    if table.dtype.names is None or not {"s", "kappa0"} <= set(table.dtype.names):
-        raise ValueError(f"{str(path)!r} must have a header with columns s,kappa0; got {table.dtype.names}")
-    ss, kk = np.atleast_1d(table["s"]), np.atleast_1d(table["kappa0"])
-    if len(ss) < 2 or not (np.isfinite(ss).all() and np.isfinite(kk).all()):
-        raise ValueError(f"{str(path)!r} needs at least 2 finite rows of s,kappa0")
-    if np.any(np.diff(ss) <= 0):
-        raise ValueError(f"{str(path)!r}: s must increase strictly")
-    if ss[0] > s[0] + 1e-9 or ss[-1] < s[-1] - 1e-9:
-        raise ValueError(f"{str(path)!r} covers s in [{ss[0]}, {ss[-1]}] but the rod needs [{s[0]}, {s[-1]}]")
-    return CubicSpline(ss, kk)(s) if len(ss) >= 4 else np.interp(s, ss, kk)
-
-
 def natural_shape(s: np.ndarray, kappa0: np.ndarray, theta0: float, origin=(0.0, 0.0)) -> np.ndarray:
-    """(N, 2) unloaded centre line from kappa0 by trapezoid quadrature."""
+    """(N, 2) unloaded centre line from kappa0 (N,) on s (N,) by trapezoid quadrature."""
     from scipy.integrate import cumulative_trapezoid
 
     theta = theta0 + cumulative_trapezoid(kappa0, s, initial=0.0)
@@ -53,12 +48,192 @@ def natural_shape(s: np.ndarray, kappa0: np.ndarray, theta0: float, origin=(0.0,
                             origin[1] + cumulative_trapezoid(np.sin(theta), s, initial=0.0)))
 
 
+def _clean(v):
+    """JSON-safe: numpy scalars to Python, non-finite floats to None."""
+    if isinstance(v, (np.floating, float)):
+        v = float(v)
+        return v if math.isfinite(v) else None
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.bool_,)):
+        return bool(v)
+    return v
+
+
+def _sigma(result: DesignResult) -> float | None:
+    """The sigma the run was judged against: the given one, else the estimate."""
+    return result.sigma if result.sigma else result.sigma_estimated
+
+
+def metrics(result: DesignResult, **extra) -> dict:
+    """The run's scalar summary: METRIC_KEYS plus how it stopped, the placement and `extra`."""
+    m = dict(e=result.e, e_clean=result.e_clean, e_init=result.e_init, e_theory=result.e_theory,
+             e_direct=result.e_direct, iterations=result.iterations, converged=result.converged,
+             wall_time_s=result.wall_time_s, eta=result.eta, sigma=result.sigma, n_points=result.n_points,
+             surrogate=result.surrogate, optimizer=result.optimizer, stop_reason=result.stop_reason,
+             interrupted=result.interrupted, loss=result.loss, best_iteration=result.best_iteration,
+             message=result.message, placement=result.placement,
+             n_parameters=result.n_parameters, stable=result.stable, reached_by_loading=result.reached,
+             loading_distance=result.reach_distance, min_eigenvalue=result.min_eigenvalue, warning=result.warning,
+             e_over_floor=(result.e * result.length / (FLOOR * result.sigma)) if result.sigma else None,
+             sigma_estimated=result.sigma_estimated, sigma_source="estimated" if result.sigma_estimated is not None
+             else ("given" if result.sigma is not None else None), length=result.length,
+             length_source=result.length_source, theta0=result.theta0, theta0_source=result.theta0_source,
+             chosen=result.chosen, events=list(result.events))
+    m.update(extra)
+    return {k: _clean(v) for k, v in m.items()}
+
+
+def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, **extra) -> dict:
+    """Write metrics.json, natural_shape.csv (s, kappa0, x, y), deformed_shape.csv (s, x, y, x_measured,
+    y_measured; s the points' placed arc lengths, x, y the designed positions there) and the FIGURES into
+    out_dir. Returns the metrics dict."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    m = metrics(result, **extra)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    try:
+        _write_shapes(result, target, out)
+    except KeyboardInterrupt:  # the metrics must not claim a complete, converged run
+        m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*FIGURES, "natural_shape.csv",
+                                                                                   "deformed_shape.csv")
+                                                                      if not (out / f).exists()])
+        (out / "metrics.json").write_text(json.dumps(m, indent=2))
+        raise
+    return m
+
+
+def _write_shapes(result: DesignResult, target: Target, out: Path) -> None:
+    s = result.s.numpy()
+    kappa = result.kappa0.numpy()
+    sol = result.solution
+    deformed = np.stack((sol.x[0].cpu().numpy(), sol.y[0].cpu().numpy()), 1)
+    natural = natural_shape(s, kappa, float(sol.theta[0, 0]), tuple(deformed[0]))  # the clamp angle solved at
+    write_csv(out / "natural_shape.csv", {"s": s, "kappa0": kappa, "x": natural[:, 0], "y": natural[:, 1]})
+    curve = result.curve.numpy()
+    write_csv(out / "deformed_shape.csv", {"s": result.s_points.numpy(), "x": curve[:, 0], "y": curve[:, 1],
+                                           "x_measured": target.points[:, 0], "y_measured": target.points[:, 1]})
+    save_figure(shape_figure(deformed, target.points, target.clean, shape_title(result, target.name)),
+                out / "deformed_shape.png")
+    save_figure(natural_figure(natural, deformed), out / "natural_shape.png")
+    save_figure(kappa_figure(s, kappa), out / "kappa0.png")
+    save_figure(loss_figure(result.history, sigma=_sigma(result), length=result.length,
+                            title=_loss_title(result)), out / "loss.png")
+
+
+# -- figures -----------------------------------------------------------------------------------------------
+def _figure(size):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=size, layout="constrained")
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    fig.savefig(path, dpi=dpi)
+    return Path(path)
+
+
+def shape_title(result: DesignResult, name: str) -> str:
+    """'name: eta = 10, sigma = 0.001 (given); e = ..., e/floor = ...' for the shape figure."""
+    sigma = _sigma(result)
+    source = "estimated" if result.sigma_estimated is not None and not result.sigma else "given"
+    sig = "unknown" if sigma is None else (f"{sigma:.3g} ({source})" if sigma else "0 (no noise)")
+    floor = f", e/floor = {result.e * result.length / (FLOOR * sigma):.2f}" if sigma else ""
+    return (f"{name}: eta = {result.eta:g}, sigma = {sig}\ne = {result.e:.3g}{floor}"
+            + (" (interrupted)" if result.interrupted else ""))
+
+
+def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray | None = None, title: str = ""):
+    """Measured points against the designed rod's deformed shape (both (m, 2)).
+
+    clean: the noise-free points (n, 2) when they are known and differ from the measured ones (a generated
+    target, or points before the noise a run added); otherwise no clean curve is drawn.
+    """
+    fig = _figure((5.5, 4.8))
+    ax = fig.subplots()
+    ax.plot(measured[:, 0], measured[:, 1], ".", color="k", ms=3, label="measured")
+    if clean is not None and not (clean.shape == measured.shape and np.array_equal(clean, measured)):
+        ax.plot(clean[:, 0], clean[:, 1], "-", color="0.6", lw=1, label="clean target (before noise)")
+    ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", lw=1.5, label="designed, deformed")
+    _shape_axes(ax, deformed[0])
+    ax.set_title(title, fontsize=9)
+    return fig
+
+
+def natural_figure(natural: np.ndarray, deformed: np.ndarray):
+    fig = _figure((5.5, 4.5))
+    ax = fig.subplots()
+    ax.plot(natural[:, 0], natural[:, 1], "--", color="tab:blue", label="natural shape (unloaded)")
+    ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", alpha=0.6, label="deformed under its loads")
+    _shape_axes(ax, natural[0])
+    return fig
+
+
+def _shape_axes(ax, clamp) -> None:
+    """Clamp marker, equal axes in metres, legend."""
+    ax.plot([clamp[0]], [clamp[1]], "ks", ms=6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="best", fontsize=8)
+
+
+def kappa_figure(s: np.ndarray, kappa: np.ndarray):
+    fig = _figure((5.5, 3.5))
+    ax = fig.subplots()
+    ax.plot(s, kappa, color="tab:red")
+    ax.set_xlabel("s (m)")
+    ax.set_ylabel("natural curvature kappa0 (1/m)")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def _loss_title(result: DesignResult) -> str:
+    if result.iterations == 0 and result.optimizer in ("", "none"):
+        return f"{result.stop_reason}: scored as is, no iterations"
+    if result.iterations == 0 and result.converged:
+        return f"0 iterations: the initial design already meets the {result.stop_reason} stop"
+    return f"{result.iterations} iterations, stop: {result.stop_reason}"
+
+
+def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, title: str = ""):
+    """loss (mean |r_i|^2) and e (mean |r_i| / S) per iteration on a log axis, with their noise floors.
+
+    The floors are what the true curve scores on points with Gaussian noise of sigma per axis at their
+    true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §5). A run of few
+    iterations (0 included) is drawn with markers, so one point still shows.
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    fig = _figure((5.5, 3.6))
+    ax = fig.subplots()
+    it = np.asarray(history["iteration"], dtype=float)
+    style = dict(marker="o", ms=4) if len(it) <= 30 else {}
+    if len(it):
+        ax.semilogy(it, np.maximum(history["loss"], 1e-300), color="tab:purple", label="loss", **style)
+        ax.semilogy(it, np.maximum(history["e"], 1e-300), color="tab:orange", label="e", **style)
+    if sigma:
+        ax.axhline(2 * sigma**2, color="tab:purple", ls=":", lw=1, label=f"loss floor 2 sigma^2 = {2 * sigma**2:.2g}")
+        e_floor = FLOOR * sigma / length
+        ax.axhline(e_floor, color="tab:orange", ls="--", lw=1, label=f"e floor 1.2533 sigma / S = {e_floor:.2g}")
+    if len(it) <= 1:
+        ax.set_xlim(-1.0, 1.0)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("loss = mean |r|^2,  e = mean |r| / S")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
 def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", measured=None) -> Path:
-    """Natural (dashed) and deformed (solid) shape, and kappa0(s), side by side."""
+    """Natural (dashed) and deformed (solid) shape, and kappa0(s), side by side, saved to path."""
     nat = natural_shape(s, kappa0, theta0, (x[0], y[0]))
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4.2))
+    fig = _figure((10, 4.2))
+    ax, bx = fig.subplots(1, 2)
     ax.plot(nat[:, 0], nat[:, 1], "--", color="tab:blue", label="natural shape")
-    ax.plot(x, y, "-", color="tab:green", lw=2, label="deformed under gravity")
+    ax.plot(x, y, "-", color="tab:green", lw=2, label="deformed under its loads")
     if measured is not None:
         ax.plot(measured[:, 0], measured[:, 1], ".", color="k", ms=3, label="measured")
     ax.plot([x[0]], [y[0]], "ks", ms=6)
@@ -71,7 +246,93 @@ def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", 
     bx.set_xlabel("s (m)")
     bx.set_ylabel("natural curvature kappa0 (1/m)")
     bx.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)
+
+
+# -- TensorBoard -------------------------------------------------------------------------------------------
+class TensorBoardCallback(Callback):
+    """Logs to TensorBoard what changes during a design, one step per iteration:
+
+    - `loss`, `e`, `grad_norm`;
+    - `optimizer/damping` (Levenberg-Marquardt's lambda) and `optimizer/accepted_step_ratio` (1 / trial steps
+      of the iteration, when the record carries `trials`) for gauss_newton, `optimizer/step_size` for the
+      others;
+    - `solver/newton_iterations` of the warm-started forward solve, and `solver/residual` only where it is
+      not zero;
+    - the shape and kappa0 figures every `every` iterations and at the end, and an hparams summary.
+
+    A run with no iterations (a baseline scored alone) gets its final scalars and figures at step 0.
+    hparams: the run's settings to record (str/int/float/bool values); optimizer: its name, when the design
+    does not say it in `on_start`.
+    """
+
+    def __init__(self, log_dir: str | Path, every: int = 10, hparams: dict | None = None,
+                 optimizer: str | None = None):
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"every must be an integer >= 1, got {every!r}")
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=str(log_dir))
+        self.every = every
+        self.hparams = dict(hparams or {})
+        self.optimizer = optimizer
+        self.points: np.ndarray | None = None
+        self._last: IterationRecord | None = None
+
+    def on_start(self, info: dict) -> None:
+        self.optimizer = info.get("optimizer") or self.optimizer
+        if info.get("points") is not None:
+            self.points = np.asarray(info["points"])
+
+    def on_iteration(self, record: IterationRecord) -> None:
+        w, i = self.writer, record.iteration
+        scalars = {"loss": record.loss, "e": record.e, "grad_norm": record.grad_norm}
+        if self.optimizer == "gauss_newton":
+            scalars["optimizer/damping"] = record.lr
+            trials = getattr(record, "trials", None)
+            if trials:
+                scalars["optimizer/accepted_step_ratio"] = 1.0 / trials
+        else:
+            scalars["optimizer/step_size"] = record.lr
+        if record.residual:
+            scalars["solver/residual"] = record.residual
+        scalars["solver/newton_iterations"] = record.newton_iterations
+        for name, value in scalars.items():
+            if value is not None and math.isfinite(value):
+                w.add_scalar(name, value, i)
+        if i % self.every == 0:
+            self._figures(record.iteration, record.curve, record.points, record.s_nodes, record.kappa0, record.e)
+        self._last = record
+
+    def _figures(self, step: int, curve, points, s_nodes, kappa0, e: float) -> None:
+        fig = shape_figure(curve, points, None, f"iteration {step}: e = {e:.3g}")
+        self.writer.add_figure("shape/deformed", fig, step)
+        self.writer.add_figure("shape/kappa0", kappa_figure(s_nodes, kappa0), step)
+
+    def on_end(self, result: DesignResult) -> None:
+        last = self._last
+        if last is None:  # nothing iterated: the result is step 0
+            self.writer.add_scalar("loss", result.loss, 0)
+            self.writer.add_scalar("e", result.e, 0)
+            if self.points is not None:
+                self._figures(0, result.curve.numpy(), self.points, result.s.numpy(), result.kappa0.numpy(),
+                              result.e)
+        elif last.iteration % self.every:
+            self._figures(last.iteration, last.curve, last.points, last.s_nodes, last.kappa0, last.e)
+        hp = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in self.hparams.items()}
+        hp.update(surrogate=result.surrogate, optimizer=result.optimizer, eta=result.eta,
+                  sigma=result.sigma if result.sigma is not None else -1.0, n_points=result.n_points)
+        sigma = _sigma(result)
+        final = dict(e=result.e, e_clean=result.e_clean, e_init=result.e_init, iterations=result.iterations,
+                     wall_time_s=result.wall_time_s, converged=float(result.converged),
+                     e_over_floor=result.e * result.length / (FLOOR * sigma) if sigma else None,
+                     stable=None if result.stable is None else float(result.stable))
+        self.writer.add_hparams(hp, {f"hparam/{k}": v for k, v in final.items() if v is not None}, run_name=".")
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+__all__ = ["FIGURES", "METRIC_KEYS", "TensorBoardCallback", "loss_figure", "metrics", "natural_shape", "plot_rod",
+           "save_figure", "shape_figure", "write_csv", "write_outputs"]

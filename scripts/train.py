@@ -28,7 +28,7 @@ from common import device_of, dtype_of, scene_from_cfg, solver_from_cfg  # noqa:
 
 from rodnet import Callback, assess, design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
-from rodnet.outputs import TensorBoardCallback, write_outputs  # noqa: E402
+from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
 log = logging.getLogger(__name__)

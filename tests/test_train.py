@@ -17,7 +17,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from train import train  # noqa: E402
 
-from rodnet.outputs import FIGURES, METRIC_KEYS  # noqa: E402
+from rodnet.report import FIGURES, METRIC_KEYS  # noqa: E402
 
 FAST = ["gradient=autograd", "max_iter=3", "solver.n_nodes=101", "threads=1"]
 
