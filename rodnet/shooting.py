@@ -16,6 +16,7 @@ natural shape.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -379,17 +380,76 @@ def _as_curvature(kappa0, scene: Scene, n_nodes: int | None, dtype, device):
     raise ValueError(f"kappa0 must be a tensor of shape (B, N) or a callable of s, got {type(kappa0).__name__}")
 
 
+DTYPES = (torch.float64, torch.float32)
+MAX_TURN_PER_STEP = 1.0  # rad: the most kappa0 may turn over one RK4 grid interval (see `check_resolution`)
+
+
+def _check_dtype(dtype: torch.dtype, what: str) -> None:
+    if dtype not in DTYPES:
+        raise ValueError(f"{what} is {dtype}; the solver works in torch.float64 or torch.float32 (its Newton "
+                         f"steps factor matrices, which {dtype} does not support accurately or at all): convert "
+                         f"with .double() or .float()")
+
+
+def _check_device(device) -> torch.device:
+    """torch.device(device), or a ValueError naming it when it is malformed or not available here."""
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"device {device!r} is not a torch device ({err})") from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if (device.index or 0) >= count:
+            raise ValueError(f"device {str(device)!r} is not available: torch sees {count} CUDA device(s)"
+                             + ("" if torch.backends.cuda.is_built() else " (this torch build has no CUDA)"))
+    elif device.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device {str(device)!r} is not available: torch.backends.mps.is_available() is False")
+    return device
+
+
+def check_resolution(kappa_max: float, length: float, n_nodes: int, method: str) -> str | None:
+    """A warning when the RK4 grid is too coarse for the natural curvature, else None.
+
+    Why h * max|kappa0| <= 1 rad: against N = 8001 (constant kappa0 = 10 ... 1000 on S = 1, eta = 10) the
+    node positions are off by about 5e-4 x (h kappa0)^4 of the smallest radius 1 / max|kappa0|: 5e-4 of it at
+    1 rad per interval, 1e-2 at 2 rad, and the whole coil (error 2e-3 on a radius of 1e-3) at kappa0 = 1e3 on
+    N = 101 (10 rad), although Newton still converges there. dopri5 adapts its own steps, and is not checked.
+    """
+    turn = kappa_max * length / (n_nodes - 1)
+    if method != "rk4" or not turn > MAX_TURN_PER_STEP:
+        return None
+    need = math.ceil(kappa_max * length / MAX_TURN_PER_STEP * (1 - 1e-9)) + 1
+    return (f"the grid is too coarse for kappa0: max|kappa0| = {kappa_max:.4g} turns h*max|kappa0| = {turn:.3g} "
+            f"rad per interval on N = {n_nodes} nodes over S = {length:g} (RK4 resolves up to "
+            f"{MAX_TURN_PER_STEP:g} rad), so the shape may be wrong even where the solve converges: use "
+            f"n_nodes >= {need}")
+
+
 def prepare(kappa0, scene: Scene, options: SolverOptions | None = None, n_nodes: int | None = None,
             dtype: torch.dtype | None = None, device=None, cache: bool = True):
     """Validate the inputs and build (model, loads, shooter) for them."""
     opts = options or SolverOptions()
+    if dtype is not None:
+        _check_dtype(dtype, "dtype")
+    if device is not None:
+        device = _check_device(device)
     if isinstance(kappa0, torch.Tensor):
+        if kappa0.is_floating_point():
+            _check_dtype(kappa0.dtype, "kappa0's dtype")
         dtype = kappa0.dtype if kappa0.is_floating_point() else (dtype or torch.float64)
         device = kappa0.device if device is None else device
         kappa0 = kappa0.to(dtype)
     dtype = dtype or torch.float64
-    device = torch.device(device) if device is not None else torch.device("cpu")
+    device = device if device is not None else torch.device("cpu")
     curvature, n = _as_curvature(kappa0, scene, n_nodes, dtype, device)
+    with torch.no_grad():
+        values = getattr(curvature, "values", None)
+        if values is None:
+            values = curvature(torch.linspace(0.0, float(scene.length), n, dtype=dtype, device=device))
+        kappa_max = float(values.abs().max())
+    warning = check_resolution(kappa_max, float(scene.length), n, opts.method)
+    if warning:
+        warnings.warn(warning, UserWarning, stacklevel=3)
     b = max(curvature.batch_size, scene.batch_size)
     if scene.batch_size not in (1, b) or curvature.batch_size not in (1, b):
         raise ValueError(f"batch sizes disagree: kappa0 has {curvature.batch_size}, scene has {scene.batch_size}")

@@ -1,6 +1,7 @@
 """The forward solver against answers it does not compute itself."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -230,3 +231,39 @@ def test_warm_start_across_segment_counts():
     assert one.starts.shape[1] != many.starts.shape[1]
     assert (many.load_steps == 0).all() and many.converged.all()
     assert (many.x - one.x).abs().max() < 1e-12
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_precision_is_refused_naming_the_dtype(dtype):
+    with pytest.raises(ValueError, match=rf"kappa0's dtype is {dtype}; the solver works in torch.float64 or"):
+        solve(torch.zeros(1, 11, dtype=dtype), Scene())
+    with pytest.raises(ValueError, match=rf"dtype is {dtype}"):
+        solve(lambda s: 0 * s, Scene(), n_nodes=11, dtype=dtype)
+
+
+def test_unavailable_device_is_refused_naming_the_device():
+    missing = f"cuda:{torch.cuda.device_count()}"  # one past the last CUDA device: never there
+    with pytest.raises(ValueError, match=rf"device '{missing}' is not available: torch sees"):
+        solve(torch.zeros(1, 11), Scene(), device=missing)
+    with pytest.raises(ValueError, match=rf"device '{missing}' is not available"):
+        solve(lambda s: 0 * s, Scene(), n_nodes=11, device=missing)
+    with pytest.raises(ValueError, match="device 'gpu' is not a torch device"):
+        solve(lambda s: 0 * s, Scene(), n_nodes=11, device="gpu")
+
+
+def test_a_grid_too_coarse_for_kappa0_warns_and_names_the_n_that_resolves_it():
+    # kappa0 = 1e3 with no load: the analytic answer is the natural coil of radius 1 mm
+    kappa, scene = 1e3, Scene(eta=0.0)
+
+    def coil_error(sol):
+        s = sol.s
+        exact = torch.stack((torch.sin(kappa * s), 1 - torch.cos(kappa * s)), -1) / kappa
+        return float((sol.positions[0] - exact).norm(dim=-1).max())
+
+    with pytest.warns(UserWarning, match=r"h\*max\|kappa0\| = 10 rad per interval on N = 101 .* n_nodes >= 1001"):
+        coarse = solve(torch.full((1, 101), kappa), scene)
+    assert coil_error(coarse) > 0.5 / kappa  # why it warns: the shape is off by half the coil's radius
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fine = solve(torch.full((1, 1001), kappa), scene)
+    assert coil_error(fine) < 1e-3 / kappa
