@@ -11,6 +11,7 @@ import io
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from rodnet.targets import make_target
 from rodnet.targets.geometry import chord_length, distance_to_polyline
@@ -178,6 +179,24 @@ def test_an_unreadable_file_says_so_without_a_pip_hint(tmp_path):
         trace_image(tmp_path / "missing.png")
     with pytest.raises(ValueError, match="folder"):
         trace_image(tmp_path)
+    empty = tmp_path / "empty.jpg"
+    empty.write_bytes(b"")
+    with pytest.raises(ValueError, match=r"the file is empty \(0 bytes\)"):
+        trace_image(empty)
+    cut = tmp_path / "cut.png"
+    png = io.BytesIO()
+    Image.fromarray(np.full((40, 40), 200, dtype=np.uint8)).save(png, format="PNG")
+    cut.write_bytes(png.getvalue()[:60])  # a download that stopped early
+    with pytest.raises(ValueError, match=r"starts as a PNG file but its 60 bytes do not decode \(truncated") as err:
+        trace_image(cut)
+    assert "pip" not in str(err.value)
+
+
+def test_a_mark_too_short_for_a_stroke_says_how_big_it_is():
+    img = np.full((40, 40), 255, dtype=np.uint8)
+    img[20, 10:13] = 20  # 3 px: a dot, not a stroke
+    with pytest.raises(ValueError, match=r"too short to trace: it covers \d+ px in a \d+ x \d+ px box"):
+        trace_image(img)
 
 
 def test_a_photo_of_a_blank_page_has_no_curve():

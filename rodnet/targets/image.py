@@ -42,7 +42,12 @@ METHODS = ("flatten", "sauvola", "otsu")
 MIN_SIDE_PX = 16  # an image smaller than this on a side cannot hold a stroke with two free ends
 
 
+SIGNATURES = {b"\x89PNG\r\n\x1a\n": "PNG", b"\xff\xd8\xff": "JPEG", b"II*\x00": "TIFF", b"MM\x00*": "TIFF",
+              b"BM": "BMP", b"GIF8": "GIF"}
+
+
 def _read(path) -> np.ndarray:
+    """The pixels of an image file, or a ValueError that says what is wrong with the file itself."""
     from skimage import io
 
     name = os.fspath(path)
@@ -52,14 +57,24 @@ def _read(path) -> np.ndarray:
         raise ValueError(f"cannot read image {name!r}: no such file")
     if os.path.isdir(name):
         raise ValueError(f"cannot read image {name!r}: it is a folder, not an image file")
+    size = os.path.getsize(name)
+    if size == 0:
+        raise ValueError(f"cannot read image {name!r}: the file is empty (0 bytes)")
+    with open(name, "rb") as fh:
+        head = fh.read(16)
+    kind = next((k for sig, k in SIGNATURES.items() if head.startswith(sig)), None)
     try:
         with warnings.catch_warnings():  # imageio's legacy plugins warn about themselves while it probes
             warnings.simplefilter("ignore", DeprecationWarning)
             return io.imread(name)
-    except Exception as exc:  # imageio raises OSError, ValueError, ... with pip hints for plugins: drop them
+    except Exception as exc:  # imageio's own messages suggest plugins to pip-install: say what is wrong instead
+        if kind is None:
+            raise ValueError(f"cannot read image {name!r}: not an image file skimage can decode: its {size} bytes "
+                             f"start with {head[:12]!r}, which is no PNG, JPEG, TIFF, BMP or GIF signature "
+                             f"(a text or data file given as the image?)") from None
         reason = str(exc).splitlines()[0].strip() if str(exc).strip() else type(exc).__name__
-        raise ValueError(f"cannot read image {name!r}: not an image file skimage can decode (PNG, JPEG, TIFF, "
-                         f"BMP, ...; {os.path.getsize(name)} bytes; {type(exc).__name__}: {reason})") from None
+        raise ValueError(f"cannot read image {name!r}: it starts as a {kind} file but its {size} bytes do not "
+                         f"decode (truncated or damaged?): {type(exc).__name__}: {reason}") from None
 
 
 def _grey(image) -> np.ndarray:
@@ -293,8 +308,11 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     stations = np.unique(np.linspace(0, len(path) - 1, min(len(path), 41)).round().astype(int))
     hw = float(np.median(_half_widths(c, path, stations, t_max)))
     if skeleton_px < max(4.0, 2.0 * hw):
-        raise ValueError(f"the dark mark is too short to trace: a skeleton of {skeleton_px:.1f} px in a "
-                         f"stroke {2 * hw:.1f} px wide")
+        r, cc = np.nonzero(stroke)
+        raise ValueError(f"the dark mark is too short to trace: it covers {int(stroke.sum())} px in a "
+                         f"{np.ptp(r) + 1} x {np.ptp(cc) + 1} px box, so its centreline ({skeleton_px:.1f} px) is "
+                         f"no longer than the stroke is wide ({2 * hw:.1f} px); a stroke must be several widths "
+                         f"long")
     path, ext_end, _ = _rebuild_end(c, path, hw, t_max)
     path, ext_start, _ = _rebuild_end(c, path[::-1], hw, t_max)
     path = path[::-1]

@@ -4,7 +4,7 @@ Every pattern is a single stroke of unit length written as a tangent angle theta
 at its clamped end; points are integrated from theta by quadrature, so every sample's arc length is exact.
 The letters are our own smooth strokes (sums of smooth turns, no outside data), drawn the way a hand would
 write them in one stroke. Each pattern carries the paper's eta for it: circle 15, spiral 15, cross 5, letters
-5, 10 or 15 (default 10).
+10 (the paper also uses 5 and 15; any eta > 0 is accepted).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from scipy.optimize import brentq
 from .base import Target
 from .geometry import positions_from_theta
 
-LETTER_ETAS = (5.0, 10.0, 15.0)
+LETTER_ETAS = (5.0, 10.0, 15.0)  # the paper's letter figures; any eta > 0 designs
 
 
 def _stroke(theta, name: str, eta: float, n_points: int, **meta) -> Target:
@@ -39,8 +39,8 @@ def _turns(s: np.ndarray, turns) -> np.ndarray:
 
 
 def _letter(name: str, theta0: float, turns, eta: float, n_points: int) -> Target:
-    if eta not in LETTER_ETAS:
-        raise ValueError(f"eta for a letter must be one of {LETTER_ETAS} (the paper's), got {eta!r}")
+    if not (isinstance(eta, (int, float)) and math.isfinite(eta) and eta > 0):
+        raise ValueError(f"eta must be a finite number > 0 (the paper uses {LETTER_ETAS}), got {eta!r}")
     # Subtract the turns' value at s = 0 so that theta(0) is exactly theta0.
     base = _turns(np.zeros(1), turns)[0]
     return _stroke(lambda s: theta0 + _turns(s, turns) - base, name, eta, n_points, turns=list(turns))
