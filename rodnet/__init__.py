@@ -1,13 +1,13 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
-from .batch_design import BatchResult, design_batch
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve
-from .inverse_design import (
+from .inverse import (
     LBFGS,
     OPTIMIZERS,
     Adam,
     Callback,
     DesignResult,
+    DesignResults,
     GaussNewton,
     IterationRecord,
     PaperAdam,
@@ -29,8 +29,7 @@ __all__ = [
     "IterationRecord",
     "PaperAdam",
     "assess",
-    "BatchResult",
-    "design_batch",
+    "DesignResults",
     "GRADIENTS",
     "DesignResult",
     "MLPCurvature",

@@ -63,6 +63,7 @@ class _Config:
     scene: object
     options: SolverOptions | None
     init: Solution | None
+    solution: Solution | None  # the caller's converged solve of this kappa0 (skips the forward solve)
     sink: dict  # forward leaves its Solution here, for warm starts and diagnostics
 
 
@@ -204,7 +205,7 @@ class _AdjointCurve(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, kappa0: torch.Tensor, s_query: torch.Tensor, config: _Config):
-        sol = converged_solution(kappa0, config.scene, config.options, config.init)
+        sol = converged_solution(kappa0, config.scene, config.options, config.init, config.solution)
         model, _, shooter = prepare(kappa0.detach(), config.scene, config.options)
         ctx.saved = _Saved(shooter, model, sol, s_query.detach())
         config.sink["solution"] = sol
@@ -215,9 +216,9 @@ class _AdjointCurve(torch.autograd.Function):
         return _backward(ctx.saved, grad_out.contiguous()), None, None
 
 
-def adjoint_curve(kappa0, scene, s, options=None, init=None):
+def adjoint_curve(kappa0, scene, s, options=None, init=None, solution=None):
     """(B, n, 2) curve with adjoint gradient, and the forward Solution. Inputs already validated."""
-    config = _Config(scene, options, init, {})
+    config = _Config(scene, options, init, solution, {})
     curve = _AdjointCurve.apply(kappa0, s, config)
     return curve, config.sink["solution"]
 

@@ -65,14 +65,22 @@ def check_query(kappa0: torch.Tensor, scene, s: torch.Tensor) -> torch.Tensor:
     return s.clamp(0.0, length)
 
 
-def converged_solution(kappa0: torch.Tensor, scene, options: SolverOptions | None, init) -> Solution:
-    sol = solve(kappa0.detach(), scene, options=options, init=init)
+def converged_solution(kappa0: torch.Tensor, scene, options: SolverOptions | None, init,
+                       solution: Solution | None = None) -> Solution:
+    """The converged forward solve of kappa0 (warm-started from init), or `solution` when the caller already
+    holds the converged solve of exactly this kappa0 and scene (no second solve, the same shooting layout)."""
+    if solution is not None:
+        if tuple(solution.kappa0.shape) != tuple(kappa0.shape):
+            raise ValueError(f"solution holds {tuple(solution.kappa0.shape)} rods x nodes, kappa0 is "
+                             f"{tuple(kappa0.shape)}")
+        sol = solution
+    else:
+        sol = solve(kappa0.detach(), scene, options=options, init=init)
     if not bool(sol.converged.all()):
         bad = (~sol.converged).nonzero().flatten().tolist()
         raise NotConvergedError(f"forward solve did not converge for rods {bad} "
                                 f"(residuals {sol.residual[~sol.converged].tolist()})", sol)
     return sol
-
 
 
 __all__ = ["NotConvergedError", "check_query", "converged_solution", "hermite_curve"]

@@ -57,9 +57,9 @@ def project_feet(sol: Solution, eta, points: torch.Tensor, s: torch.Tensor, step
     return s
 
 
-def _implicit_curve(kappa0, scene, s, options, init, use_odeint_adjoint: bool):
+def _implicit_curve(kappa0, scene, s, options, init, use_odeint_adjoint: bool, solution=None):
     """Autograd through odeint, with the shooting unknowns' implicit dependence on kappa0."""
-    sol = converged_solution(kappa0, scene, options, init)
+    sol = converged_solution(kappa0, scene, options, init, solution)
     model, loads, shooter = prepare(kappa0, scene, options, cache=not use_odeint_adjoint)
     shooter.use_odeint_adjoint = use_odeint_adjoint
     rods = torch.arange(kappa0.shape[0], device=kappa0.device)
@@ -71,10 +71,10 @@ def _implicit_curve(kappa0, scene, s, options, init, use_odeint_adjoint: bool):
     return hermite_curve(shooter.h, x, y, states[..., 0], s), sol
 
 
-def _finite_difference_curve(kappa0, scene, s, options, init, eps: float = 1e-6):
+def _finite_difference_curve(kappa0, scene, s, options, init, solution=None, eps: float = 1e-6):
     """Value from one solve; gradient from central differences over all N nodes, batched as 2N rods each."""
     b, n = kappa0.shape
-    sol = converged_solution(kappa0, scene, options, init)
+    sol = converged_solution(kappa0, scene, options, init, solution)
     h = float(scene.length) / (n - 1)
     base = hermite_curve(h, sol.x, sol.y, sol.theta, s)
     with torch.no_grad():
@@ -104,6 +104,7 @@ def deformed_curve(
     options: SolverOptions | None = None,
     init: Solution | None = None,
     return_solution: bool = False,
+    solution: Solution | None = None,
 ):
     """Deformed centre line at arc-length positions s, differentiable with respect to kappa0.
 
@@ -115,6 +116,8 @@ def deformed_curve(
         options: `SolverOptions` of the forward solve.
         init: a previous `Solution` to warm-start the forward Newton from.
         return_solution: also return the forward `Solution` (for warm starts and diagnostics).
+        solution: the converged `Solution` of exactly this kappa0 and scene, when the caller has it: no forward
+            solve is run, and the derivative uses its shooting layout.
 
     Returns:
         (B, n, 2) positions (and the `Solution` when asked). Raises `NotConvergedError` when the forward solve
@@ -124,11 +127,11 @@ def deformed_curve(
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
     s = check_query(kappa0, scene, s)
     if gradient == "adjoint":
-        curve, sol = adjoint_curve(kappa0, scene, s, options, init)
+        curve, sol = adjoint_curve(kappa0, scene, s, options, init, solution)
     elif gradient == "finite_difference":
-        curve, sol = _finite_difference_curve(kappa0, scene, s, options, init)
+        curve, sol = _finite_difference_curve(kappa0, scene, s, options, init, solution)
     else:
-        curve, sol = _implicit_curve(kappa0, scene, s, options, init, gradient == "odeint_adjoint")
+        curve, sol = _implicit_curve(kappa0, scene, s, options, init, gradient == "odeint_adjoint", solution)
     return (curve, sol) if return_solution else curve
 
 

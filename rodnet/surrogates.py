@@ -23,6 +23,21 @@ ACTIVATIONS = {"tanh": torch.tanh, "sin": torch.sin, "softplus": nn.functional.s
                "gelu": nn.functional.gelu, "silu": nn.functional.silu}
 
 
+def _activation_derivative(name: str, z: torch.Tensor) -> torch.Tensor:
+    """d act / dz at the pre-activations z."""
+    if name == "tanh":
+        return 1.0 - torch.tanh(z).square()
+    if name == "sin":
+        return torch.cos(z)
+    if name == "softplus":
+        return torch.sigmoid(z)
+    if name == "silu":
+        sig = torch.sigmoid(z)
+        return sig * (1.0 + z * (1.0 - sig))
+    # gelu (exact): z Phi(z) -> Phi(z) + z phi(z)
+    return 0.5 * (1.0 + torch.erf(z / math.sqrt(2.0))) + z * torch.exp(-0.5 * z.square()) / math.sqrt(2.0 * math.pi)
+
+
 def _check_positive_int(name: str, value, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -156,6 +171,29 @@ class MLPCurvature(_Surrogate):
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """s (N,) -> kappa0 (B, N)."""
         return torch.baddbmm(self.biases[-1], self.hidden(s), self.weights[-1])[..., 0]
+
+    @torch.no_grad()
+    def jacobian(self, s: torch.Tensor) -> torch.Tensor:
+        """d kappa0(s_j) / d phi of every rod: (B, N, P), columns in the order of `parameters()` (the weights
+        of every layer, then the biases), by backpropagation per position in closed form (no autograd loop)."""
+        act = ACTIVATIONS[self.activation]
+        a = [self.normalised(s)[None, :, None].expand(self.batch, -1, 1)]
+        zs = []
+        for w, b in zip(list(self.weights)[:-1], list(self.biases)[:-1]):
+            zs.append(torch.baddbmm(b, a[-1], w))
+            a.append(act(zs[-1]))
+        # delta_l = d out / d z_l per position: (B, N, width)
+        delta = [None] * len(zs)
+        upstream = self.weights[-1][:, None, :, 0]  # (B, 1, width): d out / d a_L
+        for layer in reversed(range(len(zs))):
+            delta[layer] = upstream * _activation_derivative(self.activation, zs[layer])
+            if layer:
+                upstream = delta[layer] @ self.weights[layer].transpose(1, 2)
+        b, n = a[0].shape[:2]
+        dw = [(a[layer][..., :, None] * delta[layer][..., None, :]).reshape(b, n, -1) for layer in range(len(zs))]
+        dw.append(a[-1])  # output layer weights (width, 1)
+        db = [d for d in delta] + [torch.ones(b, n, 1, dtype=a[0].dtype, device=a[0].device)]
+        return torch.cat(dw + db, -1)
 
     def fit(self, kappa_target: torch.Tensor, s: torch.Tensor, steps: int = 200, lr: float = 1e-3,
             ridge: float = 1e-8) -> torch.Tensor:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import rodnet
-from rodnet.inverse_design import Callback, GaussNewton, PaperAdam, design
+from rodnet import Callback, GaussNewton, PaperAdam, design
 from rodnet.surrogates import MLPCurvature, PolynomialCurvature, legendre_features
 from rodnet.targets import Target, make_target, measure
 
@@ -123,8 +123,8 @@ def test_bad_input_raises_before_solving(kwargs, match, monkeypatch):
     def no_solve(*a, **k):
         raise AssertionError("solved before validating")
 
-    monkeypatch.setattr(rodnet.inverse_design, "solve", no_solve)
-    monkeypatch.setattr(rodnet.inverse_design, "deformed_curve", no_solve)
+    monkeypatch.setattr(rodnet.inverse.problem, "solve", no_solve)
+    monkeypatch.setattr(rodnet.inverse.problem, "deformed_curve", no_solve)
     target = make_target("random", seed=0, n_points=21)
     kw = dict(eta=10.0)
     kw.update(kwargs)

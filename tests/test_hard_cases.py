@@ -10,7 +10,7 @@ of query points. Each asserts:
 - the verdict of `rodnet.stability.verify_design`: the solved equilibrium is stable and is the one an
   independent quasi-static loading (energy minimisation, no shared code) reaches;
 - the case's own geometric claim (e.g. "loops over itself"), checked on the solved shape.
-Design cases run `rodnet.inverse_design.design` on targets and assert convergence, e within a stated bound and the
+Design cases run `rodnet.design` on targets and assert convergence, e within a stated bound and the
 expected verdict (one case is designed onto an unstable equilibrium that loading never reaches, and must be
 flagged with a warning); the design's own cold-solve reach check must agree with the independent one.
 
@@ -34,7 +34,7 @@ from rodnet import Scene, SolverOptions, deformed_curve, solve
 from rodnet.stability import verify_design
 
 try:
-    from rodnet.inverse_design import design
+    from rodnet import design
 except ImportError:  # the design loop is optional for this catalogue
     design = None
 

@@ -167,8 +167,8 @@ def test_first_order_optimisers_from_a_start_off_the_floor(optimizer):
     """From the paper's theory baseline (well above the floor on noisy data) with a perturbed kappa0."""
     clean = make_target("random", seed=2)
     target = measure(clean, sigma=0.002, seed=4, arc_length="chord", known_sigma=False)
-    settings = {"lbfgs": rodnet.inverse_design.LBFGS(), "adam": rodnet.inverse_design.Adam(lr=0.02),
-                "paper": rodnet.inverse_design.PaperAdam(lr=0.02, min_iter=400)}[optimizer]
+    settings = {"lbfgs": rodnet.LBFGS(), "adam": rodnet.Adam(lr=0.02),
+                "paper": rodnet.PaperAdam(lr=0.02, min_iter=400)}[optimizer]
     res = rodnet.design(target, 10.0, init="theory", optimizer=settings, max_iter=400, baselines=False,
                         surrogate_options=dict(degree=10), keep_remainder=False)
     assert res.e_init > 1.5 * res.e

@@ -1,5 +1,5 @@
 # Levenberg-Marquardt on the point residuals (the default: fewest forward solves).
-_target_: rodnet.inverse_design.GaussNewton
+_target_: rodnet.inverse.GaussNewton
 damping: 1.0e-3
 increase: 10.0
 decrease: 0.3

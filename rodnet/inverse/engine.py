@@ -1,0 +1,475 @@
+"""`design`: the one design engine, for one target or many (docs/design.md).
+
+`design(targets, eta, ...)` runs the paper's learning framework (Sec. 4.3-4.4, Algorithm 1) for B rods at
+once:
+1. set-up per target (`rodnet.inverse.setup`): one smooth fit reads the data (length, clamp angle and sigma
+   where they are unknown, where the points sit), the baselines (theory, direct) and the initial design;
+2. one batched surrogate regressed onto the initial designs; every iteration is one batched forward solve
+   and one batched Jacobian or gradient over the rods still running (`rodnet.inverse.optimizers`);
+3. per rod: its own stop rule, its best iterate, and the best of {best iterate, initial design, theory,
+   direct} returned (`DesignResult.chosen`), with its verdicts: converged, stable, reached by loading.
+
+Rods are solved in their unit frames (`rodnet.inverse.problem`), so rods of different lengths, eta and point
+counts share a batch. Rods group into separate batches only where the physics or the optimiser differs:
+a per-target optimiser, or tip loads on rods of different lengths (a tip force scales with 1/S).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..scene import Gravity, TipFollowerForce, TipForce
+from ..shooting import Solution, SolverOptions, default_segments
+from ..stability import verify_design
+from ..surrogates import MLPCurvature, make_surrogate
+from ..targets.base import Target
+from .optimizers import optimise
+from .problem import Problem, take
+from .result import DesignResult, DesignResults, curve_errors
+from .run import Run
+from .settings import CONVERGED_STOPS, OPTIMIZERS, GaussNewton
+from .setup import Prepared, check_common, check_optimizer, prepare
+
+log = logging.getLogger("rodnet.inverse")
+
+
+def design(
+    targets,
+    eta,
+    surrogate: str | nn.Module = "poly",
+    optimizer="gauss_newton",
+    init: str = "direct",
+    gradient: str = "adjoint",
+    max_iter: int = 100,
+    loss_threshold: float = 0.0,
+    rel_tol: float = 1e-9,
+    discrepancy: float | None = 1.0,
+    point_sigma=None,
+    placement="auto",
+    callbacks=(),
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float64,
+    n_nodes: int = 201,
+    solver_options: SolverOptions | None = None,
+    effects: tuple = (Gravity(),),
+    surrogate_options: dict | None = None,
+    theory_degree: int = 11,
+    seed: int = 0,
+    baselines: bool = True,
+    branch: str = "target",
+    verify: bool = True,
+    keep_remainder: bool = True,
+):
+    """Design kappa0 so that each rod hangs in its target's shape.
+
+    Args:
+        targets: one measured `Target`, or a sequence of them (points (n, 2), s (n,), length S, theta0, sigma).
+        eta: rho*A*g / (E*I) in 1/m^3: one number, or one per target.
+        surrogate: "poly" | "mlp" (built with `surrogate_options`), or a ready module with batch B (the number
+            of targets); it maps s / S in [0, 1] (N,) to S kappa0 (B, N).
+        optimizer: a name in OPTIMIZERS or a settings instance (`Adam`, `PaperAdam`, `LBFGS`, `GaussNewton`),
+            or one per target (targets with different optimisers run as separate batches).
+        init: "theory" | "direct" | "zero": the baseline kappa0 the surrogate is regressed onto first.
+        gradient: how first-order optimisers get d Gamma / d kappa0 (`rodnet.deformed_curve`); the
+            Levenberg-Marquardt Jacobian is the tangent-linear model (`rodnet.tangent`).
+        max_iter: optimiser iterations (0: the initial design alone).
+        loss_threshold: stop once the loss (eq:MSE) is at or below this.
+        rel_tol: stop once the best loss has improved by less than this fraction over `patience` iterations.
+        discrepancy: stop once the RMS residual per coordinate <= discrepancy * sigma (the target's sigma, or
+            the one estimated from its fit); None or 0 disables it.
+        point_sigma: optional per-point noise levels, (n,) for one target or one array (or None) per target;
+            weights w_i = (mean sigma / sigma_i)^2 (mean 1).
+        placement: "auto" | "fixed" | "project" (docs/physics.md §5), or one per target.
+        callbacks: objects with optional on_start(info), on_iteration(record), on_end(result), called once
+            per rod (info["rod"], record.rod, result.rod say which).
+        device, dtype: where and in which precision to compute.
+        n_nodes: N, the solver grid; solver_options: `SolverOptions` of the forward solves.
+        effects: the loads (default gravity alone). The baselines assume gravity alone.
+        theory_degree: polynomial degree of the paper's theory baseline.
+        seed: seeds the MLP's initial weights (every rod starts from the same weights).
+        baselines: also score the theory and direct baselines (e_theory, e_direct).
+        branch: "target": the first solve starts from the target's own shape (its smooth fit), so the design
+            follows the equilibrium nearest the target, as the paper's BVP solves do; "loading": it starts
+            cold, on the equilibrium that loading from eta = 0 reaches.
+        verify: check each design with `rodnet.verify_design` (stable, reached by loading), batched.
+        keep_remainder: kappa0 = surrogate(s) + (init kappa0 - the surrogate's fit of it): iteration 0 is the
+            init itself and the optimiser learns a correction. False: the surrogate's fit alone.
+
+    Returns:
+        One target: its `DesignResult`; a sequence: `DesignResults` (a list, one per target, in order).
+        `design([t])[0]` equals `design(t)`. A rod whose initial design fails is reported with failed=True
+        in a batch (the others are unaffected); for one target that raises RuntimeError. Ctrl-C or SIGTERM
+        during the loop returns the best iterates so far with interrupted=True.
+    """
+    t_start = time.perf_counter()
+    single = isinstance(targets, Target)
+    tlist = [targets] if single else list(targets) if isinstance(targets, (list, tuple)) else None
+    if not tlist:
+        raise ValueError(f"targets must be a Target or a non-empty sequence of Target, got {type(targets).__name__}")
+    b = len(tlist)
+    etas = _per_target("eta", eta, b)
+    optimizers = _per_target("optimizer", optimizer, b, scalar=lambda v: isinstance(v, (str, *OPTIMIZERS.values())))
+    placements = _per_target("placement", placement, b, scalar=lambda v: isinstance(v, str))
+    sigmas = [point_sigma] if single else (list(point_sigma) if point_sigma is not None else [None] * b)
+    if len(sigmas) != b:
+        raise ValueError(f"point_sigma must give one entry per target ({b}), got {len(sigmas)}")
+    check_common(surrogate, init, gradient, max_iter, n_nodes, discrepancy, branch)
+    for o in optimizers:
+        check_optimizer(o)
+    settings = [OPTIMIZERS[o]() if isinstance(o, str) else o for o in optimizers]
+    for i, t in enumerate(tlist):
+        if not isinstance(t, Target):
+            raise ValueError(f"targets[{i}] must be a rodnet.targets.Target, got {type(t).__name__}")
+    if isinstance(surrogate, nn.Module) and getattr(surrogate, "batch", 1) != b:
+        raise ValueError(f"a ready surrogate must have batch = the number of targets ({b}), got "
+                         f"{getattr(surrogate, 'batch', 1)}")
+    kw = dict(dtype=dtype, device=torch.device(device))
+
+    events = [[] for _ in range(b)]
+
+    def noter(i):
+        def note(msg: str) -> None:
+            events[i].append(msg)
+            log.info("%s%s", f"rod {i}: " if b > 1 else "", msg)
+        return note
+
+    notes = [noter(i) for i in range(b)]
+    prepared = [prepare(t, float(etas[i]), init, placements[i], sigmas[i], baselines, theory_degree, n_nodes,
+                        discrepancy, branch, notes[i], optimizers[i]) for i, t in enumerate(tlist)]
+    if single and prepared[0].error:
+        raise RuntimeError(prepared[0].error)
+
+    # batches: one per optimiser, and per rod length where tip loads make the scaled loads differ
+    scaled_loads = any(isinstance(e, (TipForce, TipFollowerForce)) for e in effects)
+    groups: dict = {}
+    for i, p in enumerate(prepared):
+        key = (settings[i], p.length if scaled_loads else None)
+        groups.setdefault(key, []).append(i)
+    results: list[DesignResult | None] = [None] * b
+    state = dict(interrupted=False)
+    for (st, _), idx in groups.items():
+        sur = surrogate if not isinstance(surrogate, nn.Module) else _rows_of(surrogate, idx, b)
+        out = _design_group([prepared[i] for i in idx], idx, st, sur, surrogate_options, seed, gradient,
+                            max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes,
+                            solver_options, effects, verify, keep_remainder, baselines, init, notes, state)
+        for i, r in zip(idx, out):
+            r.events = events[i]
+            results[i] = r
+    wall = time.perf_counter() - t_start
+    if single:
+        results[0].wall_time_s = wall
+        return results[0]
+    out = DesignResults(results)
+    out.wall_time_s = wall
+    return out
+
+
+def _per_target(name: str, value, b: int, scalar=None):
+    is_scalar = scalar(value) if scalar else (isinstance(value, (int, float)) and not isinstance(value, bool))
+    if is_scalar:
+        values = [value] * b
+    else:
+        try:
+            values = list(np.asarray(value).reshape(-1)) if scalar is None else list(value)
+        except TypeError:
+            raise ValueError(f"{name} must be one value or one per target ({b}), got {value!r}") from None
+        if len(values) != b:
+            raise ValueError(f"{name} must be one value or one per target ({b}), got {len(values)}")
+    if name == "eta":
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(v)) or float(v) < 0:
+                raise ValueError(f"eta must be a finite number >= 0 (or one per target), got {v!r}")
+        values = [float(v) for v in values]
+    return values
+
+
+def _rows_of(module: nn.Module, idx: list[int], b: int) -> nn.Module:
+    """The rods idx of a ready batched surrogate (all of it when idx is every rod)."""
+    if idx == list(range(b)):
+        return module
+    raise ValueError("a ready surrogate cannot be split over batches with different optimisers or tip-loaded "
+                     "lengths; pass one optimiser, or make the surrogate by name")
+
+
+def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: torch.Tensor, s_nodes, kw):
+    """The batched surrogate, regressed onto kappa (B, N) (unit frame). Returns (module, name, fit RMS)."""
+    if isinstance(name_or_module, nn.Module):
+        module = name_or_module.to(**kw)
+        if hasattr(module, "length"):
+            module.length = 1.0
+        rms = module.fit(kappa, s_nodes)
+        return module, type(module).__name__, rms
+    params = dict(options or {})
+    params["length"] = 1.0
+    if name_or_module == "mlp":
+        # every rod starts from the same seeded weights and is regressed alone, so a rod's start does not
+        # depend on the batch
+        singles = []
+        for i in range(b):
+            one = MLPCurvature(batch=1, generator=torch.Generator().manual_seed(seed), **params).to(**kw)
+            one.fit(kappa[i:i + 1], s_nodes)
+            singles.append(one)
+        module = MLPCurvature(batch=b, **params).to(**kw)
+        with torch.no_grad():
+            for p, parts in zip(module.parameters(), zip(*[list(m.parameters()) for m in singles])):
+                p.copy_(torch.cat(parts))
+        rms = (module(s_nodes) - kappa).square().mean(-1).sqrt()
+        return module, "mlp", rms
+    module = make_surrogate(name_or_module, batch=b, **params).to(**kw)
+    rms = module.fit(kappa, s_nodes)
+    return module, name_or_module, rms
+
+
+def _scaled_effects(effects, length: float) -> tuple:
+    """The loads in the unit frame of a rod of length S: forces in rod weights / S."""
+    out = []
+    for e in effects:
+        if isinstance(e, TipForce):
+            e = TipForce(e.fx / length, e.fy / length)
+        elif isinstance(e, TipFollowerForce):
+            e = TipFollowerForce(e.tension / length)
+        out.append(e)
+    return tuple(out)
+
+
+def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, surrogate_options, seed, gradient,
+                  max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes, solver_options, effects,
+                  verify, keep_remainder, baselines, init, notes, flags) -> list[DesignResult]:
+    t_start = time.perf_counter()
+    b = len(prep)
+    notes = [notes[r] for r in rods]
+    lengths = torch.tensor([p.length for p in prep], **kw)
+    s_nodes = torch.linspace(0.0, 1.0, n_nodes, **kw)
+    n_max = max(p.target.n for p in prep)
+    points = torch.zeros(b, n_max, 2, **kw)
+    weights = torch.zeros(b, n_max, **kw)
+    stations = torch.zeros(b, n_max, **kw)
+    for i, p in enumerate(prep):
+        n = p.target.n
+        points[i, :n] = torch.as_tensor(p.target.points, **kw) / p.length
+        weights[i, :n] = torch.as_tensor(p.weights, **kw)
+        stations[i, :n] = torch.as_tensor(p.target.s, **kw).clamp(0.0, p.length) / p.length
+    failed = torch.tensor([p.error is not None for p in prep])
+    for i in failed.nonzero().flatten().tolist():
+        notes[i](prep[i].error)
+    kappa_init = torch.stack([(p.base[p.init] if p.error is None else torch.zeros(n_nodes, dtype=torch.float64))
+                              .to(**kw) * p.length for p in prep])
+    guess = None
+    if all(p.guess is not None for p in prep):
+        guess = torch.stack([torch.as_tensor(p.guess, **kw) for p in prep])
+    module, sur_name, fit_rms = _surrogate(surrogate, b, surrogate_options, seed, kappa_init, s_nodes, kw)
+    n_params = sum(p.numel() for p in module.parameters()) // b
+    too_few = [i for i, p in enumerate(prep) if p.target.n < n_params and isinstance(settings, GaussNewton)]
+    if too_few:
+        raise ValueError(f"targets {[rods[i] for i in too_few][:10]} have fewer points than the design's "
+                         f"{n_params} parameters ({sur_name}); Levenberg-Marquardt needs at least as many points: "
+                         "use a smaller surrogate, more points, or a first-order optimiser")
+    for i in range(b):
+        notes[i](f"init={init}: surrogate {sur_name} ({n_params} parameters) fitted to the baseline kappa0, RMS "
+                 f"{float(fit_rms[i]) / prep[i].length:.3g} 1/m"
+                 + ("; the rest is kept as a fixed offset" if keep_remainder else ""))
+    with torch.no_grad():
+        offset = (kappa_init - module(s_nodes)).detach() if keep_remainder else torch.zeros_like(kappa_init)
+    eta_unit = torch.tensor([p.eta * p.length ** 3 for p in prep], **kw)
+    opts = solver_options or SolverOptions()
+    if opts.segments is None:  # one segment count for every solve of the batch: warm starts need the same K
+        opts = replace(opts, segments=default_segments(float(eta_unit.max()), 1.0, n_nodes - 1, batch=b,
+                                                       method=opts.method))
+    prob = Problem(module, s_nodes, points, weights, stations, torch.tensor([p.placement == "project" for p in prep]),
+                   eta_unit, torch.tensor([p.target.theta0 for p in prep], **kw),
+                   _scaled_effects(effects, float(lengths[0])), opts, gradient, offset, guess)
+    target_rms = torch.tensor([p.target_rms / p.length for p in prep], **kw)
+    run = Run(prob, settings, lengths, target_rms, max_iter, loss_threshold, rel_tol, discrepancy, callbacks,
+              [p.target.points for p in prep], notes)
+    for i, p in enumerate(prep):
+        info = dict(target=p.target.name, eta=p.eta, sigma=p.sigma, n_points=p.target.n, surrogate=sur_name,
+                    optimizer=settings.name, n_parameters=n_params, init=init, gradient=gradient,
+                    placement=p.placement, max_iter=max_iter, s_nodes=(s_nodes * p.length).cpu().numpy(),
+                    points=p.target.points, length=p.length, theta0=float(p.target.theta0), rod=rods[i])
+        for cb in callbacks:
+            if hasattr(cb, "on_start"):
+                cb.on_start(info)
+
+    everyone = torch.arange(b)
+    first_order = not isinstance(settings, GaussNewton)
+    state0 = prob.score(everyone, with_grad=first_order)
+    run.begin(state0)
+    for i in failed.nonzero().flatten().tolist():
+        run.reason[i], run.message[i], run.active[i] = "init_failed", prep[i].error, False
+    live = everyone[state0.ok & ~failed]
+    run.record(0, state0.rows(live), settings.damping if isinstance(settings, GaussNewton) else settings.lr,
+               grad_norm=None if state0.grad is None else torch.linalg.vector_norm(state0.grad[live], dim=1),
+               emit=first_order)
+    run.check(0, state0.rows(live), rules="all" if first_order else "level")
+    if not first_order:  # Levenberg-Marquardt emits the rods still running after their first Jacobian
+        run.emit(live[~run.active[live]])
+    old_handler = None
+    if threading.current_thread() is threading.main_thread():
+        def on_sigterm(signum, frame):
+            raise KeyboardInterrupt("SIGTERM")
+
+        old_handler = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        if flags["interrupted"]:
+            run.stop(run.active_idx().tolist(), "interrupted", "interrupted before this batch started")
+        optimise(settings, prob, run)
+    except KeyboardInterrupt as err:
+        flags["interrupted"] = True
+        run.stop(run.active_idx().tolist(), "interrupted", f"interrupted ({err or 'KeyboardInterrupt'})")
+    finally:
+        if old_handler is not None:
+            signal.signal(signal.SIGTERM, old_handler)
+    return _finish(prep, rods, prob, run, settings, sur_name, n_params, kappa_init, guess, baselines, init,
+                   keep_remainder, verify, effects, t_start, flags["interrupted"])
+
+
+def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, kappa_init, guess, baselines, init,
+            keep_remainder, verify, effects, t_start, interrupted) -> list[DesignResult]:
+    """Per rod: the best of {best iterate, initial, theory, direct}, its verdicts, in the target's units."""
+    b = len(prep)
+    everyone = torch.arange(b)
+    best = run.best.state(everyone)
+    initial = run.initial.state(everyone)
+    candidates = {"initial": initial}
+    if baselines:
+        start = guess  # the baselines are scored alike: solved from the shape guess (or cold), same placement
+        for kind in ("theory", "direct"):
+            have = torch.tensor([p.base.get(kind) is not None for p in prep])
+            if kind == init and keep_remainder:
+                candidates[kind] = initial  # the initial design is this baseline itself
+                continue
+            kap = torch.stack([(p.base[kind] if p.base.get(kind) is not None else torch.zeros(prob.s_nodes.numel(),
+                                                                                                dtype=torch.float64))
+                               .to(prob.points) * p.length for p in prep])
+            sel = have.nonzero().flatten()
+            if sel.numel() == 0:
+                continue
+            st = prob.score(sel, kappa=kap[sel], init=None if start is None else start[sel])
+            full = run.initial.state(everyone)  # a template (a copy); rows without a score are marked not ok
+            full.ok = torch.zeros(b, dtype=torch.bool)
+            for row, rod in enumerate(sel.tolist()):
+                if bool(st.ok[row]):
+                    _assign(full, rod, st, row)
+            candidates[kind] = full
+    chosen = ["iterate"] * b
+    pick = best.rows(everyone)
+    for name, cand in candidates.items():
+        for i in range(b):
+            if bool(cand.ok[i]) and float(cand.e[i]) < float(pick.e[i]) * (1.0 - 1e-12):
+                _assign(pick, i, cand, i)
+                chosen[i] = name
+    for i in range(b):
+        if chosen[i] != "iterate":
+            run.notes[i](f"the {chosen[i]} design scores better (e = {float(pick.e[i]):.4g}) than the optimiser's "
+                         f"best iterate (e = {float(best.e[i]):.4g}); returning it")
+    rms = run.rms(pick)
+    verdict = None
+    live = pick.ok.nonzero().flatten()
+    if verify and not prob.scene(everyone).needs_general_shooting and live.numel():
+        verdict = verify_design(pick.kappa[live], prob.scene(live), take(pick.solution, live))
+    results = []
+    for i, p in enumerate(prep):
+        length = p.length
+        failed = p.error is not None or run.reason[i] == "init_failed"
+        ok = bool(pick.ok[i]) and not failed
+        meets = float(run.target_rms[i]) > 0 and float(rms[i]) <= float(run.target_rms[i])
+        loop_converged = run.reason[i] in CONVERGED_STOPS
+        converged = ok and (meets or loop_converged)
+        sigma_unit = (p.sigma or 0.0) / length
+        if not converged and run.reason[i] != "interrupted" and not failed:
+            run.notes[i](f"not converged: the stop ({run.reason[i]}) is neither a first-order optimum nor the "
+                         "discrepancy level" + (f" (RMS residual {float(rms[i]) * length:.3g} > "
+                                                f"{float(run.target_rms[i]) * length:.3g})"
+                                                if float(run.target_rms[i]) > 0 else ""))
+        if converged and sigma_unit and float(rms[i]) > 3.0 * sigma_unit:
+            converged = False
+            run.notes[i](f"not converged: the optimiser stalled ({run.reason[i]}) with RMS residual "
+                         f"{float(rms[i]) * length:.3g} > 3 sigma")
+        v = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
+        if verdict is not None and ok:
+            row = int((live == i).nonzero()[0, 0])
+            v = {k: (val[row] if isinstance(val, list) else val) for k, val in verdict.items()
+                 if k != "warning"}
+            v["warning"] = _warning_of(verdict["warning"], row, live.numel())
+            if v["warning"]:
+                run.notes[i](f"warning: {v['warning']}")
+        n = p.target.n
+        sol = _physical(take(pick.solution, torch.tensor([i])), length)
+        s_points = pick.stations[i, :n] * length
+        e_clean = None
+        if ok and p.target.clean is not None:
+            _, e_clean, _ = curve_errors(sol, p.target.points, s_points, p.target.clean, length)
+        h = run.history[i]
+        e_theory = (float(candidates["theory"].e[i]) if "theory" in candidates and bool(candidates["theory"].ok[i])
+                    else None)
+        e_direct = (float(candidates["direct"].e[i]) if "direct" in candidates and bool(candidates["direct"].ok[i])
+                    else None)
+        reach = v["loading_distance"]
+        results.append(DesignResult(
+            kappa0=(pick.kappa[i] / length).cpu(), s=(prob.s_nodes * length).cpu(),
+            curve=(pick.curve[i, :n] * length).cpu(), s_points=s_points.cpu(), solution=sol, history=h,
+            e=float(pick.e[i]) if ok else math.nan, e_clean=e_clean,
+            e_init=float(initial.e[i]) if bool(initial.ok[i]) else math.nan, e_theory=e_theory, e_direct=e_direct,
+            loss=float(pick.loss[i]) * length**2, iterations=h["iteration"][-1] if h["iteration"] else 0,
+            best_iteration=run.best_iteration[i], converged=converged, stop_reason=run.reason[i],
+            message=run.message[i], wall_time_s=time.perf_counter() - t_start, interrupted=interrupted,
+            placement=p.placement, reached=v["reached_by_loading"],
+            reach_distance=None if reach is None else reach * length, stable=v["stable"],
+            min_eigenvalue=v["min_eigenvalue"], warning=v["warning"], surrogate=sur_name, optimizer=settings.name,
+            eta=p.eta, sigma=p.sigma, n_points=n, n_parameters=n_params, sigma_estimated=p.sigma_estimated,
+            length=length, length_source=p.length_source, theta0=float(p.target.theta0),
+            theta0_source=p.theta0_source, chosen=chosen[i], failed=failed, rod=rods[i]))
+    for r in results:
+        for cb in run.all_callbacks:
+            if hasattr(cb, "on_end"):
+                cb.on_end(r)
+    return results
+
+
+def _assign(dst, i: int, src, j: int) -> None:
+    """Row i of State dst becomes row j of State src (its solve included)."""
+    for f in ("kappa", "stations", "curve", "residual", "rss", "loss", "e", "ok"):
+        getattr(dst, f)[i] = getattr(src, f)[j]
+    for f in vars(dst.solution):
+        if f != "s":
+            getattr(dst.solution, f)[i] = getattr(src.solution, f)[j]
+
+
+def _warning_of(text: str | None, row: int, n: int) -> str | None:
+    """Rod row's part of verify_design's joined warning ("rod r: ..." per rod when n > 1)."""
+    if not text:
+        return None
+    if n == 1:
+        return text
+    prefix = f"rod {row}: "
+    for part in text.split(" | "):
+        if part.startswith(prefix):
+            return part[len(prefix):]
+    return None
+
+
+def _physical(sol: Solution, length: float) -> Solution:
+    """A unit-frame solution in the target's units (s, x, y times S; M times S^2; V, T times S; kappa0 / S)."""
+    if length == 1.0:
+        return sol
+    starts = sol.starts.clone()
+    starts[..., 1] *= length**2
+    if starts.shape[-1] == 4:
+        starts[..., 2:] *= length
+    return Solution(s=sol.s * length, theta=sol.theta, M=sol.M * length**2, V=sol.V * length, T=sol.T * length,
+                    x=sol.x * length, y=sol.y * length, residual=sol.residual, iterations=sol.iterations,
+                    converged=sol.converged, load_steps=sol.load_steps, kappa0=sol.kappa0 / length, starts=starts,
+                    newton_matrix=sol.newton_matrix)
+
+
+__all__ = ["design"]

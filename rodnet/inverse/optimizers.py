@@ -1,0 +1,255 @@
+"""The optimisers, batched over rods: each iteration is one batched Jacobian or gradient over the rods still
+running, and trial points are solved batched over the rods still looking for one (docs/design.md §3).
+
+Each rod keeps its own optimiser state, so a rod's iterates do not depend on the other rods in the batch:
+- Levenberg-Marquardt: its own damping lambda, its own accept/reject, MINPACK's gtol first-order test;
+- Adam (and the paper's preset): elementwise moments, the step of torch.optim.Adam; the paper's gradient
+  scaling and norm clipping per rod;
+- L-BFGS: its own history and Armijo backtracking line search.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .problem import Problem
+from .run import Run
+from .settings import LBFGS, GaussNewton, PaperAdam
+
+
+def optimise(settings, prob: Problem, run: Run) -> None:
+    """Iterate until every rod has stopped. Iteration 0 (the initial design) is recorded by the caller."""
+    if isinstance(settings, GaussNewton):
+        gauss_newton(settings, prob, run)
+    elif isinstance(settings, LBFGS):
+        lbfgs(settings, prob, run)
+    else:
+        adam(settings, prob, run)
+
+
+def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
+    """Levenberg-Marquardt per rod. The caller has checked the initial design against the level stops; each
+    accepted step is checked against them before its Jacobian is computed, then tested for a first-order
+    optimum, then for a stall."""
+    lam = torch.full((run.b,), settings.damping, dtype=prob.points.dtype)
+    cache: dict = {}  # rod -> (Jacobian (2n, P), weighted gradient (P,), cosine)
+
+    def linearise(it: int, idx: torch.Tensor) -> None:
+        if idx.numel() == 0:
+            return
+        st = run.cur.state(idx)
+        jac = prob.jacobian(st)  # (b, 2n, P)
+        w = prob.weights[idx].repeat_interleave(2, dim=1)
+        r = st.residual.reshape(idx.numel(), -1)
+        g = ((jac * w[..., None]).transpose(1, 2) @ r[..., None])[..., 0]  # (b, P)
+        run.set_grad_norm(idx, torch.linalg.vector_norm(2.0 * g / prob.n_points[idx, None], dim=1))
+        run.emit(idx)  # the latest entries waited for their gradient norm
+        # first-order test: max_j |cos(r, J_j)| <= gtol, or a residual at round-off (an exact fit)
+        r_norm = torch.sqrt((w * r.square()).sum(1))
+        cos = (g.abs() / (torch.sqrt((w[..., None] * jac.square()).sum(1)) * r_norm[:, None]).clamp(min=1e-300))
+        cos = cos.amax(1)
+        exact = r_norm <= 1e-10 * torch.sqrt(prob.n_points[idx])
+        for row, rod in enumerate(idx.tolist()):
+            if bool(exact[row]) or float(cos[row]) <= settings.gtol:
+                c = 0.0 if bool(exact[row]) else float(cos[row])
+                run.stop([rod], "first_order", f"first-order optimum at iteration {it}: the residual is "
+                                               f"orthogonal to every Jacobian column to {c:.2g} <= gtol "
+                                               f"{settings.gtol:g}")
+            else:
+                cache[rod] = (jac[row], g[row], float(cos[row]))
+        still = idx[run.active[idx]]
+        if still.numel():
+            run.check(it, run.cur.state(still), rules="stall")
+
+    linearise(0, run.active_idx())
+    it = 0
+    while run.active.any():
+        it += 1
+        idx = run.active_idx()
+        jac = torch.stack([cache[r][0] for r in idx.tolist()])
+        g = torch.stack([cache[r][1] for r in idx.tolist()])
+        w = prob.weights[idx].repeat_interleave(2, dim=1)
+        hess = jac.transpose(1, 2) @ (jac * w[..., None])
+        diag = hess.diagonal(dim1=1, dim2=2)
+        diag = torch.maximum(diag, 1e-12 * diag.amax(1, keepdim=True))
+        prev = prob.vectors(idx)
+        old_loss = run.cur.s.loss[idx].clone()
+        pending = torch.ones(idx.numel(), dtype=torch.bool)
+        trials = torch.zeros(idx.numel(), dtype=torch.long)
+        for _ in range(settings.max_tries):
+            pj = pending.nonzero().flatten()
+            if pj.numel() == 0:
+                break
+            rods = idx[pj]
+            a = hess[pj] + lam[rods, None, None] * torch.diag_embed(diag[pj])
+            delta = torch.linalg.solve(a, -g[pj])
+            prob.set_vectors(rods, prev[pj] + delta)
+            trial = prob.score(rods)
+            trials[pj] += 1
+            good = trial.ok & (trial.loss < old_loss[pj])
+            for row in (~trial.ok).nonzero().flatten().tolist():
+                run.notes[int(rods[row])](f"iteration {it}: forward solve did not converge; damping -> "
+                                          f"{float(lam[rods[row]]) * settings.increase:.3g}")
+            lam[rods] = torch.where(good, torch.clamp(lam[rods] * settings.decrease, min=settings.min_damping),
+                                    lam[rods] * settings.increase)
+            if (~good).any():
+                prob.set_vectors(rods[~good], prev[pj[~good]])
+            if good.any():
+                sel = good.nonzero().flatten()
+                acc = trial.rows(sel)
+                run.accept(acc)
+                run.record(it, acc, lam[acc.idx], trials=trials[pj[sel]], emit=False)
+                pending[pj[sel]] = False
+        for row in pending.nonzero().flatten().tolist():
+            rod = int(idx[row])
+            run.stop([rod], "no_decrease", f"iteration {it}: no step decreased the loss with damping up to "
+                                           f"{float(lam[rod]):.3g}; gradient cosine {cache[rod][2]:.2g} > gtol "
+                                           f"{settings.gtol:g}, so this is a stall, not a first-order optimum")
+        done = idx[~pending]
+        if done.numel():
+            run.check(it, run.cur.state(done), rules="level")
+            run.emit(done[~run.active[done]])
+            linearise(it, done[run.active[done]])
+
+
+def adam(settings, prob: Problem, run: Run, max_halvings: int = 8) -> None:
+    b1, b2 = settings.betas
+    p_all = prob.n_parameters
+    m = torch.zeros(run.b, p_all, dtype=prob.points.dtype)
+    v = torch.zeros_like(m)
+    steps = torch.zeros(run.b, dtype=prob.points.dtype)
+    it = 0
+    while run.active.any():
+        it += 1
+        idx = run.active_idx()
+        g = run.cur.s.grad[idx].clone()
+        if isinstance(settings, PaperAdam):
+            g = g * settings.grad_scale
+            norm = torch.linalg.vector_norm(g, dim=1, keepdim=True)
+            g = g * torch.clamp(settings.clip_norm / (norm + 1e-6), max=1.0)
+        steps[idx] += 1
+        m[idx] = b1 * m[idx] + (1 - b1) * g
+        v[idx] = b2 * v[idx] + (1 - b2) * g.square()
+        bc1 = 1 - b1 ** steps[idx, None]
+        bc2 = 1 - b2 ** steps[idx, None]
+        denom = v[idx].sqrt() / bc2.sqrt() + settings.eps
+        prev = prob.vectors(idx)
+        new = prev - settings.lr / bc1 * m[idx] / denom
+        pending = torch.ones(idx.numel(), dtype=torch.bool)
+        frac = torch.ones(idx.numel(), dtype=prev.dtype)
+        for k in range(max_halvings + 1):
+            pj = pending.nonzero().flatten()
+            if pj.numel() == 0:
+                break
+            rods = idx[pj]
+            prob.set_vectors(rods, prev[pj] + (new[pj] - prev[pj]) * frac[pj, None])
+            st = prob.score(rods, with_grad=True)
+            if st.ok.any():
+                sel = st.ok.nonzero().flatten()
+                acc = st.rows(sel)
+                run.accept(acc)
+                run.record(it, acc, settings.lr, grad_norm=torch.linalg.vector_norm(acc.grad, dim=1),
+                           trials=[k + 1] * sel.numel())
+                pending[pj[sel]] = False
+            for row in (~st.ok).nonzero().flatten().tolist():
+                rod = int(rods[row])
+                if k == max_halvings:
+                    prob.set_vectors(rods[row:row + 1], prev[pj[row]][None])
+                    run.stop([rod], "forward_failed", f"iteration {it}: the forward solve did not converge even "
+                                                      f"after {max_halvings} halvings of the update")
+                    pending[pj[row]] = False
+                else:
+                    run.notes[rod](f"iteration {it}: forward solve did not converge, halving the update ({k + 1})")
+                    frac[pj[row]] *= 0.5
+        done = idx[run.active[idx]]
+        if done.numel():
+            run.check(it, run.cur.state(done))
+
+
+def _two_loop(g, s_hist, y_hist, valid):
+    """-H g by the L-BFGS two-loop recursion, per rod; history (b, H, P), newest last, valid (b, H)."""
+    q = g.clone()
+    hsize = s_hist.shape[1]
+    sy = (s_hist * y_hist).sum(-1)
+    rho = torch.where(valid, 1.0 / torch.where(valid, sy, torch.ones_like(sy)), torch.zeros_like(sy))
+    alpha = torch.zeros_like(sy)
+    for i in reversed(range(hsize)):
+        a = rho[:, i] * (s_hist[:, i] * q).sum(-1)
+        alpha[:, i] = a
+        q = q - a[:, None] * y_hist[:, i]
+    yy = (y_hist[:, -1] * y_hist[:, -1]).sum(-1)
+    gamma = torch.where(valid[:, -1], sy[:, -1] / torch.where(valid[:, -1], yy, torch.ones_like(yy)),
+                        torch.ones_like(yy))
+    r = gamma[:, None] * q
+    for i in range(hsize):
+        beta = rho[:, i] * (y_hist[:, i] * r).sum(-1)
+        r = r + s_hist[:, i] * (alpha[:, i] - beta)[:, None]
+    return -r
+
+
+def lbfgs(settings: LBFGS, prob: Problem, run: Run) -> None:
+    p_all, hsize = prob.n_parameters, settings.history_size
+    dtype = prob.points.dtype
+    scale = run.cur.s.loss.clamp(min=1e-300).clone()  # each rod sees loss / its initial loss
+    s_hist = torch.zeros(run.b, hsize, p_all, dtype=dtype)
+    y_hist = torch.zeros_like(s_hist)
+    valid = torch.zeros(run.b, hsize, dtype=torch.bool)
+    it = 0
+    while run.active.any():
+        it += 1
+        idx = run.active_idx()
+        g = run.cur.s.grad[idx] / scale[idx, None]
+        f0 = run.cur.s.loss[idx] / scale[idx]
+        d = _two_loop(g, s_hist[idx], y_hist[idx], valid[idx])
+        gtd = (g * d).sum(-1)
+        first = ~valid[idx].any(1) | (gtd >= 0)
+        if first.any():  # no curvature pairs yet (or a non-descent direction): a scaled gradient step
+            valid[idx[first]] = False
+            g1 = g[first]
+            d[first] = -g1 * torch.clamp(1.0 / g1.abs().sum(-1, keepdim=True).clamp(min=1e-300), max=1.0)
+            gtd = (g * d).sum(-1)
+        d = d * settings.lr
+        gtd = gtd * settings.lr
+        x0 = prob.vectors(idx)
+        a = torch.ones(idx.numel(), dtype=dtype)
+        pending = torch.ones(idx.numel(), dtype=torch.bool)
+        trials = torch.zeros(idx.numel(), dtype=torch.long)
+        for _ in range(settings.max_eval):
+            pj = pending.nonzero().flatten()
+            if pj.numel() == 0:
+                break
+            rods = idx[pj]
+            prob.set_vectors(rods, x0[pj] + a[pj, None] * d[pj])
+            st = prob.score(rods, with_grad=True)
+            trials[pj] += 1
+            f = st.loss / scale[rods]
+            good = st.ok & (f <= f0[pj] + settings.armijo * a[pj] * gtd[pj])
+            if good.any():
+                sel = good.nonzero().flatten()
+                acc = st.rows(sel)
+                step = a[pj[sel], None] * d[pj[sel]]
+                yv = acc.grad / scale[acc.idx, None] - g[pj[sel]]
+                sy = (step * yv).sum(-1)
+                keep = sy > 1e-10 * torch.linalg.vector_norm(step, dim=1) * torch.linalg.vector_norm(yv, dim=1)
+                for row in keep.nonzero().flatten().tolist():
+                    rod = int(acc.idx[row])
+                    s_hist[rod] = torch.cat((s_hist[rod, 1:], step[row][None]))
+                    y_hist[rod] = torch.cat((y_hist[rod, 1:], yv[row][None]))
+                    valid[rod] = torch.cat((valid[rod, 1:], torch.ones(1, dtype=torch.bool)))
+                run.accept(acc)
+                run.record(it, acc, (a[pj[sel]] * settings.lr), grad_norm=torch.linalg.vector_norm(acc.grad, dim=1),
+                           trials=trials[pj[sel]])
+                pending[pj[sel]] = False
+            a[pj[~good]] *= 0.5
+        for row in pending.nonzero().flatten().tolist():
+            rod = int(idx[row])
+            prob.set_vectors(idx[row:row + 1], x0[row][None])
+            run.stop([rod], "no_decrease", f"iteration {it}: no point along the L-BFGS direction met the sufficient "
+                                           f"decrease in {settings.max_eval} trials (step down to "
+                                           f"{float(a[row]) * settings.lr:.3g})")
+        done = idx[~pending]
+        if done.numel():
+            run.check(it, run.cur.state(done))
+
+
+__all__ = ["adam", "gauss_newton", "lbfgs", "optimise"]

@@ -1,0 +1,234 @@
+"""The design problem for B rods at once: residuals, loss, gradient and Jacobian (docs/design.md §2).
+
+Every rod is solved in its own unit frame: lengths divided by its rod length S, so that s in [0, 1], points
+p / S, kappa0 S and eta S^3 (docs/physics.md §1: eta S^3 is the one material group). Rods of different
+lengths then share one grid, one surrogate basis and one batched solve; e, the paper's metric, is already a
+distance over S and reads the same in both frames.
+
+Padding: rods may have different point counts; they are padded to the largest n with weight 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+from torch import nn
+
+from ..curve import hermite_curve
+from ..gradients import deformed_curve, project_feet
+from ..scene import Scene
+from ..shooting import Solution, SolverOptions, solve
+from ..tangent import curve_tangents
+
+
+def take(sol: Solution, idx: torch.Tensor) -> Solution:
+    """The rods idx of a batched Solution (s is shared)."""
+    return Solution(**{f.name: getattr(sol, f.name) if f.name == "s" else getattr(sol, f.name)[idx]
+                       for f in fields(sol)})
+
+
+def put(sol: Solution, idx: torch.Tensor, sub: Solution) -> None:
+    """Rods idx of sol replaced, in place, by sub's rods."""
+    for f in fields(sol):
+        if f.name != "s":
+            getattr(sol, f.name)[idx] = getattr(sub, f.name).to(getattr(sol, f.name).dtype)
+
+
+@dataclass
+class State:
+    """The scored design of rods idx (b,): one row per rod. ok: converged forward solve and finite loss."""
+
+    idx: torch.Tensor
+    kappa: torch.Tensor  # (b, N) unit frame
+    solution: Solution
+    stations: torch.Tensor  # (b, n) where the points sit
+    curve: torch.Tensor  # (b, n, 2) the rod there
+    residual: torch.Tensor  # (b, n, 2) curve - points (0 on padding)
+    rss: torch.Tensor  # (b,) sum_i w_i |r_i|^2
+    loss: torch.Tensor  # (b,) rss / n
+    e: torch.Tensor  # (b,) mean_i |r_i| (unit frame = e of the physical frame)
+    ok: torch.Tensor  # (b,) bool
+    grad: torch.Tensor | None = None  # (b, P) d loss / d phi (first-order optimisers)
+
+    def rows(self, sel: torch.Tensor) -> State:
+        """The rows sel (positions in this state, not rod numbers)."""
+        vals = {f.name: getattr(self, f.name) for f in fields(self)}
+        out = {k: (take(v, sel) if isinstance(v, Solution) else (None if v is None else v[sel]))
+               for k, v in vals.items()}
+        return State(**out)
+
+
+class Store:
+    """One State row per rod for all B rods (the current or the best design), updated rod by rod."""
+
+    def __init__(self, state: State):
+        self.s = state.rows(torch.arange(state.idx.numel()))
+
+    def put(self, st: State) -> None:
+        pos = st.idx
+        for f in fields(State):
+            v, new = getattr(self.s, f.name), getattr(st, f.name)
+            if f.name == "idx" or new is None:
+                continue
+            if isinstance(v, Solution):
+                put(v, pos, new)
+            elif v is None:
+                continue
+            else:
+                v[pos] = new.to(v.dtype)
+
+    def state(self, idx: torch.Tensor) -> State:
+        return self.s.rows(idx)
+
+
+class Problem:
+    """B rods in their unit frames, one batched surrogate, the points and where they sit.
+
+    Args:
+        surrogate: module with batch B mapping s (N,) in [0, 1] to kappa0 S (B, N).
+        s_nodes: (N,) uniform nodes over [0, 1].
+        points, weights: (B, n, 2) points / S and (B, n) weights (0 on padding, mean 1 on a rod's points).
+        stations: (B, n) first positions of the points along the rods (unit frame).
+        project: (B,) bool, placement "project" for that rod (stations re-projected after every solve).
+        eta: (B,) eta S^3; theta0: (B,) clamp angles; effects: the loads (shared; tip loads already / S).
+        offset: (B, N) fixed part of kappa0 S (keep_remainder); guess: (B, N) theta to start the first solve
+            from, or None (a cold solve, by loading).
+        gradient: how first-order optimisers get d Gamma / d kappa0 (`rodnet.deformed_curve`).
+    """
+
+    def __init__(self, surrogate: nn.Module, s_nodes, points, weights, stations, project, eta, theta0, effects,
+                 options: SolverOptions, gradient: str, offset, guess):
+        self.surrogate, self.s_nodes = surrogate, s_nodes
+        self.points, self.weights, self.stations = points, weights, stations.clone()
+        self.project, self.eta, self.theta0, self.effects = project, eta, theta0, tuple(effects)
+        self.options, self.gradient, self.offset, self.guess = options, gradient, offset, guess
+        self.n_points = (weights > 0).sum(1).to(points.dtype)  # (B,)
+        self.per_point = torch.where(project, 1.0, 2.0).to(points.dtype)  # residual components per point
+        self.solution: Solution | None = None  # last accepted solve of every rod (warm starts)
+        self.params = list(surrogate.parameters())
+        self.sizes = [p[0].numel() for p in self.params]
+        self.n_parameters = sum(self.sizes)
+
+    # -- parameters, per rod --------------------------------------------------------------------
+    def vectors(self, idx: torch.Tensor) -> torch.Tensor:
+        """(b, P) the parameters of rods idx."""
+        return torch.cat([p.detach()[idx].reshape(idx.numel(), -1) for p in self.params], 1).clone()
+
+    def set_vectors(self, idx: torch.Tensor, v: torch.Tensor) -> None:
+        with torch.no_grad():
+            for p, chunk in zip(self.params, torch.split(v, self.sizes, 1)):
+                p[idx] = chunk.reshape(idx.numel(), *p.shape[1:]).to(p.dtype)
+
+    def grads(self, idx: torch.Tensor) -> torch.Tensor:
+        return torch.cat([(p.grad[idx] if p.grad is not None else torch.zeros_like(p[idx])).reshape(idx.numel(), -1)
+                          for p in self.params], 1)
+
+    def kappa(self, idx: torch.Tensor) -> torch.Tensor:
+        """(b, N) kappa0 S of rods idx (with the autograd graph when grad mode is on)."""
+        return self.surrogate(self.s_nodes)[idx] + self.offset[idx]
+
+    def scene(self, idx: torch.Tensor) -> Scene:
+        return Scene(eta=self.eta[idx], length=1.0, theta0=self.theta0[idx], effects=self.effects)
+
+    def start(self, idx: torch.Tensor):
+        """Warm start of rods idx: their last accepted solve, else the shape guess, else cold."""
+        if self.solution is not None:
+            return take(self.solution, idx)
+        return None if self.guess is None else self.guess[idx]
+
+    # -- scoring --------------------------------------------------------------------------------
+    def score(self, idx: torch.Tensor, kappa: torch.Tensor | None = None, with_grad: bool = False,
+              loss_scale: torch.Tensor | None = None, init=None) -> State:
+        """Solve rods idx for kappa (default: the surrogate's), place the points, score them.
+
+        Placement "project" moves every station to its point's foot on the new curve (`project_feet`):
+        the residuals are then normal to the curve, and the loss is the mean squared distance from the points
+        to the rod. with_grad: d (loss / loss_scale) / d phi of every converged rod, in `State.grad`.
+        """
+        for p in self.params:
+            p.grad = None
+        if kappa is None:
+            with torch.set_grad_enabled(with_grad):
+                kappa = self.kappa(idx)
+        kap = kappa.detach()
+        scene = self.scene(idx)
+        if not torch.isfinite(kap).all(1).all():
+            bad = ~torch.isfinite(kap).all(1)
+            kap = torch.where(bad[:, None], 0.0, kap)
+        else:
+            bad = torch.zeros(idx.numel(), dtype=torch.bool, device=kap.device)
+        with torch.no_grad():
+            sol = solve(kap, scene, options=self.options, init=self.start(idx) if init is None else init)
+        stations = self.stations[idx]
+        if bool(self.project[idx].any()):
+            feet = project_feet(sol, scene.eta, self.points[idx], stations)
+            stations = torch.where(self.project[idx, None], feet, stations)
+        h = 1.0 / (self.s_nodes.numel() - 1)
+        curve = hermite_curve(h, sol.x, sol.y, sol.theta, stations)
+        w = self.weights[idx]
+        residual = (curve - self.points[idx]) * (w > 0)[..., None]
+        rss = (w[..., None] * residual.square()).sum((1, 2))
+        loss = rss / self.n_points[idx]
+        e = residual.norm(dim=-1).sum(1) / self.n_points[idx]
+        ok = sol.converged & torch.isfinite(loss) & ~bad
+        state = State(idx, kap, sol, stations, curve, residual, rss, loss, e, ok)
+        if with_grad:
+            state.grad = torch.zeros(idx.numel(), self.n_parameters, dtype=kap.dtype, device=kap.device)
+            j = ok.nonzero().flatten()
+            if j.numel():
+                sub = take(sol, j)
+                cg = deformed_curve(kappa[j], self.scene(idx[j]), stations[j], gradient=self.gradient,
+                                    options=self.options, solution=sub)
+                r = cg - self.points[idx[j]]
+                lg = (w[j, :, None] * r.square()).sum((1, 2)) / self.n_points[idx[j]]
+                scale = torch.ones_like(lg) if loss_scale is None else loss_scale[j]
+                (lg / scale).sum().backward()
+                state.grad[j] = self.grads(idx[j]) * scale[:, None]
+        return state
+
+    # -- Jacobian -------------------------------------------------------------------------------
+    def surrogate_jacobian(self, idx: torch.Tensor) -> torch.Tensor:
+        """d (kappa0 S)(s_nodes) / d phi: (N, P) when linear and shared (Legendre), else (b, N, P)."""
+        sur = self.surrogate
+        if hasattr(sur, "basis") and len(self.params) == 1:
+            return sur.basis(self.s_nodes).detach()
+        if hasattr(sur, "jacobian"):  # closed form (MLPCurvature)
+            return sur.jacobian(self.s_nodes)[idx]
+        n = self.s_nodes.numel()  # any other module: one backward pass per node
+        with torch.enable_grad():
+            out = sur(self.s_nodes)  # (B, N): rod b's row depends on rod b's parameters only
+            rows = []
+            for i in range(n):
+                g = torch.autograd.grad(out[:, i].sum(), self.params, retain_graph=i < n - 1, allow_unused=True)
+                rows.append(torch.cat([(gi if gi is not None else torch.zeros_like(p))[idx].reshape(idx.numel(), -1)
+                                       for gi, p in zip(g, self.params)], 1))
+        return torch.stack(rows, 1).detach()
+
+    def jacobian(self, state: State) -> torch.Tensor:
+        """d r / d phi (b, 2n, P) at a converged state: `rodnet.tangent.curve_tangents` chained with the
+        surrogate. With placement "project" each point's rows are projected onto the curve's normal there:
+        a tangential move is taken up by the point's foot (variable projection)."""
+        idx = state.idx
+        jphi = self.surrogate_jacobian(idx)
+        t = curve_tangents(state.solution, self.scene(idx), state.stations, jphi, self.options)  # (b, n, 2, P)
+        t = t * (self.weights[idx] > 0)[..., None, None]
+        if bool(self.project[idx].any()):
+            th = _angles(state.solution, state.stations)
+            nrm = torch.stack((-torch.sin(th), torch.cos(th)), -1)  # (b, n, 2)
+            proj = nrm[..., :, None] * (nrm[..., :, None] * t).sum(2, keepdim=True)
+            t = torch.where(self.project[idx, None, None, None], proj, t)
+        return t.reshape(idx.numel(), -1, t.shape[-1])
+
+
+def _angles(sol: Solution, s: torch.Tensor) -> torch.Tensor:
+    """theta at s (b, n) by linear interpolation of the node angles (unit frame)."""
+    n = sol.theta.shape[1]
+    u = (s * (n - 1)).clamp(0, n - 1 - 1e-12)
+    j = u.floor().long()
+    th0 = torch.gather(sol.theta, 1, j)
+    th1 = torch.gather(sol.theta, 1, (j + 1).clamp(max=n - 1))
+    return th0 + (u - j) * (th1 - th0)
+
+
+__all__ = ["Problem", "State", "Store", "put", "take"]

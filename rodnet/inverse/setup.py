@@ -1,0 +1,168 @@
+"""Per-target set-up of a design: what the data say about the rod, and where the design starts.
+
+One fit per target (cached on the target) estimates what the data leave open (docs/physics.md §5): the rod
+length, the clamp angle and sigma, and where the points sit; the same fit gives the direct baseline and the
+shape the first solve starts from. Placement "auto" picks "project" for chord-length or unknown-length targets.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..baselines import direct_kappa0, theory_inverse
+from ..gradients import GRADIENTS
+from ..surrogates import SURROGATES
+from ..targets.base import Target
+from ..targets.curvefit import fit_target
+from ..targets.fit import fit_theta_auto
+from .settings import INITS, OPTIMIZERS, PLACEMENTS
+
+
+@dataclass
+class Prepared:
+    """One target, ready for the batch (physical units)."""
+
+    target: Target  # with the estimated length, theta0 and stations filled in
+    eta: float
+    placement: str  # "fixed" | "project"
+    init: str
+    base: dict  # kind -> kappa0 (N,) or None
+    weights: np.ndarray  # (n,) mean 1
+    sigma: float | None  # given or estimated
+    sigma_estimated: float | None
+    target_rms: float  # the discrepancy level per residual component (0: none)
+    guess: np.ndarray | None  # (N,) theta to start the first solve from
+    length_source: str = "given"
+    theta0_source: str = "given"
+    error: str | None = None  # why the rod cannot be designed (its init failed)
+    events: list = field(default_factory=list)
+
+    @property
+    def length(self) -> float:
+        return float(self.target.length)
+
+
+def check_common(surrogate, init, gradient, max_iter, n_nodes, discrepancy, branch) -> None:
+    """The arguments every target shares."""
+    if isinstance(surrogate, str) and surrogate not in SURROGATES:
+        raise ValueError(f"unknown surrogate {surrogate!r}; expected one of {sorted(SURROGATES)} or an nn.Module")
+    if not isinstance(surrogate, (str, nn.Module)):
+        raise ValueError(f"surrogate must be a name or an nn.Module, got {type(surrogate).__name__}")
+    if init not in INITS:
+        raise ValueError(f"unknown init {init!r}; expected one of {INITS}")
+    if gradient not in GRADIENTS:
+        raise ValueError(f"unknown gradient {gradient!r}; expected one of {GRADIENTS}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:
+        raise ValueError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+    if isinstance(n_nodes, bool) or not isinstance(n_nodes, int) or n_nodes < 4:
+        raise ValueError(f"n_nodes must be an integer >= 4, got {n_nodes!r}")
+    if discrepancy is not None and not (math.isfinite(discrepancy) and discrepancy >= 0):
+        raise ValueError(f"discrepancy must be None or a number >= 0, got {discrepancy!r}")
+    if branch not in ("target", "loading"):
+        raise ValueError(f"branch must be 'target' or 'loading', got {branch!r}")
+
+
+def check_optimizer(optimizer) -> None:
+    if isinstance(optimizer, str) and optimizer not in OPTIMIZERS:
+        raise ValueError(f"unknown optimizer {optimizer!r}; expected one of {sorted(OPTIMIZERS)}")
+    if not isinstance(optimizer, (str, *OPTIMIZERS.values())):
+        raise ValueError(f"optimizer must be a name or one of {[c.__name__ for c in OPTIMIZERS.values()]}, "
+                         f"got {type(optimizer).__name__}")
+
+
+def check_target(target: Target, optimizer, placement, point_sigma) -> None:
+    pts = np.asarray(target.points)
+    bad = np.flatnonzero(~np.isfinite(pts).all(axis=1))
+    if bad.size:
+        raise ValueError(f"target.points has NaN or inf in rows {bad[:10].tolist()}")
+    if not np.isfinite(target.s).all():
+        raise ValueError("target.s has NaN or inf")
+    check_optimizer(optimizer)
+    if placement == "scale":
+        raise ValueError("placement 'scale' is gone: one fitted factor on chord-length s stalls, and from a far "
+                         "start it collapses every point onto the clamp; use placement='project' (each point at "
+                         "its nearest point of the rod, docs/physics.md §5), which 'auto' picks for such targets")
+    if placement not in PLACEMENTS:
+        raise ValueError(f"unknown placement {placement!r}; expected one of {PLACEMENTS}")
+    if point_sigma is not None:
+        ps = np.asarray(point_sigma, dtype=float)
+        if ps.shape != (target.n,) or not np.isfinite(ps).all() or (ps <= 0).any():
+            raise ValueError(f"point_sigma must be {target.n} finite numbers > 0 (one per point), "
+                             f"got shape {ps.shape}")
+
+
+def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, baselines: bool,
+            theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton") -> Prepared:
+    """Fit the target once, fill in what it leaves open, compute the baselines and the first shape."""
+    check_target(target, optimizer, placement, point_sigma)
+    if placement == "auto":
+        placement = "project" if target.needs_placement else "fixed"
+    curve_fit, sigma_estimated = None, None
+    length_source = "given" if target.length_known else "estimated"
+    theta0_source = "given" if target.theta0_known else "estimated"
+    if target.needs_placement or not target.theta0_known:
+        curve_fit = fit_target(target)
+        updates = {}
+        if not target.length_known:
+            updates.update(length=curve_fit.length, length_known=True)
+            note(f"rod length estimated from the points: {curve_fit.length:.6g} (the polyline is "
+                 f"{float(target.s[-1]):.6g} long); give the length to fix it")
+        if not target.theta0_known:
+            updates.update(theta0=curve_fit.theta0, theta0_known=True)
+        if target.sigma is None:
+            sigma_estimated = curve_fit.sigma
+            note(f"sigma estimated from the fit residuals: {sigma_estimated:.3g}")
+        if placement == "project":
+            updates.update(s=np.minimum(np.maximum.accumulate(curve_fit.stations), curve_fit.length))
+        target = replace(target, **updates)
+    length = float(target.length)
+    if point_sigma is None:
+        weights = np.ones(target.n)
+    else:
+        ps = np.asarray(point_sigma, dtype=float)
+        weights = np.mean(ps**2) / ps**2
+    sigma = target.sigma if target.sigma is not None else sigma_estimated
+    kinds = sorted({init, "theory", "direct"} if baselines else {init})
+    theta_fit = curve_fit
+    if theta_fit is None and ("direct" in kinds or branch == "target"):
+        theta_fit = fit_theta_auto(target.points, target.s, length, target.theta0, target.sigma,
+                                   s_is_chord=target.s_is_chord)
+    base, error, failures = {}, None, {}
+    for kind in kinds:
+        try:
+            if kind == "theory":
+                base[kind] = theory_inverse(target, eta, degree=theory_degree, n_nodes=n_nodes)
+            elif kind == "direct":
+                base[kind] = direct_kappa0(theta_fit, eta, n_nodes)
+            else:
+                base[kind] = torch.zeros(n_nodes, dtype=torch.float64)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            note(f"baseline {kind} failed: {err}")
+            base[kind], failures[kind] = None, f"baseline {kind} failed: {err}"
+        if base[kind] is not None and not bool(torch.isfinite(base[kind]).all()):
+            note(f"baseline {kind} failed: it is not finite")
+            base[kind] = None
+    if base.get(init) is None:
+        error = f"init={init!r}: the baseline gave no finite kappa0 ({failures.get(init, 'it is not finite')}); " \
+                "try another init"
+    target_rms = (discrepancy or 0.0) * (sigma or 0.0)
+    if sigma_estimated is not None and curve_fit is not None and placement == "project":
+        # an estimated sigma: stop where the smooth fit itself stands (its RMS normal residual), not at sigma,
+        # which the estimate may put a little high (plus 5%: the design has fewer degrees of freedom than the fit)
+        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
+    guess = None
+    if branch == "target" and theta_fit is not None:
+        guess = np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
+        if not np.isfinite(guess).all():
+            guess = None
+    return Prepared(target=target, eta=float(eta), placement=placement, init=init, base=base, weights=weights,
+                    sigma=sigma, sigma_estimated=sigma_estimated, target_rms=target_rms, guess=guess,
+                    length_source=length_source, theta0_source=theta0_source, error=error)
+
+
+__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prepare"]
