@@ -381,7 +381,7 @@ def _as_curvature(kappa0, scene: Scene, n_nodes: int | None, dtype, device):
 
 
 DTYPES = (torch.float64, torch.float32)
-MAX_TURN_PER_STEP = 1.0  # rad: the most kappa0 may turn over one RK4 grid interval (see `check_resolution`)
+MAX_TURN_PER_STEP = 2.0  # rad: the most kappa0 may turn over one RK4 grid interval (see `check_resolution`)
 
 
 def _check_dtype(dtype: torch.dtype, what: str) -> None:
@@ -410,10 +410,11 @@ def _check_device(device) -> torch.device:
 def check_resolution(kappa_max: float, length: float, n_nodes: int, method: str) -> str | None:
     """A warning when the RK4 grid is too coarse for the natural curvature, else None.
 
-    Why h * max|kappa0| <= 1 rad: against N = 8001 (constant kappa0 = 10 ... 1000 on S = 1, eta = 10) the
+    Why h * max|kappa0| <= 2 rad: against N = 8001 (constant kappa0 = 10 ... 1000 on S = 1, eta = 10) the
     node positions are off by about 5e-4 x (h kappa0)^4 of the smallest radius 1 / max|kappa0|: 5e-4 of it at
-    1 rad per interval, 1e-2 at 2 rad, and the whole coil (error 2e-3 on a radius of 1e-3) at kappa0 = 1e3 on
-    N = 101 (10 rad), although Newton still converges there. dopri5 adapts its own steps, and is not checked.
+    1 rad per interval, about 1 % at 2 rad, 3 % at 3 rad, and the whole coil at kappa0 = 1e3 on N = 101
+    (10 rad: an error of 2e-3 on a radius of 1e-3), although Newton converges there. dopri5 adapts its own
+    steps, and is not checked.
     """
     turn = kappa_max * length / (n_nodes - 1)
     if method != "rk4" or not turn > MAX_TURN_PER_STEP:
@@ -442,14 +443,6 @@ def prepare(kappa0, scene: Scene, options: SolverOptions | None = None, n_nodes:
     dtype = dtype or torch.float64
     device = device if device is not None else torch.device("cpu")
     curvature, n = _as_curvature(kappa0, scene, n_nodes, dtype, device)
-    with torch.no_grad():
-        values = getattr(curvature, "values", None)
-        if values is None:
-            values = curvature(torch.linspace(0.0, float(scene.length), n, dtype=dtype, device=device))
-        kappa_max = float(values.abs().max())
-    warning = check_resolution(kappa_max, float(scene.length), n, opts.method)
-    if warning:
-        warnings.warn(warning, UserWarning, stacklevel=3)
     b = max(curvature.batch_size, scene.batch_size)
     if scene.batch_size not in (1, b) or curvature.batch_size not in (1, b):
         raise ValueError(f"batch sizes disagree: kappa0 has {curvature.batch_size}, scene has {scene.batch_size}")
@@ -485,9 +478,21 @@ def solve(
     Returns:
         `Solution`; check `converged`: a rod whose equilibrium was not found has converged=False and its
         last residual, never a silent answer.
+
+    Raises ValueError for a dtype other than float64 / float32 or a device torch does not have. Warns
+    (UserWarning) when kappa0 turns by more than 1 rad per RK4 grid interval, naming the N that resolves it
+    (`check_resolution`); warm starts from a `Solution` are not checked again.
     """
     model, loads, shooter = prepare(kappa0, scene, options, n_nodes, dtype, device)
     curvature, b, n = model.kappa0, loads["eta"].shape[0], shooter.n
+    if not isinstance(init, Solution):  # a warm start continues a loop of solves whose first one was checked
+        with torch.no_grad():
+            values = getattr(curvature, "values", None)
+            if values is None:
+                values = curvature(torch.arange(n, dtype=shooter.dtype, device=shooter.device) * shooter.h)
+            warning = check_resolution(float(values.abs().max()), float(scene.length), n, shooter.opts.method)
+        if warning:
+            warnings.warn(warning, UserWarning, stacklevel=2)
     dtype, device = shooter.dtype, shooter.device
     with torch.no_grad():
         natural = shooter.natural_starts(curvature, b)

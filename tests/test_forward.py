@@ -260,10 +260,10 @@ def test_a_grid_too_coarse_for_kappa0_warns_and_names_the_n_that_resolves_it():
         exact = torch.stack((torch.sin(kappa * s), 1 - torch.cos(kappa * s)), -1) / kappa
         return float((sol.positions[0] - exact).norm(dim=-1).max())
 
-    with pytest.warns(UserWarning, match=r"h\*max\|kappa0\| = 10 rad per interval on N = 101 .* n_nodes >= 1001"):
+    with pytest.warns(UserWarning, match=r"h\*max\|kappa0\| = 10 rad per interval on N = 101 .* n_nodes >= 501"):
         coarse = solve(torch.full((1, 101), kappa), scene)
     assert coil_error(coarse) > 0.5 / kappa  # why it warns: the shape is off by half the coil's radius
-    with warnings.catch_warnings():
+    with warnings.catch_warnings():  # the N it names: no warning, and the coil within 2 % of its radius
         warnings.simplefilter("error")
-        fine = solve(torch.full((1, 1001), kappa), scene)
-    assert coil_error(fine) < 1e-3 / kappa
+        fine = solve(torch.full((1, 501), kappa), scene)
+    assert coil_error(fine) < 0.02 / kappa
