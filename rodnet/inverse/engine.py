@@ -21,6 +21,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -28,7 +29,7 @@ import torch
 from torch import nn
 
 from ..scene import Gravity, TipFollowerForce, TipForce
-from ..shooting import Solution, SolverOptions, default_segments
+from ..shooting import Solution, SolverOptions, check_resolution, default_segments
 from ..stability import verify_design
 from ..surrogates import MLPCurvature, make_surrogate
 from ..targets.base import Target
@@ -165,6 +166,9 @@ def design(
             r.events = events[i]
             results[i] = r
     wall = time.perf_counter() - t_start
+    if single and results[0].failed:
+        raise RuntimeError(f"the initial design (init={init!r}) has no converged forward solve: "
+                           f"{results[0].message}")
     if single:
         results[0].wall_time_s = wall
         return results[0]
@@ -403,6 +407,12 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
             v["warning"] = _warning_of(verdict["warning"], row, live.numel())
             if v["warning"]:
                 run.notes[i](f"warning: {v['warning']}")
+        coarse = check_resolution(float(pick.kappa[i].abs().max()) / length, length, prob.s_nodes.numel(),
+                                  prob.options.method)
+        if coarse and ok:
+            v["warning"] = coarse if not v["warning"] else f"{v['warning']}; {coarse}"
+            run.notes[i](f"warning: {coarse}")
+            warnings.warn(coarse, UserWarning, stacklevel=3)
         n = p.target.n
         sol = _physical(take(pick.solution, torch.tensor([i])), length)
         s_points = pick.stations[i, :n] * length

@@ -10,6 +10,8 @@ Padding: rods may have different point counts; they are padded to the largest n 
 
 from __future__ import annotations
 
+import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, fields
 
 import torch
@@ -20,6 +22,14 @@ from ..gradients import deformed_curve, project_feet
 from ..scene import Scene
 from ..shooting import Solution, SolverOptions, solve
 from ..tangent import curve_tangents
+
+
+@contextmanager
+def quiet_grid():
+    """Trial designs may be too sharp for the grid; only the returned design is checked (and warned about)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="the grid is too coarse")
+        yield
 
 
 def take(sol: Solution, idx: torch.Tensor) -> Solution:
@@ -158,7 +168,7 @@ class Problem:
             kap = torch.where(bad[:, None], 0.0, kap)
         else:
             bad = torch.zeros(idx.numel(), dtype=torch.bool, device=kap.device)
-        with torch.no_grad():
+        with torch.no_grad(), quiet_grid():
             sol = solve(kap, scene, options=self.options, init=self.start(idx) if init is None else init)
         stations = self.stations[idx]
         if bool(self.project[idx].any()):
@@ -178,8 +188,9 @@ class Problem:
             j = ok.nonzero().flatten()
             if j.numel():
                 sub = take(sol, j)
-                cg = deformed_curve(kappa[j], self.scene(idx[j]), stations[j], gradient=self.gradient,
-                                    options=self.options, solution=sub)
+                with quiet_grid():
+                    cg = deformed_curve(kappa[j], self.scene(idx[j]), stations[j], gradient=self.gradient,
+                                        options=self.options, solution=sub)
                 r = cg - self.points[idx[j]]
                 lg = (w[j, :, None] * r.square()).sum((1, 2)) / self.n_points[idx[j]]
                 scale = torch.ones_like(lg) if loss_scale is None else loss_scale[j]
@@ -211,7 +222,8 @@ class Problem:
         a tangential move is taken up by the point's foot (variable projection)."""
         idx = state.idx
         jphi = self.surrogate_jacobian(idx)
-        t = curve_tangents(state.solution, self.scene(idx), state.stations, jphi, self.options)  # (b, n, 2, P)
+        with quiet_grid():
+            t = curve_tangents(state.solution, self.scene(idx), state.stations, jphi, self.options)  # (b, n, 2, P)
         t = t * (self.weights[idx] > 0)[..., None, None]
         if bool(self.project[idx].any()):
             th = _angles(state.solution, state.stations)

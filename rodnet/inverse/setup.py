@@ -47,6 +47,17 @@ class Prepared:
         return float(self.target.length)
 
 
+def _strictly_increasing(target: Target) -> Target:
+    """The theory baseline takes tangent angles between consecutive points: projected stations may tie (two
+    points with one foot, or points past the tip), so nudge ties apart by 1e-9 S."""
+    s = np.asarray(target.s, dtype=float)
+    if np.all(np.diff(s) > 0):
+        return target
+    nudged = np.maximum.accumulate(s) + np.arange(len(s)) * (1e-9 * target.length / len(s))
+    nudged *= min(1.0, target.length / nudged[-1])
+    return replace(target, s=nudged)
+
+
 def check_common(surrogate, init, gradient, max_iter, n_nodes, discrepancy, branch) -> None:
     """The arguments every target shares."""
     if isinstance(surrogate, str) and surrogate not in SURROGATES:
@@ -136,7 +147,8 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     for kind in kinds:
         try:
             if kind == "theory":
-                base[kind] = theory_inverse(target, eta, degree=theory_degree, n_nodes=n_nodes)
+                base[kind] = theory_inverse(_strictly_increasing(target), eta, degree=theory_degree,
+                                            n_nodes=n_nodes)
             elif kind == "direct":
                 base[kind] = direct_kappa0(theta_fit, eta, n_nodes)
             else:
