@@ -1,5 +1,7 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
+from .calibrate import CalibrationResult, calibrate
+from .export import export_design
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve
 from .inverse import (
     LBFGS,
@@ -16,6 +18,7 @@ from .inverse import (
 )
 from .io_kappa import read_natural_curvature
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
+from .sensitivity import sensitivity
 from .shooting import Solution, SolverOptions, solve
 from .stability import reached_by_loading, stability, verify_design
 from .surrogates import MLPCurvature, PolynomialCurvature
@@ -49,4 +52,8 @@ __all__ = [
     "solve",
     "stability",
     "verify_design",
+    "CalibrationResult",
+    "calibrate",
+    "export_design",
+    "sensitivity",
 ]

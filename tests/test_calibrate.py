@@ -1,0 +1,261 @@
+"""Calibration of eta from a rod of known natural shape hanging under gravity (`rodnet.calibrate`).
+
+The measured rods come from an independent solver written here: scipy's `solve_bvp` on the paper's full 6-state
+ODE (`eq:ODE`, `eq:clamped_BC`, `eq:free_BC`), followed from eta = 0 by continuation. Nothing below uses rodnet to
+make its data, only to read them back.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import cumulative_trapezoid, solve_bvp
+
+import rodnet
+from rodnet.calibrate import PARAMETERS, _Group, _spec, youngs_modulus_from_eta
+from rodnet.sensitivity import parameter_jacobian
+from rodnet.targets import Target, make_target
+from rodnet.targets.geometry import chord_length
+from rodnet.targets.image import render_stroke
+
+NATURAL = {"straight": None, "curved": lambda s: 1.5 + 2.0 * np.asarray(s)}
+
+
+@functools.cache
+def hanging_rod(shape: str, eta: float, length: float = 1.0, theta0: float = 0.0, n_steps: int = 12):
+    """The hanging rod by collocation: a function s -> (theta, M, V, T, x, y), each shaped like s."""
+    kappa0 = NATURAL[shape] or (lambda s: np.zeros_like(np.asarray(s, dtype=float)))
+
+    def fun(e):
+        def rhs(s, q):
+            th, m, v, t = q[:4]
+            bend = e * m + kappa0(s)
+            return np.vstack((bend, v, -np.cos(th) + t * bend, np.sin(th) - v * bend, np.cos(th), np.sin(th)))
+        return rhs
+
+    def bc(qa, qb):
+        return np.array((qa[0] - theta0, qa[4], qa[5], qb[1], qb[2], qb[3]))
+
+    s = np.linspace(0.0, length, 401)
+    th = theta0 + cumulative_trapezoid(kappa0(s) + 0 * s, s, initial=0.0)
+    q = np.vstack((th, 0 * s, 0 * s, 0 * s, cumulative_trapezoid(np.cos(th), s, initial=0.0),
+                   cumulative_trapezoid(np.sin(th), s, initial=0.0)))
+    for e in np.geomspace(1e-3, eta, n_steps):
+        sol = solve_bvp(fun(e), bc, s, q, tol=1e-10, bc_tol=1e-10, max_nodes=200000)
+        assert sol.status == 0, sol.message
+        q = sol.sol(s)
+    return sol.sol
+
+
+def sag_points(shape: str, eta: float, n: int = 101, length: float = 1.0,
+               theta0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    s = np.linspace(0.0, length, n)
+    q = hanging_rod(shape, eta, length, theta0)(s)
+    return np.stack((q[4], q[5]), 1), s
+
+
+def noisy(points: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    p = points + sigma * np.random.default_rng(seed).standard_normal(points.shape)
+    return p - p[0]  # the frame's origin is the first measured point, as every loader puts it
+
+
+# -- recovery ------------------------------------------------------------------------------------------------
+
+def test_recovers_eta_from_independent_sag_data():
+    """Straight and curved rods, eta in {2, 10, 40}, sigma in {0, 0.001}, exact arc lengths: one batch."""
+    cases, targets, naturals = [], [], []
+    for shape in NATURAL:
+        for eta in (2.0, 10.0, 40.0):
+            pts, s = sag_points(shape, eta)
+            for sigma in (0.0, 0.001):
+                cases.append((shape, eta, sigma))
+                targets.append(Target(points=noisy(pts, sigma, seed=int(eta)), s=s, length=1.0, theta0=0.0))
+                naturals.append(NATURAL[shape])
+    results = rodnet.calibrate(targets, natural=naturals)
+    for (shape, eta, sigma), res in zip(cases, results):
+        err = abs(res.eta / eta - 1)
+        assert res.converged, (shape, eta, sigma, res.stop_reason, res.message)
+        assert res.placement == "fixed" and res.length_source == "given" and res.theta0_source == "given"
+        if sigma == 0:
+            assert err <= 1e-6, (shape, eta, err)
+            assert res.sigma_estimated <= 1e-8
+        else:
+            assert err <= 0.02, (shape, eta, err)
+            assert res.sigma_estimated == pytest.approx(sigma, rel=0.2)
+            assert res.eta_ci95[0] < res.eta < res.eta_ci95[1]
+            assert res.eta_stderr / res.eta < 0.01
+        assert res.eta_L3 == pytest.approx(res.eta * res.length**3)
+
+
+def test_chord_length_points_with_an_unknown_length_and_a_natural_shape_from_csv(tmp_path):
+    """Real data: positions along the rod unknown, the length unknown; kappa0 read from natural.path."""
+    path = tmp_path / "kappa0.csv"
+    s_tab = np.linspace(0.0, 1.2, 61)
+    np.savetxt(path, np.column_stack((s_tab, NATURAL["curved"](s_tab))), delimiter=",", header="s,kappa0",
+               comments="")
+    pts, _ = sag_points("curved", 10.0)
+    targets = [Target(points=noisy(pts, sigma, seed=4), theta0=0.0, length_known=False) for sigma in (0.0, 0.001)]
+    assert all(t.s_is_chord for t in targets)
+    clean, rough = rodnet.calibrate(targets, natural=str(path))
+    for res in (clean, rough):
+        assert res.converged and res.placement == "project" and res.length_source == "estimated"
+        assert "log_length" in res.parameters
+    assert clean.eta == pytest.approx(10.0, rel=1e-6)
+    assert clean.length == pytest.approx(1.0, rel=1e-7)
+    assert rough.eta == pytest.approx(10.0, rel=0.02)
+    assert rough.length == pytest.approx(1.0, abs=3 * rough.length_stderr)
+    assert rough.sigma_estimated == pytest.approx(0.001, rel=0.2)
+
+
+def test_clamp_angle_is_estimated_when_asked():
+    pts, s = sag_points("curved", 10.0, theta0=-0.3)
+    target = Target(points=pts, s=s, length=1.0, theta0=0.0, theta0_known=False)
+    res = rodnet.calibrate(target, natural=NATURAL["curved"])
+    assert res.converged and res.theta0_source == "estimated" and "theta0" in res.parameters
+    assert res.theta0 == pytest.approx(-0.3, abs=1e-8)
+    assert res.eta == pytest.approx(10.0, rel=1e-6)
+    fixed = rodnet.calibrate(target, natural=NATURAL["curved"], theta0=-0.3)  # given: not estimated
+    assert fixed.theta0_source == "given" and fixed.eta == pytest.approx(10.0, rel=1e-6)
+
+
+def test_the_95_percent_interval_covers_the_truth_over_50_seeds():
+    """50 seeds x two protocols (exact s and known length; chord-length s and unknown length), two batches."""
+    eta, sigma = 10.0, 0.001
+    pts, s = sag_points("straight", eta)
+    exact = [Target(points=noisy(pts, sigma, seed), s=s, length=1.0, theta0=0.0) for seed in range(50)]
+    chord = [Target(points=noisy(pts, sigma, seed), theta0=0.0, length_known=False) for seed in range(50)]
+    results = rodnet.calibrate(exact + chord)
+    for name, part in (("exact", results[:50]), ("chord", results[50:])):
+        assert all(r.converged for r in part)
+        covered = sum(r.eta_ci95[0] <= eta <= r.eta_ci95[1] for r in part)
+        assert 44 <= covered <= 49, (name, covered)  # 88 % to 98 % of 50
+        z = np.array([(r.eta - eta) / r.eta_stderr for r in part])
+        assert abs(z.mean()) < 0.5 and 0.6 < z.std() < 1.4, (name, z.mean(), z.std())
+
+
+def test_a_photo_of_a_sagging_straight_rod_calibrates_eta_within_3_percent(tmp_path):
+    """A phone-camera-like image (blur, uneven light, noise, JPEG, specks) of a 0.5 m rod, eta L^3 = 8."""
+    from PIL import Image
+
+    length, eta = 0.5, 64.0
+    dense, _ = sag_points("straight", eta, n=2001, length=length)
+    img, drawn = render_stroke(dense, shape=(720, 720), width_px=7.0, specks=4, seed=5)
+    path = tmp_path / "rod.jpg"
+    Image.fromarray(img).save(path, quality=90)
+    px_to_m = length / chord_length(drawn)[-1]
+    target = make_target("image", path=str(path), px_to_m=px_to_m)
+    res = rodnet.calibrate(target, theta0=0.0)
+    assert res.converged, res.message
+    assert res.eta == pytest.approx(eta, rel=0.03)
+    assert res.length == pytest.approx(length, rel=0.01)
+    assert res.eta_ci95[0] < res.eta < res.eta_ci95[1]
+
+
+# -- derivatives ---------------------------------------------------------------------------------------------
+
+def test_parameter_jacobian_matches_finite_differences():
+    """d Gamma / d(eta, theta0, kappa0 direction) from autograd through the implicit step, against central
+    differences of whole solves (float64, eps = 1e-6)."""
+    n_nodes = 101
+    u = torch.linspace(0.0, 1.0, n_nodes)
+    kappa0 = torch.stack((torch.zeros(n_nodes), 1.5 + 2.0 * u))
+    direction = torch.stack((torch.cos(3 * u), 1.0 + u**2))
+    scene = rodnet.Scene(eta=torch.tensor([10.0, 40.0]), theta0=torch.tensor([0.0, -0.3]))
+    s = torch.linspace(0.0, 1.0, 37).expand(2, -1).contiguous()
+    sol = rodnet.solve(kappa0, scene)
+    pos, jac = parameter_jacobian(kappa0, scene, s, sol, direction)
+
+    def curve(k, e, t):
+        sl = rodnet.solve(k, rodnet.Scene(eta=e, theta0=t))
+        return rodnet.gradients.hermite_curve(1.0 / (n_nodes - 1), sl.x, sl.y, sl.theta, s)
+
+    eps = 1e-6
+    eta, th = scene.eta.clone(), scene.theta0.clone()
+    fd = torch.stack(((curve(kappa0, eta + eps, th) - curve(kappa0, eta - eps, th)) / (2 * eps),
+                      (curve(kappa0, eta, th + eps) - curve(kappa0, eta, th - eps)) / (2 * eps),
+                      (curve(kappa0 + eps * direction, eta, th) - curve(kappa0 - eps * direction, eta, th))
+                      / (2 * eps)), -1)
+    assert torch.allclose(pos, curve(kappa0, eta, th), atol=1e-13)
+    scale = fd.abs().amax((1, 2), keepdim=True)
+    assert ((jac - fd).abs() / scale).max() < 1e-6
+
+
+def test_calibration_jacobian_with_length_and_clamp_matches_finite_differences():
+    """The least-squares Jacobian in (log eta, theta0, log L, x0, y0), the length's three parts included."""
+    pts, s = sag_points("curved", 10.0)
+    target = Target(points=pts, s=s, length=1.0, theta0=0.0)
+    spec = _spec(target, NATURAL["curved"], None, None, True, "fixed", None)
+    spec.length = None  # estimate it, but keep the points at their exact s
+    free = np.ones(5, dtype=bool)
+    group = _Group([spec], free, 101, None, None)
+    idx = torch.arange(1)
+    x = torch.tensor([[math.log(9.0), 0.05, math.log(1.02), 0.01, -0.02]])
+    group.segments_for(x)
+
+    def residual(xv):
+        sol = group.solve(xv, idx, None)
+        u = group.stations(xv, idx, sol, None)
+        return group.residuals(xv, idx, sol, u), sol, u
+
+    (r, _, normal), sol, u = residual(x)
+    jac = group.jacobian(x, idx, sol, u, normal)[0]
+    eps = 1e-6
+    for k in range(5):
+        step = torch.zeros(1, 5)
+        step[0, k] = eps
+        fd = (residual(x + step)[0][0] - residual(x - step)[0][0])[0] / (2 * eps)
+        assert torch.allclose(jac[:, k], fd, atol=1e-6 * fd.abs().max()), PARAMETERS[k]
+
+
+# -- material --------------------------------------------------------------------------------------------------
+
+def test_youngs_modulus_reverses_eta_from_si():
+    e, rho, r = 1.2e6, 1100.0, 2e-3
+    eta = rodnet.eta_from_si(e, rho, radius=r)
+    assert youngs_modulus_from_eta(eta, rho, radius=r) == pytest.approx(e, rel=1e-12)
+    area, inertia = 3e-6, 2e-12
+    eta = rodnet.eta_from_si(e, rho, area=area, second_moment=inertia)
+    assert youngs_modulus_from_eta(eta, rho, area=area, second_moment=inertia) == pytest.approx(e, rel=1e-12)
+    pts, s = sag_points("straight", 10.0)
+    res = rodnet.calibrate(Target(points=noisy(pts, 0.001, 1), s=s, length=1.0, theta0=0.0))
+    mod = res.youngs_modulus(rho, radius=r)
+    assert mod["youngs_modulus"] == pytest.approx(youngs_modulus_from_eta(res.eta, rho, radius=r))
+    lo, hi = mod["youngs_modulus_ci95"]
+    assert lo < mod["youngs_modulus"] < hi
+    with pytest.raises(ValueError, match="radius, or both area and second_moment"):
+        youngs_modulus_from_eta(eta, rho)
+
+
+# -- bad input -------------------------------------------------------------------------------------------------
+
+def test_bad_input_gets_a_clear_error(tmp_path):
+    pts, s = sag_points("straight", 10.0, n=21)
+    target = Target(points=pts, s=s, length=1.0, theta0=0.0)
+    with pytest.raises(ValueError, match="eta_guess must be a finite number > 0"):
+        rodnet.calibrate(target, eta_guess=-2.0)
+    with pytest.raises(ValueError, match="eta_bounds low must be a finite number > 0"):
+        rodnet.calibrate(target, eta_bounds=(0.0, 10.0))
+    with pytest.raises(ValueError, match="low < high"):
+        rodnet.calibrate(target, eta_bounds=(20.0, 10.0))
+    with pytest.raises(ValueError, match="at least 5 distinct points"):
+        rodnet.calibrate(pts[:3])
+    with pytest.raises(ValueError, match="no such file"):
+        rodnet.calibrate(target, natural=str(tmp_path / "missing.csv"))
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,curvature\n0,1\n1,2\n")
+    with pytest.raises(ValueError, match="columns s,kappa0"):
+        rodnet.calibrate(target, natural=str(bad))
+    short = tmp_path / "short.csv"
+    short.write_text("s,kappa0\n0,1\n0.5,1\n")
+    with pytest.raises(ValueError, match="covers s in"):
+        rodnet.calibrate(target, natural=str(short))
+    with pytest.raises(ValueError, match="placement must be one of"):
+        rodnet.calibrate(target, placement="scale")
+    with pytest.raises(ValueError, match="natural has 2 entries for 1 targets"):
+        rodnet.calibrate([target], natural=[None, None])
+    with pytest.raises(ValueError, match="length must be a finite number > 0"):
+        rodnet.calibrate(target, length=-1.0)
