@@ -1,18 +1,10 @@
-# Forward simulation: python scripts/simulate.py [overrides]
+# Forward simulation: python scripts/simulate.py [GROUP=OPTION ...] [KEY=VALUE ...]; --help lists the groups.
 defaults:
   - _self_
-  - scene: gravity
+  - rod: default           # default (rod.eta) | rubber (SI units)
+  - loads: gravity         # gravity | tip_force | tip_follower
   - solver: rk4
-
-rod:
-  eta: 10.0        # rho*A*g/(E*I) in 1/m^3; ignored when rod.si is set
-  length: 1.0      # arc length S (m)
-  theta0: 0.0      # clamp angle (rad) from +x
-  origin: [0.0, 0.0]
-  si: null         # {youngs_modulus, density, radius | (area, second_moment), g}: eta from SI units
-
-effects:           # the loads; each item names an effect and its parameters
-  - {name: gravity}
+  - override hydra/help: simulate
 
 natural:           # the rod's natural curvature kappa0(s)
   kind: constant   # constant | poly | csv
@@ -22,6 +14,7 @@ natural:           # the rod's natural curvature kappa0(s)
 
 device: cpu
 dtype: float64
+overwrite: false   # true: reuse a run directory that holds a previous run's outputs (they are deleted first)
 
 hydra:
   run:
@@ -29,3 +22,6 @@ hydra:
   sweep:
     dir: outputs/simulate-multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:job.num}
+  callbacks:
+    run_dir_guard:
+      _target_: common.RunDirGuard

@@ -62,7 +62,7 @@ def _clean(v):
 
 def _sigma(result: DesignResult) -> float | None:
     """The sigma the run was judged against: the given one, else the estimate."""
-    return result.sigma if result.sigma else result.sigma_estimated
+    return result.sigma if result.sigma is not None else result.sigma_estimated
 
 
 def metrics(result: DesignResult, **extra) -> dict:
@@ -136,7 +136,7 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
 def shape_title(result: DesignResult, name: str) -> str:
     """'name: eta = 10, sigma = 0.001 (given); e = ..., e/floor = ...' for the shape figure."""
     sigma = _sigma(result)
-    source = "estimated" if result.sigma_estimated is not None and not result.sigma else "given"
+    source = "estimated" if result.sigma_estimated is not None else "given"
     sig = "unknown" if sigma is None else (f"{sigma:.3g} ({source})" if sigma else "0 (no noise)")
     floor = f", e/floor = {result.e * result.length / (FLOOR * sigma):.2f}" if sigma else ""
     return (f"{name}: eta = {result.eta:g}, sigma = {sig}\ne = {result.e:.3g}{floor}"
@@ -270,14 +270,22 @@ class TensorBoardCallback(Callback):
                  optimizer: str | None = None):
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
-        from torch.utils.tensorboard import SummaryWriter
-
-        self.writer = SummaryWriter(log_dir=str(log_dir))
+        self.log_dir = Path(log_dir)
+        self._writer = None
         self.every = every
         self.hparams = dict(hparams or {})
         self.optimizer = optimizer
         self.points: np.ndarray | None = None
         self._last: IterationRecord | None = None
+
+    @property
+    def writer(self):
+        """The SummaryWriter, opened on first use: a run refused before it starts leaves no event file."""
+        if self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(log_dir=str(self.log_dir))
+        return self._writer
 
     def on_start(self, info: dict) -> None:
         self.optimizer = info.get("optimizer") or self.optimizer
@@ -331,7 +339,8 @@ class TensorBoardCallback(Callback):
         self.writer.flush()
 
     def close(self) -> None:
-        self.writer.close()
+        if self._writer is not None:
+            self._writer.close()
 
 
 __all__ = ["FIGURES", "METRIC_KEYS", "TensorBoardCallback", "loss_figure", "metrics", "natural_shape", "plot_rod",

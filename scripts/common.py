@@ -1,17 +1,44 @@
-"""Config -> rodnet objects. The only place that turns a DictConfig into typed arguments."""
+"""The Hydra shell's shared pieces: config -> rodnet objects, the CLI's error handling, and Hydra callbacks.
+
+This is the only place that turns a DictConfig into typed arguments. `run_job` gives every script the same
+exits: one clean `error: ...` line and status 1 for a bad config (no traceback, no half-written run
+directory), 130 on Ctrl-C. The callbacks are configured in configs/train.yaml under hydra.callbacks:
+`RunDirGuard` refuses a run directory that already holds a run, `SweepSummary` tabulates a multirun.
+"""
 
 from __future__ import annotations
 
+import csv
+import json
+import math
+import os
+import shutil
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException, MissingConfigException
+from hydra.experimental.callback import Callback
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 import rodnet
 from rodnet.scene import make_effect
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
+CONFIG_ERRORS = (ValueError, TypeError, FileNotFoundError, OmegaConfBaseException, HydraException)
+# What a run of these scripts leaves in its directory; a directory holding any of the first five holds a run.
+RUN_MARKERS = (".hydra", "metrics.json", "simulate.json", "tensorboard", "multirun.yaml")
+RUN_OUTPUTS = (*RUN_MARKERS, "config.yaml", "natural_shape.csv", "deformed_shape.csv", "deformed_shape.png",
+               "natural_shape.png", "kappa0.png", "loss.png", "rod.csv", "rod.png", "error.txt", "summary.csv",
+               "summary.md")
 
 
+# -- config -> rodnet ----------------------------------------------------------------------------------------
 def dtype_of(cfg: DictConfig) -> torch.dtype:
     if cfg.dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
@@ -19,16 +46,33 @@ def dtype_of(cfg: DictConfig) -> torch.dtype:
 
 
 def device_of(cfg: DictConfig) -> torch.device:
-    device = torch.device(cfg.device)
+    try:
+        device = torch.device(cfg.device)
+    except RuntimeError:
+        raise ValueError(f"device must be cpu or cuda (cuda:0, ...), got {cfg.device!r}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device={cfg.device!r} was asked for, but torch sees no CUDA device")
     return device
 
 
+def rod_length(cfg: DictConfig) -> float | None:
+    """cfg.rod.length as a number > 0, or None when it is not given."""
+    length = cfg.rod.get("length")
+    if length is None:
+        return None
+    try:
+        value = float(length)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"rod.length must be a number > 0 or null, got {length!r}")
+    return value
+
+
 def scene_from_cfg(cfg: DictConfig) -> rodnet.Scene:
     rod = cfg.rod
     effects = tuple(make_effect(**OmegaConf.to_container(e)) for e in cfg.effects)
-    length = 1.0 if rod.get("length") is None else float(rod.length)  # train: the target sets the length
+    length = rod_length(cfg) or 1.0  # train: the target sets the length
     kw = dict(length=length, theta0=float(rod.theta0), origin=tuple(rod.origin), effects=effects)
     if rod.get("si"):
         return rodnet.Scene.from_si(**{**OmegaConf.to_container(rod.si), "length": kw.pop("length")}, **kw)
@@ -54,3 +98,193 @@ def natural_from_cfg(cfg: DictConfig, length: float, n_nodes: int, dtype, device
     else:
         raise ValueError(f"natural.kind must be constant, poly or csv, got {nat.kind!r}")
     return torch.as_tensor(kappa, dtype=dtype, device=device)[None]
+
+
+# -- the CLI -------------------------------------------------------------------------------------------------
+def one_line(err: BaseException) -> str:
+    """An exception as one line: its message's lines joined, without Hydra's 'full_key' / 'object_type' noise,
+    with the exception it was raised from (an instantiation's ImportError, say) in brackets."""
+    lines = [ln.strip() for ln in str(err).replace(", set env var HYDRA_FULL_ERROR=1 to see chained exception", "")
+             .splitlines() if ln.strip()]
+    lines = [ln for ln in lines if not ln.startswith(("full_key:", "object_type=", "reference_type="))]
+    text = ""
+    for ln in lines:
+        text += ln if not text else (" " if text.endswith(":") else "; ") + ln
+    cause = err.__cause__
+    if cause is not None and str(cause) and str(cause) not in text:
+        text += f" ({type(cause).__name__}: {one_line(cause)})"
+    return text or type(err).__name__
+
+
+def _composition_error(err: BaseException) -> str:
+    """Hydra's composition errors as one line, with the options of a missing one and old names mapped."""
+    if isinstance(err, MissingConfigException):
+        head = str(err).splitlines()[0].strip()
+        options = f" (options: {', '.join(err.options)})" if err.options else ""
+        group, _, name = (err.missing_cfg_file or "").rpartition("/")
+        moved = {"scene": {"gravity": "loads=gravity", "tip_force": "loads=tip_force",
+                           "tip_follower": "loads=tip_follower", "rubber_rod": "rod=rubber"}}
+        hint = moved.get(group, {}).get(name)
+        return head + (f": scene={name} is now {hint}" if hint else options)
+    return one_line(err)
+
+
+def cli(main: Callable[[], object]) -> None:
+    """Call a @hydra.main function so that a config Hydra cannot compose gives one `error: ...` line and exit 1.
+
+    Why HYDRA_FULL_ERROR: without it Hydra prints its errors itself over several lines; with it, they reach
+    us. A user who set it gets Hydra's full traceback as usual.
+    """
+    full = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        main()
+    except (HydraException, OmegaConfBaseException) as err:
+        if full:
+            raise
+        print(f"error: {_composition_error(err)}", file=sys.stderr)
+        sys.exit(1)
+
+
+def run_job(task: Callable[[DictConfig, Path], int], cfg: DictConfig) -> int:
+    """Run task(cfg, out_dir) -> exit status in Hydra's run directory, with the CLI's exits.
+
+    A bad config (CONFIG_ERRORS) prints one `error: ...` line to stderr; a single run then removes what it and
+    Hydra put in its directory (`clear_run`: the guard saw no run there before) and exits 1; a multirun job
+    writes error.txt and returns 1, so the sweep goes on and `SweepSummary` reports it. A single run exits
+    with the task's status; a multirun job returns it.
+    """
+    hc = HydraConfig.get()
+    out_dir = Path(hc.runtime.output_dir)
+    multirun = hc.mode == RunMode.MULTIRUN
+    try:
+        status = task(cfg, out_dir)
+    except CONFIG_ERRORS as err:
+        msg = f"error: {one_line(err)}"
+        print(msg, file=sys.stderr)
+        if multirun:
+            (out_dir / "error.txt").write_text(msg + "\n")
+            return 1
+        _discard(out_dir, hc.job.name)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        print(f"interrupted; outputs so far in {out_dir}", file=sys.stderr)
+        if multirun:
+            raise
+        sys.exit(130)
+    if status and not multirun:
+        sys.exit(status)
+    return status
+
+
+def _discard(out_dir: Path, job_name: str) -> None:
+    """Remove the outputs of a run that failed on its config, and the directory when nothing else is in it."""
+    clear_run(out_dir, job_name)
+    try:
+        out_dir.rmdir()  # only when empty: anything else in it is not ours
+    except OSError:
+        pass
+
+
+def holds_a_run(path: Path) -> list[str]:
+    """The RUN_MARKERS that path holds (empty: no run there)."""
+    return [m for m in RUN_MARKERS if (path / m).exists()]
+
+
+def clear_run(path: Path, job_name: str) -> None:
+    """Delete what a run of these scripts wrote into path (RUN_OUTPUTS and its log), and nothing else."""
+    for name in (*RUN_OUTPUTS, f"{job_name}.log"):
+        p = path / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
+def _refuse(path: Path, markers: list[str], what: str) -> None:
+    print(f"error: the {what} directory {path} already holds a run ({', '.join(markers)}); give "
+          f"hydra.{'sweep' if what == 'sweep' else 'run'}.dir=... for a new one, or overwrite=true to replace it",
+          file=sys.stderr)
+    sys.exit(1)
+
+
+class RunDirGuard(Callback):
+    """Refuse to start in a directory that already holds a run, so two runs never interleave their logs and
+    TensorBoard events. overwrite=true deletes the old run's outputs first (only the files these scripts
+    write: `clear_run`), in the run directory or in each job directory of a sweep."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        path = Path(config.hydra.run.dir)
+        markers = holds_a_run(path) if path.is_dir() else []
+        if markers and not config.get("overwrite", False):
+            _refuse(path, markers, "run")
+        if markers:
+            clear_run(path, config.hydra.job.name)
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        path = Path(config.hydra.sweep.dir)
+        if not path.is_dir():
+            return
+        jobs = [p for p in sorted(path.iterdir()) if p.is_dir() and holds_a_run(p)]
+        markers = holds_a_run(path) + [f"{p.name}/" for p in jobs]
+        if markers and not config.get("overwrite", False):
+            _refuse(path, markers, "sweep")
+        for p in jobs:
+            clear_run(p, config.hydra.job.name)
+        clear_run(path, config.hydra.job.name)
+
+
+SUMMARY_COLUMNS = ("job", "overrides", "status", "converged", "stop_reason", "iterations", "e", "e_over_floor",
+                   "e_clean", "stable", "wall_time_s")
+
+
+def _sweep_rows(sweep: Path) -> list[dict]:
+    rows = []
+    for job in sorted((p for p in sweep.iterdir() if (p / ".hydra" / "overrides.yaml").is_file()),
+                      key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name)):
+        overrides = " ".join(OmegaConf.load(job / ".hydra" / "overrides.yaml"))
+        row = dict(job=job.name, overrides=overrides)
+        if (job / "metrics.json").is_file():
+            m = json.loads((job / "metrics.json").read_text())
+            row.update({k: m.get(k) for k in SUMMARY_COLUMNS if k in m})
+            row["status"] = ("interrupted" if m.get("interrupted") else "converged" if m.get("converged")
+                             else "not converged")
+        elif (job / "error.txt").is_file():
+            row["status"] = (job / "error.txt").read_text().strip()
+        else:
+            row["status"] = "no outputs (crashed?)"
+        rows.append(row)
+    return rows
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "" if v is None else str(v)
+
+
+class SweepSummary(Callback):
+    """After a multirun, write summary.csv and summary.md (one row per job: its overrides, status, stop,
+    iterations, e, e/floor, e_clean, stability verdict, wall time) into the sweep directory, print the table,
+    and exit with the worst status of the jobs (0 all converged, 1 a bad config, 2 not converged)."""
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        sweep = Path(config.hydra.sweep.dir)
+        if not sweep.is_dir():
+            return
+        rows = _sweep_rows(sweep)
+        with (sweep / "summary.csv").open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows({k: r.get(k) for k in SUMMARY_COLUMNS} for r in rows)
+        lines = ["| " + " | ".join(SUMMARY_COLUMNS) + " |", "|" + "---|" * len(SUMMARY_COLUMNS)]
+        lines += ["| " + " | ".join(_cell(r.get(k)).replace("|", "\\|") for k in SUMMARY_COLUMNS) + " |"
+                  for r in rows]
+        (sweep / "summary.md").write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        print(f"summary of {len(rows)} jobs in {sweep / 'summary.csv'} and {sweep / 'summary.md'}")
+        statuses = [r["status"] for r in rows]
+        if any(s.startswith(("error", "no outputs")) for s in statuses):
+            sys.exit(1)
+        if any(s != "converged" for s in statuses):
+            sys.exit(2)

@@ -1,22 +1,30 @@
-"""Forward simulation of one scene: python scripts/simulate.py rod.eta=15 natural.kind=poly natural.coeffs=[0,6]"""
+"""Forward simulation of one rod: python scripts/simulate.py [GROUP=OPTION ...] [KEY=VALUE ...] (--help lists them)
+
+    python scripts/simulate.py rod.eta=15 natural.kind=poly 'natural.coeffs=[0,6]'
+    python scripts/simulate.py rod=rubber loads=tip_force solver.n_nodes=1001
+"""
 
 from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 
 import hydra
-from common import device_of, dtype_of, natural_from_cfg, scene_from_cfg, solver_from_cfg
 from omegaconf import DictConfig
 
-import rodnet
-from rodnet.report import plot_rod, write_csv
+sys.path.insert(0, str(Path(__file__).parent))
+from common import cli, device_of, dtype_of, natural_from_cfg, run_job, scene_from_cfg, solver_from_cfg  # noqa: E402
+
+import rodnet  # noqa: E402
+from rodnet.report import plot_rod, write_csv  # noqa: E402
 
 log = logging.getLogger(__name__)
 
 
 def simulate(cfg: DictConfig, out_dir: Path) -> dict:
+    """Solve the rod cfg describes and write rod.csv, rod.png and simulate.json into out_dir; the summary dict."""
     scene = scene_from_cfg(cfg)
     options, n_nodes = solver_from_cfg(cfg)
     kappa0 = natural_from_cfg(cfg, scene.length, n_nodes, dtype_of(cfg), device_of(cfg))
@@ -36,16 +44,18 @@ def simulate(cfg: DictConfig, out_dir: Path) -> dict:
     return summary
 
 
-@hydra.main(config_path="../configs", config_name="simulate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+def _task(cfg: DictConfig, out_dir: Path) -> int:
     summary = simulate(cfg, out_dir)
     state = "converged" if summary["converged"] else "NOT CONVERGED"
     print(f"{state}: residual {summary['residual']:.2e} after {summary['iterations']} Newton iterations; "
           f"tip at ({summary['tip'][0]:.4f}, {summary['tip'][1]:.4f}); wrote rod.csv, rod.png in {out_dir}")
-    if not summary["converged"]:
-        raise SystemExit(1)
+    return 0 if summary["converged"] else 1
+
+
+@hydra.main(config_path="../configs", config_name="simulate", version_base="1.3")
+def main(cfg: DictConfig) -> int:
+    return run_job(_task, cfg)
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -1,10 +1,12 @@
-"""Inverse design from a Hydra config: python scripts/train.py [overrides]
+"""Inverse design from a Hydra config: python scripts/train.py [GROUP=OPTION ...] [KEY=VALUE ...]
 
-    python scripts/train.py                                   # random target, eta = 10, sigma = 0.001, seed 0
-    python scripts/train.py rod.eta=15 noise.sigma=0.002 surrogate=mlp optimizer=lbfgs seed=3 scene=circle
-    python scripts/train.py method=direct                     # the direct baseline alone, same outputs
-    python scripts/train.py +experiment=paper_preset          # the paper's Algorithm 1 settings
-    python scripts/train.py -m hydra/launcher=joblib seed=0,1,2 rod.eta=5,10,15
+    python scripts/train.py --help                             # what it does, the groups, examples
+    python scripts/train.py                                    # random target, eta = 10, sigma = 0.001, seed 0
+    python scripts/train.py target=circle noise.sigma=0.003 surrogate=mlp optimizer=lbfgs
+    python scripts/train.py target=letter_a rod.eta=8 loads=tip_force
+    python scripts/train.py method=direct                      # the direct baseline alone, scored alike
+    python scripts/train.py +experiment=paper_preset           # the paper's Algorithm 1 settings
+    python scripts/train.py -m hydra/launcher=joblib seed=0,1,2 rod.eta=5,10,15   # summary.csv in the sweep dir
 
 `train(cfg, out_dir)` is plain code (tests call it); `main` is the thin Hydra shell. Outputs land in Hydra's run
 directory: config.yaml, metrics.json, natural_shape.csv, deformed_shape.csv, PNG figures, tensorboard/.
@@ -13,8 +15,9 @@ directory: config.yaml, metrics.json, natural_shape.csv, deformed_shape.csv, PNG
 from __future__ import annotations
 
 import logging
-import math
+import re
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,22 +27,28 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import device_of, dtype_of, scene_from_cfg, solver_from_cfg  # noqa: E402
+from common import cli, device_of, dtype_of, rod_length, run_job, scene_from_cfg, solver_from_cfg  # noqa: E402
 
-from rodnet import Callback, assess, design  # noqa: E402
+from rodnet import Callback, Scene, assess, design, verify_design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
 from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
 log = logging.getLogger(__name__)
 METHODS = ("learn", "theory", "direct")
+STOPS_AT_START = {"discrepancy": "discrepancy", "first_order": "first-order", "loss_threshold": "loss_threshold",
+                  "paper_threshold": "paper's threshold"}
+NOT_IN_RUN_NAME = ("overwrite", "tensorboard.", "threads", "hydra.")  # overrides that do not change the design
 
 
 class ProgressBar(Callback):
     """tqdm bar over iterations showing loss and e."""
 
     def __init__(self, total: int, enabled: bool = True):
-        self.bar = tqdm(total=total, desc="design", disable=not enabled, dynamic_ncols=True)
+        self.total, self.enabled, self.bar = total, enabled, None
+
+    def on_start(self, info: dict) -> None:  # not before: the design validates its arguments first
+        self.bar = tqdm(total=self.total, desc="design", disable=not self.enabled, dynamic_ncols=True)
 
     def on_iteration(self, record) -> None:
         if record.iteration:
@@ -47,7 +56,8 @@ class ProgressBar(Callback):
         self.bar.set_postfix(loss=f"{record.loss:.3e}", e=f"{record.e:.3e}")
 
     def on_end(self, result) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def build_target(cfg: DictConfig):
@@ -59,24 +69,49 @@ def build_target(cfg: DictConfig):
     target = measure(clean, sigma=float(noise.sigma), known_sigma=bool(noise.known_sigma),
                      quantize=None if noise.quantize is None else float(noise.quantize),
                      rotate=float(noise.rotate), seed=int(cfg.seed), arc_length=str(cfg.get("arc_length", "known")))
-    rod_length = cfg.rod.get("length")
-    if rod_length is not None:  # the user knows the rod's length (in the target's units): no estimate
-        rod_length = float(rod_length)
-        if not (rod_length > 0 and math.isfinite(rod_length)):
-            raise ValueError(f"rod.length must be a number > 0 or null, got {rod_length!r}")
-        target = replace(target, length=rod_length, length_known=True)
+    length = rod_length(cfg)
+    if length is not None:  # the user knows the rod's length (in the target's units): no estimate
+        target = replace(target, length=length, length_known=True)
     return target
 
 
-def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = True) -> dict:
+def run_name(overrides: list[str]) -> str:
+    """A TensorBoard run name from the command line's overrides ('target=circle,rod.eta=15'), 'defaults' if none."""
+    kept = [o for o in overrides if not o.lstrip("+~").startswith(NOT_IN_RUN_NAME)]
+    name = re.sub(r"[^A-Za-z0-9._=,+@-]", "_", ",".join(kept))[:120]
+    return name or "defaults"
+
+
+def _baseline(cfg: DictConfig, target, eta: float, effects, options, n_nodes: int, device, dtype):
+    """The theory or direct baseline alone, scored like a design: its stability verdict, and a wall time that
+    includes the baseline's own cost."""
+    t0 = time.perf_counter()
+    inverse = theory_inverse if cfg.method == "theory" else direct_inverse
+    kappa0 = inverse(target, eta, n_nodes=n_nodes)
+    result = assess(kappa0, target, eta, label=cfg.method, solver_options=options, effects=effects, device=device,
+                    dtype=dtype)
+    scene = Scene(eta=eta, length=float(target.length), theta0=float(target.theta0), effects=tuple(effects))
+    events = list(result.events)
+    if result.stable is None and not scene.needs_general_shooting:
+        verdict = verify_design(result.kappa0[None].double().cpu(), scene, result.solution)
+        if verdict["warning"]:
+            events.append(f"warning: {verdict['warning']}")
+        result = replace(result, stable=verdict["stable"], reached=verdict["reached_by_loading"],
+                         reach_distance=verdict["loading_distance"], min_eigenvalue=verdict["min_eigenvalue"],
+                         warning=verdict["warning"], events=events)
+    return replace(result, wall_time_s=time.perf_counter() - t0)
+
+
+def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = True,
+          name: str = "defaults") -> dict:
     """Run the design (or a baseline) that cfg describes and write every output into out_dir.
 
-    Returns the metrics dict (also in metrics.json). Bad config values raise ValueError before any solve.
+    name: the TensorBoard run name (tensorboard/<name>/). Returns the metrics dict (also in metrics.json).
+    Bad config values raise ValueError before any solve.
     """
     if out_dir is None:
         out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
     torch.set_num_threads(int(cfg.get("threads", 1)))
@@ -85,22 +120,25 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     scene = scene_from_cfg(cfg)
     eta, effects = float(scene.eta), scene.effects
     target = build_target(cfg)
-    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-
-    hparams = dict(method=cfg.method, scene=target.name, seed=int(cfg.seed), init=cfg.init,
-                   gradient=cfg.gradient, max_iter=int(cfg.max_iter), dtype=cfg.dtype, n_nodes=n_nodes)
-    callbacks = []
-    if cfg.method == "learn":
+    learn = cfg.method == "learn"
+    if learn:
         torch.manual_seed(int(cfg.seed))  # the MLP's initial weights
         surrogate = hydra.utils.instantiate(cfg.surrogate, length=float(target.length))
         optimizer = hydra.utils.instantiate(cfg.optimizer)
-        callbacks.append(ProgressBar(int(cfg.max_iter), enabled=progress))
-        tb = None
-        if cfg.tensorboard.enabled:
-            tb = TensorBoardCallback(out_dir / "tensorboard", every=int(cfg.tensorboard.every), hparams=hparams)
-            callbacks.append(tb)
-        st = cfg.stopping
-        try:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+
+    hparams = dict(method=cfg.method, target=target.name, effects="+".join(e.name for e in effects),
+                   seed=int(cfg.seed), init=cfg.init if learn else cfg.method, gradient=cfg.gradient,
+                   max_iter=int(cfg.max_iter), dtype=cfg.dtype, n_nodes=n_nodes)
+    tb = None
+    if cfg.tensorboard.enabled:
+        tb = TensorBoardCallback(out_dir / "tensorboard" / name, every=int(cfg.tensorboard.every), hparams=hparams,
+                                 optimizer=getattr(optimizer, "name", None) if learn else cfg.method)
+    try:
+        if learn:
+            callbacks = [ProgressBar(int(cfg.max_iter), enabled=progress), *([tb] if tb else [])]
+            st = cfg.stopping
             result = design(target, eta, surrogate=surrogate, optimizer=optimizer, init=cfg.init,
                             gradient=cfg.gradient, max_iter=int(cfg.max_iter),
                             loss_threshold=float(st.loss_threshold), rel_tol=float(st.rel_tol),
@@ -108,20 +146,20 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
                             placement=cfg.placement, callbacks=callbacks, device=device, dtype=dtype,
                             n_nodes=n_nodes, solver_options=options, effects=effects, seed=int(cfg.seed),
                             branch=cfg.branch)
-        finally:
+        else:
+            result = _baseline(cfg, target, eta, effects, options, n_nodes, device, dtype)
             if tb is not None:
-                tb.close()
-    else:
-        baseline = theory_inverse(target, eta, n_nodes=n_nodes) if cfg.method == "theory" else \
-            direct_inverse(target, eta, n_nodes=n_nodes)
-        result = assess(baseline, target, eta, label=cfg.method, solver_options=options, effects=effects,
-                        device=device, dtype=dtype)
-    metrics = write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
-                            init=cfg.init if cfg.method == "learn" else cfg.method)
-    return metrics
+                tb.on_start(dict(optimizer=cfg.method, points=target.points))
+                tb.on_end(result)
+    finally:
+        if tb is not None:
+            tb.close()
+    return write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
+                         init=cfg.init if learn else cfg.method)
 
 
 def summary_line(m: dict) -> str:
+    """The run at a glance: target, eta, sigma, what ran, how it stopped, e against the noise floor, verdict."""
     floor = f", e/(1.2533 sigma) = {m['e_over_floor']:.2f}" if m.get("e_over_floor") else ""
     sig = m.get("sigma")
     sigma = "unknown" if sig is None else f"{sig:.3g}" + (" (estimated)" if m.get("sigma_source") == "estimated"
@@ -130,8 +168,16 @@ def summary_line(m: dict) -> str:
     chosen = f"; returned the {m['chosen']} design" if m.get("chosen") not in (None, "iterate") else ""
     clean = f", e_clean = {m['e_clean']:.3g}" if m.get("e_clean") is not None else ""
     state = "converged" if m["converged"] else "NOT converged"
-    return (f"{m['scene']} eta={m['eta']:g} sigma={sigma}{rod}: {m['method']} {m['surrogate']}/{m['optimizer']} "
-            f"{state} ({m['stop_reason']}) after {m['iterations']} iterations in {m['wall_time_s']:.2f} s: "
+    took = f"in {m['wall_time_s']:.2f} s"
+    if m["method"] != "learn":
+        how = f"{m['method']} baseline scored as is ({state}, no iterations) {took}"
+    elif m["iterations"] == 0 and m["converged"] and m["stop_reason"] in STOPS_AT_START:
+        how = (f"{m['surrogate']}/{m['optimizer']}: the initial ({m.get('init')}) design already meets the "
+               f"{STOPS_AT_START[m['stop_reason']]} stop; no iterations needed {took}")
+    else:
+        how = (f"learn {m['surrogate']}/{m['optimizer']} {state} ({m['stop_reason']}) after {m['iterations']} "
+               f"iterations {took}")
+    return (f"{m['scene']} eta={m['eta']:g} sigma={sigma}{rod}: {how}: "
             f"e = {m['e']:.4g}{floor}{clean}; e_init = {m['e_init']:.4g}{chosen}"
             + (" [INTERRUPTED]" if m["interrupted"] else "")
             + (f"; stable={m.get('stable')}, reached_by_loading={m.get('reached_by_loading')}"
@@ -139,23 +185,29 @@ def summary_line(m: dict) -> str:
             + (f"\nWARNING: {m['warning']}" if m.get("warning") else ""))
 
 
-@hydra.main(config_path="../configs", config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    try:
-        m = train(cfg, out_dir)
-    except KeyboardInterrupt:
-        print(f"interrupted; outputs so far in {out_dir}", file=sys.stderr)
-        sys.exit(130)
+def _task(cfg: DictConfig, out_dir: Path) -> int:
+    """One run from the command line: train, print the summary, return the exit status."""
+    hc = hydra.core.hydra_config.HydraConfig.get()
+    old = hc.runtime.choices.get("scene")
+    if old:
+        log.warning(f"scene={old} is the old name of target={old} (the scene group was split into target, loads "
+                    f"and noise)")
+    m = train(cfg, out_dir, name=run_name(list(hc.overrides.task)))
     print(summary_line(m))
     print(f"outputs in {out_dir}")
     if m.get("interrupted"):
-        sys.exit(130)
+        return 130
     if not m["converged"]:  # the outputs are written; the exit status says the design is not trustworthy
         why = next((e for e in reversed(m.get("events") or []) if e.startswith("not converged")), m["message"])
         print(f"NOT CONVERGED: {why}", file=sys.stderr)
-        sys.exit(2)
+        return 2
+    return 0
+
+
+@hydra.main(config_path="../configs", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> int:
+    return run_job(_task, cfg)
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -3,6 +3,8 @@
 import csv
 import json
 import sys
+import time
+import warnings
 from pathlib import Path
 
 import hydra
@@ -15,8 +17,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from train import train  # noqa: E402
+from train import summary_line, train  # noqa: E402
 
+from rodnet import IterationRecord  # noqa: E402
 from rodnet.report import FIGURES, METRIC_KEYS  # noqa: E402
 
 FAST = ["gradient=autograd", "max_iter=3", "solver.n_nodes=101", "threads=1"]
@@ -34,8 +37,26 @@ def options(group):
 def test_defaults_are_the_issue_defaults():
     cfg = cfg_for()
     assert cfg.target.kind == "random" and cfg.rod.eta == 10.0 and cfg.noise.sigma == 0.001 and cfg.seed == 0
+    assert cfg.target.seed == cfg.seed == 0 and cfg_for("seed=4").target.seed == 4  # seed picks the random target
+    assert cfg_for("seed=4", "target.seed=7").target.seed == 7  # unless it is given its own
+    assert [e.name for e in cfg.effects] == ["gravity"] and cfg.overwrite is False
     assert cfg.optimizer._target_.endswith("GaussNewton") and cfg.surrogate._target_.endswith("PolynomialCurvature")
     assert compose_default_gradient() == "adjoint"
+
+
+def test_groups_compose_along_their_own_axes():
+    # a target picks its default noise and the paper's eta; loads and noise choices compose with any target
+    circle = cfg_for("target=circle")
+    assert circle.rod.eta == 15.0 and circle.noise.sigma == 0.002 and circle.noise.known_sigma is True
+    letter = cfg_for("target=letter_a", "loads=tip_force", "noise=gaussian", "rod.eta=8")
+    assert letter.target.kind == "letter_a" and letter.rod.eta == 8.0 and letter.noise.sigma == 0.001
+    assert [OmegaConf.to_container(e) for e in letter.effects] == [{"name": "gravity"},
+                                                                   {"name": "tip_force", "fx": 0.0, "fy": -0.3}]
+    assert cfg_for("target=file", "target.path=x.csv").noise.sigma == 0.0
+    assert cfg_for("noise=unknown_sigma").noise.known_sigma is False
+    assert cfg_for("rod=rubber").rod.si.youngs_modulus == 1.0e6
+    old = cfg_for("scene=circle")  # the old group name still picks the target
+    assert old.target == circle.target and old.rod.eta == 15.0 and old.noise == circle.noise
 
 
 def compose_default_gradient():
@@ -55,22 +76,49 @@ def test_every_optimizer_instantiates(name):
     assert opt.name == name
 
 
-@pytest.mark.parametrize("name", options("hydra/launcher"))
-def test_launcher_configs_compose(name):
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[f"hydra/launcher={name}"], return_hydra_config=True)
-    assert cfg.hydra.launcher._target_.startswith("hydra_plugins.")
+@pytest.mark.parametrize("name, target", [("joblib", "JoblibLauncher"), ("slurm", "SlurmLauncher"),
+                                          ("submitit_slurm", "SlurmLauncher"), ("basic", "BasicLauncher")])
+def test_launchers_compose_without_a_schema_warning(name, target):
+    with warnings.catch_warnings():  # a local config shadowing the plugin's schema warns here
+        warnings.simplefilter("error")
+        with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+            cfg = compose(config_name="train", overrides=[f"hydra/launcher={name}"], return_hydra_config=True)
+    assert cfg.hydra.launcher._target_.endswith(target)
+    if name == "slurm":  # the local settings extend the plugin's schema
+        assert cfg.hydra.launcher.mem_gb == 4 and cfg.hydra.launcher.timeout_min == 30
+
+
+def _leaves(node, prefix=""):
+    for key, value in node.items():
+        if isinstance(value, dict):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
 
 
 @pytest.mark.parametrize("name", options("experiment"))
 def test_experiments_compose(name):
-    cfg = cfg_for(f"+experiment={name}")
-    OmegaConf.to_container(cfg, resolve=True)
+    """Every key an experiment sets and every group it overrides is what the composed config holds."""
+    spec = OmegaConf.to_container(OmegaConf.load(CONFIGS / "experiment" / f"{name}.yaml"))
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[f"+experiment={name}"], return_hydra_config=True)
+        plain = compose(config_name="train")
+    OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+    overrides = [d for d in spec.pop("defaults", []) if isinstance(d, dict)]
+    settings = dict(_leaves(spec))
+    assert settings or overrides, f"experiment {name} changes nothing"
+    for key, value in settings.items():
+        assert OmegaConf.select(cfg, key) == value, key
+    assert any(OmegaConf.select(plain, k) != v for k, v in settings.items()) or overrides, "all defaults already"
+    for entry in overrides:
+        ((group, choice),) = entry.items()
+        group = group.removeprefix("override ").lstrip("/")
+        assert cfg.hydra.runtime.choices[group] == choice
 
 
 def test_train_end_to_end_writes_every_output(tmp_path):
     cfg = cfg_for("tensorboard.every=1", "stopping.discrepancy=null")
-    m = train(cfg, tmp_path, progress=False)
+    m = train(cfg, tmp_path, progress=False, name="seed=0")
     for name in ("config.yaml", "metrics.json", "natural_shape.csv", "deformed_shape.csv", *FIGURES):
         assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
     metrics = json.loads((tmp_path / "metrics.json").read_text())
@@ -83,50 +131,87 @@ def test_train_end_to_end_writes_every_output(tmp_path):
     with (tmp_path / "deformed_shape.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 101 and set(rows[0]) == {"s", "x", "y", "x_measured", "y_measured"}
-    events = list((tmp_path / "tensorboard").rglob("events.out.tfevents.*"))
-    assert events
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    tags = set()
-    for ev in events:
-        acc = EventAccumulator(str(ev.parent))
-        acc.Reload()
-        tags |= set(acc.Tags()["scalars"]) | set(acc.Tags()["images"])
-    assert {"loss", "e", "grad_norm", "lr", "solver/residual", "solver/newton_iterations"} <= tags
-    assert any(t.startswith("shape/") for t in tags)
+    scalars, images = tensorboard_tags(tmp_path / "tensorboard" / "seed=0")  # the run is named by its overrides
+    assert {"loss", "e", "grad_norm", "optimizer/damping", "solver/newton_iterations"} <= scalars
+    assert "lr" not in scalars and "optimizer/step_size" not in scalars  # LM has a damping, not a step size
+    if "trials" in IterationRecord.__dataclass_fields__:
+        assert "optimizer/accepted_step_ratio" in scalars
+    assert any(t.startswith("shape/") for t in images)
     OmegaConf.load(tmp_path / "config.yaml")
 
 
+def tensorboard_tags(log_dir: Path) -> tuple[set, set]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = list(log_dir.rglob("events.out.tfevents.*"))
+    assert events, f"no TensorBoard events under {log_dir}"
+    scalars, images = set(), set()
+    for ev in events:
+        acc = EventAccumulator(str(ev.parent))
+        acc.Reload()
+        scalars |= set(acc.Tags()["scalars"])
+        images |= set(acc.Tags()["images"])
+    return scalars, images
+
+
+def test_first_order_optimizers_log_their_step_size(tmp_path):
+    train(cfg_for("optimizer=adam", "max_iter=2", "stopping.discrepancy=null"), tmp_path, progress=False)
+    scalars, _ = tensorboard_tags(tmp_path / "tensorboard")
+    assert "optimizer/step_size" in scalars and "optimizer/damping" not in scalars
+
+
 @pytest.mark.parametrize("method", ["theory", "direct"])
-def test_baseline_methods_write_the_same_outputs(tmp_path, method):
+def test_baseline_methods_are_scored_like_a_design(tmp_path, method, monkeypatch):
+    import train as train_module
+
+    real = getattr(train_module, f"{method}_inverse")
+
+    def slow_inverse(*args, **kwargs):  # the baseline's own cost must count in wall_time_s
+        time.sleep(0.3)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, f"{method}_inverse", slow_inverse)
     m = train(cfg_for(f"method={method}"), tmp_path, progress=False)
-    assert m["iterations"] == 0 and m["stop_reason"] == method
+    assert m["iterations"] == 0 and m["stop_reason"] == method and m["wall_time_s"] >= 0.3
+    assert m["stable"] is not None and m["reached_by_loading"] is not None  # the stability verdict
     assert (tmp_path / "deformed_shape.png").is_file()
+    scalars, images = tensorboard_tags(tmp_path / "tensorboard")
+    assert {"loss", "e"} <= scalars and "shape/deformed" in images
+    assert summary_line(m).startswith("random-0 eta=10 sigma=0.001") and f"{method} baseline scored" in summary_line(m)
+
+
+def test_a_start_that_meets_the_stop_says_so(tmp_path):
+    m = train(cfg_for("tensorboard.enabled=false"), tmp_path, progress=False)
+    assert m["iterations"] == 0 and m["stop_reason"] == "discrepancy" and m["converged"]
+    assert "the initial (direct) design already meets the discrepancy stop; no iterations needed" in summary_line(m)
 
 
 def test_overrides_from_the_issue(tmp_path):
-    cfg = cfg_for("rod.eta=15", "noise.sigma=0.002", "surrogate=mlp", "optimizer=lbfgs", "seed=3", "scene=circle",
+    cfg = cfg_for("rod.eta=15", "noise.sigma=0.002", "surrogate=mlp", "optimizer=lbfgs", "seed=3", "target=circle",
                   "dtype=float32", "max_iter=2")
     m = train(cfg, tmp_path, progress=False)
     assert m["eta"] == 15 and m["surrogate"] == "MLPCurvature" and m["optimizer"] == "lbfgs"
     assert m["sigma"] == pytest.approx(0.002)
 
 
-@pytest.mark.parametrize("overrides, match", [
-    (["optimizer._target_=rodnet.inverse_design.Nope"], "Nope|rodnet.inverse_design"),
-    (["init=guess"], "unknown init"),
-    (["method=magic"], "method must be"),
-    (["dtype=float16"], "dtype must be"),
-    (["target.n_points=10"], "parameters"),
-    (["noise.sigma=-1"], "sigma must be"),
+@pytest.mark.parametrize("overrides, error, match", [
+    (["optimizer._target_=rodnet.Nope"], Exception, r"Error locating target 'rodnet\.Nope'"),
+    (["init=guess"], ValueError, r"unknown init 'guess'"),
+    (["method=magic"], ValueError, r"method must be one of \('learn', 'theory', 'direct'\), got 'magic'"),
+    (["dtype=float16"], ValueError, r"dtype must be one of \['float32', 'float64'\], got 'float16'"),
+    (["target.n_points=10"], ValueError, r"fewer points than the design's 15 parameters"),
+    (["noise.sigma=-1"], ValueError, r"sigma must be a finite number >= 0, got -1"),
+    (["target=file"], ValueError, r"target kind 'file' needs path=\.\.\., got '\?\?\?'"),
+    (["rod.length=-2"], ValueError, r"rod.length must be a number > 0 or null, got -2"),
+    (["solver.method=euler"], ValueError, r"method must be one of \('rk4', 'dopri5'\), got 'euler'"),
 ])
-def test_bad_config_errors_before_solving(tmp_path, overrides, match, monkeypatch):
-    import rodnet.inverse_design
+def test_bad_config_errors_before_solving(tmp_path, overrides, error, match, monkeypatch):
+    import rodnet.shooting
 
     def no_solve(*a, **k):
         raise AssertionError("solved before validating")
 
-    monkeypatch.setattr(rodnet.inverse_design, "solve", no_solve)
-    monkeypatch.setattr(rodnet.inverse_design, "deformed_curve", no_solve)
-    with pytest.raises(Exception, match=match):
+    monkeypatch.setattr(rodnet.shooting.Shooter, "evaluate", no_solve)  # every forward integration
+    with pytest.raises(error, match=match) as err:
         train(cfg_for(*overrides), tmp_path, progress=False)
+    assert err.type is not AssertionError

@@ -1,32 +1,4 @@
 # @package _global_
-# A photo or scan of one dark stroke on light paper (rodnet.targets.trace_image): denoise, threshold,
-# clean-up, skeleton, longest path, ends rebuilt to the stroke's cap centres, resampled.
-# px_to_m: metres per pixel. Given, the target is in metres (pixels * px_to_m) whatever units says; null
-#   with units: unit scales the curve to unit length; null with units: physical is refused.
-# clamp: null takes the top-most (then left-most) end as the clamp; or give a pixel [row, col] near it.
-# method: flatten (divide by the paper background, then Otsu: uneven light, phone photos), sauvola (local
-#   threshold) or otsu (one global level: flat scans); threshold: a fixed grey level in (0, 1) instead.
-# background_px: window of the paper background / local threshold (null: a tenth of the shorter side, >= 31
-#   px; it must exceed ~3 stroke widths). denoise_px, smooth_px: Gaussians before the threshold and along
-#   the path. min_area_fraction: dark blobs under this fraction of the stroke's area are specks, ignored.
-# The tracing is reported in the target's meta["trace"] (traced length, stroke width, threshold used).
-target:
-  kind: image
-  path: ???
-  px_to_m: null
-  clamp: null
-  n_points: 101
-  method: flatten
-  threshold: null
-  background_px: null
-  denoise_px: 1.0
-  smooth_px: 2.5
-  min_area_fraction: 0.05
-  units: unit
-  theta0: null
-  sigma: null
-noise:             # measurement effects (rodnet.targets.measure), applied only when set
-  sigma: 0.0       # per-axis Gaussian noise (m)
-  known_sigma: true # whether the design is told sigma
-  quantize: null    # pixel size (m) to round to, or null
-  rotate: 0.0       # rad: turns the true shape about the clamp (theta0 turns with it)
+# Kept for old command lines: scene=image is target=image (the scene group was split into target, loads, noise).
+defaults:
+  - override /target: image

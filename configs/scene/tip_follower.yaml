@@ -1,6 +1,0 @@
-# @package _global_
-# Self-weight plus a tendon pulling along the tip tangent: the load turns with the rod, so the solver
-# switches to the paper's 3-unknown shooting.
-effects:
-  - {name: gravity}
-  - {name: tip_follower_force, tension: -0.2}

@@ -1,5 +1,0 @@
-# @package _global_
-# Self-weight plus a dead point load at the tip (fx, fy in units of rho*A*g, i.e. metres of rod weight).
-effects:
-  - {name: gravity}
-  - {name: tip_force, fx: 0.0, fy: -0.3}
