@@ -8,7 +8,11 @@ make its data, only to read them back.
 from __future__ import annotations
 
 import functools
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -259,3 +263,87 @@ def test_bad_input_gets_a_clear_error(tmp_path):
         rodnet.calibrate([target], natural=[None, None])
     with pytest.raises(ValueError, match="length must be a finite number > 0"):
         rodnet.calibrate(target, length=-1.0)
+
+
+# -- the script ------------------------------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def compose_calibrate(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose(config_name="calibrate", overrides=["tensorboard.enabled=false", *overrides])
+
+
+def calibrate_script():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import calibrate as script
+
+    return script
+
+
+@pytest.fixture(scope="module")
+def sag_file(tmp_path_factory):
+    """A 0.5 m straight rod, eta L^3 = 8, measured with sigma = 0.5 mm at unknown positions, in millimetres."""
+    pts, _ = sag_points("straight", 64.0, length=0.5)
+    path = tmp_path_factory.mktemp("data") / "sag_mm.txt"
+    np.savetxt(path, 1000.0 * noisy(pts, 0.0005, seed=2))
+    return path
+
+
+def test_script_writes_the_calibration_outputs(sag_file, tmp_path):
+    script = calibrate_script()
+    cfg = compose_calibrate(f"target.path={sag_file}", "target.scale=0.001", "rod.si={density: 1100, radius: 0.002}",
+                            "tensorboard.enabled=true")
+    m = script.calibrate_run(cfg, tmp_path)
+    for key in ("eta", "eta_stderr", "eta_ci95", "sigma_estimated", "converged", "eta_L3", "youngs_modulus"):
+        assert key in m
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["converged"] and saved["eta_ci95"][0] < 64.0 < saved["eta_ci95"][1]
+    assert saved["units"] == "m" and saved["length_source"] == "estimated"
+    assert saved["eta_L3"] == pytest.approx(8.0, rel=0.03)
+    assert saved["youngs_modulus"] == pytest.approx(youngs_modulus_from_eta(saved["eta"], 1100.0, radius=0.002))
+    for name in ("calibration.csv", "fitted_rod.csv", "calibration.png", "config.yaml"):
+        assert (tmp_path / name).is_file()
+    assert any((tmp_path / "tensorboard").iterdir())
+    table = np.genfromtxt(tmp_path / "calibration.csv", delimiter=",", names=True)
+    assert table.dtype.names == ("s", "x_measured", "y_measured", "x_fitted", "y_fitted", "distance")
+    assert script.summary_line(m).startswith(f"file:{sag_file}: eta = ")
+
+
+def test_script_takes_train_loader_presets_and_a_known_length(sag_file, tmp_path):
+    script = calibrate_script()
+    m = script.calibrate_run(compose_calibrate("target=file", f"target.path={sag_file}", "target.units=physical",
+                                               "target.scale=0.001", "rod.length=0.5"), tmp_path)
+    assert m["length_source"] == "given" and m["length"] == 0.5 and m["converged"]
+    assert m["eta"] == pytest.approx(64.0, rel=0.02)
+    old = compose_calibrate("scene=file", f"target.path={sag_file}")  # old command lines: scene=file
+    assert old.target.kind == "file" and old.target.units == "unit"
+
+
+@pytest.mark.parametrize("overrides, match", [
+    ((), "target.path is required"),
+    (("target.path=/no/such/file.csv",), "no such file"),
+    (("target.path=SAG", "natural.path=/no/such/kappa0.csv"), "no such file"),
+    (("target.path=SAG", "rod.eta_guess=-3"), "rod.eta_guess must be a number > 0"),
+    (("target.path=SAG", "rod.si={density: 1100}"), "radius, or both area and second_moment"),
+    (("target.path=SAG", "target.units=unit", "rod.si={density: 1100, radius: 0.002}"), "needs a target in metres"),
+    (("target.path=SAG", "target.kind=random"), "target.kind must be auto, file or image"),
+])
+def test_script_bad_config_errors_before_solving(sag_file, tmp_path, overrides, match):
+    script = calibrate_script()
+    cfg = compose_calibrate(*(o.replace("SAG", str(sag_file)) for o in overrides))
+    with pytest.raises(ValueError, match=match):
+        script.calibrate_run(cfg, tmp_path)
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_script_exits_2_when_not_converged(sag_file, tmp_path):
+    run = subprocess.run([sys.executable, str(ROOT / "scripts" / "calibrate.py"), f"target.path={sag_file}",
+                          "target.scale=0.001", "fit.max_iter=1", "rod.eta_guess=1", "tensorboard.enabled=false",
+                          f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 2, run.stderr
+    assert "NOT CONVERGED" in run.stderr
+    assert json.loads((tmp_path / "metrics.json").read_text())["converged"] is False
