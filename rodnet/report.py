@@ -23,7 +23,7 @@ from .targets.base import Target
 METRIC_KEYS = ("e", "e_clean", "e_init", "e_theory", "e_direct", "iterations", "converged", "wall_time_s", "eta",
                "sigma", "n_points", "surrogate", "optimizer", "stop_reason", "interrupted")
 FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")
-FLOOR = math.sqrt(math.pi / 2)  # E|r| / sigma for 2-D Gaussian noise of sigma per axis (docs/physics.md §5)
+FLOOR = math.sqrt(math.pi / 2)  # E|r| / sigma for 2-D Gaussian noise of sigma per axis (docs/physics.md §6.2)
 
 
 # -- tables ------------------------------------------------------------------------------------------------
@@ -200,7 +200,7 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
     """loss (mean |r_i|^2) and e (mean |r_i| / S) per iteration on a log axis, with their noise floors.
 
     The floors are what the true curve scores on points with Gaussian noise of sigma per axis at their
-    true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §5). A run of few
+    true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §6.2). A run of few
     iterations (0 included) is drawn with markers, so one point still shows.
     """
     from matplotlib.ticker import MaxNLocator

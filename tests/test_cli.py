@@ -217,3 +217,16 @@ def test_shape_plot_title_gives_eta_and_sigma():
     assert "sigma = 0.0012 (estimated)" in shape_title(estimated, "file:points.csv")
     clean = SimpleNamespace(**{**vars(given), "sigma": 0.0})
     assert "sigma = 0 (no noise)" in shape_title(clean, "letter_a")
+
+
+def test_the_hard_case_table_needs_nothing_from_tests(tmp_path):
+    import hard_cases
+    import test_hard_cases
+
+    assert set(hard_cases.CASES) == set(test_hard_cases.CASES)
+    assert set(hard_cases.DESIGNS) == set(test_hard_cases.DESIGNS)
+    script = str(ROOT / "scripts" / "hard_cases.py")  # -I: no PYTHONPATH, and the cwd is not tests/
+    out = subprocess.run([sys.executable, "-I", script, "--only", "few_points_12", "--out", str(tmp_path / "hard.md")],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "| few_points_12 | forward+gradient | yes |" in (tmp_path / "hard.md").read_text()
