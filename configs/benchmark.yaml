@@ -4,10 +4,10 @@ defaults:
   - _self_
 
 quick: false         # true: the quick_overrides below replace the matching keys (<= 5 min on 2 cores)
-out_dir: outputs/benchmark  # relative to the directory the command runs in
+out_dir: null        # null: the run directory (hydra.run.dir below); a path writes there instead
 threads: 1           # torch intra-op threads (small tensors: 1 is fastest)
 repeats: 3           # timings are the best of this many runs
-axes: [solver, gradient, optimizer, surrogate, batch]
+axes: [solver, gradient, optimizer, surrogate, batch, engine]
 
 suite:               # the targets: the paper's generator (random), measured at known arc length
   seeds: [0, 1]
@@ -35,13 +35,20 @@ optimizer:
   max_iter: {paper: 300, adam: 300, lbfgs: 60, gauss_newton: 50}
   n_nodes: 201
   init: theory         # the paper's init for the optimiser comparison (the fast rows use rodnet's direct init)
-  fast: true           # also the cheapest Gauss-Newton settings (N = 51, degree 10) and design_batch per case
+  fast: true           # also the cheapest Gauss-Newton settings (N = 51, degree 10) and rodnet's defaults, alone and batched
 
 surrogate:
   poly_degrees: [6, 8, 10, 14, 17, 20]
   mlp: [{width: 8, depth: 1}, {width: 8, depth: 2}]
   optimizer: gauss_newton
   max_iter: 50
+
+engine:              # design time / one cold forward solve (B = 1, eta = 10, N = 201), measured in the same run
+  sigma: 0.002
+  photo_pixels: 600    # the camera-like target: letter_l, 190 points, this many pixels across
+  photo_sigma_px: 0.5
+  grid_seeds: 10       # the paper grid: 3 eta x 5 sigma x this many seeds
+  many: 1000           # random targets in one call
 
 batch:
   sizes: [1, 4, 16, 64, 256, 1024]
@@ -56,9 +63,10 @@ quick_overrides:
   optimizer: {max_iter: {paper: 150, adam: 150, lbfgs: 40, gauss_newton: 30}}
   surrogate: {poly_degrees: [6, 10, 14, 20], mlp: [{width: 8, depth: 1}]}
   batch: {sizes: [1, 16, 256, 1024]}
+  engine: {grid_seeds: 2, many: 200}
 
 hydra:
   run:
-    dir: ${out_dir}/hydra/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/benchmark/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false

@@ -12,8 +12,14 @@ error_kind):
   alongside); plus rodnet's cheapest settings from the direct init (Gauss-Newton at N = 51, degree 10;
   `design_batch` per case);
 - surrogate: Gauss-Newton with Legendre degrees and small MLPs; error = final e;
-- batch: cold forward solves of B rods at once; time per rod (no error: each rod is the same solve).
-Writes results.csv, results.md and pareto.png under out_dir. Timings are wall-clock, best of `repeats`.
+- batch: cold forward solves of B rods at once; time per rod (no error: each rod is the same solve);
+- engine: what a design costs in units of one cold forward solve (B = 1, eta = 10, N = 201), measured in the
+  same run: the default design of one target, a 190-point chord-length target as a traced photo gives, the
+  paper's 150-target grid in one call, and many random targets in one call (time per target), each with the
+  default settings and with the baselines and verification off ("lean").
+Writes results.csv, results.md and pareto.png into the run directory (out_dir, default: Hydra's run dir).
+Timings are wall-clock, best of `repeats`. The headline ranks designs by e_clean (the distance to the true
+curve) where the truth is known: ranking by e against the noisy points would reward fitting the noise.
 """
 
 # ruff: noqa: E402 (the BLAS thread setting below must precede the numpy and torch imports)
@@ -33,6 +39,7 @@ import time
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
@@ -40,6 +47,7 @@ import rodnet
 from rodnet.gradients import deformed_curve, hermite_curve
 from rodnet.surrogates import legendre_features
 from rodnet.targets import make_target, measure
+from rodnet.targets.synthetic import camera_points
 
 # the benchmark's smooth kappa0(s): Legendre coefficients on u = 2 s - 1 (S = 1)
 PHI = torch.tensor([2.0, -3.0, 1.5, 1.0, -0.5, 0.3, -0.2, 0.1, 0.05, -0.05], dtype=torch.float64)
@@ -71,7 +79,8 @@ def _curve(sol, s_q):
 def _row(axis, setting, time_s, error, kind, target="-", **extra):
     return dict(axis=axis, setting=setting, target=target, time_s=time_s, error=error, error_kind=kind,
                 e_clean=extra.get("e_clean"), iterations=extra.get("iterations"), converged=extra.get("converged"),
-                time_per_rod_s=extra.get("time_per_rod_s"))
+                time_per_rod_s=extra.get("time_per_rod_s"), cold_solves=extra.get("cold_solves"),
+                cold_solves_per_target=extra.get("cold_solves_per_target"))
 
 
 def solver_axis(cfg) -> list[dict]:
@@ -163,25 +172,16 @@ def optimizer_axis(cfg) -> list[dict]:
                                     optimizer="gauss_newton", max_iter=int(c.max_iter.gauss_newton), n_nodes=51,
                                     surrogate_options=dict(degree=10)))
     if c.fast:
-        from rodnet.batch_design import design_batch
-
-        fast = (("design_batch (direct init, auto fit, poly 14, N=201)", dict(n_nodes=201, degree=14)),
-                ("design_batch (direct init, fit degree 14, poly 14, N=201)",
-                 dict(n_nodes=201, degree=14, fit_degree=14)),
-                ("design_batch (direct init, fit degree 12, poly 10, N=51)",
-                 dict(n_nodes=51, degree=10, fit_degree=12)))
+        rows += [_design_row("optimizer", "gauss_newton (init direct, defaults)", name, target, eta)
+                 for name, target in suite]
         rnd = [(n, t) for n, t in suite if n.startswith("random")]
-        for name, target in suite:  # one target per call: the time is that target's own
-            for label, kw in fast:
-                res = design_batch([target], [eta], rel_tol=1e-6, jacobian="forward", **kw)
-                rows.append(_row("optimizer", label, res.wall_time_s, res.e[0], "design e", target=name,
-                                 e_clean=res.e_clean[0], iterations=res.iterations[0], converged=res.converged[0]))
-        label, kw = fast[1]
-        res = design_batch([t for _, t in rnd], [eta] * len(rnd), rel_tol=1e-6, jacobian="forward", **kw)
-        for i, (name, _) in enumerate(rnd):  # amortised: the batch's wall time / B
-            rows.append(_row("optimizer", label.replace("design_batch", f"design_batch B={len(rnd)} per case"),
-                             res.wall_time_s / len(rnd), res.e[i], "design e", target=name, e_clean=res.e_clean[i],
-                             iterations=res.iterations[i], converged=res.converged[i]))
+        t0 = time.perf_counter()
+        res = rodnet.design([t for _, t in rnd], eta, verify=False, baselines=False)
+        per = (time.perf_counter() - t0) / len(rnd)
+        for (name, _), r in zip(rnd, res):  # amortised: the batch's wall time / B
+            rows.append(_row("optimizer", f"gauss_newton (init direct, defaults) B={len(rnd)} per case", per, r.e,
+                             "design e", target=name, e_clean=r.e_clean, iterations=r.iterations,
+                             converged=r.converged))
     return rows
 
 
@@ -213,8 +213,51 @@ def batch_axis(cfg) -> list[dict]:
     return rows
 
 
+def engine_axis(cfg) -> list[dict]:
+    """Design time over the time of one cold forward solve (B = 1, eta = 10, N = 201), all in this run."""
+    c = cfg.engine
+    unit, _ = _best(lambda: rodnet.solve(torch.zeros(1, 201), rodnet.Scene(eta=10.0)), max(cfg.repeats, 5))
+    rows = [_row("engine", "one cold forward solve (B=1, eta=10, N=201)", unit, math.nan, "none",
+                 cold_solves=1.0)]
+    photo = camera_points("letter_l", n_points=190, pixels=int(c.photo_pixels), sigma_px=float(c.photo_sigma_px),
+                          seed=0)
+    one = measure(make_target("random", seed=0), sigma=float(c.sigma), seed=0)
+    cases = [("default design, one target", "random seed 0", [one], False),
+             ("190-point chord-length target (camera-like)", "camera letter_l", [photo], False),
+             (f"paper grid: {15 * int(c.grid_seeds)} targets in one call", "paper grid", _paper_grid(int(c.grid_seeds)),
+              True),
+             (f"{int(c.many)} random targets in one call", "random", [
+                 measure(make_target("random", seed=1000 + k), sigma=float(c.sigma), seed=k)
+                 for k in range(int(c.many))], True)]
+    for label, name, targets, batched in cases:
+        etas = [t.eta or 10.0 for t in targets] if batched else 10.0
+        for mode, kw in (("defaults", {}), ("lean: baselines and verify off", dict(baselines=False, verify=False))):
+            reps = 1 if len(targets) > 1 else cfg.repeats
+            t, res = _best(lambda ts=targets, e=etas, k=kw: rodnet.design(ts if batched else ts[0], e, **k), reps)
+            res = res if batched else [res]
+            per = t / len(targets)
+            e_clean = [r.e_clean for r in res if r.e_clean is not None]
+            rows.append(_row("engine", f"{label} ({mode})", t, float(np.median([r.e for r in res])), "design e",
+                             target=name, e_clean=float(np.median(e_clean)) if e_clean else None,
+                             iterations=max(r.iterations for r in res), converged=sum(r.converged for r in res),
+                             time_per_rod_s=per, cold_solves=t / unit, cold_solves_per_target=per / unit))
+    return rows
+
+
+def _paper_grid(seeds: int) -> list:
+    """The paper's random-target grid (scripts/reproduce_paper.py), eta in target.eta."""
+    out = []
+    for eta in (5.0, 10.0, 15.0):
+        for sig in (0.0005, 0.001, 0.0015, 0.002, 0.003):
+            for seed in range(seeds):
+                t = measure(make_target("random", seed=seed), sigma=sig, seed=seed)
+                t.eta = eta
+                out.append(t)
+    return out
+
+
 AXES = {"solver": solver_axis, "gradient": gradient_axis, "optimizer": optimizer_axis, "surrogate": surrogate_axis,
-        "batch": batch_axis}
+        "batch": batch_axis, "engine": engine_axis}
 
 
 def _fmt(v):
@@ -224,19 +267,26 @@ def _fmt(v):
 
 
 def highlights(rows) -> list[str]:
-    """The paper preset's e and time per target, and the cheapest design reaching that e."""
+    """The engine's cost in cold solves; the paper preset's accuracy and time per target, and the cheapest design
+    at least as accurate, ranked by e_clean (distance to the true curve) where the truth is known."""
     out = []
+    for r in rows:
+        if r["axis"] == "engine" and r["cold_solves"] is not None and r["error_kind"] != "none":
+            per = r["cold_solves_per_target"]
+            out.append(f"engine: {r['setting']}: {r['time_s']:.3f} s = {r['cold_solves']:.3g} cold solves"
+                       + (f" ({per:.3g} per target)" if abs(per - r["cold_solves"]) > 1e-12 else ""))
     for p in [r for r in rows if r["axis"] == "optimizer" and r["setting"].startswith("paper")]:
-        same = [r for r in rows if r["target"] == p["target"] and r["error_kind"] == "design e"
-                and r is not p and r["error"] <= p["error"]]
+        key = "e_clean" if p["e_clean"] is not None else "error"
+        same = [r for r in rows if r["target"] == p["target"] and r["error_kind"] == "design e" and r is not p
+                and r[key] is not None and r[key] <= p[key]]
         if not same:
-            out.append(f"{p['target']}: paper preset e = {p['error']:.4g} in {p['time_s']:.2f} s; nothing else "
+            out.append(f"{p['target']}: paper preset {key} = {p[key]:.3g} in {p['time_s']:.2f} s; nothing else "
                        f"reached it")
             continue
         best = min(same, key=lambda r: r["time_s"])
-        out.append(f"{p['target']}: paper preset e = {p['error']:.4g} in {p['time_s']:.2f} s; cheapest at least "
-                   f"as accurate: {best['setting']} e = {best['error']:.4g} in {best['time_s']:.3f} s "
-                   f"({p['time_s'] / best['time_s']:.0f}x faster)")
+        out.append(f"{p['target']}: paper preset {key} = {p[key]:.3g} (e = {p['error']:.4g}) in {p['time_s']:.2f} s; "
+                   f"cheapest with {key} at least as small: {best['setting']}, {key} = {best[key]:.3g} "
+                   f"(e = {best['error']:.4g}) in {best['time_s']:.3f} s ({p['time_s'] / best['time_s']:.0f}x faster)")
     return out
 
 
@@ -250,31 +300,46 @@ def write(rows, out: Path, notes: list[str]) -> None:
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(_fmt(r[k]) for k in cols) + " |" for r in rows]
     (out / "results.md").write_text("\n".join(notes + [""] + lines) + "\n")
+    pareto(rows, out / "pareto.png")
 
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def pareto(rows, path: Path) -> None:
+    """One panel: each design setting's median wall time against its median e_clean over the suite targets,
+    labelled in place, with the Pareto front (no other setting both faster and closer to the truth)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    kinds = [k for k in dict.fromkeys(r["error_kind"] for r in rows) if k != "none" and not k.startswith("failed")]
-    fig, axes = plt.subplots(1, max(1, len(kinds)), figsize=(5.5 * max(1, len(kinds)), 4.5), squeeze=False)
-    for ax, kind in zip(axes[0], kinds):
-        rs = [r for r in rows if r["error_kind"] == kind and r["error"] > 0 and math.isfinite(r["error"])]
-        for setting in dict.fromkeys(r["setting"] for r in rs):
-            pts = [r for r in rs if r["setting"] == setting]
-            ax.loglog([r["time_s"] for r in pts], [r["error"] for r in pts], "o", ms=5, label=setting)
-        front, best = [], math.inf  # the Pareto front: no other point is both faster and more accurate
-        for r in sorted(rs, key=lambda r: r["time_s"]):
-            if r["error"] < best:
-                front.append(r)
-                best = r["error"]
-        ax.loglog([r["time_s"] for r in front], [r["error"] for r in front], "k-", lw=0.8)
-        ax.set_xlabel("wall time (s)")
-        ax.set_ylabel(kind)
-        ax.legend(fontsize=6)
+    designs = [r for r in rows if r["error_kind"] == "design e" and r["axis"] in ("optimizer", "surrogate")
+               and r["e_clean"] is not None and math.isfinite(r["time_s"])]
+    points = []
+    for setting in dict.fromkeys(r["setting"] for r in designs):
+        rs = [r for r in designs if r["setting"] == setting]
+        points.append((setting, float(np.median([r["time_s"] for r in rs])),
+                       float(np.median([r["e_clean"] for r in rs])), rs[0]["axis"]))
+    fig = Figure(figsize=(9, 6))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    colours = {"optimizer": "tab:blue", "surrogate": "tab:orange"}
+    for setting, t, e, axis in points:
+        ax.loglog(t, e, "o", color=colours[axis], ms=6)
+        ax.annotate(setting.split(" (")[0] if axis == "optimizer" else setting, (t, e), fontsize=7,
+                    xytext=(4, 3), textcoords="offset points")
+    front, best = [], math.inf
+    for setting, t, e, _ in sorted(points, key=lambda p: p[1]):
+        if e < best:
+            front.append((t, e))
+            best = e
+    if front:
+        ax.loglog(*zip(*front), "k--", lw=0.8, label="Pareto front")
+    for axis, colour in colours.items():
+        ax.plot([], [], "o", color=colour, label=f"{axis} axis")
+    ax.set_xlabel("wall time per design (s, median over the suite targets)")
+    ax.set_ylabel("e_clean: mean distance to the true curve / S (median)")
+    ax.set_title("Design accuracy against time (lower left is better)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(True, which="major", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "pareto.png", dpi=120)
-    plt.close(fig)
+    fig.savefig(path, dpi=120)
 
 
 def run(cfg: DictConfig, root: Path) -> list[dict]:
@@ -298,13 +363,15 @@ def run(cfg: DictConfig, root: Path) -> list[dict]:
     notes = [f"benchmark ({'quick' if cfg.quick else 'full'}): {len(rows)} rows in {time.perf_counter() - t0:.0f} s, "
              f"torch {torch.__version__}, {torch.get_num_threads()} thread(s)"] + highlights(rows)
     print("\n".join(notes))
-    write(rows, root / cfg.out_dir, notes)
+    write(rows, Path(cfg.out_dir) if cfg.out_dir else root, notes)
     return rows
 
 
 @hydra.main(config_path="../configs", config_name="benchmark", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    run(cfg, Path(hydra.utils.get_original_cwd()))
+    from hydra.core.hydra_config import HydraConfig
+
+    run(cfg, Path(HydraConfig.get().runtime.output_dir))
 
 
 if __name__ == "__main__":

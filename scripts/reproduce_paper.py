@@ -2,13 +2,13 @@
 
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.0015, 0.002, 0.003} x 10 seeded random targets (the paper's
 generator: theta a random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points) = 150 targets,
-all designed together by `rodnet.batch_design.design_batch` (batched Levenberg-Marquardt, Legendre degree 14,
-direct init, discrepancy-principle stop with each target's sigma, rel_tol 1e-6, forward-mode Jacobian).
+all designed together by one `rodnet.design` call (batched Levenberg-Marquardt, Legendre degree 14, direct
+init, discrepancy-principle stop with each target's sigma, rel_tol 1e-6, verified). --quick: 2 seeds (30).
 
 Protocol (primary): arc_length="known": the points carry the generator's exact arc lengths s_i, placement
 fixed, rod length S = 1 known. Its floor is E[e] = 1.2533 sigma (docs/physics.md §6). The chord protocol
-(`arc_length="chord-known-length"`, placement "scale", floor ~0.80 sigma) needs the single-target
-`rodnet.design`; see scripts/noise_suite.py --protocol chord. The paper itself used chord-length s and the
+(`arc_length="chord-known-length"`, placement "project", floor ~0.80 sigma): see scripts/noise_suite.py
+--protocol chord. The paper itself used chord-length s and the
 inflated chord length as S (docs/physics.md §5).
 
 Per cell: e_theory, e_direct (baselines), e_opt as mean +- std, median e_opt / (1.2533 sigma), failures, next
@@ -63,19 +63,21 @@ def _ms(values):
     return f"{m:.5f} ± {sd:.5f}", m, sd
 
 
-def error_grid(seeds: int, out: Path, max_iter: int, rel_tol: float = 1e-6, jacobian: str = "forward") -> dict:
-    from rodnet.batch_design import design_batch
+def error_grid(seeds: int, out: Path, max_iter: int, rel_tol: float = 1e-6) -> dict:
+    from rodnet import design
     from rodnet.targets import make_target, measure
 
     cases = [(eta, sig, seed) for eta in ETAS for sig in SIGMAS for seed in range(seeds)]
     targets = [measure(make_target("random", seed=seed), sigma=sig, seed=seed, arc_length="known")
                for _, sig, seed in cases]
     t0 = time.perf_counter()
-    res = design_batch(targets, [c[0] for c in cases], degree=14, n_nodes=201, max_iter=max_iter, rel_tol=rel_tol,
-                       jacobian=jacobian, baselines=True)
+    res = design(targets, [c[0] for c in cases], n_nodes=201, max_iter=max_iter, rel_tol=rel_tol,
+                 surrogate_options=dict(degree=14))
     wall = time.perf_counter() - t0
+    print(f"{len(cases)} designs in {wall:.1f} s", flush=True)
     rows = []
     for (eta, sig, seed), r in zip(cases, res.rows()):
+        r = {k: v for k, v in r.items() if k != "eta"}
         rows.append(dict(eta=eta, sigma=sig, seed=seed, **r, ratio=r["e"] / (FLOOR * sig)))
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "error_grid_cases.csv", "w", newline="") as fh:
@@ -106,12 +108,11 @@ def error_grid(seeds: int, out: Path, max_iter: int, rel_tol: float = 1e-6, jaco
         w = csv.DictWriter(fh, fieldnames=list(cells[0]))
         w.writeheader()
         w.writerows(cells)
-    lines = [f"Fig. error grid: {len(cases)} targets in one `design_batch` call, {wall:.1f} s wall "
-             f"({wall / len(cases) * 1e3:.0f} ms per case): design {wall - res.baseline_time_s:.1f} s "
-             f"({(wall - res.baseline_time_s) / len(cases) * 1e3:.0f} ms per case), baselines (theory, direct; cold "
-             f"solves) {res.baseline_time_s:.1f} s; "
+    lines = [f"Fig. error grid: {len(cases)} targets in one `rodnet.design` call, {wall:.1f} s wall "
+             f"({wall / len(cases) * 1e3:.0f} ms per case; set-up, baselines and verification included); "
              f"{torch.get_num_threads()} thread(s). Protocol: known arc length, placement fixed, S = 1. "
-             f"Failures: {res.n_failed}; not converged: {sum(not c for c in res.converged)}. "
+             f"Failures: {res.n_failed}; not converged: {sum(not r.converged for r in res)}. "
+             f"Unstable or not reached by loading: {sum(r.stable is False or r.reached is False for r in res)}. "
              f"e_opt below the paper's mean in {beats} of {compared} cells with a released number.", "",
              "| η | σ | n | failed | e_theory | e_direct | e_opt | median e_opt/1.2533σ | max | paper e_opt (n) "
              "| paper e_theory | beats paper |", "|" + "---|" * 12]
@@ -210,16 +211,16 @@ def extra_figures(out: Path) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="2 seeds per cell (30 targets) instead of --seeds")
     ap.add_argument("--max-iter", type=int, default=50)
     ap.add_argument("--rel-tol", type=float, default=1e-6, help="per-rod stop on the relative loss decrease")
-    ap.add_argument("--jacobian", choices=("forward", "adjoint"), default="forward")
     ap.add_argument("--out", default="outputs/paper")
     ap.add_argument("--extra", action="store_true", help="also the noise, model and pattern/UCLA figures")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     torch.set_default_dtype(torch.float64)
     out = Path(args.out)
-    summary = error_grid(args.seeds, out, args.max_iter, args.rel_tol, args.jacobian)
+    summary = error_grid(2 if args.quick else args.seeds, out, args.max_iter, args.rel_tol)
     if args.extra:
         extra_figures(out)
     return 0 if summary["failed"] == 0 else 1

@@ -11,9 +11,10 @@ The rooms (docs/design.md):
 """
 
 from .engine import design
-from .result import DesignResult, DesignResults, assess, curve_errors
+from .result import DesignResult, DesignResults, assess, clean_distance, curve_errors
 from .run import Callback, IterationRecord
 from .settings import CONVERGED_STOPS, INITS, LBFGS, OPTIMIZERS, PLACEMENTS, Adam, GaussNewton, PaperAdam
 
 __all__ = ["Adam", "CONVERGED_STOPS", "Callback", "DesignResult", "DesignResults", "GaussNewton", "INITS",
-           "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess", "curve_errors", "design"]
+           "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess", "clean_distance",
+           "curve_errors", "design"]

@@ -35,7 +35,7 @@ from ..surrogates import MLPCurvature, make_surrogate
 from ..targets.base import Target
 from .optimizers import optimise
 from .problem import Problem, take
-from .result import DesignResult, DesignResults, curve_errors
+from .result import DesignResult, DesignResults, clean_distance
 from .run import Run
 from .settings import CONVERGED_STOPS, OPTIMIZERS, GaussNewton
 from .setup import Prepared, check_common, check_optimizer, prepare
@@ -144,8 +144,9 @@ def design(
         return note
 
     notes = [noter(i) for i in range(b)]
+    fits: dict = {}  # one fit per distinct measurement (a grid reuses its points over eta)
     prepared = [prepare(t, float(etas[i]), init, placements[i], sigmas[i], baselines, theory_degree, n_nodes,
-                        discrepancy, branch, notes[i], optimizers[i]) for i, t in enumerate(tlist)]
+                        discrepancy, branch, notes[i], optimizers[i], fits) for i, t in enumerate(tlist)]
     if single and prepared[0].error:
         raise RuntimeError(prepared[0].error)
 
@@ -381,6 +382,7 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
     live = pick.ok.nonzero().flatten()
     if verify and not prob.scene(everyone).needs_general_shooting and live.numel():
         verdict = verify_design(pick.kappa[live], prob.scene(live), take(pick.solution, live))
+    clean_e = _clean_errors(prep, pick, prob)
     results = []
     for i, p in enumerate(prep):
         length = p.length
@@ -416,9 +418,7 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
         n = p.target.n
         sol = _physical(take(pick.solution, torch.tensor([i])), length)
         s_points = pick.stations[i, :n] * length
-        e_clean = None
-        if ok and p.target.clean is not None:
-            _, e_clean, _ = curve_errors(sol, p.target.points, s_points, p.target.clean, length)
+        e_clean = float(clean_e[i]) if ok and p.target.clean is not None else None
         h = run.history[i]
         e_theory = (float(candidates["theory"].e[i]) if "theory" in candidates and bool(candidates["theory"].ok[i])
                     else None)
@@ -453,6 +453,25 @@ def _assign(dst, i: int, src, j: int) -> None:
     for f in vars(dst.solution):
         if f != "s":
             getattr(dst.solution, f)[i] = getattr(src.solution, f)[j]
+
+
+def _clean_errors(prep, pick, prob: Problem) -> torch.Tensor:
+    """e_clean of every rod (unit frame: the distance / S), batched `clean_distance`; nan without clean points."""
+    b = len(prep)
+    have = [i for i, p in enumerate(prep) if p.target.clean is not None]
+    out = torch.full((b,), math.nan, dtype=prob.points.dtype)
+    if not have:
+        return out
+    idx = torch.tensor(have)
+    n_max = max(prep[i].target.n for i in have)
+    clean = torch.zeros(len(have), n_max, 2, dtype=prob.points.dtype)
+    mask = torch.zeros(len(have), n_max, dtype=torch.bool)
+    for row, i in enumerate(have):
+        n = prep[i].target.n
+        clean[row, :n] = torch.as_tensor(prep[i].target.clean, dtype=clean.dtype) / prep[i].length
+        mask[row, :n] = True
+    out[idx] = clean_distance(take(pick.solution, idx), prob.eta[idx], clean, mask)
+    return out
 
 
 def _warning_of(text: str | None, row: int, n: int) -> str | None:

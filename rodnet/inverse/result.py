@@ -14,18 +14,29 @@ import numpy as np
 import torch
 
 from ..curve import hermite_curve
+from ..gradients import project_feet
 from ..scene import Gravity, Scene
 from ..shooting import Solution, SolverOptions, solve
 from ..targets.base import Target
-from ..targets.geometry import distance_to_polyline
+
+
+def clean_distance(sol: Solution, eta, clean: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(b,) mean distance from clean points (b, n, 2) (mask (b, n): real points) to each rod's deformed curve,
+    every point at its foot on the curve: from its nearest node, by `project_feet` (units of the solution)."""
+    nodes = torch.stack((sol.x, sol.y), -1)  # (b, N, 2)
+    length = float(sol.s[-1])
+    start = torch.cdist(clean, nodes).argmin(-1).to(clean.dtype) * (length / (nodes.shape[1] - 1))
+    feet = project_feet(sol, eta, clean, start, steps=6)
+    dist = (hermite_curve(length / (nodes.shape[1] - 1), sol.x, sol.y, sol.theta, feet) - clean).norm(dim=-1)
+    return (dist * mask).sum(1) / mask.sum(1)
 
 
 def curve_errors(sol: Solution, points: np.ndarray, s_points: torch.Tensor, clean: np.ndarray | None,
-                 length: float, rod: int = 0) -> tuple[float, float | None, np.ndarray]:
+                 length: float, eta: float, rod: int = 0) -> tuple[float, float | None, np.ndarray]:
     """e, e_clean and the curve at s_points for rod `rod` of a solution in the target's units.
 
     e = mean_i |Gamma(s_i) - Gamma_m,i| / S (the paper's metric); e_clean = mean distance from the clean
-    points to the deformed curve (16x refined) / S, None without clean points.
+    points to the deformed curve / S (`clean_distance`), None without clean points.
     """
     n_nodes = sol.theta.shape[1]
     h = length / (n_nodes - 1)
@@ -35,9 +46,9 @@ def curve_errors(sol: Solution, points: np.ndarray, s_points: torch.Tensor, clea
     e = float(np.linalg.norm(curve - points, axis=1).mean() / length)
     e_clean = None
     if clean is not None:
-        fine = torch.linspace(0.0, length, 16 * (n_nodes - 1) + 1, dtype=th.dtype, device=th.device)[None]
-        dense = hermite_curve(h, x, y, th, fine)[0].cpu().numpy()
-        e_clean = float(distance_to_polyline(clean, dense).mean() / length)
+        one = Solution(**{k: (v if k == "s" else v[rod:rod + 1]) for k, v in vars(sol).items()})
+        c = torch.as_tensor(clean, dtype=th.dtype, device=th.device)[None]
+        e_clean = float(clean_distance(one, eta, c, torch.ones(c.shape[:2], dtype=torch.bool))[0]) / length
     return e, e_clean, curve
 
 
@@ -139,7 +150,7 @@ def assess(kappa0: torch.Tensor, target: Target, eta: float, label: str = "given
     scene = Scene(eta=float(eta), length=length, theta0=float(target.theta0), effects=tuple(effects))
     s_pts = torch.as_tensor(target.s, **kw).clamp(0.0, length)
     sol = solve(kappa0[None], scene, options=solver_options)
-    e, e_clean, curve = curve_errors(sol, target.points, s_pts, target.clean, length)
+    e, e_clean, curve = curve_errors(sol, target.points, s_pts, target.clean, length, float(eta))
     loss = float(np.square(curve - target.points).sum(-1).mean())
     ok = bool(sol.converged[0])
     history = dict(iteration=[0], loss=[loss], e=[e], grad_norm=[float("nan")], lr=[0.0],
@@ -155,4 +166,4 @@ def assess(kappa0: torch.Tensor, target: Target, eta: float, label: str = "given
         sigma=target.sigma, n_points=target.n, n_parameters=n)
 
 
-__all__ = ["DesignResult", "DesignResults", "assess", "curve_errors"]
+__all__ = ["DesignResult", "DesignResults", "assess", "clean_distance", "curve_errors"]

@@ -14,12 +14,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..baselines import direct_kappa0, theory_inverse
+from ..baselines import direct_kappa0, theory_kappa0
 from ..gradients import GRADIENTS
 from ..surrogates import SURROGATES
 from ..targets.base import Target
 from ..targets.curvefit import fit_target
-from ..targets.fit import fit_theta_auto
+from ..targets.fit import fit_theta_auto, fit_theta_tangent
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
 
@@ -107,17 +107,28 @@ def check_target(target: Target, optimizer, placement, point_sigma) -> None:
                              f"got shape {ps.shape}")
 
 
+def _measurement(target: Target) -> tuple:
+    """What a fit depends on: targets that share it (the same points at several eta) share their fits."""
+    return (target.points.tobytes(), target.s.tobytes(), target.length, target.length_known, target.theta0,
+            target.theta0_known, target.sigma)
+
+
 def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, baselines: bool,
-            theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton") -> Prepared:
-    """Fit the target once, fill in what it leaves open, compute the baselines and the first shape."""
+            theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton",
+            cache: dict | None = None) -> Prepared:
+    """Fit the target once, fill in what it leaves open, compute the baselines and the first shape.
+
+    cache: fits by measurement, shared over the targets of one design call."""
+    cache = {} if cache is None else cache
     check_target(target, optimizer, placement, point_sigma)
     if placement == "auto":
         placement = "project" if target.needs_placement else "fixed"
     curve_fit, sigma_estimated = None, None
     length_source = "given" if target.length_known else "estimated"
     theta0_source = "given" if target.theta0_known else "estimated"
+    key = _measurement(target)
     if target.needs_placement or not target.theta0_known:
-        curve_fit = fit_target(target)
+        curve_fit = cache.get(("curve", key)) or cache.setdefault(("curve", key), fit_target(target))
         updates = {}
         if not target.length_known:
             updates.update(length=curve_fit.length, length_known=True)
@@ -141,14 +152,19 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     kinds = sorted({init, "theory", "direct"} if baselines else {init})
     theta_fit = curve_fit
     if theta_fit is None and ("direct" in kinds or branch == "target"):
-        theta_fit = fit_theta_auto(target.points, target.s, length, target.theta0, target.sigma,
-                                   s_is_chord=target.s_is_chord)
+        theta_fit = cache.get(("theta", key))
+        if theta_fit is None:
+            theta_fit = cache[("theta", key)] = fit_theta_auto(target.points, target.s, length, target.theta0,
+                                                               target.sigma, s_is_chord=target.s_is_chord)
     base, error, failures = {}, None, {}
     for kind in kinds:
         try:
             if kind == "theory":
-                base[kind] = theory_inverse(_strictly_increasing(target), eta, degree=theory_degree,
-                                            n_nodes=n_nodes)
+                tk = ("theory", _measurement(target), theory_degree)
+                if tk not in cache:
+                    t = _strictly_increasing(target)
+                    cache[tk] = fit_theta_tangent(t.points, t.s, t.length, theory_degree, t.theta0)
+                base[kind] = theory_kappa0(cache[tk], eta, n_nodes)
             elif kind == "direct":
                 base[kind] = direct_kappa0(theta_fit, eta, n_nodes)
             else:
