@@ -94,7 +94,7 @@ def natural_arcs(kappa0, s_nodes, theta0: float = 0.0, mm_per_unit: float = 1000
     if not (np.isfinite(s).all() and bool(torch.isfinite(kap).all())):
         raise ValueError("kappa0 and s_nodes must be finite")
     length = float(s[-1] - s[0])
-    if not length > 0 or not np.allclose(np.diff(s), length / (len(s) - 1), rtol=1e-6, atol=0.0):
+    if not length > 0 or not np.allclose(np.diff(s), length / (len(s) - 1), rtol=1e-4, atol=0.0):  # float32 s too
         raise ValueError("s_nodes must be uniform nodes over [0, S], increasing")
     if not (isinstance(mm_per_unit, (int, float)) and math.isfinite(mm_per_unit) and mm_per_unit > 0):
         raise ValueError(f"mm_per_unit must be a finite number > 0, got {mm_per_unit!r}")

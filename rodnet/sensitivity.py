@@ -151,7 +151,7 @@ def _as_nodes(kappa0, s_nodes) -> tuple[torch.Tensor, float]:
     if not (np.isfinite(s).all() and torch.isfinite(kap).all()):
         raise ValueError("kappa0 and s_nodes must be finite")
     length = float(s[-1] - s[0])
-    if not length > 0 or not np.allclose(np.diff(s), length / (len(s) - 1), rtol=1e-6, atol=0.0):
+    if not length > 0 or not np.allclose(np.diff(s), length / (len(s) - 1), rtol=1e-4, atol=0.0):  # float32 s too
         raise ValueError("s_nodes must be uniform nodes over [0, S], increasing")
     return kap, length
 

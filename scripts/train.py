@@ -31,7 +31,10 @@ from common import cli, device_of, dtype_of, rod_length, run_job, scene_from_cfg
 
 from rodnet import Callback, Scene, assess, design, verify_design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
+from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
+from rodnet.export import export_design  # noqa: E402
 from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
+from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -73,6 +76,30 @@ def build_target(cfg: DictConfig):
     if length is not None:  # the user knows the rod's length (in the target's units): no estimate
         target = replace(target, length=length, length_known=True)
     return target
+
+
+def fabrication_settings(cfg: DictConfig) -> tuple[float, tuple[str, ...]]:
+    """rod.eta_uncertainty (null: 0, no interval) and export (a list from EXPORT_FORMATS), checked before solving."""
+    uncertainty = cfg.rod.get("eta_uncertainty")
+    uncertainty = 0.0 if uncertainty is None else float(uncertainty)
+    eta_interval(1.0, uncertainty)  # ValueError naming eta_uncertainty unless in [0, 1)
+    exports = cfg.get("export") or ()
+    exports = (exports,) if isinstance(exports, str) else tuple(exports)
+    if any(f not in EXPORT_FORMATS for f in exports):
+        raise ValueError(f"export must be a list from {list(EXPORT_FORMATS)}, got {list(exports)}")
+    return uncertainty, exports
+
+
+def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, exports, effects, options) -> dict:
+    """metrics.json's sensitivity over the eta interval (rodnet.sensitivity) and, with export, the natural shape's
+    files and tolerance report in the run directory (rodnet.export_design)."""
+    if result.interrupted or getattr(result, "failed", False) or not bool(result.solution.converged.all()):
+        return dict(sensitivity=None)
+    sens = sensitivity(result.kappa0, result.s, target.points, result.eta, uncertainty, s_points=result.s_points,
+                       project=result.placement == "project", theta0=result.theta0, effects=effects, options=options)
+    if exports:
+        export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options)
+    return dict(sensitivity=sens, eta_uncertainty=uncertainty, export=list(exports))
 
 
 def run_name(overrides: list[str]) -> str:
@@ -120,6 +147,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     scene = scene_from_cfg(cfg)
     eta, effects = float(scene.eta), scene.effects
     target = build_target(cfg)
+    uncertainty, exports = fabrication_settings(cfg)
     learn = cfg.method == "learn"
     if learn:
         torch.manual_seed(int(cfg.seed))  # the MLP's initial weights
@@ -154,8 +182,9 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     finally:
         if tb is not None:
             tb.close()
+    fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options)
     return write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
-                         init=cfg.init if learn else cfg.method)
+                         init=cfg.init if learn else cfg.method, **fabrication)
 
 
 def summary_line(m: dict) -> str:

@@ -222,3 +222,34 @@ def test_tolerance_without_an_eta_interval_reports_curvature_cases_only():
     assert [c["name"] for c in report["cases"]] == ["kappa0 -2%", "kappa0 +2%"]
     with pytest.raises(ValueError, match="curvature_errors"):
         tolerance(KAPPA0, S, ETA, 0.1, curvature_errors=(1.5,))
+
+
+# -- train.py: export=[dxf,svg] and the sensitivity in metrics.json ------------------------------------------------
+
+def test_train_writes_the_sensitivity_and_the_fabrication_files(tmp_path):
+    import sys
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "scripts"))
+    from train import train
+
+    with initialize_config_dir(config_dir=str(root / "configs"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["max_iter=3", "solver.n_nodes=101", "tensorboard.enabled=false",
+                                                      "export=[dxf,svg]", "rod.eta_uncertainty=0.1"])
+    m = train(cfg, tmp_path, progress=False)
+    sens = json.loads((tmp_path / "metrics.json").read_text())["sensitivity"]
+    assert set(sens) >= {"eta_interval", "e_worst", "e_mean", "tip_deta"}
+    assert sens["eta_interval"] == pytest.approx([0.9 * m["eta"], 1.1 * m["eta"]])
+    assert sens["e_nominal"] == pytest.approx(m["e"], rel=1e-6)  # the design's own e at the nominal eta
+    assert sens["e_worst"] >= sens["e_mean"] >= m["e"] * (1 - 1e-9) and len(sens["tip_deta"]) == 2
+    for name in ("natural_shape.dxf", "natural_shape.svg", "tolerance.md", "tolerance.json"):
+        assert (tmp_path / name).is_file()
+    report = json.loads((tmp_path / "tolerance.json").read_text())
+    assert report["eta_interval"] == pytest.approx(sens["eta_interval"])
+    with initialize_config_dir(config_dir=str(root / "configs"), version_base="1.3"):
+        bad = compose(config_name="train", overrides=["export=[dxf,step]"])
+    with pytest.raises(ValueError, match="export must be a list from"):
+        train(bad, tmp_path / "bad", progress=False)

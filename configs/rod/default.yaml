@@ -5,3 +5,5 @@ length: null       # the rod length (m; train: in the target's units) when known
 theta0: 0.0        # clamp angle (rad from +x); train takes it from the target
 origin: [0.0, 0.0]
 si: null           # {youngs_modulus, density, radius | (area, second_moment), g}: eta from SI units
+eta_uncertainty: 0.05  # relative half-width u of the interval eta (1 +- u) that train's sensitivity (metrics.json)
+                       # and tolerance report cover; null: 0 (the nominal eta alone)
