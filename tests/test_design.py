@@ -60,10 +60,14 @@ def test_mlp_fit_and_shapes():
 
 
 def test_clean_design_recovers_known_rod():
+    """From kappa0 = 0, on clean points of a rod with a known quadratic kappa0: the design must find that kappa0
+    itself (the Legendre surrogate holds it exactly), not only a shape that fits the points."""
     target = known_rod_target()
     res = design(target, 10.0, init="zero", optimizer="gauss_newton", gradient=GRAD, max_iter=30, baselines=False)
-    assert res.converged and res.e <= 1e-5, (res.e, res.stop_reason)
-    assert res.e_clean <= 1e-5 and res.reached
+    assert res.converged and res.e <= 1e-6, (res.e, res.stop_reason)
+    assert res.e_clean <= 1e-6 and res.reached and res.stable
+    truth = 3.0 - 8.0 * res.s + 6.0 * res.s**2
+    assert float((res.kappa0 - truth).abs().max()) <= 1e-3 * float(truth.abs().max())
 
 
 def test_interruption_keeps_best_iterate():
