@@ -47,7 +47,8 @@ def help_text():
 def listed(help_text: str, group: str) -> list[str]:
     """The options --help lists for a group: the words of its entry that name a config in configs/<group>/."""
     block = re.search(rf"^  {re.escape(group)} +(.*?)(?=^  \S|^\s*$)", help_text, re.M | re.S).group(1)
-    return [w for w in re.findall(r"[a-z_0-9]+", block) if (CONFIGS / group / f"{w}.yaml").is_file()]
+    words = [w for w in re.findall(r"[a-z_0-9]+", block) if (CONFIGS / group / f"{w}.yaml").is_file()]
+    return list(dict.fromkeys(words))
 
 
 def test_help_says_what_the_app_does_lists_the_groups_and_gives_examples(help_text):
@@ -57,8 +58,15 @@ def test_help_says_what_the_app_does_lists_the_groups_and_gives_examples(help_te
         assert re.search(rf"^  {re.escape(group)} ", help_text, re.M), group
     assert len(re.findall(r"^  python scripts/train.py ", help_text, re.M)) == 3
     # every target, load and noise option is in the help, and nothing the help lists is missing
-    for group in ("target", "loads", "noise"):
+    for group in ("target", "loads", "noise", "surrogate", "optimizer", "solver", "experiment"):
         assert sorted(listed(help_text, group)) == sorted(p.stem for p in (CONFIGS / group).glob("*.yaml")), group
+    assert listed(help_text, "hydra/launcher") == ["slurm"]  # with the plugins' joblib and Hydra's basic
+
+
+def test_a_letter_takes_any_eta(tmp_path):
+    assert make_target("letter_a", eta=8.0).eta == 8.0  # not only the paper's 5, 10 and 15
+    m = train(cfg_for("target=letter_c", "+target.eta=8", "rod.eta=8"), tmp_path, progress=False)
+    assert m["eta"] == 8.0 and np.isfinite(m["e"])
 
 
 def cfg_for(*overrides):
@@ -79,13 +87,15 @@ def data_files(tmp_path_factory):
     return {"file": ["target.path=" + str(root / "points.csv")], "image": ["target.path=" + str(root / "photo.png")]}
 
 
-GROUP_OPTIONS = [(g, p.stem) for g in ("target", "loads", "noise") for p in sorted((CONFIGS / g).glob("*.yaml"))]
+GROUP_OPTIONS = [(g, p.stem) for g in ("target", "loads", "noise", "surrogate", "optimizer", "solver", "experiment")
+                 for p in sorted((CONFIGS / g).glob("*.yaml"))]
 
 
 @pytest.mark.parametrize("group, option", GROUP_OPTIONS)
-def test_every_target_load_and_noise_option_runs(tmp_path, group, option, data_files):
+def test_every_listed_option_runs(tmp_path, group, option, data_files):
     extra = data_files.get(option, []) if group == "target" else []
-    m = train(cfg_for(f"{group}={option}", *extra), tmp_path, progress=False)
+    choice = f"+{group}={option}" if group == "experiment" else f"{group}={option}"
+    m = train(cfg_for(choice, *extra), tmp_path, progress=False)
     assert np.isfinite(m["e"]) and (tmp_path / "metrics.json").is_file()
     config = (tmp_path / "config.yaml").read_text()
     if group == "loads" and option != "gravity":
