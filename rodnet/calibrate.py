@@ -1,5 +1,7 @@
 """Calibrate the material group eta from a rod of known natural shape that hangs under its own weight.
 
+The method, its stopping rules and the measured recovery and coverage are in docs/calibration.md.
+
 The measurement: points (or a photo) of a rod clamped at one end, whose natural curvature kappa0(s) is known
 (straight by default, or a rod you designed and made). The unknowns: eta = rho*A*g/(E*I) (docs/physics.md
 §1.2), and, when asked or not known, the clamp angle theta0, the rod length L and the clamp position. They are

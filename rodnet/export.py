@@ -1,5 +1,7 @@
 """The natural (stress-free) shape of a design as a file to make the rod from, and its tolerance report.
 
+docs/fabrication.md §3 has the file layouts and what the tests check.
+
 The shape is kappa0 integrated from the clamp: theta(s) = theta0 + int_0^s kappa0, Gamma' = (cos theta, sin theta)
 (docs/physics.md §1.1, with no load). It is written as a chain of circular arcs, one per sub-interval of the
 design grid, each with the exact turn int kappa0 over it (kappa0 read off the solver's own interpolant,
@@ -23,6 +25,7 @@ length in mm over the design's length.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -155,7 +158,13 @@ def write_dxf(path, chain: ArcChain, eta: float | None = None, eta_l3: float | N
                        ("rodnet_min_bend_radius_mm", min_bend_radius_mm), ("rodnet_units", "mm")):
         if value is not None:
             doc.header.custom_vars.append(key, value if isinstance(value, str) else f"{value:.12g}")
-    doc.saveas(path)
+    quiet = logging.getLogger("ezdxf")
+    level = quiet.level
+    quiet.setLevel(max(level, logging.WARNING))  # ezdxf logs every header variable it skips at INFO
+    try:
+        doc.saveas(path)
+    finally:
+        quiet.setLevel(level)
     return path
 
 

@@ -1,4 +1,4 @@
-"""How the hanging shape responds to the material group eta and to errors in kappa0.
+"""How the hanging shape responds to the material group eta and to errors in kappa0 (docs/fabrication.md §1-2).
 
 Three things live here, all batched over rods so that every set of eta samples is one `rodnet.solve`:
 
