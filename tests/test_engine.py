@@ -136,3 +136,44 @@ def test_tangent_jacobian_is_the_derivative_of_the_discrete_solve(effects):
     jac, _ = rodnet.adjoint.curve_jacobian(kappa, scene, s, options=opts, init=sol)
     adj = torch.einsum("bicn,np->bicp", jac, basis)
     assert float((tan - adj).abs().max()) < 1e-5 * float(adj.abs().max())
+
+
+def _expected_loss(res, target, eta, u, points=3):
+    """The quadrature mean of the MSE over eta (1 + u x_k), from independent solves of the returned kappa0."""
+    x, w = np.polynomial.legendre.leggauss(points)
+    etas = torch.tensor(eta * (1 + u * x), dtype=torch.float64)
+    scene = rodnet.Scene(eta=etas, theta0=float(target.theta0))
+    sol = rodnet.solve(res.kappa0[None].expand(points, -1).contiguous(), scene)
+    curve = hermite_curve(1 / (res.kappa0.numel() - 1), sol.x, sol.y, sol.theta, res.s_points[None].expand(points, -1))
+    mse = (curve - torch.as_tensor(target.points)).square().sum(-1).mean(-1)
+    return float((torch.as_tensor(w / w.sum()) * mse).sum())
+
+
+def test_robust_design_lowers_the_expected_loss_over_the_eta_interval():
+    t = measure(make_target("random", seed=0), sigma=0.002, seed=0)
+    u = 0.3
+    kw = dict(discrepancy=None, max_iter=40, placement="fixed")
+    nominal = rodnet.design(t, 10.0, **kw)
+    robust = rodnet.design(t, 10.0, robust=True, eta_uncertainty=u, **kw)
+    assert robust.loss == pytest.approx(_expected_loss(robust, t, 10.0, u), rel=1e-6)  # it reports what it minimised
+    assert _expected_loss(robust, t, 10.0, u) < _expected_loss(nominal, t, 10.0, u)
+    assert robust.e >= nominal.e  # the price: a worse fit at the nominal eta
+    # the result is the nominal-eta design: its curve is the rod's at eta itself
+    again = rodnet.assess(robust.kappa0, t, 10.0)
+    torch.testing.assert_close(robust.curve, again.curve, rtol=0, atol=1e-9)
+
+
+def test_robust_design_is_batched_and_matches_alone():
+    # (well-conditioned rods: on a soft, poorly fitted one, round-off of 1e-13 grows through the iterations)
+    targets = [measure(make_target("random", seed=k), sigma=0.002, seed=k, arc_length=a)
+               for k, a in ((1, "known"), (5, "chord-known-length"))]
+    etas = [5.0, 8.0]
+    kw = dict(robust=True, eta_uncertainty=0.2, max_iter=6, discrepancy=None)
+    batch = rodnet.design(targets, etas, **kw)
+    assert [r.placement for r in batch] == ["fixed", "project"]
+    for t, eta, b in zip(targets, etas, batch):
+        torch.testing.assert_close(b.kappa0, rodnet.design(t, eta, **kw).kappa0, rtol=0, atol=1e-8)
+    with pytest.raises(ValueError, match="robust_points"):
+        rodnet.design(targets[0], etas[0], robust=True, robust_points=4)
+    with pytest.raises(ValueError, match="eta_uncertainty"):
+        rodnet.design(targets[0], etas[0], robust=True, eta_uncertainty=0.0)

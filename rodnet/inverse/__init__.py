@@ -13,8 +13,8 @@ The rooms (docs/design.md):
 from .engine import design
 from .result import DesignResult, DesignResults, assess, clean_distance, curve_errors
 from .run import Callback, IterationRecord
-from .settings import CONVERGED_STOPS, INITS, LBFGS, OPTIMIZERS, PLACEMENTS, Adam, GaussNewton, PaperAdam
+from .settings import CONVERGED_STOPS, INITS, LBFGS, OPTIMIZERS, PLACEMENTS, Adam, AdamLBFGS, GaussNewton, PaperAdam
 
-__all__ = ["Adam", "CONVERGED_STOPS", "Callback", "DesignResult", "DesignResults", "GaussNewton", "INITS",
+__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "Callback", "DesignResult", "DesignResults", "GaussNewton", "INITS",
            "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess", "clean_distance",
            "curve_errors", "design"]

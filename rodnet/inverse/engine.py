@@ -28,13 +28,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..scene import Gravity, TipFollowerForce, TipForce
+from ..scene import Gravity, Scene, TipFollowerForce, TipForce
 from ..shooting import Solution, SolverOptions, check_resolution, default_segments
 from ..stability import verify_design
 from ..surrogates import MLPCurvature, make_surrogate
 from ..targets.base import Target
 from .optimizers import optimise
-from .problem import Problem, take
+from .problem import Problem, solve_rows, take
 from .result import DesignResult, DesignResults, clean_distance
 from .run import Run
 from .settings import CONVERGED_STOPS, OPTIMIZERS, GaussNewton
@@ -69,6 +69,9 @@ def design(
     branch: str = "target",
     verify: bool = True,
     keep_remainder: bool = True,
+    robust: bool = False,
+    eta_uncertainty: float = 0.1,
+    robust_points: int = 3,
 ):
     """Design kappa0 so that each rod hangs in its target's shape.
 
@@ -104,6 +107,9 @@ def design(
         verify: check each design with `rodnet.verify_design` (stable, reached by loading), batched.
         keep_remainder: kappa0 = surrogate(s) + (init kappa0 - the surrogate's fit of it): iteration 0 is the
             init itself and the optimiser learns a correction. False: the surrogate's fit alone.
+        robust: minimise the expected loss over eta in [eta (1 - u), eta (1 + u)], u = `eta_uncertainty`, by
+            Gauss-Legendre quadrature on `robust_points` (odd) nodes, all solved in the batch (docs/design.md
+            §7). The result's e, curve and verdicts are at the nominal eta; its loss is the expected loss.
 
     Returns:
         One target: its `DesignResult`; a sequence: `DesignResults` (a list, one per target, in order).
@@ -124,6 +130,7 @@ def design(
     if len(sigmas) != b:
         raise ValueError(f"point_sigma must give one entry per target ({b}), got {len(sigmas)}")
     check_common(surrogate, init, gradient, max_iter, n_nodes, discrepancy, branch)
+    quadrature = robust_quadrature(eta_uncertainty, robust_points) if robust else (None, None)
     for o in optimizers:
         check_optimizer(o)
     settings = [OPTIMIZERS[o]() if isinstance(o, str) else o for o in optimizers]
@@ -162,7 +169,8 @@ def design(
         sur = surrogate if not isinstance(surrogate, nn.Module) else _rows_of(surrogate, idx, b)
         out = _design_group([prepared[i] for i in idx], idx, st, sur, surrogate_options, seed, gradient,
                             max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes,
-                            solver_options, effects, verify, keep_remainder, baselines, init, notes, state)
+                            solver_options, effects, verify, keep_remainder, baselines, init, notes, state,
+                            quadrature)
         for i, r in zip(idx, out):
             r.events = events[i]
             results[i] = r
@@ -176,6 +184,19 @@ def design(
     out = DesignResults(results)
     out.wall_time_s = wall
     return out
+
+
+def robust_quadrature(eta_uncertainty: float, points: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gauss-Legendre factors 1 + u x_k on [1 - u, 1 + u] and weights (summing to 1) for the robust design."""
+    if isinstance(eta_uncertainty, bool) or not isinstance(eta_uncertainty, (int, float)) \
+            or not 0.0 < float(eta_uncertainty) < 1.0:
+        raise ValueError(f"eta_uncertainty must be a relative half-width in (0, 1) for a robust design, got "
+                         f"{eta_uncertainty!r}")
+    if isinstance(points, bool) or not isinstance(points, int) or points < 3 or points % 2 == 0:
+        raise ValueError(f"robust_points must be an odd integer >= 3 (the nominal eta is the middle node), got "
+                         f"{points!r}")
+    x, w = np.polynomial.legendre.leggauss(points)
+    return (torch.from_numpy(1.0 + float(eta_uncertainty) * x), torch.from_numpy(w / w.sum()))
 
 
 def _per_target(name: str, value, b: int, scalar=None):
@@ -249,7 +270,7 @@ def _scaled_effects(effects, length: float) -> tuple:
 
 def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, surrogate_options, seed, gradient,
                   max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes, solver_options, effects,
-                  verify, keep_remainder, baselines, init, notes, flags) -> list[DesignResult]:
+                  verify, keep_remainder, baselines, init, notes, flags, quadrature=(None, None)) -> list[DesignResult]:
     t_start = time.perf_counter()
     b = len(prep)
     notes = [notes[r] for r in rods]
@@ -288,11 +309,11 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
     eta_unit = torch.tensor([p.eta * p.length ** 3 for p in prep], **kw)
     opts = solver_options or SolverOptions()
     if opts.segments is None:  # one segment count for every solve of the batch: warm starts need the same K
-        opts = replace(opts, segments=default_segments(float(eta_unit.max()), 1.0, n_nodes - 1, batch=b,
-                                                       method=opts.method))
+        top = float(eta_unit.max()) * (1.0 if quadrature[0] is None else float(quadrature[0].max()))
+        opts = replace(opts, segments=default_segments(top, 1.0, n_nodes - 1, batch=b, method=opts.method))
     prob = Problem(module, s_nodes, points, weights, stations, torch.tensor([p.placement == "project" for p in prep]),
                    eta_unit, torch.tensor([p.target.theta0 for p in prep], **kw),
-                   _scaled_effects(effects, float(lengths[0])), opts, gradient, offset, guess)
+                   _scaled_effects(effects, float(lengths[0])), opts, gradient, offset, guess, *quadrature)
     target_rms = torch.tensor([p.target_rms / p.length for p in prep], **kw)
     run = Run(prob, settings, lengths, target_rms, max_iter, loss_threshold, rel_tol, discrepancy, callbacks,
               [p.target.points for p in prep], notes)
@@ -359,7 +380,7 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
             sel = have.nonzero().flatten()
             if sel.numel() == 0:
                 continue
-            st = prob.score(sel, kappa=kap[sel], init=None if start is None else start[sel])
+            st = prob.score(sel, kappa=kap[sel], init="cold" if start is None else start[sel])
             full = run.initial.state(everyone)  # a template (a copy); rows without a score are marked not ok
             full.ok = torch.zeros(b, dtype=torch.bool)
             for row, rod in enumerate(sel.tolist()):
@@ -368,9 +389,10 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
             candidates[kind] = full
     chosen = ["iterate"] * b
     pick = best.rows(everyone)
+    key = "loss" if prob.q > 1 else "e"  # robust designs compare their expected loss, others e
     for name, cand in candidates.items():
         for i in range(b):
-            if bool(cand.ok[i]) and float(cand.e[i]) < float(pick.e[i]) * (1.0 - 1e-12):
+            if bool(cand.ok[i]) and float(getattr(cand, key)[i]) < float(getattr(pick, key)[i]) * (1.0 - 1e-12):
                 _assign(pick, i, cand, i)
                 chosen[i] = name
     for i in range(b):
@@ -380,9 +402,11 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
     rms = run.rms(pick)
     verdict = None
     live = pick.ok.nonzero().flatten()
+    nominal = _nominal_solution(pick.solution, prob)  # (B rows) the solve at the nominal eta
     if verify and not prob.scene(everyone).needs_general_shooting and live.numel():
-        verdict = verify_design(pick.kappa[live], prob.scene(live), take(pick.solution, live))
-    clean_e = _clean_errors(prep, pick, prob)
+        scene = Scene(eta=prob.eta[live], length=1.0, theta0=prob.theta0[live], effects=prob.effects)
+        verdict = verify_design(pick.kappa[live], scene, take(nominal, live))
+    clean_e = _clean_errors(prep, nominal, prob)
     results = []
     for i, p in enumerate(prep):
         length = p.length
@@ -416,8 +440,8 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
             run.notes[i](f"warning: {coarse}")
             warnings.warn(coarse, UserWarning, stacklevel=3)
         n = p.target.n
-        sol = _physical(take(pick.solution, torch.tensor([i])), length)
-        s_points = pick.stations[i, :n] * length
+        sol = _physical(take(nominal, torch.tensor([i])), length)
+        s_points = prob.nominal(pick.stations[i:i + 1])[0, :n] * length
         e_clean = float(clean_e[i]) if ok and p.target.clean is not None else None
         h = run.history[i]
         e_theory = (float(candidates["theory"].e[i]) if "theory" in candidates and bool(candidates["theory"].ok[i])
@@ -427,7 +451,8 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
         reach = v["loading_distance"]
         results.append(DesignResult(
             kappa0=(pick.kappa[i] / length).cpu(), s=(prob.s_nodes * length).cpu(),
-            curve=(pick.curve[i, :n] * length).cpu(), s_points=s_points.cpu(), solution=sol, history=h,
+            curve=(prob.nominal(pick.curve[i:i + 1])[0, :n] * length).cpu(), s_points=s_points.cpu(), solution=sol,
+            history=h,
             e=float(pick.e[i]) if ok else math.nan, e_clean=e_clean,
             e_init=float(initial.e[i]) if bool(initial.ok[i]) else math.nan, e_theory=e_theory, e_direct=e_direct,
             loss=float(pick.loss[i]) * length**2, iterations=h["iteration"][-1] if h["iteration"] else 0,
@@ -447,15 +472,23 @@ def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, k
 
 
 def _assign(dst, i: int, src, j: int) -> None:
-    """Row i of State dst becomes row j of State src (its solve included)."""
+    """Row i of State dst becomes row j of State src (its solves included)."""
     for f in ("kappa", "stations", "curve", "residual", "rss", "loss", "e", "ok"):
         getattr(dst, f)[i] = getattr(src, f)[j]
+    di, sj = solve_rows(torch.tensor([i]), dst.q), solve_rows(torch.tensor([j]), src.q)
     for f in vars(dst.solution):
         if f != "s":
-            getattr(dst.solution, f)[i] = getattr(src.solution, f)[j]
+            getattr(dst.solution, f)[di] = getattr(src.solution, f)[sj]
 
 
-def _clean_errors(prep, pick, prob: Problem) -> torch.Tensor:
+def _nominal_solution(sol: Solution, prob: Problem) -> Solution:
+    """The solve of every design at its nominal eta (robust designs hold q solves per design)."""
+    if prob.q == 1:
+        return sol
+    return take(sol, torch.arange(sol.theta.shape[0] // prob.q) * prob.q + prob.nominal_q)
+
+
+def _clean_errors(prep, nominal: Solution, prob: Problem) -> torch.Tensor:
     """e_clean of every rod (unit frame: the distance / S), batched `clean_distance`; nan without clean points."""
     b = len(prep)
     have = [i for i, p in enumerate(prep) if p.target.clean is not None]
@@ -470,7 +503,7 @@ def _clean_errors(prep, pick, prob: Problem) -> torch.Tensor:
         n = prep[i].target.n
         clean[row, :n] = torch.as_tensor(prep[i].target.clean, dtype=clean.dtype) / prep[i].length
         mask[row, :n] = True
-    out[idx] = clean_distance(take(pick.solution, idx), prob.eta[idx], clean, mask)
+    out[idx] = clean_distance(take(nominal, idx), prob.eta[idx], clean, mask)
     return out
 
 
@@ -501,4 +534,4 @@ def _physical(sol: Solution, length: float) -> Solution:
                     newton_matrix=sol.newton_matrix)
 
 
-__all__ = ["design"]
+__all__ = ["design", "robust_quadrature"]

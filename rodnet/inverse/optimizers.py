@@ -14,7 +14,8 @@ import torch
 
 from .problem import Problem
 from .run import Run
-from .settings import LBFGS, GaussNewton, PaperAdam
+from .schedules import Schedule
+from .settings import LBFGS, AdamLBFGS, GaussNewton, PaperAdam
 
 
 def optimise(settings, prob: Problem, run: Run) -> None:
@@ -23,8 +24,23 @@ def optimise(settings, prob: Problem, run: Run) -> None:
         gauss_newton(settings, prob, run)
     elif isinstance(settings, LBFGS):
         lbfgs(settings, prob, run)
+    elif isinstance(settings, AdamLBFGS):
+        adam_lbfgs(settings, prob, run)
     else:
         adam(settings, prob, run)
+
+
+def adam_lbfgs(settings: AdamLBFGS, prob: Problem, run: Run) -> None:
+    """Adam for settings.adam_iter iterations, then L-BFGS on the rods still running. Each phase stops its rods
+    by its own rules (rel_tol over its own patience)."""
+    try:
+        run.settings = settings.adam
+        it = adam(settings.adam, prob, run, stop=min(settings.adam_iter, run.max_iter))
+        run.settings = settings.lbfgs
+        if run.active.any():
+            lbfgs(settings.lbfgs, prob, run, start=it)
+    finally:
+        run.settings = settings
 
 
 def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
@@ -39,7 +55,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
             return
         st = run.cur.state(idx)
         jac = prob.jacobian(st)  # (b, 2n, P)
-        w = prob.weights[idx].repeat_interleave(2, dim=1)
+        w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
         r = st.residual.reshape(idx.numel(), -1)
         g = ((jac * w[..., None]).transpose(1, 2) @ r[..., None])[..., 0]  # (b, P)
         run.set_grad_norm(idx, torch.linalg.vector_norm(2.0 * g / prob.n_points[idx, None], dim=1))
@@ -68,7 +84,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
         idx = run.active_idx()
         jac = torch.stack([cache[r][0] for r in idx.tolist()])
         g = torch.stack([cache[r][1] for r in idx.tolist()])
-        w = prob.weights[idx].repeat_interleave(2, dim=1)
+        w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
         hess = jac.transpose(1, 2) @ (jac * w[..., None])
         diag = hess.diagonal(dim1=1, dim2=2)
         diag = torch.maximum(diag, 1e-12 * diag.amax(1, keepdim=True))
@@ -112,29 +128,37 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
             linearise(it, done[run.active[done]])
 
 
-def adam(settings, prob: Problem, run: Run, max_halvings: int = 8) -> None:
+def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 0, stop: int | None = None) -> int:
+    """Adam (or the paper's preset) per rod, from iteration `start` + 1 until every rod has stopped or, with
+    `stop`, until iteration `stop` (the rods still running are left running). Returns the last iteration.
+
+    Each rod's learning rate follows its own `Schedule`; with loss_scale "initial" each rod's gradient is that
+    of its loss over its loss at `start` (Adam's step does not depend on the scale; its eps does)."""
     b1, b2 = settings.betas
     p_all = prob.n_parameters
     m = torch.zeros(run.b, p_all, dtype=prob.points.dtype)
     v = torch.zeros_like(m)
-    steps = torch.zeros(run.b, dtype=prob.points.dtype)
-    it = 0
-    while run.active.any():
+    sched = Schedule(settings, run.b, (run.max_iter if stop is None else stop) - start, prob.points.dtype)
+    scale = torch.ones(run.b, dtype=prob.points.dtype)
+    if getattr(settings, "loss_scale", "none") == "initial":
+        scale = run.cur.s.loss.clamp(min=1e-300).clone()
+    it = start
+    while run.active.any() and (stop is None or it < stop):
         it += 1
         idx = run.active_idx()
-        g = run.cur.s.grad[idx].clone()
+        g = run.cur.s.grad[idx] / scale[idx, None]
         if isinstance(settings, PaperAdam):
             g = g * settings.grad_scale
             norm = torch.linalg.vector_norm(g, dim=1, keepdim=True)
             g = g * torch.clamp(settings.clip_norm / (norm + 1e-6), max=1.0)
-        steps[idx] += 1
+        lr = sched.step(idx)
         m[idx] = b1 * m[idx] + (1 - b1) * g
         v[idx] = b2 * v[idx] + (1 - b2) * g.square()
-        bc1 = 1 - b1 ** steps[idx, None]
-        bc2 = 1 - b2 ** steps[idx, None]
+        bc1 = 1 - b1 ** sched.steps[idx, None]
+        bc2 = 1 - b2 ** sched.steps[idx, None]
         denom = v[idx].sqrt() / bc2.sqrt() + settings.eps
         prev = prob.vectors(idx)
-        new = prev - settings.lr / bc1 * m[idx] / denom
+        new = prev - lr[:, None] / bc1 * m[idx] / denom
         pending = torch.ones(idx.numel(), dtype=torch.bool)
         frac = torch.ones(idx.numel(), dtype=prev.dtype)
         for k in range(max_halvings + 1):
@@ -148,7 +172,8 @@ def adam(settings, prob: Problem, run: Run, max_halvings: int = 8) -> None:
                 sel = st.ok.nonzero().flatten()
                 acc = st.rows(sel)
                 run.accept(acc)
-                run.record(it, acc, settings.lr, grad_norm=torch.linalg.vector_norm(acc.grad, dim=1),
+                sched.observe(acc.idx, acc.loss)
+                run.record(it, acc, lr[pj[sel]] * frac[pj[sel]], grad_norm=torch.linalg.vector_norm(acc.grad, dim=1),
                            trials=[k + 1] * sel.numel())
                 pending[pj[sel]] = False
             for row in (~st.ok).nonzero().flatten().tolist():
@@ -164,6 +189,7 @@ def adam(settings, prob: Problem, run: Run, max_halvings: int = 8) -> None:
         done = idx[run.active[idx]]
         if done.numel():
             run.check(it, run.cur.state(done))
+    return it
 
 
 def _two_loop(g, s_hist, y_hist, valid):
@@ -187,14 +213,15 @@ def _two_loop(g, s_hist, y_hist, valid):
     return -r
 
 
-def lbfgs(settings: LBFGS, prob: Problem, run: Run) -> None:
+def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> None:
+    """L-BFGS per rod from iteration `start` + 1, each rod on its loss over its loss at `start`."""
     p_all, hsize = prob.n_parameters, settings.history_size
     dtype = prob.points.dtype
     scale = run.cur.s.loss.clamp(min=1e-300).clone()  # each rod sees loss / its initial loss
     s_hist = torch.zeros(run.b, hsize, p_all, dtype=dtype)
     y_hist = torch.zeros_like(s_hist)
     valid = torch.zeros(run.b, hsize, dtype=torch.bool)
-    it = 0
+    it = start
     while run.active.any():
         it += 1
         idx = run.active_idx()
@@ -252,4 +279,4 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run) -> None:
             run.check(it, run.cur.state(done))
 
 
-__all__ = ["adam", "gauss_newton", "lbfgs", "optimise"]
+__all__ = ["adam", "adam_lbfgs", "gauss_newton", "lbfgs", "optimise"]

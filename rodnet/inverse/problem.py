@@ -32,6 +32,13 @@ def quiet_grid():
         yield
 
 
+def solve_rows(idx: torch.Tensor, q: int) -> torch.Tensor:
+    """The solve rows of designs idx when each design has q solves (design-major)."""
+    if q == 1:
+        return idx
+    return (idx[:, None] * q + torch.arange(q, device=idx.device)).flatten()
+
+
 def take(sol: Solution, idx: torch.Tensor) -> Solution:
     """The rods idx of a batched Solution (s is shared)."""
     return Solution(**{f.name: getattr(sol, f.name) if f.name == "s" else getattr(sol, f.name)[idx]
@@ -60,13 +67,14 @@ class State:
     e: torch.Tensor  # (b,) mean_i |r_i| (unit frame = e of the physical frame)
     ok: torch.Tensor  # (b,) bool
     grad: torch.Tensor | None = None  # (b, P) d loss / d phi (first-order optimisers)
+    q: int = 1  # solves per design (robust design: one per eta quadrature point; solution rows b * q + k)
 
     def rows(self, sel: torch.Tensor) -> State:
         """The rows sel (positions in this state, not rod numbers)."""
-        vals = {f.name: getattr(self, f.name) for f in fields(self)}
-        out = {k: (take(v, sel) if isinstance(v, Solution) else (None if v is None else v[sel]))
+        vals = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "q"}
+        out = {k: (take(v, solve_rows(sel, self.q)) if isinstance(v, Solution) else (None if v is None else v[sel]))
                for k, v in vals.items()}
-        return State(**out)
+        return State(**out, q=self.q)
 
 
 class Store:
@@ -78,11 +86,13 @@ class Store:
     def put(self, st: State) -> None:
         pos = st.idx
         for f in fields(State):
+            if f.name in ("idx", "q"):
+                continue
             v, new = getattr(self.s, f.name), getattr(st, f.name)
-            if f.name == "idx" or new is None:
+            if new is None:
                 continue
             if isinstance(v, Solution):
-                put(v, pos, new)
+                put(v, solve_rows(pos, st.q), new)
             elif v is None:
                 continue
             else:
@@ -105,11 +115,19 @@ class Problem:
         offset: (B, N) fixed part of kappa0 S (keep_remainder); guess: (B, N) theta to start the first solve
             from, or None (a cold solve, by loading).
         gradient: how first-order optimisers get d Gamma / d kappa0 (`rodnet.deformed_curve`).
+        factors, qweights: robust design (docs/design.md §7): each design is solved at eta x factors[k] (Q,),
+            and its loss is the qweights-weighted mean over them (the expected loss); None: one solve at eta.
     """
 
     def __init__(self, surrogate: nn.Module, s_nodes, points, weights, stations, project, eta, theta0, effects,
-                 options: SolverOptions, gradient: str, offset, guess):
+                 options: SolverOptions, gradient: str, offset, guess, factors=None, qweights=None):
         self.surrogate, self.s_nodes = surrogate, s_nodes
+        self.q = 1 if factors is None else int(factors.numel())
+        self.factors = torch.ones(1, dtype=points.dtype) if factors is None else factors
+        self.qweights = torch.ones(1, dtype=points.dtype) if qweights is None else qweights
+        self.nominal_q = int((self.factors - 1.0).abs().argmin())
+        self.n = points.shape[1]
+        stations = stations[:, None].expand(-1, self.q, -1).reshape(stations.shape[0], -1)
         self.points, self.weights, self.stations = points, weights, stations.clone()
         self.project, self.eta, self.theta0, self.effects = project, eta, theta0, tuple(effects)
         self.options, self.gradient, self.offset, self.guess = options, gradient, offset, guess
@@ -139,13 +157,30 @@ class Problem:
         return self.surrogate(self.s_nodes)[idx] + self.offset[idx]
 
     def scene(self, idx: torch.Tensor) -> Scene:
-        return Scene(eta=self.eta[idx], length=1.0, theta0=self.theta0[idx], effects=self.effects)
+        """The scene of the solves of designs idx (q per design)."""
+        if self.q == 1:
+            return Scene(eta=self.eta[idx], length=1.0, theta0=self.theta0[idx], effects=self.effects)
+        eta = (self.eta[idx, None] * self.factors).flatten()
+        return Scene(eta=eta, length=1.0, theta0=self.theta0[idx].repeat_interleave(self.q), effects=self.effects)
+
+    def expand(self, v: torch.Tensor) -> torch.Tensor:
+        """Rows per design -> rows per solve."""
+        return v if self.q == 1 else v.repeat_interleave(self.q, 0)
+
+    def residual_weights(self, idx: torch.Tensor) -> torch.Tensor:
+        """(b, q n) weights of the residual rows of designs idx: w_i, times the quadrature weight."""
+        w = self.weights[idx]
+        return w if self.q == 1 else (self.qweights[:, None] * w[:, None, :]).reshape(idx.numel(), -1)
+
+    def nominal(self, v: torch.Tensor) -> torch.Tensor:
+        """(b, q n, ...) per-point rows -> the nominal eta's (b, n, ...)."""
+        return v if self.q == 1 else v[:, self.nominal_q * self.n:(self.nominal_q + 1) * self.n]
 
     def start(self, idx: torch.Tensor):
-        """Warm start of rods idx: their last accepted solve, else the shape guess, else cold."""
+        """Warm start of designs idx: their last accepted solves, else the shape guess, else cold."""
         if self.solution is not None:
-            return take(self.solution, idx)
-        return None if self.guess is None else self.guess[idx]
+            return take(self.solution, solve_rows(idx, self.q))
+        return None if self.guess is None else self.expand(self.guess[idx])
 
     # -- scoring --------------------------------------------------------------------------------
     def score(self, idx: torch.Tensor, kappa: torch.Tensor | None = None, with_grad: bool = False,
@@ -163,35 +198,44 @@ class Problem:
                 kappa = self.kappa(idx)
         kap = kappa.detach()
         scene = self.scene(idx)
-        if not torch.isfinite(kap).all(1).all():
-            bad = ~torch.isfinite(kap).all(1)
+        b, q, n = idx.numel(), self.q, self.n
+        bad = ~torch.isfinite(kap).all(1)
+        if bad.any():
             kap = torch.where(bad[:, None], 0.0, kap)
-        else:
-            bad = torch.zeros(idx.numel(), dtype=torch.bool, device=kap.device)
+        if init is None:
+            init = self.start(idx)
+        elif isinstance(init, torch.Tensor):
+            init = self.expand(init)
+        elif init == "cold":
+            init = None
         with torch.no_grad(), quiet_grid():
-            sol = solve(kap, scene, options=self.options, init=self.start(idx) if init is None else init)
-        stations = self.stations[idx]
-        if bool(self.project[idx].any()):
-            feet = project_feet(sol, scene.eta, self.points[idx], stations)
-            stations = torch.where(self.project[idx, None], feet, stations)
+            sol = solve(self.expand(kap), scene, options=self.options, init=init)
+        stations = self.stations[idx].reshape(b * q, n)
+        points = self.expand(self.points[idx])
+        project = self.expand(self.project[idx])
+        if bool(project.any()):
+            feet = project_feet(sol, scene.eta, points, stations)
+            stations = torch.where(project[:, None], feet, stations)
         h = 1.0 / (self.s_nodes.numel() - 1)
-        curve = hermite_curve(h, sol.x, sol.y, sol.theta, stations)
-        w = self.weights[idx]
-        residual = (curve - self.points[idx]) * (w > 0)[..., None]
+        curve = hermite_curve(h, sol.x, sol.y, sol.theta, stations).reshape(b, q * n, 2)
+        stations = stations.reshape(b, q * n)
+        w = self.residual_weights(idx)
+        residual = (curve - points.reshape(b, q * n, 2)) * (w > 0)[..., None]
         rss = (w[..., None] * residual.square()).sum((1, 2))
         loss = rss / self.n_points[idx]
-        e = residual.norm(dim=-1).sum(1) / self.n_points[idx]
-        ok = sol.converged & torch.isfinite(loss) & ~bad
-        state = State(idx, kap, sol, stations, curve, residual, rss, loss, e, ok)
+        e = self.nominal(residual).norm(dim=-1).sum(1) / self.n_points[idx]
+        conv = sol.converged.view(b, q).all(1)
+        ok = conv & torch.isfinite(loss) & ~bad
+        state = State(idx, kap, sol, stations, curve, residual, rss, loss, e, ok, q=q)
         if with_grad:
-            state.grad = torch.zeros(idx.numel(), self.n_parameters, dtype=kap.dtype, device=kap.device)
+            state.grad = torch.zeros(b, self.n_parameters, dtype=kap.dtype, device=kap.device)
             j = ok.nonzero().flatten()
             if j.numel():
-                sub = take(sol, j)
+                rows = solve_rows(j, q)
                 with quiet_grid():
-                    cg = deformed_curve(kappa[j], self.scene(idx[j]), stations[j], gradient=self.gradient,
-                                        options=self.options, solution=sub)
-                r = cg - self.points[idx[j]]
+                    cg = deformed_curve(self.expand(kappa[j]), self.scene(idx[j]), stations[j].reshape(-1, n),
+                                        gradient=self.gradient, options=self.options, solution=take(sol, rows))
+                r = cg.reshape(j.numel(), q * n, 2) - points.reshape(b, q * n, 2)[j]
                 lg = (w[j, :, None] * r.square()).sum((1, 2)) / self.n_points[idx[j]]
                 scale = torch.ones_like(lg) if loss_scale is None else loss_scale[j]
                 (lg / scale).sum().backward()
@@ -221,16 +265,21 @@ class Problem:
         surrogate. With placement "project" each point's rows are projected onto the curve's normal there:
         a tangential move is taken up by the point's foot (variable projection)."""
         idx = state.idx
+        b, q, n = idx.numel(), self.q, self.n
         jphi = self.surrogate_jacobian(idx)
+        if jphi.ndim == 3:
+            jphi = self.expand(jphi)
+        stations = state.stations.reshape(b * q, n)
         with quiet_grid():
-            t = curve_tangents(state.solution, self.scene(idx), state.stations, jphi, self.options)  # (b, n, 2, P)
-        t = t * (self.weights[idx] > 0)[..., None, None]
-        if bool(self.project[idx].any()):
-            th = _angles(state.solution, state.stations)
-            nrm = torch.stack((-torch.sin(th), torch.cos(th)), -1)  # (b, n, 2)
+            t = curve_tangents(state.solution, self.scene(idx), stations, jphi, self.options)  # (b q, n, 2, P)
+        project = self.expand(self.project[idx])
+        if bool(project.any()):
+            th = _angles(state.solution, stations)
+            nrm = torch.stack((-torch.sin(th), torch.cos(th)), -1)  # (b q, n, 2)
             proj = nrm[..., :, None] * (nrm[..., :, None] * t).sum(2, keepdim=True)
-            t = torch.where(self.project[idx, None, None, None], proj, t)
-        return t.reshape(idx.numel(), -1, t.shape[-1])
+            t = torch.where(project[:, None, None, None], proj, t)
+        t = t.reshape(b, q * n, 2, -1) * (self.residual_weights(idx) > 0)[..., None, None]
+        return t.reshape(b, -1, t.shape[-1])
 
 
 def _angles(sol: Solution, s: torch.Tensor) -> torch.Tensor:

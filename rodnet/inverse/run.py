@@ -147,7 +147,7 @@ class Run:
                 iteration=h["iteration"][-1], loss=h["loss"][-1], e=h["e"][-1], grad_norm=h["grad_norm"][-1],
                 lr=h["lr"][-1], residual=h["residual"][-1], newton_iterations=h["newton_iterations"][-1],
                 kappa0=cur.kappa[rod].cpu().numpy() / length, s_nodes=s_unit * length,
-                curve=cur.curve[rod, :n].cpu().numpy() * length, points=self.points[rod],
+                curve=self.prob.nominal(cur.curve[rod:rod + 1])[0, :n].cpu().numpy() * length, points=self.points[rod],
                 is_best=self.last_best[rod], trials=h["trials"][-1], rod=rod)
             for cb in self.callbacks:
                 cb.on_iteration(rec)

@@ -17,15 +17,54 @@ PLACEMENTS = ("auto", "fixed", "project")
 CONVERGED_STOPS = ("discrepancy", "loss_threshold", "paper_threshold", "first_order")
 
 
+SCHEDULES = ("constant", "cosine", "plateau")
+LOSS_SCALES = ("initial", "none")
+
+
+def _check_schedule(settings) -> None:
+    """ValueError naming a bad schedule field; betas as a tuple (a config gives a list, and the engine groups
+    rods by settings, which must hash)."""
+    object.__setattr__(settings, "betas", tuple(float(b) for b in settings.betas))
+    if settings.schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {settings.schedule!r}")
+    if settings.loss_scale not in LOSS_SCALES:
+        raise ValueError(f"loss_scale must be one of {LOSS_SCALES}, got {settings.loss_scale!r}")
+    if not (settings.lr > 0 and 0 <= settings.lr_min <= settings.lr):
+        raise ValueError(f"need lr > 0 and 0 <= lr_min <= lr, got lr={settings.lr!r}, lr_min={settings.lr_min!r}")
+    for name in ("warmup", "plateau") + (() if settings.decay_iter is None else ("decay_iter",)):
+        value = getattr(settings, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "warmup" else 1):
+            raise ValueError(f"{name} must be an integer >= {0 if name == 'warmup' else 1}, got {value!r}")
+    if not 0 < settings.factor < 1:
+        raise ValueError(f"factor must be in (0, 1), got {settings.factor!r}")
+
+
 @dataclass(frozen=True)
 class Adam:
-    """Adam on the surrogate parameters, per rod (the update of torch.optim.Adam, elementwise)."""
+    """Adam on the surrogate parameters, per rod (the update of torch.optim.Adam, elementwise), with a
+    learning-rate schedule per rod (`rodnet.inverse.schedules`).
 
-    lr: float = 1e-3  # step size
+    The schedule: a linear warm-up over `warmup` iterations to `lr`, then "cosine" down to `lr_min` over
+    `decay_iter` iterations (None: the rest of max_iter), "plateau" (lr times `factor` whenever the best loss
+    has not improved by a fraction `threshold` over `plateau` iterations, down to `lr_min`), or "constant".
+    """
+
+    lr: float = 1e-3  # peak step size
     betas: tuple[float, float] = (0.9, 0.999)  # moment decay rates
-    eps: float = 1e-8  # denominator guard
+    eps: float = 1e-8  # denominator guard, on the gradient of the loss over its scale (`loss_scale`)
+    schedule: str = "constant"  # constant | cosine | plateau
+    warmup: int = 0  # iterations of linear warm-up to lr
+    lr_min: float = 0.0  # where the cosine or plateau decay ends
+    decay_iter: int | None = None  # cosine: iterations from lr to lr_min (None: max_iter - warmup)
+    factor: float = 0.5  # plateau: lr times this ...
+    plateau: int = 50  # ... once the best loss has not improved for this many iterations ...
+    threshold: float = 1e-2  # ... by this fraction
+    loss_scale: str = "initial"  # initial: Adam sees loss / the rod's initial loss | none: the loss as it is
     patience: int = 20  # rel_tol compares the best loss with the best `patience` iterations earlier
     name: ClassVar[str] = "adam"
+
+    def __post_init__(self):
+        _check_schedule(self)
 
 
 @dataclass(frozen=True)
@@ -77,6 +116,30 @@ class GaussNewton:
     name: ClassVar[str] = "gauss_newton"
 
 
-OPTIMIZERS = {cls.name: cls for cls in (Adam, PaperAdam, LBFGS, GaussNewton)}
+@dataclass(frozen=True)
+class AdamLBFGS:
+    """The usual hand-over: `adam` for `adam_iter` iterations (its cosine decays over them unless it says
+    otherwise), then `lbfgs` from where Adam stopped, its history empty and its loss over the loss there.
+    Adam finds the basin from a far start; L-BFGS converges in it."""
 
-__all__ = ["Adam", "CONVERGED_STOPS", "GaussNewton", "INITS", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam"]
+    adam: Adam = Adam(lr=1e-2, schedule="cosine", lr_min=1e-3)
+    lbfgs: LBFGS = LBFGS()
+    adam_iter: int = 100  # Adam iterations before the hand-over
+    name: ClassVar[str] = "adam_lbfgs"
+
+    def __post_init__(self):
+        if isinstance(self.adam_iter, bool) or not isinstance(self.adam_iter, int) or self.adam_iter < 0:
+            raise ValueError(f"adam_iter must be an integer >= 0, got {self.adam_iter!r}")
+        if not isinstance(self.adam, Adam) or not isinstance(self.lbfgs, LBFGS):
+            raise ValueError(f"adam must be an Adam and lbfgs an LBFGS, got {type(self.adam).__name__} and "
+                             f"{type(self.lbfgs).__name__}")
+
+    @property
+    def patience(self) -> int:
+        """rel_tol's window: L-BFGS's (Adam's phase is bounded by adam_iter)."""
+        return self.lbfgs.patience
+
+
+OPTIMIZERS = {cls.name: cls for cls in (Adam, PaperAdam, LBFGS, GaussNewton, AdamLBFGS)}
+
+__all__ = ["Adam", "AdamLBFGS", "LOSS_SCALES", "SCHEDULES", "CONVERGED_STOPS", "GaussNewton", "INITS", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam"]
