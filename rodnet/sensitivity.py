@@ -96,16 +96,6 @@ def parameter_jacobian(kappa0: torch.Tensor, scene: Scene, s: torch.Tensor, solu
     return pos.detach(), jac.detach()
 
 
-def theta_at(solution: Solution, s: torch.Tensor) -> torch.Tensor:
-    """Tangent angle (B, n) at s (B, n), linear between nodes (as `project_feet` uses it)."""
-    n = solution.theta.shape[1]
-    h = float(solution.s[-1]) / (n - 1)
-    u = (s / h).clamp(0, n - 1 - 1e-12)
-    j = u.floor().long().clamp(max=n - 2)
-    w = u - j
-    return torch.gather(solution.theta, 1, j) * (1 - w) + torch.gather(solution.theta, 1, j + 1) * w
-
-
 # -- the eta interval --------------------------------------------------------------------------------------
 
 def eta_interval(eta: float, eta_uncertainty: float) -> tuple[float, float]:
@@ -281,4 +271,4 @@ def tolerance(kappa0, s_nodes, eta: float, eta_uncertainty: float = DEFAULT_ETA_
 
 
 __all__ = ["DEFAULT_ETA_UNCERTAINTY", "eta_interval", "eta_quadrature", "parameter_jacobian", "sensitivity",
-           "theta_at", "tolerance"]
+           "tolerance"]
