@@ -21,6 +21,7 @@ g(v) = J_p^T v is linear in v, and d g_k / d v is column k.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -147,7 +148,9 @@ def _as_nodes(kappa0, s_nodes) -> tuple[torch.Tensor, float]:
 
 
 def _solve_checked(kappa0, scene, options, what: str) -> Solution:
-    sol = solve(kappa0, scene, options=options)
+    with warnings.catch_warnings():  # the design's own solve has said so already, for this very kappa0
+        warnings.filterwarnings("ignore", message="the grid is too coarse")
+        sol = solve(kappa0, scene, options=options)
     if not bool(sol.converged.all()):
         bad = (~sol.converged).nonzero().flatten().tolist()
         raise RuntimeError(f"{what}: the forward solve did not converge for rods {bad}")
