@@ -19,6 +19,7 @@ gradient: adjoint  # adjoint | autograd | odeint_adjoint | finite_difference: d 
 max_iter: 100      # optimiser iterations
 branch: target     # target: follow the equilibrium nearest the target | loading: the one loading reaches
 placement: auto    # auto | fixed | project: measured points at the target's s, or each at its foot on the rod
+robust: false      # true: minimise the expected loss over eta (1 +- rod.eta_uncertainty) (docs/design.md §7)
 arc_length: known  # known | chord | chord-known-length: the s assigned to measured points (targets.measure)
 stopping:
   loss_threshold: 0.0  # stop once the MSE loss is at or below this

@@ -173,7 +173,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
                             discrepancy=None if st.discrepancy is None else float(st.discrepancy),
                             placement=cfg.placement, callbacks=callbacks, device=device, dtype=dtype,
                             n_nodes=n_nodes, solver_options=options, effects=effects, seed=int(cfg.seed),
-                            branch=cfg.branch)
+                            branch=cfg.branch, robust=bool(cfg.get("robust", False)),
+                            eta_uncertainty=float(cfg.rod.get("eta_uncertainty") or 0.0))
         else:
             result = _baseline(cfg, target, eta, effects, options, n_nodes, device, dtype)
             if tb is not None:
