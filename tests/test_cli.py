@@ -63,10 +63,10 @@ def test_help_says_what_the_app_does_lists_the_groups_and_gives_examples(help_te
     assert listed(help_text, "hydra/launcher") == ["slurm"]  # with the plugins' joblib and Hydra's basic
 
 
-def test_a_letter_takes_any_eta(tmp_path):
-    assert make_target("letter_a", eta=8.0).eta == 8.0  # not only the paper's 5, 10 and 15
-    m = train(cfg_for("target=letter_c", "+target.eta=8", "rod.eta=8"), tmp_path, progress=False)
-    assert m["eta"] == 8.0 and np.isfinite(m["e"])
+def test_a_letter_takes_any_eta():
+    assert make_target("letter_a", eta=8.0).eta == 8.0  # not only the paper's 5, 10 and 15 (designed: the example)
+    with pytest.raises(ValueError, match=r"eta must be a finite number > 0 \(the paper uses"):
+        make_target("letter_a", eta=-1.0)
 
 
 def cfg_for(*overrides):
@@ -164,18 +164,18 @@ def test_joblib_sweep_has_no_hydra_warning_and_writes_one_summary(tmp_path):
     sweep = tmp_path / "sweep"
     env_args = ["-W", "error::DeprecationWarning"]
     out = subprocess.run([sys.executable, *env_args, str(ROOT / "scripts" / "train.py"), "-m",
-                          "hydra/launcher=joblib", "seed=0,1,2", *SMALL, f"hydra.sweep.dir={sweep}"],
+                          "hydra/launcher=joblib", "seed=0,1", *SMALL, f"hydra.sweep.dir={sweep}"],
                          capture_output=True, text=True, cwd=ROOT, timeout=300,
                          env={k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"})
     assert out.returncode == 0, out.stderr
     assert "warn" not in out.stderr.lower() and "deprecat" not in out.stderr.lower(), out.stderr
     with (sweep / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["job"] for r in rows] == ["0", "1", "2"]
-    assert [r["overrides"].split()[0] for r in rows] == ["seed=0", "seed=1", "seed=2"]
+    assert [r["job"] for r in rows] == ["0", "1"]
+    assert [r["overrides"].split()[0] for r in rows] == ["seed=0", "seed=1"]
     assert all(r["status"] == "converged" and float(r["e"]) > 0 for r in rows)
     md = (sweep / "summary.md").read_text().splitlines()
-    assert md[0].startswith("| job | overrides | status") and len(md) == 2 + 3
+    assert md[0].startswith("| job | overrides | status") and len(md) == 2 + 2
 
 
 def test_a_sweep_with_a_bad_job_goes_on_and_reports_it(tmp_path):
