@@ -4,7 +4,8 @@
   fit theta(s) by polynomial regression of a fixed degree, then solve a linear second-order boundary value
   problem for kappa0' and integrate it from the free end.
 - `direct_inverse`: the statics shortcut of docs/physics.md §3, kappa0 = theta' - eta * Mbar with
-  Mbar(s) = -int_s^S (x(t) - x(s)) dt = -int_s^S (S - t) cos(theta(t)) dt, on a noise-aware fit of theta.
+  Mbar(s) = -int_s^S (x(t) - x(s)) dt = -int_s^S (S - t) cos(theta(t)) dt, on the target's noise-aware fit of
+  theta (`rodnet.targets.curvefit.fit_target`, fitted once per target and cached).
 - `evaluate_e`: solve the forward rod for a designed kappa0 and score it as the paper does.
 
 A note on the two: for gravity alone the internal force is V = (S - s) cos(theta), T = (s - S) sin(theta)
@@ -27,6 +28,7 @@ from scipy.interpolate import CubicHermiteSpline, CubicSpline
 from .scene import Scene
 from .shooting import Solution, SolverOptions, solve
 from .targets.base import Target
+from .targets.curvefit import CurveFit, fit_curve, fit_target
 from .targets.fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent, legendre_basis
 from .targets.geometry import Quadrature, distance_to_polyline
 
@@ -42,7 +44,7 @@ def _check_common(target: Target, eta: float, n_nodes: int) -> None:
         raise ValueError(f"n_nodes must be an integer >= 2, got {n_nodes!r}")
 
 
-def _hanging_moment(fit: ThetaFit, s: np.ndarray) -> np.ndarray:
+def _hanging_moment(fit: ThetaFit | CurveFit, s: np.ndarray) -> np.ndarray:
     """Mbar(s) = -int_s^S (S - t) cos(theta(t)) dt at sorted s (N,) (moment of the hanging part, fact 2)."""
     length = fit.length
     quad = Quadrature(np.append(s, length), length)
@@ -51,30 +53,40 @@ def _hanging_moment(fit: ThetaFit, s: np.ndarray) -> np.ndarray:
     return -(cum[-1] - cum[:-1])
 
 
-def direct_kappa0(fit: ThetaFit, eta: float, n_nodes: int) -> torch.Tensor:
-    """kappa0 = theta' - eta * Mbar on N uniform nodes over [0, S] from a theta fit; (N,) float64."""
+def direct_kappa0(fit: ThetaFit | CurveFit, eta: float, n_nodes: int) -> torch.Tensor:
+    """kappa0 = theta' - eta * Mbar on N uniform nodes over [0, S], S = fit.length, from a theta fit (anything
+    with .theta(s, derivative) and .length); (N,) float64."""
     s = np.linspace(0.0, fit.length, n_nodes)
     return torch.from_numpy(fit.theta(s, 1) - eta * _hanging_moment(fit, s))
 
 
 def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int | None = None,
-                   fit: ThetaFit | None = None, degrees=None) -> torch.Tensor:
-    """The direct statics inverse (docs/physics.md §3): kappa0 (N,) float64 on N uniform nodes over [0, S].
+                   fit: ThetaFit | CurveFit | None = None, degrees=None) -> torch.Tensor:
+    """The direct statics inverse (docs/physics.md §3): kappa0 (N,) float64 on N uniform nodes over [0, S],
+    S = target.length.
 
-    theta(s) is a Legendre-series fit on the positions (`fit_theta_positions`, clamp angle target.theta0),
-    whose degree is chosen from the noise unless `degree` is given: the discrepancy principle when
-    target.sigma is known and > 0, GCV otherwise (`fit_theta_auto`). When target.s is the chord length of the
-    measured points, one scale factor on s is fitted too (docs/physics.md §5). A ready `fit` can be passed instead.
+    theta(s) is the target's fit (`fit_target`, cached in target.meta): at its exact s a penalised Legendre
+    series, smoothed by robust UBRE when target.sigma > 0 is known and robust GCV otherwise; at chord-length s a
+    P-spline with every point at its foot (docs/physics.md §5). A target whose length is unknown is fitted
+    with S = target.length and theta0 = target.theta0 taken as known, since that is the rod the kappa0 is
+    for (the design estimates them with `fit_target` first). degree: a fixed-degree `fit_theta_positions`
+    instead; degrees: the largest is the Legendre degree of the fit (`fit_theta_auto`). A ready `fit` can be
+    passed instead.
     """
     _check_common(target, eta, n_nodes)
     if fit is None:
         chord = target.s_is_chord
-        if degree is None:
-            fit = fit_theta_auto(target.points, target.s, target.length, target.theta0, target.sigma,
-                                 s_is_chord=chord, degrees=degrees)
-        else:
+        if degree is not None:
             fit = fit_theta_positions(target.points, target.s, target.length, degree, target.theta0,
                                       fit_scale=chord)
+        elif degrees is not None:
+            fit = fit_theta_auto(target.points, target.s, target.length, target.theta0, target.sigma,
+                                 s_is_chord=chord, degrees=degrees)
+        elif target.length_known:
+            fit = fit_target(target)
+        else:
+            fit = fit_curve(target.points, target.s, target.length, target.theta0, target.sigma,
+                            placement="project")
     return direct_kappa0(fit, eta, n_nodes)
 
 

@@ -272,15 +272,19 @@ def test_target_checks_its_fields():
     assert t.s_is_chord and t.length == pytest.approx(_arc_length(pts))
 
 
-def test_auto_fit_degree_follows_the_noise():
-    # Discrepancy principle: more noise, fewer resolvable details, a lower degree; the chosen fit leaves an
-    # rss at the noise level it was told about (within the chi-square spread), neither above nor far below.
+def test_auto_fit_smoothing_follows_the_noise():
+    # More noise, fewer resolvable details: the smoothing choice (robust UBRE with the known sigma) leaves fewer
+    # effective parameters, the fit's rss sits at the noise level it was told about (between the expected rss
+    # of an unbiased fit with edf parameters, sigma^2 (m - 2 edf), and that of the noise alone plus 3 of its
+    # chi-square spreads), and the sigma it estimates is the one the points were measured with.
     base = letter_u(n_points=201)
-    degrees = []
+    edfs = []
     for sigma in (1e-4, 1e-3, 1e-2):
         m = measure(base, sigma=sigma, seed=0)
         fit = fit_theta_auto(m.points, m.s, m.length, m.theta0, m.sigma)
-        degrees.append(fit.degree)
-        dof = fit.n_obs - fit.n_params
-        assert 0.7 * sigma**2 * dof <= fit.rss <= sigma**2 * (dof + 2 * math.sqrt(2 * dof))
-    assert degrees[0] > degrees[1] > degrees[2], degrees
+        edfs.append(fit.edf)
+        n = fit.n_obs
+        assert n == 2 * m.n
+        assert 0.8 * sigma**2 * (n - 2 * fit.edf) <= fit.rss <= sigma**2 * (n + 3 * math.sqrt(2 * n))
+        assert 0.85 <= fit.sigma / sigma <= 1.15
+    assert edfs[0] > edfs[1] > edfs[2], edfs

@@ -11,7 +11,7 @@ import math
 
 from .base import Target, check_order, check_points
 from .curvefit import CurveFit, fit_curve, fit_target
-from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_projected, fit_theta_tangent
+from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent
 from .geometry import chord_length, positions_from_theta
 from .image import trace_image
 from .io import load_points, save_points
@@ -135,7 +135,6 @@ __all__ = [
     "cross",
     "fit_theta_auto",
     "fit_theta_positions",
-    "fit_theta_projected",
     "fit_theta_tangent",
     "from_file",
     "from_image",

@@ -1,56 +1,224 @@
-"""Orthogonal-distance fit of a smooth curve to measured points whose positions along the rod are unknown.
+"""One smooth fit of the tangent angle theta(s) to measured points, for every kind of target.
 
-This is how rodnet reads real data (a traced photo, a scan, a point file): the points come in order, but the
-arc length of each one is unknown (their chord length carries the noise, docs/physics.md §5), the rod length
-may be unknown (the noisy polyline is longer than the rod), and so may the noise level and the clamp angle.
+`fit_target(target)` is the entry point a design uses: it fits each target once and caches the fit in
+target.meta. Two placements of the points along the rod, chosen from what the target knows:
+- *fixed* (the paper protocol: s are exact arc lengths and the length is known): the points stay at their s,
+  and both components of Gamma(s_i) - p_i are residuals;
+- *project* (chord-length s or an unknown length, as real data come, docs/physics.md §5): every point is moved
+  to its *foot* on the curve, and only the normal residual n_i . (Gamma(s_i) - p_i) is left.
+`fit_curve(points, ...)` does either and returns a `CurveFit`: theta(s), every point's *station* (the arc
+length of its foot, or its given s), the rod length (given, or estimated with the last point as the free end),
+the clamp angle theta(0) (given or estimated), and the noise level estimated from the residuals.
 
-`fit_curve(points, ...)` fits the tangent angle theta(s) of a curve clamped at the first point and returns a
-`CurveFit`: the curve, every point's *station* (the arc length of its foot on the fitted curve), the rod length
-(given, or estimated with the last point taken as the free end), the clamp angle theta(0) (given or
-estimated), and the noise level estimated from the residuals.
+The model. theta(u), u = s / L, is a linear combination of a basis, with a roughness penalty lam * c^T P c:
+- a Legendre series with the penalty int_0^1 (d^4 theta / du^4)^2 du (the "fixed" default): spectrally
+  accurate on smooth curves, so clean points give theta' to ~1e-8 (the direct inverse, docs/physics.md §3,
+  needs theta'), and theta cubic in s costs nothing;
+- a cubic B-spline on uniform knots with a third-difference penalty (a P-spline, the "project" default): it
+  bends as sharply as the data ask (near-corners of handwriting) without the ringing of a global polynomial.
+The positions are Gamma(s) = L * int_0^{s/L} (cos, sin) theta du, by 4-point Gauss-Legendre panels on a
+u-grid. With fixed stations the panels also break at every station, so Gamma is exact there; with moving
+stations the grid is uniform and Gamma is read off by cubic Hermite interpolation (exact tangent), so the cost
+grows with the number of points only by one interpolation each.
 
-The model. theta(u) = sum_j c_j B_j(u) is a cubic B-spline in u = s / L on `knots` uniform intervals, with a
-second-difference penalty lam * |D2 c|^2 (a P-spline): it bends as sharply as the data ask (corners of
-handwriting) without the ringing of a global polynomial. The positions are
-Gamma(s) = L * int_0^{s/L} (cos theta, sin theta) du, integrated by 4-point Gauss-Legendre panels on a uniform
-u-grid and read off at the stations by cubic Hermite interpolation (exact tangent), so the cost does not grow
-with the number of points beyond one interpolation per point.
-
-The fit. Gauss-Newton on the *normal* residuals rho_i = n_i . (Gamma(s_i) - p_i): with every station at its
-point's foot the tangential residual is zero, and its derivative with respect to the station vanishes, so the
-reduced Jacobian is n_i . dGamma(s_i)/dc (variable projection). After each step the stations are moved to the
-new feet by Newton steps along the curve. The last point, when the length is estimated, stays at the free end
-s = L and keeps both residual components, which fixes L. At every Gauss-Newton step the smoothing weight lam
-is chosen on the linearised problem: by generalised cross-validation (GCV) when sigma is unknown, by the
-discrepancy principle when it is known. Finally sigma_hat^2 = rss / (m - edf), with edf the trace of the hat
-matrix: the normal residuals of a fit at the noise floor carry sigma^2 each.
+The fit is Gauss-Newton on the residuals, from the tangent angles of a smooth curve through the points. The
+smoothing weight lam is chosen afresh on every linearised problem from one decomposition
+(`rodnet.targets.smoothing`): with sigma known, by robust UBRE (fixed) or the discrepancy principle (project);
+without it, by robust GCV. With the "project" placement the reduced Jacobian is the normal projection of
+dGamma(s_i)/dc (at a foot the tangential residual and its derivative in the station vanish: variable
+projection); after each step the stations move to the new feet by Newton steps along the curve. The last point,
+when the length is estimated, stays at s = L and keeps both residual components, which fixes L. Finally
+sigma_hat^2 = rss / (m - edf), edf the trace of the hat matrix.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from numpy.polynomial import legendre as L
 from scipy.interpolate import BSpline
 
+from .smoothing import Smoother
+
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
-PENALTY_ORDER = 3  # differences of the coefficients penalised: theta quadratic in s costs nothing
-GCV_GAMMA = 1.4  # the robust GCV factor (Kim and Gu 2004): plain GCV (1.0) now and then undersmooths
-LAMBDAS = np.logspace(-9.0, 3.0, 37)  # smoothing weights tried, relative to trace(J^T J) / trace(P)
+PLACEMENTS = ("fixed", "project")
+FIT_PANELS = 256  # grid panels (at least) while fitting, and for a fit's positions
+MAX_DEGREE = 40  # Legendre degree of a fixed-placement fit: min(MAX_DEGREE, n / 3)
+
+
+class BSplineBasis:
+    """Cubic B-splines on `intervals` uniform knot intervals of [0, 1]."""
+
+    kind = "bspline"
+    penalty_order = 3  # third differences: theta quadratic in s costs nothing
+
+    def __init__(self, intervals: int):
+        self.intervals = int(intervals)
+        self.key = (self.kind, self.intervals)
+        self.knots = np.concatenate(([0.0] * 3, np.linspace(0.0, 1.0, self.intervals + 1), [1.0] * 3))
+        self.size = len(self.knots) - 4
+        self.constant = np.ones(self.size)  # the coefficients of theta = 1 (partition of unity)
+
+    def matrix(self, u: np.ndarray, nu: int = 0) -> np.ndarray:
+        """d^nu B_j / du^nu at u (m,) in [0, 1]: (m, size)."""
+        u = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
+        if nu == 0:
+            return BSpline.design_matrix(u, self.knots, 3).toarray()
+        return BSpline(self.knots, np.eye(self.size), 3, extrapolate=False)(u, nu)
+
+    def value(self, coef: np.ndarray, u: np.ndarray, nu: int = 0) -> np.ndarray:
+        return BSpline(self.knots, coef, 3, extrapolate=False)(np.clip(u, 0.0, 1.0), nu)
+
+    def penalty(self, order: int | None = None) -> np.ndarray:
+        d = np.diff(np.eye(self.size), n=order or self.penalty_order, axis=0)
+        return d.T @ d
+
+    def panels(self, at_least: int) -> int:
+        """A panel count >= at_least whose edges include every knot (the integrand is smooth per panel)."""
+        return self.intervals * max(1, -(-at_least // self.intervals))
+
+
+class LegendreBasis:
+    """Legendre polynomials P_j(2 u - 1), j = 0..degree, on [0, 1]."""
+
+    kind = "legendre"
+    penalty_order = 4  # theta cubic in s costs nothing (third derivatives fit the random targets less well)
+
+    def __init__(self, degree: int):
+        self.degree = int(degree)
+        self.key = (self.kind, self.degree)
+        self.size = self.degree + 1
+        self.constant = np.eye(self.size)[0]
+
+    def matrix(self, u: np.ndarray, nu: int = 0) -> np.ndarray:
+        x = 2.0 * np.asarray(u, dtype=np.float64) - 1.0
+        if nu == 0:
+            return L.legvander(x, self.degree)
+        if nu > self.degree:
+            return np.zeros((x.size, self.size))
+        lower = L.legder(np.eye(self.size), nu, axis=0)  # (size - nu, size)
+        return L.legvander(x, self.degree - nu) @ lower * 2.0**nu
+
+    def value(self, coef: np.ndarray, u: np.ndarray, nu: int = 0) -> np.ndarray:
+        x = 2.0 * np.asarray(u, dtype=np.float64) - 1.0
+        return L.legval(x, L.legder(coef, nu) * 2.0**nu) if nu else L.legval(x, coef)
+
+    def penalty(self, order: int | None = None) -> np.ndarray:
+        """int_0^1 (d^order theta / du^order)^2 du as c^T P c, exact (Gauss with degree + 1 nodes)."""
+        x, w = np.polynomial.legendre.leggauss(self.size)
+        b = self.matrix(0.5 * (x + 1.0), order or self.penalty_order)
+        return (b * (0.5 * w)[:, None]).T @ b
+
+    def panels(self, at_least: int) -> int:
+        return int(at_least)
+
+
+def _clamp_map(basis, theta0: float | None):
+    """coef = offset + T x: theta(0) = theta0 for every x when theta0 is given (the offset is the constant
+    function theta0, which the penalty ignores), else T = I. Returns offset (nb,), T (nb, q)."""
+    nb = basis.size
+    if theta0 is None:
+        return np.zeros(nb), np.eye(nb)
+    at0 = basis.matrix(np.zeros(1))[0]  # basis values at the clamp
+    pivot = int(np.argmax(np.abs(at0)))
+    keep = np.delete(np.arange(nb), pivot)
+    t = np.eye(nb)[:, keep] - np.outer(basis.constant, at0[keep]) / float(basis.constant @ at0)
+    return float(theta0) * basis.constant / float(basis.constant @ at0), t
+
+
+@lru_cache(maxsize=32)
+def _setup(key: tuple, panels: int, clamped: bool):
+    """The basis of `key` (("bspline", intervals) or ("legendre", degree)), its grid, the clamp map and the
+    penalty: basis, grid, unit offset (nb,) (times theta0 gives the offset), t_map (nb, q), penalty (q, q).
+    Cached, since a design fits many targets alike; read-only, since fits share them."""
+    basis = BSplineBasis(key[1]) if key[0] == "bspline" else LegendreBasis(key[1])
+    unit, t_map = _clamp_map(basis, 1.0 if clamped else None)
+    grid = _Grid(basis, panels, t_map)
+    pen = t_map.T @ basis.penalty() @ t_map
+    for arr in (unit, t_map, pen, *vars(grid).values()):
+        if isinstance(arr, np.ndarray):
+            arr.setflags(write=False)
+    return basis, grid, unit, t_map, pen
+
+
+class _Grid:
+    """The u-grid on [0, 1]: basis values at Gauss nodes and grid nodes, cumulative integrals, interpolation.
+
+    Panels: `panels` uniform ones (for a B-spline, a multiple of its knot intervals), split at `breaks` (u,
+    e.g. fixed stations) when given, so that G is exact at them (`edge_index`); without breaks the grid is
+    uniform and G is read off anywhere by cubic Hermite interpolation (`hermite`).
+    t_map (nb, q): Jacobians are taken with respect to x, coef = offset + t_map x (identity by default).
+    """
+
+    def __init__(self, basis, panels: int, t_map: np.ndarray | None = None, breaks: np.ndarray | None = None):
+        uniform = np.linspace(0.0, 1.0, basis.panels(panels) + 1)
+        edges = uniform if breaks is None else np.unique(np.concatenate((uniform, np.clip(breaks, 0.0, 1.0))))
+        self.edges, self.m = edges, len(edges) - 1
+        self.h = 1.0 / (len(uniform) - 1) if breaks is None else None  # uniform panel width, or none
+        width = np.diff(edges)
+        self.nodes = (0.5 * width[:, None] * GAUSS_X[None, :] + 0.5 * (edges[:-1, None] + edges[1:, None])).ravel()
+        self.w = (0.5 * width[:, None] * GAUSS_W[None, :]).ravel()
+        self.basis_q = basis.matrix(self.nodes)  # (Q, nb)
+        self.basis_g = basis.matrix(edges)  # (M + 1, nb)
+        t_map = np.eye(basis.size) if t_map is None else t_map
+        self.bx_q, self.bx_g = self.basis_q @ t_map, self.basis_g @ t_map
+        # (M, q, 4): per panel, the basis at its 4 Gauss nodes, so a panel's integrals are one batched matmul
+        self._panel_b = np.ascontiguousarray(self.bx_q.reshape(self.m, 4, -1).transpose(0, 2, 1))
+
+    def edge_index(self, u: np.ndarray) -> np.ndarray:
+        """Index of the grid edge at each of u (n,), which must be among the breaks."""
+        return np.searchsorted(self.edges, np.clip(u, 0.0, 1.0))
+
+    def integrate(self, coef: np.ndarray, jacobian: bool = True):
+        """G (M + 1, 2) = int_0^u (cos, sin) theta, and dG/dx (M + 1, q, 2) when asked."""
+        th = self.basis_q @ coef
+        c, s = np.cos(th) * self.w, np.sin(th) * self.w
+        g = np.zeros((self.m + 1, 2))
+        np.cumsum(np.stack((c, s), axis=1).reshape(self.m, 4, 2).sum(1), axis=0, out=g[1:])
+        if not jacobian:
+            return g, None
+        dg = np.zeros((self.m + 1, self._panel_b.shape[1], 2))
+        np.cumsum(self._panel_b @ np.stack((-s, c), axis=1).reshape(self.m, 4, 2), axis=0, out=dg[1:])
+        return g, dg
+
+    def hermite(self, u: np.ndarray, g: np.ndarray, coef: np.ndarray, dg: np.ndarray | None = None):
+        """Cubic Hermite interpolation of G (and dG/dx) at u (n,) in [0, 1], with G' = (cos, sin) theta, on a
+        uniform grid. Returns positions (n, 2) and, with dg, their Jacobian (n, 2, q)."""
+        u = np.clip(u, 0.0, 1.0)
+        k = np.minimum((u / self.h).astype(np.int64), self.m - 1)
+        t = u / self.h - k
+        t2, t3 = t * t, t * t * t
+        h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
+        h10, h11 = self.h * h10, self.h * h11
+        thg = self.basis_g @ coef
+        cg, sg = np.cos(thg), np.sin(thg)
+        dgk = np.stack((cg, sg), axis=1)  # G' at the grid nodes
+        pos = (h00[:, None] * g[k] + h10[:, None] * dgk[k] + h01[:, None] * g[k + 1] + h11[:, None] * dgk[k + 1])
+        if dg is None:
+            return pos, None
+        jac = h00[:, None, None] * dg[k] + h01[:, None, None] * dg[k + 1]  # (n, q, 2)
+        for kk, hh in ((k, h10), (k + 1, h11)):  # d/dx of G' = (cos, sin) theta at the grid nodes
+            b = hh[:, None] * self.bx_g[kk]
+            jac[:, :, 0] -= sg[kk][:, None] * b
+            jac[:, :, 1] += cg[kk][:, None] * b
+        return pos, jac.transpose(0, 2, 1)
 
 
 @dataclass(frozen=True)
 class CurveFit:
-    """theta(s) = sum_j coef[j] B_j(s / length), a cubic B-spline on `knots` (in u = s / L).
+    """theta(s) = sum_j coef[j] b_j(s / length) for the `basis` (a `BSplineBasis` or `LegendreBasis`).
 
-    stations: (n,) arc length of each point's foot on the curve; length: the rod length L (given or estimated,
-    `length_estimated`); sigma: the per-axis noise level estimated from the normal residuals (rss over m
-    residuals with edf effective parameters); lam: the smoothing weight chosen; iterations: Gauss-Newton steps.
+    stations: (n,) arc length of each point on the curve (its foot, or its given s with placement "fixed");
+    length: the rod length L (given or estimated, `length_estimated`); sigma: the per-axis noise level
+    estimated from the residuals (rss over n_obs residuals with edf effective parameters); lam: the smoothing
+    weight chosen; iterations: Gauss-Newton steps; placement: "fixed" or "project".
     """
 
     coef: np.ndarray
-    knots: np.ndarray
+    basis: BSplineBasis | LegendreBasis
     length: float
     stations: np.ndarray
     sigma: float
@@ -61,86 +229,42 @@ class CurveFit:
     length_estimated: bool
     theta0_estimated: bool
     iterations: int
-    kind: str = "curve"
+    placement: str = "project"
 
     @property
-    def scale(self) -> float:  # ThetaFit compatibility: the stations are fitted, not scaled
+    def kind(self) -> str:
+        return "curve" if self.placement == "project" else "positions"
+
+    @property
+    def knots(self) -> np.ndarray | None:
+        return getattr(self.basis, "knots", None)
+
+    @property
+    def scale(self) -> float:  # ThetaFit compatibility: the stations are fitted or given, never scaled
         return 1.0
 
     def theta(self, s, derivative: int = 0) -> np.ndarray:
         """theta or its derivative of order `derivative` (d/ds) at s (m,) in [0, L]; returns (m,)."""
         u = np.clip(np.asarray(s, dtype=np.float64) / self.length, 0.0, 1.0)
-        return BSpline(self.knots, self.coef, 3, extrapolate=False)(u, nu=derivative) / self.length**derivative
+        return self.basis.value(self.coef, u, derivative) / self.length**derivative
 
     @property
     def theta0(self) -> float:
-        return float(self.coef[0])
+        return float(self.basis.value(self.coef, np.zeros(1))[0])
 
     def positions(self, s) -> np.ndarray:
-        """Gamma(s) (m, 2) of the fitted curve clamped at the origin, at s (m,) in [0, L] in any order."""
-        grid = _Grid(self.knots, 2048)
-        g, _ = grid.integrate(self.coef, jacobian=False)
-        return self.length * grid.hermite(np.asarray(s, dtype=np.float64) / self.length, g, self.coef)[0]
+        """Gamma(s) (m, 2) of the fitted curve clamped at the origin, at s (m,) in [0, L] in any order (exact
+        to round-off: the grid's panels break at every s)."""
+        u = np.clip(np.asarray(s, dtype=np.float64) / self.length, 0.0, 1.0)
+        grid = _Grid(self.basis, 4 * FIT_PANELS, breaks=u)
+        return self.length * grid.integrate(self.coef, jacobian=False)[0][grid.edge_index(u)]
 
 
-class _Grid:
-    """The u-grid on [0, 1]: basis values at Gauss nodes and grid nodes, cumulative integrals, interpolation."""
-
-    def __init__(self, knots: np.ndarray, panels: int):
-        self.knots, self.m = knots, panels
-        self.h = 1.0 / panels
-        edges = np.linspace(0.0, 1.0, panels + 1)
-        self.nodes = ((0.5 * self.h) * GAUSS_X[None, :] + 0.5 * (edges[:-1, None] + edges[1:, None])).ravel()
-        self.w = np.tile(0.5 * self.h * GAUSS_W, panels)
-        nb = len(knots) - 4
-        self.basis_q = BSpline(knots, np.eye(nb), 3, extrapolate=False)(self.nodes)  # (Q, nb)
-        self.basis_g = BSpline(knots, np.eye(nb), 3, extrapolate=False)(edges)  # (M + 1, nb)
-        self.edges = edges
-
-    def _cumulative(self, f: np.ndarray) -> np.ndarray:
-        """int_0^{u_k} f for f at the Gauss nodes, (Q, ...) -> (M + 1, ...)."""
-        per = (f * self.w.reshape(-1, *([1] * (f.ndim - 1)))).reshape(self.m, 4, *f.shape[1:]).sum(1)
-        return np.concatenate((np.zeros((1, *f.shape[1:])), np.cumsum(per, axis=0)), axis=0)
-
-    def integrate(self, coef: np.ndarray, jacobian: bool = True):
-        """G (M + 1, 2) = int_0^u (cos, sin) theta, and dG/dc (M + 1, 2, nb) when asked."""
-        th = self.basis_q @ coef
-        c, s = np.cos(th), np.sin(th)
-        g = self._cumulative(np.stack((c, s), axis=1))
-        if not jacobian:
-            return g, None
-        dg = self._cumulative(np.stack((-s[:, None] * self.basis_q, c[:, None] * self.basis_q), axis=1))
-        return g, dg
-
-    def hermite(self, u: np.ndarray, g: np.ndarray, coef: np.ndarray, dg: np.ndarray | None = None):
-        """Cubic Hermite interpolation of G (and dG/dc) at u (n,) in [0, 1], with G' = (cos, sin) theta."""
-        u = np.clip(u, 0.0, 1.0)
-        k = np.minimum((u / self.h).astype(np.int64), self.m - 1)
-        t = u / self.h - k
-        t2, t3 = t * t, t * t * t
-        h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
-        thg = self.basis_g @ coef
-        dgk = np.stack((np.cos(thg), np.sin(thg)), axis=1)  # G' at the grid nodes
-        pos = (h00[:, None] * g[k] + (self.h * h10)[:, None] * dgk[k] + h01[:, None] * g[k + 1]
-               + (self.h * h11)[:, None] * dgk[k + 1])
-        if dg is None:
-            return pos, None
-        ddg = np.stack((-np.sin(thg)[:, None] * self.basis_g, np.cos(thg)[:, None] * self.basis_g), axis=1)
-        jac = (h00[:, None, None] * dg[k] + (self.h * h10)[:, None, None] * ddg[k] + h01[:, None, None] * dg[k + 1]
-               + (self.h * h11)[:, None, None] * ddg[k + 1])
-        return pos, jac  # (n, 2), (n, 2, nb)
-
-
-def _penalty(nb: int) -> np.ndarray:
-    d = np.diff(np.eye(nb), n=PENALTY_ORDER, axis=0)
-    return d.T @ d
-
-
-def _project(spline: BSpline, dspline: BSpline, grid: _Grid, g, coef, length, points, u, steps: int = 3):
+def _project(basis, grid: _Grid, g, coef, length, points, u, steps: int = 3):
     """Move stations u to the feet of the points on the curve by Newton steps along it (stay in [0, 1])."""
     for _ in range(steps):
         pos = length * grid.hermite(u, g, coef)[0]
-        th, kap = spline(u), dspline(u) / length
+        th, kap = basis.value(coef, u), basis.value(coef, u, 1) / length
         r = points - pos
         tr = np.cos(th) * r[:, 0] + np.sin(th) * r[:, 1]
         nr = -np.sin(th) * r[:, 0] + np.cos(th) * r[:, 1]
@@ -155,24 +279,164 @@ def default_knots(n_points: int) -> int:
     return int(min(120, max(8, n_points // 2)))
 
 
+def default_degree(n_points: int) -> int:
+    """Legendre degree of a fixed-placement fit: up to MAX_DEGREE, a third of the points at most."""
+    return int(min(MAX_DEGREE, max(2, n_points // 3)))
+
+
+def _gauss_newton(linearise, x, aux, pen, sigma, rule, max_iter, tol, valid=lambda x: True):
+    """Penalised Gauss-Newton: lam chosen on each linearised problem, step halving on the penalised objective.
+
+    linearise(x, aux) -> (rho (m,), jr (m, q), aux); returns x, aux, rho, lam, edf, iterations.
+    Converged when the linearised problem predicts a decrease of at most tol times the objective (why not
+    the realised decrease: lam moves a little with every linearisation, which makes the realised one noisy).
+    """
+    rho, jr, aux = linearise(x, aux)
+    lam, edf, it = 0.0, float(len(x)), 0
+    for it in range(1, max_iter + 1):
+        sm = Smoother(jr, jr @ x - rho, pen, center=x)
+        lam = sm.choose(sigma, rule)
+        edf = float(sm.edf(lam))
+        x_new = sm.solve(lam)
+
+        def objective(r, xv):
+            return float(r @ r) + lam * float(xv @ pen @ xv)
+
+        obj, accepted = objective(rho, x), False
+        predicted = obj - float(sm.rss(lam)) - lam * float(x_new @ pen @ x_new)
+        if predicted <= tol * obj:
+            break
+        step = x_new - x
+        for _ in range(12):
+            xt = x + step
+            if valid(xt):
+                rt, jt, at = linearise(xt, aux)
+                if np.isfinite(rt).all() and objective(rt, xt) <= obj:
+                    accepted = True
+                    break
+            step = 0.5 * step
+        if not accepted:
+            break
+        x, rho, jr, aux = xt, rt, jt, at
+        if float(np.abs(step).max()) < 1e-12 * max(1.0, float(np.abs(x).max())):
+            break
+    return x, aux, rho, lam, edf, it
+
+
+def _check_common(pts, length, sigma, placement):
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 5:
+        raise ValueError(f"points must have shape (n, 2) with n >= 5, got {pts.shape}")
+    if length is not None and not (math.isfinite(length) and length > 0):
+        raise ValueError(f"length must be None or a finite number > 0, got {length!r}")
+    if sigma is not None and not (math.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"sigma must be None or a finite number >= 0, got {sigma!r}")
+    if placement not in PLACEMENTS:
+        raise ValueError(f"placement must be one of {PLACEMENTS}, got {placement!r}")
+
+
 def fit_curve(points, s=None, length: float | None = None, theta0: float | None = None,
               sigma: float | None = None, knots: int | None = None, max_iter: int = 40,
-              panels: int = 1024, tol: float = 1e-10) -> CurveFit:
+              panels: int = FIT_PANELS, tol: float = 1e-6, placement: str = "project",
+              degree: int | None = None, rule: str | None = None) -> CurveFit:
     """Fit a smooth curve clamped at the origin to ordered points; see the module docstring.
 
     Args:
         points: (n, 2) ordered from the clamped end, the first at the origin (the clamp).
-        s: (n,) starting stations, e.g. the chord length (default); they are refined to the feet.
-        length: the rod length when known; None estimates it (the last point is the free end).
+        s: (n,) stations: with placement "project" the starting ones, e.g. the chord length (default), refined
+            to the feet; with "fixed" the points' exact arc lengths (required), kept as they are.
+        length: the rod length when known (required with "fixed"); None estimates it (the last point is the
+            free end).
         theta0: the clamp angle when known; None estimates it.
-        sigma: the per-axis noise level when known (the smoothing then follows the discrepancy principle);
-            None: generalised cross-validation, and sigma is estimated.
-        knots: uniform knot intervals (default `default_knots`).
+        sigma: the per-axis noise level when known and > 0 (the smoothing then follows the discrepancy
+            principle); None or 0: robust generalised cross-validation, and sigma is estimated.
+        knots, degree: the basis, a P-spline on `knots` uniform intervals (default `default_knots`) or a
+            Legendre series of `degree` (default `default_degree`); placement "project" uses the P-spline
+            unless degree is given, "fixed" the Legendre series unless knots is given.
+        placement: "project" (every point moved to its foot, normal residuals) or "fixed" (given s, both
+            residual components).
+        rule: how lam is chosen (`rodnet.targets.smoothing`): "gcv" without sigma; with sigma the default is
+            "ubre" for placement "fixed" and "discrepancy" for "project". Why two: with fixed stations the
+            discrepancy level oversmooths (its fits of the paper's random targets lie ~1.3x as far from the
+            clean curve); with fitted stations a wiggly curve reaches points by moving their feet, which the
+            linearised edf does not count, and UBRE then now and then undersmooths (scripts/bench_fit.py).
+        tol: Gauss-Newton stops once a step predicts a decrease below tol times the penalised objective.
     """
     pts = np.asarray(points, dtype=np.float64)
+    _check_common(pts, length, sigma, placement)
+    sigma = sigma if sigma else None
+    if rule is None:
+        rule = "gcv" if sigma is None else ("ubre" if placement == "fixed" else "discrepancy")
     n = len(pts)
-    if pts.ndim != 2 or pts.shape[1] != 2 or n < 5:
-        raise ValueError(f"points must have shape (n, 2) with n >= 5, got {pts.shape}")
+    if placement == "project":
+        key = ("legendre", int(degree)) if degree is not None else (
+            "bspline", default_knots(n) if knots is None else int(knots))
+        return _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol)
+    if s is None or length is None:
+        raise ValueError("placement='fixed' needs the points' arc lengths s and the rod length")
+    s = np.asarray(s, dtype=np.float64)
+    if s.shape != (n,) or not np.isfinite(s).all() or np.any(np.diff(s) < 0):
+        raise ValueError(f"s must be a finite non-decreasing array of shape ({n},), got shape {s.shape}")
+    key = ("bspline", int(knots)) if knots is not None else (
+        "legendre", default_degree(n) if degree is None else int(degree))
+    return _fit_fixed(pts, s, float(length), theta0, sigma, rule, key, max_iter, panels, tol)
+
+
+def smooth_tangent_angles(points, s, length: float, theta0: float | None = None, sigma: float | None = None,
+                          degree: int | None = None, at=None) -> np.ndarray:
+    """Tangent angles of a penalised smooth curve through the points, clamped at the origin (unwrapped).
+
+    x(s) and y(s) are one Legendre series (default degree `default_degree(n) + 1`) with the penalty
+    int (d^4 / du^4)^2, x(0) = y(0) = 0, fitted to the points at s by one penalised least-squares problem with
+    two right-hand sides, lam by the discrepancy principle (sigma > 0) or robust GCV. Returns the angles at
+    `at` (default: s), the branch chosen so that the first is nearest theta0 when that is given.
+    Why: the raw spline angles of noisy points carry noise ~ sigma sqrt(2) / h; this is the start of a
+    positions fit, and costs one small eigen-decomposition.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    u = np.asarray(s, dtype=np.float64) / length
+    basis = LegendreBasis((default_degree(len(pts)) if degree is None else degree) + 1)
+    _, t_map = _clamp_map(basis, 0.0)
+    b = basis.matrix(u) @ t_map
+    sm = Smoother(b, pts, t_map.T @ basis.penalty(basis.penalty_order + 1) @ t_map)
+    coef = t_map @ sm.solve(sm.choose(sigma if sigma else None))  # (nb, 2)
+    ua = u if at is None else np.asarray(at, dtype=np.float64) / length
+    d = basis.matrix(ua, 1) @ coef
+    angles = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    if theta0 is not None:
+        angles += 2.0 * math.pi * round((theta0 - angles[0]) / (2.0 * math.pi))
+    return angles
+
+
+def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -> CurveFit:
+    """Placement "fixed": residuals Gamma(s_i) - p_i, both components, at the given s_i."""
+    n = len(pts)
+    u = np.clip(s / big_l, 0.0, 1.0)
+    basis, _, unit, t_map, pen = _setup(key, panels, theta0 is not None)
+    offset = unit * (0.0 if theta0 is None else float(theta0))
+    grid = _Grid(basis, panels, t_map, breaks=u)  # G exact at the stations: clean points fit to round-off
+    at = grid.edge_index(u)
+
+    # start: the tangent angles of a smooth curve through the points, projected onto the basis
+    ang = smooth_tangent_angles(pts, s, big_l, theta0, sigma, at=grid.nodes * big_l)
+    sw = np.sqrt(grid.w)[:, None]
+    x, *_ = np.linalg.lstsq(sw * grid.bx_q, sw[:, 0] * (ang - grid.basis_q @ offset), rcond=None)
+
+    def linearise(x, aux):
+        coef = offset + t_map @ x
+        g, dg = grid.integrate(coef)
+        return (big_l * g[at] - pts).ravel(), big_l * dg[at].transpose(0, 2, 1).reshape(2 * n, -1), aux
+
+    x, _, rho, lam, edf, it = _gauss_newton(linearise, x, None, pen, sigma, rule, max_iter, tol)
+    rss = float(rho @ rho)
+    return CurveFit(coef=offset + t_map @ x, basis=basis, length=big_l, stations=u * big_l,
+                    sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
+                    lam=float(lam), length_estimated=False, theta0_estimated=theta0 is None, iterations=it,
+                    placement="fixed")
+
+
+def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol) -> CurveFit:
+    """Placement "project": every point at its foot, normal residuals; the length is fitted when not given."""
+    n = len(pts)
     chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
     s0 = chord if s is None else np.asarray(s, dtype=np.float64)
     smooth = pts
@@ -184,151 +448,79 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
         smooth_chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(smooth, axis=0), axis=1))))
         if s is None or np.allclose(s0, chord):
             s0 = smooth_chord
-    if length is not None and not (math.isfinite(length) and length > 0):
-        raise ValueError(f"length must be None or a finite number > 0, got {length!r}")
     free_length = length is None
     big_l = float(s0[-1] if free_length else length)
-    u = np.clip(s0 / max(float(s0[-1]), 1e-300), 0.0, 1.0)
     # with a known length the stations still start as the chord length rescaled to it: clipping the chord
     # at L would pile the last points (the inflation, ~(n-1)^2 sigma^2) onto the tip
-    k_int = default_knots(n) if knots is None else int(knots)
-    t = np.concatenate(([0.0] * 3, np.linspace(0.0, 1.0, k_int + 1), [1.0] * 3))
-    nb = len(t) - 4
-    grid = _Grid(t, panels)
-    pen = _penalty(nb)
-    fixed0 = theta0 is not None
-    free = np.arange(1 if fixed0 else 0, nb)
+    u = np.clip(s0 / max(float(s0[-1]), 1e-300), 0.0, 1.0)
+    basis, grid, unit, t_map, pen_c = _setup(key, panels, theta0 is not None)
+    offset = unit * (0.0 if theta0 is None else float(theta0))
+    q_c = pen_c.shape[0]
 
-    # start: the penalised spline through the polyline's segment angles (GCV on that linear problem)
+    # start: the penalised spline through the polyline's segment angles (robust GCV on that linear problem)
     seg = np.diff(smooth, axis=0)
     ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    if fixed0:
+    if theta0 is not None:
         ang += 2.0 * math.pi * round((theta0 - ang[0]) / (2.0 * math.pi))
-    mid = np.clip(0.5 * (u[1:] + u[:-1]), 0.0, 1.0)
-    b_mid = BSpline(t, np.eye(nb), 3, extrapolate=False)(mid)
-    coef = np.zeros(nb)
-    if fixed0:
-        coef[0] = theta0
-    coef[free] = _smooth_solve(b_mid[:, free], ang - b_mid[:, :1].ravel() * (theta0 if fixed0 else 0.0),
-                               pen[np.ix_(free, free)], None)[0]
+    b_mid = basis.matrix(np.clip(0.5 * (u[1:] + u[:-1]), 0.0, 1.0))
+    sm = Smoother(b_mid @ t_map, ang - b_mid @ offset, pen_c)
+    x0 = sm.solve(sm.choose(None))
 
-    def linearise(coef, big_l, u):
-        """Feet, residuals (m,) and their Jacobian (m, q) in the free parameters at (coef, L)."""
-        spline = BSpline(t, coef, 3, extrapolate=False)
+    def unpack(x):
+        return offset + t_map @ x[:q_c], (float(x[-1]) if free_length else big_l)
+
+    def linearise(x, u):
+        """Feet, residuals (m,) and their Jacobian (m, q) in the free parameters at x."""
+        coef, lx = unpack(x)
         g, dg = grid.integrate(coef)
-        u = _project(spline, spline.derivative(), grid, g, coef, big_l, pts, u)
+        u = _project(basis, grid, g, coef, lx, pts, u)
         if free_length:
             u[-1] = 1.0
         u[0] = 0.0
         pos, jac = grid.hermite(u, g, coef, dg)
-        pos, jac = big_l * pos, big_l * jac
-        th = spline(u)
+        pos, jac = lx * pos, lx * jac
+        th = basis.value(coef, u)
         nrm = np.stack((-np.sin(th), np.cos(th)), axis=1)
         r = pos - pts
         rho = (nrm * r).sum(1)[1:]  # the clamp point is exact
-        jr = np.einsum("ik,ikj->ij", nrm, jac)[1:][:, free]
+        jr = np.einsum("ik,ikj->ij", nrm, jac)[1:]
         if free_length:  # dGamma/dL = Gamma / L at fixed u; the tip keeps its tangential residual too
-            jl = (nrm * pos).sum(1)[1:] / big_l
+            jl = (nrm * pos).sum(1)[1:] / lx
             tan = np.array([math.cos(th[-1]), math.sin(th[-1])])
-            jr = np.vstack((np.hstack((jr, jl[:, None])),
-                            np.concatenate((tan @ jac[-1][:, free], [tan @ pos[-1] / big_l]))[None]))
+            jr = np.vstack((np.hstack((jr, jl[:, None])), np.append(tan @ jac[-1], tan @ pos[-1] / lx)[None]))
             rho = np.append(rho, tan @ r[-1])
-        return u, rho, jr
+        return rho, jr, u
 
-    def vector(coef, big_l):
-        return np.append(coef[free], big_l) if free_length else coef[free].copy()
-
-    def unpack(x):
-        c = coef.copy()
-        c[free] = x[: len(free)]
-        return c, (float(x[-1]) if free_length else big_l)
-
-    q = len(free) + free_length
-    p_full = np.zeros((q, q))
-    p_full[: len(free), : len(free)] = pen[np.ix_(free, free)]
-    lam, edf, it = 0.0, 0.0, 0
-    u, rho, jr = linearise(coef, big_l, u)
-    for it in range(1, max_iter + 1):
-        x = vector(coef, big_l)
-        x_new, lam, _, edf = _smooth_solve(jr, jr @ x - rho, p_full, sigma)
-
-        def objective(r, xv):
-            return float(r @ r) + lam * float(xv @ p_full @ xv)
-
-        obj = objective(rho, x)
-        step, accepted = x_new - x, False
-        for _ in range(12):  # step halving on the penalised objective, feet re-projected
-            xt = x + step
-            ct, lt = unpack(xt)
-            if lt > 0.2 * big_l:
-                ut, rt, jt = linearise(ct, lt, u.copy())
-                if np.isfinite(rt).all() and objective(rt, xt) <= obj:
-                    accepted = True
-                    break
-            step = 0.5 * step
-        if not accepted:
-            break
-        coef, big_l, u, rho, jr = ct, lt, ut, rt, jt
-        if float(np.abs(step).max()) < 1e-10 * max(1.0, float(np.abs(x).max())) or \
-                obj - objective(rho, xt) <= tol * obj:
-            break
+    x = np.append(x0, big_l) if free_length else x0
+    pen = np.zeros((len(x), len(x)))
+    pen[:q_c, :q_c] = pen_c
+    x, u, rho, lam, edf, it = _gauss_newton(linearise, x, u, pen, sigma, rule, max_iter, tol,
+                                            valid=lambda xt: not free_length or xt[-1] > 0.2 * big_l)
+    coef, big_l = unpack(x)
     rss = float(rho @ rho)
-    dof = max(len(rho) - edf, 1.0)
-    return CurveFit(coef=coef.copy(), knots=t, length=float(big_l), stations=u * big_l,
-                    sigma=math.sqrt(rss / dof), rss=rss, n_obs=len(rho), edf=float(edf), lam=float(lam),
-                    length_estimated=free_length, theta0_estimated=not fixed0, iterations=it)
-
-
-def _smooth_solve(j: np.ndarray, z: np.ndarray, pen: np.ndarray, sigma: float | None):
-    """argmin |j x - z|^2 + lam x^T pen x over a grid of lam: GCV (sigma None) or discrepancy (sigma given).
-
-    Returns x, lam, rss, edf (trace of the hat matrix)."""
-    jtj, jtz = j.T @ j, j.T @ z
-    m = len(z)
-    scale = np.trace(jtj) / max(np.trace(pen), 1e-300)
-    best = None
-    for rel in LAMBDAS:
-        lam = rel * scale
-        a = jtj + lam * pen
-        try:
-            cf = np.linalg.cholesky(a + 1e-14 * np.trace(a) / len(a) * np.eye(len(a)))
-        except np.linalg.LinAlgError:
-            continue
-        x = _chol_solve(cf, jtz)
-        res = j @ x - z
-        rss = float(res @ res)
-        edf = float(np.trace(_chol_solve(cf, jtj)))
-        if sigma is not None and sigma > 0:
-            # discrepancy: the smoothest fit whose rss reaches the noise level
-            score = rss - sigma**2 * (m - edf)
-            key = (score > 0, -lam if score <= 0 else score)
-        else:
-            key = (False, m * rss / max(m - GCV_GAMMA * edf, 1e-9) ** 2)
-        if best is None or key < best[0]:
-            best = (key, x, lam, rss, edf)
-    if best is None:
-        raise ValueError("the curve fit is singular for every smoothing weight")
-    return best[1], best[2], best[3], best[4]
-
-
-def _chol_solve(cf: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from scipy.linalg import solve_triangular
-
-    y = solve_triangular(cf, b, lower=True)
-    return solve_triangular(cf.T, y, lower=False)
+    return CurveFit(coef=coef, basis=basis, length=float(big_l), stations=u * big_l,
+                    sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
+                    lam=float(lam), length_estimated=free_length, theta0_estimated=theta0 is None,
+                    iterations=it, placement="project")
 
 
 def fit_target(target) -> CurveFit:
-    """`fit_curve` on a `Target`, with what it knows (length, theta0, sigma) held fixed; the fit is cached in
-    target.meta["curve_fit"] under a fingerprint of its data, so a design fits each target once."""
+    """The one theta fit of a `Target`, with what it knows (s, length, theta0, sigma) held fixed.
+
+    Placement "fixed" when the target's s are exact arc lengths and its length is known (the paper protocol;
+    the known sigma, when > 0, sets the smoothing by the discrepancy principle), else "project" (chord-length s
+    or an unknown length: stations, length and sigma estimated). The fit is cached in target.meta["curve_fit"]
+    under a fingerprint of its data, so a design fits each target once; `measure` drops the cache.
+    """
+    fixed = not target.needs_placement
     key = (hash(target.points.tobytes()), hash(target.s.tobytes()), target.length_known,
            target.length if target.length_known else None, target.theta0_known,
-           target.theta0 if target.theta0_known else None, target.sigma)
+           target.theta0 if target.theta0_known else None, target.sigma, fixed)
     cached = target.meta.get("curve_fit")
     if cached is not None and cached[0] == key:
         return cached[1]
     fit = fit_curve(target.points, s=target.s, length=target.length if target.length_known else None,
                     theta0=target.theta0 if target.theta0_known else None,
-                    sigma=target.sigma if target.sigma else None)
+                    sigma=target.sigma if target.sigma else None, placement="fixed" if fixed else "project")
     target.meta["curve_fit"] = (key, fit)
     return fit

@@ -1,29 +1,29 @@
-"""Smooth fits of the tangent angle theta(s) from measured points, as a Legendre series in u = 2 s / S - 1.
+"""Fixed-degree fits of the tangent angle theta(s) from measured points, as a Legendre series in u = 2 s / S - 1.
 
 Why Legendre on the normalised arc length: the monomial basis the paper uses has a condition number that grows
 like ~4^degree on [0, 1]; Legendre polynomials are orthogonal there, so degrees 20-40 stay well conditioned
 and the derivatives theta', ..., theta'''' are exact polynomial derivatives.
 
-Two ways to fit, both with the clamp angle theta(0) = theta0 imposed when it is known:
-- `fit_theta_tangent`: the paper's route. Tangent angles at the points from cubic splines x(s), y(s), then
-  linear least squares. Fast, but the angles carry noise ~ sigma * sqrt(2) / h, so it amplifies noise.
+Two ways to fit a given degree, both with the clamp angle theta(0) = theta0 imposed when it is known:
+- `fit_theta_tangent`: the paper's route (`rodnet.baselines.theory_inverse`). Tangent angles at the points
+  from cubic splines x(s), y(s), then linear least squares. Fast, but the angles carry noise ~ sigma sqrt(2) / h.
 - `fit_theta_positions`: nonlinear least squares on the positions, Gamma(s_i) = int_0^{s_i} (cos, sin)(theta),
-  by Levenberg-Marquardt with the exact Jacobian. Optionally one scale factor on the s_i is fitted as well,
-  which removes the drift that chord-length s_i of noisy points carry (docs/physics.md §5).
-`fit_theta_auto` picks the degree of a positions fit from the noise: the discrepancy principle when sigma is
-known, generalised cross-validation (GCV) when it is not.
+  by Levenberg-Marquardt with the exact Jacobian; optionally one scale factor on the s_i as well.
+The fit whose smoothness is chosen from the noise is `rodnet.targets.curvefit.fit_target` (one per target,
+cached); `fit_theta_auto` is the same fit on bare arrays.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.polynomial import legendre as L
-from scipy.interpolate import CubicSpline, make_smoothing_spline
+from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares
 
+from .curvefit import CurveFit, fit_curve, smooth_tangent_angles
 from .geometry import Quadrature, positions_from_theta
 
 
@@ -106,16 +106,18 @@ def tangent_angles(points: np.ndarray, s: np.ndarray, theta0: float | None = Non
                    smooth: bool = False) -> np.ndarray:
     """Unwrapped tangent angles (n,) at the points from cubic splines x(s), y(s) (as the paper's code).
 
-    The branch is chosen so that the first angle is nearest theta0 when it is given. smooth=True uses
-    smoothing splines with a GCV-chosen penalty instead (scipy's make_smoothing_spline): the start of the
-    positions fit, where raw spline angles of noisy points (noise ~ sigma sqrt(2) / h) would mislead it.
+    The branch is chosen so that the first angle is nearest theta0 when it is given. smooth=True takes the
+    angles of a penalised smooth curve clamped at the origin instead (`smooth_tangent_angles`, its weight by
+    robust GCV): the start of the positions fit, where raw spline angles of noisy points
+    (noise ~ sigma sqrt(2) / h) would mislead it.
     """
     ds = np.diff(s)
     if np.any(ds <= 0):
         raise ValueError("s must be strictly increasing to take tangent angles")
-    spline = make_smoothing_spline if smooth else CubicSpline
-    dx = spline(s, points[:, 0]).derivative()(s)
-    dy = spline(s, points[:, 1]).derivative()(s)
+    if smooth:
+        return smooth_tangent_angles(points, s, float(s[-1]), theta0)
+    dx = CubicSpline(s, points[:, 0]).derivative()(s)
+    dy = CubicSpline(s, points[:, 1]).derivative()(s)
     angles = np.unwrap(np.arctan2(dy, dx))
     if theta0 is not None:
         angles += 2.0 * math.pi * round((theta0 - angles[0]) / (2.0 * math.pi))
@@ -218,96 +220,18 @@ def fit_theta_positions(points, s, length: float, degree: int, theta0: float | N
                     "positions")
 
 
-def project_stations(fit: ThetaFit, points: np.ndarray, stations: np.ndarray, steps: int = 3) -> np.ndarray:
-    """Arc-length positions (n,) of the points' feet on the fitted curve, by Newton steps from `stations`.
-
-    Each step moves s_i by t.r / (1 - kappa n.r) (r = point - Gamma(s_i), t and n the curve's unit tangent
-    and normal, kappa its curvature): the stationarity condition of |r|^2 along the curve. Stations stay in
-    [0, S].
-    """
-    s = np.clip(np.asarray(stations, dtype=np.float64).copy(), 0.0, fit.length)
-    for _ in range(steps):
-        r = points - fit.positions(s)
-        th, kap = fit.theta(s), fit.theta(s, 1)
-        tr = np.cos(th) * r[:, 0] + np.sin(th) * r[:, 1]
-        nr = -np.sin(th) * r[:, 0] + np.cos(th) * r[:, 1]
-        denom = 1.0 - kap * nr
-        step = np.where(denom > 0.5, tr / np.where(denom > 0.5, denom, 1.0), tr)
-        s = np.clip(s + step, 0.0, fit.length)
-    return s
-
-
-def fit_theta_projected(points, s, length: float, degree: int, theta0: float | None = None,
-                        init: ThetaFit | None = None, rounds: int = 4,
-                        angles: np.ndarray | None = None) -> ThetaFit:
-    """Positions fit that also places every point along the curve (orthogonal distance regression).
-
-    For chord-length s_i of noisy points, whose tangential errors do not telescope on a strongly curved
-    curve, the measured s_i are only a start: a scale-fitted fit, then `rounds` alternations of projecting
-    the points onto the curve (`project_stations`) and refitting theta at those stations. The n stations
-    count as free parameters, so a fit at the noise floor leaves rss ~ sigma^2 (n - p) (normal noise only).
-    """
-    points, s = _check(points, s, length, degree)
-    fit = fit_theta_positions(points, s, length, degree, theta0, fit_scale=True, init=init, angles=angles)
-    stations = np.clip(fit.scale * s, 0.0, length)
-    for _ in range(rounds):
-        stations = project_stations(fit, points, stations)
-        fit = fit_theta_positions(points, stations, length, degree, theta0, init=fit, sorted_ok=False)
-    rss = float(((fit.positions(stations) - points) ** 2).sum())
-    return replace(fit, rss=rss, n_params=fit.n_params + len(s), stations=stations, kind="projected")
-
-
-def _significant_successor(fit: ThetaFit, higher: list[ThetaFit], sigma: float) -> ThetaFit:
-    """The accepted fit, or a higher-degree one whose rss drop is more than noise could explain.
-
-    Why: the margin in the discrepancy test can accept a degree one short of the curve's (its rss sits just
-    above the noise level). k extra parameters that only fit noise lower rss by ~ sigma^2 chi2_k; a drop
-    beyond sigma^2 (k + 4 sqrt(2 k)) is signal, so that degree is taken instead.
-    """
-    chosen = fit
-    for cand in higher:
-        k = cand.n_params - chosen.n_params
-        if k > 0 and chosen.rss - cand.rss > sigma**2 * (k + 4.0 * math.sqrt(2.0 * k)):
-            chosen = cand
-    return chosen
-
-
 def fit_theta_auto(points, s, length: float, theta0: float | None = None, sigma: float | None = None,
-                   s_is_chord: bool = False, degrees=None) -> ThetaFit:
-    """A positions fit whose degree is chosen from the noise.
+                   s_is_chord: bool = False, degrees=None) -> CurveFit:
+    """The noise-aware fit of `rodnet.targets.curvefit.fit_curve` on bare arrays (not cached: `fit_target` is
+    the cached one for a `Target`).
 
-    - sigma > 0 known: the discrepancy principle, the lowest degree whose rss reaches the noise level:
-      rss <= sigma^2 (dof + 2 sqrt(2 dof)), dof = n_obs - n_params, i.e. the expected rss of a fit at the
-      noise floor plus two standard deviations of its chi-square spread (so that one unlucky draw does not
-      push the degree up), then up to three higher degrees are taken if their rss drop is significant
-      (`_significant_successor`).
-    - sigma unknown (None) or 0 (clean data), or when no degree reaches the noise level: the degree with the
-      smallest GCV score n_obs * rss / (n_obs - n_params)^2; with clean data this is where rss stops falling.
-    With chord-length s (s_is_chord) every point's station is fitted too (`fit_theta_projected`).
-    degrees: candidate degrees in increasing order (default 2 .. min(40, n / 3)).
+    Points at exact arc lengths s: placement "fixed", a penalised Legendre series. At chord-length s
+    (s_is_chord): placement "project", a P-spline, every point moved to its foot. The rod `length` is given.
+    The smoothing: robust UBRE when sigma > 0 is known, robust GCV when it is None or 0
+    (`rodnet.targets.smoothing`). degrees: the largest is the Legendre degree (default `default_degree`).
     """
-    points, s = _check(points, s, length, 1)
-    degrees = list(range(2, max(3, min(40, len(s) // 3)) + 1) if degrees is None else degrees)
     if sigma is not None and not (math.isfinite(sigma) and sigma >= 0):
         raise ValueError(f"sigma must be None or a finite number >= 0, got {sigma!r}")
-    best, best_score, since_best, fit = None, math.inf, 0, None
-    angles = tangent_angles(points, s, theta0, smooth=True)
-
-    def fit_at(d, init):
-        if s_is_chord:
-            return fit_theta_projected(points, s, length, d, theta0, init=init, angles=angles)
-        return fit_theta_positions(points, s, length, d, theta0, init=init, angles=angles)
-
-    for i, d in enumerate(degrees):
-        fit = fit_at(d, fit)
-        dof = max(fit.n_obs - fit.n_params, 1)
-        if sigma and fit.rss <= sigma**2 * (dof + 2.0 * math.sqrt(2.0 * dof)):
-            return _significant_successor(fit, [fit_at(e, fit) for e in degrees[i + 1:i + 4]], sigma)
-        score = fit.n_obs * fit.rss / dof**2
-        if score < best_score:
-            best, best_score, since_best = fit, score, 0
-        else:
-            since_best += 1
-            if since_best >= 6:  # GCV has turned up for good: the noise (or round-off) floor is passed
-                break
-    return best
+    degree = None if degrees is None else int(max(degrees))
+    return fit_curve(points, s, length, theta0, sigma, placement="project" if s_is_chord else "fixed",
+                     degree=degree)
