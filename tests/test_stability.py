@@ -3,6 +3,10 @@
 Independent answers used here: Greenhill's self-weight column (first zero of the Bessel function J_{-1/3}),
 Euler's tip-loaded column (pi^2/4), the collocation oracle of tests/oracles.py, and designs built with the
 direct statics inverse by plain quadrature (docs/physics.md §3), not with rodnet.baselines.
+
+The batched checks are also compared, rod by rod, with `reference_stability` and `reference_loading` below: the
+per-rod code path they replaced (scipy's tridiagonal eigensolver and banded Cholesky, one rod at a time), kept
+here as the reference and for scripts/bench_verify.py.
 """
 
 import math
@@ -13,12 +17,22 @@ import torch
 from numpy.polynomial import polynomial as P
 from oracles import bvp_oracle
 from scipy.integrate import cumulative_trapezoid
+from scipy.interpolate import CubicSpline
+from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal
 from scipy.optimize import brentq
 from scipy.special import jv
 
 import rodnet
 from rodnet import Scene
-from rodnet.stability import reached_by_loading, stability, verify_design
+from rodnet.stability import (
+    _as_rows,
+    _carried,
+    _kappa_rows,
+    _loads,
+    reached_by_loading,
+    stability,
+    verify_design,
+)
 
 UP = math.pi / 2
 
@@ -183,3 +197,268 @@ def test_batched_rods_match_one_at_a_time():
 def test_bad_input_names_the_problem(call, word):
     with pytest.raises(ValueError, match=word):
         call()
+
+
+# -- the per-rod reference: the code path the batched checks replaced ---------------------------------------
+def _ref_lowest(w_tt, eta, h, length):
+    """S^2 lambda_1, the count of eigenvalues <= 0 and the mode (n,) of -u'' + eta W_tt u for one rod."""
+    n = len(w_tt)
+    mass = np.full(n - 1, h)
+    mass[-1] = h / 2
+    diag = np.full(n - 1, 2.0 / h)
+    diag[-1] = 1.0 / h
+    diag = (diag + eta * mass * w_tt[1:]) / mass
+    off = -1.0 / h / np.sqrt(mass[:-1] * mass[1:])
+    values, vectors = eigh_tridiagonal(diag, off, select="i", select_range=(0, 0))
+    negative = eigh_tridiagonal(diag, off, eigvals_only=True, select="v", select_range=(-np.inf, 0.0))
+    u = np.concatenate(([0.0], vectors[:, 0] / np.sqrt(mass)))
+    return float(values[0]) * length**2, len(negative), u / u[np.argmax(np.abs(u))]
+
+
+def _ref_positions(theta, h):
+    x = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.cos(theta[1:]) + np.cos(theta[:-1])))))
+    y = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.sin(theta[1:]) + np.sin(theta[:-1])))))
+    return np.stack((x, y), axis=-1)
+
+
+def _ref_residual(theta, kappa, eta, h, length, q, p):
+    x, y = _ref_positions(theta, h).T
+
+    def tail(v):
+        c = np.concatenate(([0.0], np.cumsum(0.5 * h * (v[1:] + v[:-1]))))
+        return c[-1] - c
+
+    rest = length - np.arange(len(theta)) * h
+    moment = ((tail(x) - rest * x) * q[1] - (tail(y) - rest * y) * q[0] + (x[-1] - x) * p[1]
+              - (y[-1] - y) * p[0])
+    return float(np.abs(np.gradient(theta, h, edge_order=2) - kappa - eta * moment).max())
+
+
+def reference_stability(kappa0, scene, theta, margin=0.0):
+    """`stability`, one rod at a time: dict of numpy arrays (B,) min_eigenvalue, morse_index, stable,
+    equilibrium_residual and mode (B, N)."""
+    th = _as_rows(theta, "theta")
+    b, n = th.shape
+    length = float(scene.length)
+    eta, _, q, p = _loads(scene, b)
+    kap = _kappa_rows(kappa0, n, length, b)
+    h = length / (n - 1)
+    fx, fy = _carried(np.linspace(0.0, length, n), length, q, p)
+    out = dict(min_eigenvalue=np.empty(b), morse_index=np.empty(b, dtype=np.int64), mode=np.empty((b, n)),
+               equilibrium_residual=np.empty(b))
+    for r in range(b):
+        w_tt = fx * np.cos(th[r]) + fy * np.sin(th[r])
+        lam, out["morse_index"][r], out["mode"][r] = _ref_lowest(w_tt, eta[r], h, length)
+        if n >= 21 and (n - 1) % 2 == 0:
+            lam = (4 * lam - _ref_lowest(w_tt[::2], eta[r], 2 * h, length)[0]) / 3
+        out["min_eigenvalue"][r] = lam
+        out["equilibrium_residual"][r] = _ref_residual(th[r], kap[r], eta[r], h, length, q, p)
+    out["stable"] = out["min_eigenvalue"] > margin
+    return out
+
+
+class _RefEnergy:
+    """eta E_h of one rod; unknowns theta_1..theta_{n-1}."""
+
+    def __init__(self, kappa_mean, theta0, s, length, q, p):
+        self.h = s[1] - s[0]
+        self.hk = self.h * kappa_mean
+        self.theta0 = theta0
+        self.w = np.full(len(s), self.h)
+        self.w[0] = self.w[-1] = self.h / 2
+        self.fx, self.fy = _carried(s, length, q, p)
+
+    def full(self, u):
+        return np.concatenate(([self.theta0], u))
+
+    def value(self, u, eta):
+        th = self.full(u)
+        bend = np.sum((np.diff(th) - self.hk) ** 2) / (2 * self.h)
+        return bend + eta * np.sum(self.w * (-self.fx * np.cos(th) - self.fy * np.sin(th)))
+
+    def derivatives(self, u, eta):
+        th = self.full(u)
+        strain = (np.diff(th) - self.hk) / self.h
+        grad = np.zeros(len(th))
+        grad[1:] += strain
+        grad[:-1] -= strain
+        c, sn = np.cos(th), np.sin(th)
+        grad += eta * self.w * (self.fx * sn - self.fy * c)
+        diag = np.full(len(th), 2.0 / self.h)
+        diag[-1] = 1.0 / self.h
+        diag += eta * self.w * (self.fx * c + self.fy * sn)
+        band = np.zeros((2, len(th) - 1))
+        band[0, 1:] = -1.0 / self.h
+        band[1] = diag[1:]
+        return grad[1:], band
+
+
+def _ref_minimise(energy, u, eta, max_iter=100):
+    f = energy.value(u, eta)
+    escapes = 0
+    for _ in range(max_iter):
+        grad, band = energy.derivatives(u, eta)
+        shift = 0.0
+        for _ in range(60):
+            shifted = band.copy()
+            shifted[1] += shift
+            try:
+                factor = cholesky_banded(shifted)
+                break
+            except np.linalg.LinAlgError:
+                shift = max(4 * shift, 1e-6 * float(np.abs(band[1]).max()))
+        step = -cho_solve_banded((factor, False), grad)
+        small = np.abs(step).max() < 1e-11
+        if small and shift == 0.0:
+            return u, True
+        if small:
+            if escapes >= 4:
+                return u, False
+            escapes += 1
+            _, vec = eigh_tridiagonal(band[1], band[0, 1:], select="i", select_range=(0, 0))
+            step = 0.1 * vec[:, 0] / np.abs(vec[:, 0]).max()
+        elif shift == 0.0 and np.abs(step).max() < 1e-6:
+            u = u + step
+            f = energy.value(u, eta)
+            continue
+        alpha = 1.0
+        for _ in range(40):
+            trial = u + alpha * step
+            f_trial = energy.value(trial, eta)
+            if np.isfinite(f_trial) and f_trial <= f + 1e-4 * alpha * float(grad @ step):
+                break
+            alpha *= 0.5
+        else:
+            return u, False
+        u, f = trial, f_trial
+    return u, False
+
+
+def _ref_load_path(energy, u, eta_end, length, max_turn, max_steps):
+    eta, step = 0.0, min(eta_end, 0.25 / length**3)
+    u_prev, eta_prev = u.copy(), 0.0
+    steps = snaps = 0
+    floor = 1e-4 * max(eta_end, 1e-12)
+    while eta < eta_end:
+        if steps >= max_steps:
+            return u, steps, snaps, False
+        target = min(eta + step, eta_end)
+        slope = (u - u_prev) / (eta - eta_prev) if eta > eta_prev else 0.0 * u
+        pred = u + slope * (target - eta)
+        new, ok = _ref_minimise(energy, pred, target)
+        turn = np.abs(new - pred).max() if ok else np.inf
+        if turn > max_turn and step > floor:
+            step *= 0.5
+            continue
+        if not ok:
+            return u, steps, snaps, False
+        snaps += turn > max_turn
+        u_prev, eta_prev, u, eta = u, eta, new, target
+        steps += 1
+        if turn < 0.5 * max_turn:
+            step *= 1.5
+    return u, steps, snaps, True
+
+
+def reference_loading(kappa0, scene, theta_target, tol=1e-2, max_turn=0.3, max_steps=2000):
+    """`reached_by_loading` on its default grid, one rod at a time: dict of numpy arrays reached, distance,
+    steps, snaps (B,) and theta (B, n)."""
+    th = _as_rows(theta_target, "theta_target")
+    b, n = th.shape
+    length = float(scene.length)
+    eta, theta0, q, p = _loads(scene, b)
+    n_nodes = (n - 1) * math.ceil(400 / (n - 1)) + 1
+    s_fine = np.linspace(0.0, length, n_nodes)
+    h = s_fine[1] - s_fine[0]
+    kap = _kappa_rows(kappa0, 2 * n_nodes - 1, length, b)
+    kappa_mean = (kap[:, 0:-2:2] + 4 * kap[:, 1::2] + kap[:, 2::2]) / 6
+    target = CubicSpline(np.linspace(0.0, length, n), th, axis=1)(s_fine)
+    out = dict(theta=np.empty((b, n_nodes)), distance=np.empty(b), steps=np.zeros(b, dtype=np.int64),
+               snaps=np.zeros(b, dtype=np.int64))
+    for r in range(b):
+        energy = _RefEnergy(kappa_mean[r], float(theta0[r]), s_fine, length, q, p)
+        natural = theta0[r] + np.concatenate(([0.0], np.cumsum(h * kappa_mean[r])))
+        u, out["steps"][r], out["snaps"][r], ok = _ref_load_path(energy, natural[1:], float(eta[r]), length,
+                                                                  max_turn, max_steps)
+        out["theta"][r] = energy.full(u)
+        gap = np.linalg.norm(_ref_positions(out["theta"][r], h) - _ref_positions(target[r], h), axis=-1)
+        out["distance"][r] = gap.max() if ok else np.inf
+    out["reached"] = out["distance"] <= tol * length
+    return out
+
+
+def mixed_rods(n: int = 201):
+    """A batch of B = 9 rods of every kind on N = n nodes: kappa0 (9, n), theta (9, n), Scene (per-rod eta and
+    theta0). Direct designs of paper-grid targets at eta = 15: seed 0 stable and reached; seeds 2 and 3 stable
+    but not reached by loading; seed 5 unstable, an equilibrium past a fold; seed 951 reached across two snaps.
+    Then seed 1 at eta = 5, an upward column below and past Greenhill's load (the latter a saddle that loading
+    must leave sideways), and an unloaded rod (eta = 0, no load step)."""
+    cases = ((0, 15.0), (2, 15.0), (3, 15.0), (5, 15.0), (951, 15.0), (1, 5.0), (4, 0.0))
+    rows = [direct_design(seed, eta, n) for seed, eta in cases]
+    kappa = [k for k, _, _ in rows]
+    theta = [t for _, t, _ in rows]
+    kappa[6:6] = [torch.zeros(n)] * 2
+    theta[6:6] = [torch.full((n,), UP)] * 2
+    eta = [15.0, 15.0, 15.0, 15.0, 15.0, 5.0, 7.0, 8.7, 0.0]
+    theta0 = [float(t[0]) for t in theta]
+    return torch.stack(kappa), torch.stack(theta), Scene(eta=torch.tensor(eta), theta0=torch.tensor(theta0))
+
+
+def test_batched_stability_matches_the_per_rod_reference():
+    # tolerances: eigenvalues 1e-8 relative or 1e-10 absolute (the rounding floor of the N = 201 operator,
+    # |T| ~ 1.6e5, is ~3e-11); the mode 1e-7 (eigenvector error ~ residual / gap)
+    kappa, theta, scene = mixed_rods()
+    got = stability(kappa, scene, theta)
+    ref = reference_stability(kappa, scene, theta)
+    assert got.stable.tolist() == ref["stable"].tolist() == [True, True, True, False, True, True, True, False, True]
+    assert got.morse_index.tolist() == ref["morse_index"].tolist()
+    np.testing.assert_allclose(got.min_eigenvalue.numpy(), ref["min_eigenvalue"], rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(got.mode.numpy(), ref["mode"], atol=1e-7)
+    np.testing.assert_allclose(got.equilibrium_residual.numpy(), ref["equilibrium_residual"], rtol=1e-9,
+                               atol=1e-12)
+
+
+def test_batched_loading_matches_the_per_rod_reference():
+    # tolerances: loading_distance and the loaded shape within 1e-6; reached identical
+    kappa, theta, scene = mixed_rods()
+    got = reached_by_loading(kappa, scene, theta)
+    ref = reference_loading(kappa, scene, theta)
+    reached = [True, False, False, False, True, True, True, False, True]
+    assert got.reached.tolist() == ref["reached"].tolist() == reached
+    np.testing.assert_allclose(got.distance.numpy(), ref["distance"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.theta.numpy(), ref["theta"], rtol=0, atol=1e-6)
+    assert got.snaps.tolist() == ref["snaps"].tolist() and got.snaps[4] == 2  # seed 951 snaps twice
+    assert got.steps[-1] == 0  # unloaded
+
+
+def test_batched_loading_under_a_tip_force_matches_the_reference():
+    # a dead tip force with both components (W depends on cos and sin): the general load terms
+    kappa, theta, _ = mixed_rods(101)
+    kappa, theta = kappa[[0, 1, 5, 6]], theta[[0, 1, 5, 6]]
+    scene = Scene(eta=torch.tensor([15.0, 15.0, 5.0, 7.0]), theta0=theta[:, 0], tip_force=(0.2, 0.1))
+    got = reached_by_loading(kappa, scene, theta)
+    ref = reference_loading(kappa, scene, theta)
+    assert got.reached.tolist() == ref["reached"].tolist()
+    np.testing.assert_allclose(got.distance.numpy(), ref["distance"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.theta.numpy(), ref["theta"], rtol=0, atol=1e-6)
+    st, rs = stability(kappa, scene, theta), reference_stability(kappa, scene, theta)
+    np.testing.assert_allclose(st.min_eigenvalue.numpy(), rs["min_eigenvalue"], rtol=1e-8, atol=1e-10)
+
+
+def test_verify_design_of_a_batch_gives_each_rod_its_own_verdict():
+    kappa, theta, scene = mixed_rods()
+
+    class Designed:  # the designed equilibria, as the design engine holds them
+        pass
+
+    sol = Designed()
+    sol.theta, sol.kappa0, sol.converged, sol.residual = theta, kappa, torch.ones(9, dtype=torch.bool), [0.0] * 9
+    verdict = verify_design(None, scene, sol)
+    ref_st, ref_ld = reference_stability(kappa, scene, theta), reference_loading(kappa, scene, theta)
+    assert verdict["stable"] == ref_st["stable"].tolist()
+    assert verdict["reached_by_loading"] == ref_ld["reached"].tolist()
+    assert verdict["morse_index"] == ref_st["morse_index"].tolist()
+    np.testing.assert_allclose(verdict["loading_distance"], ref_ld["distance"], rtol=0, atol=1e-6)
+    parts = verdict["warning"].split(" | ")
+    assert [p.split(":")[0] for p in parts] == ["rod 1", "rod 2", "rod 3", "rod 7"]
+    assert "unstable" in parts[2] and "unstable" not in parts[0]
