@@ -1,6 +1,6 @@
 """Is an equilibrium the shape a real rod hangs in? The second variation and an independent loading path.
 
-Two questions, two checks (docs/physics.md §3 and §4):
+Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5):
 
 - `stability`: is the equilibrium theta(s) a local minimum of the energy? For dead loads the scaled energy is
   a local functional of theta alone. With x, y integrated by parts (int_0^S y ds = int_0^S (S - t) sin theta dt),
@@ -22,7 +22,8 @@ Two questions, two checks (docs/physics.md §3 and §4):
   point in (0, S] exists iff lambda_1 < 0), and `morse_index` counts the unstable directions.
 
   Why an eigenvalue and not the bare conjugate-point test: it says *how* stable (a margin that can be
-  tracked along a design), and on the grid it is one symmetric tridiagonal eigenvalue (O(N), LAPACK).
+  tracked along a design), and on the grid it is the lowest eigenvalue of a symmetric tridiagonal matrix,
+  O(N) per rod by shifted inverse iteration (`_lowest`), all rods in the same array operations.
 
   Discretisation: linear finite elements for u on the solver's grid with the mass and potential lumped on
   the nodes (trapezoid rule), i.e. the standard second-order finite-difference operator with the half cell at
@@ -39,6 +40,10 @@ Two questions, two checks (docs/physics.md §3 and §4):
   equilibrium equations: an overdamped real rod follows a local minimum of its energy and, where that
   minimum disappears (a fold), snaps to another one. A descent method does the same; a root finder may
   follow an unstable branch or stall at the fold.
+
+Batching: `stability` treats the B rods in the same array operations, and their tridiagonal systems go to
+LAPACK as one block-diagonal system (`_solve_tridiagonal`); tests/test_stability.py compares it with the
+per-rod code path it replaced.
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
-from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal
+from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal, lapack
 
 from .scene import Scene
 
@@ -137,42 +142,160 @@ def _carried(s: np.ndarray, length: float, q: np.ndarray, p: np.ndarray) -> tupl
     return (length - s) * q[0] + p[0], (length - s) * q[1] + p[1]
 
 
+# -- batched linear algebra --------------------------------------------------------------------------------
+def _cos_sin(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of an array, through torch: numpy's float64 cos/sin are scalar loops, about 10x slower than
+    torch's vectorised ones, and they are most of the loading path's arithmetic."""
+    t = torch.from_numpy(np.require(theta, np.float64, ["C", "W"]))
+    return torch.cos(t).numpy(), torch.sin(t).numpy()
+
+
+def _solve_tridiagonal(d: np.ndarray, e: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve T x = r for B symmetric tridiagonal T at once, and say which T are positive definite.
+
+    d (B, m) diagonal, e (m - 1,) off-diagonal, r (B, m). Returns x (B, m) and pd (B,) bool: T = L D L^T with
+    every pivot in D > 0. Where pd is False, x is meaningless.
+
+    Why one LAPACK call for all rods: stacked into one block-diagonal tridiagonal system (zero coupling between
+    rods, so every rod is factored exactly as alone), the B systems cost one pttrf and one pttrs, a few ns per
+    unknown, instead of B calls of Python overhead. pttrf stops at the first pivot <= 0, which names a rod that
+    is not positive definite; the factorisation resumes after that rod, so a batch costs one call more than it
+    has such rods (rare: the inverse iteration of `_lowest` is built to avoid them).
+    """
+    b, m = d.shape
+    dd = d.copy().reshape(-1)  # pttrf and pttrs work in place
+    ee = np.empty(b * m)
+    ee.reshape(b, m)[:, :-1] = e
+    ee[m - 1 :: m] = 0.0  # no coupling between rods
+    ee = ee[:-1]
+    pd = np.ones(b, dtype=bool)
+    lo = 0
+    while lo < b * m:
+        info = lapack.dpttrf(dd[lo:], ee[lo:], overwrite_d=1, overwrite_e=1)[2]
+        if info == 0:
+            break
+        bad = (lo + info - 1) // m  # the rod of the first pivot <= 0
+        pd[bad] = False
+        dd[bad * m : (bad + 1) * m] = 1.0  # a harmless identity in its place, for pttrs
+        ee[bad * m : (bad + 1) * m - 1] = 0.0
+        lo = (bad + 1) * m
+    x, _ = lapack.dpttrs(dd, ee, r.copy().reshape(-1), overwrite_b=1)
+    return x.reshape(b, m), pd
+
+
+def _count_below(d: np.ndarray, off: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """Number of eigenvalues below shift (B,) of B symmetric tridiagonal matrices (d (B, m), common off (m - 1,)):
+    the Sturm count (negative pivots of T - shift I in natural order), safeguarded as LAPACK's stebz does."""
+    pivmin = np.finfo(np.float64).tiny * max(1.0, float(np.max(off**2, initial=0.0)))
+    piv = d[:, 0] - shift
+    count = np.zeros(d.shape[0], dtype=np.int64)
+    for i in range(d.shape[1]):
+        if i:
+            piv = d[:, i] - shift - off[i - 1] ** 2 / piv
+        piv = np.where(np.abs(piv) < pivmin, -pivmin, piv)
+        count += piv < 0
+    return count
+
+
 # -- second variation ------------------------------------------------------------------------------------
-def _lowest(w_tt: np.ndarray, eta: float, h: float, length: float) -> tuple[float, int, np.ndarray]:
-    """S^2 lambda_1 of -u'' + eta W_tt u on the nodes 1..n-1 of a uniform grid, the count of negative
-    eigenvalues, and the eigenvector (n,) with u(0) = 0."""
-    n = len(w_tt)
+def _operator(w_tt: np.ndarray, eta: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """-u'' + eta W_tt u on the nodes 1..n-1 of a uniform grid for B rods (w_tt (B, n)), in the symmetric form
+    M^-1/2 K M^-1/2 with the lumped mass M: diagonal (B, n-1), off-diagonal (n-2,) and mass (n-1,)."""
+    n = w_tt.shape[1]
     mass = np.full(n - 1, h)
     mass[-1] = h / 2
     diag = np.full(n - 1, 2.0 / h)
     diag[-1] = 1.0 / h
-    diag = diag + eta * mass * w_tt[1:]
-    off = -1.0 / h / np.sqrt(mass[:-1] * mass[1:])
-    diag = diag / mass
-    values, vectors = eigh_tridiagonal(diag, off, select="i", select_range=(0, 0))
-    negative = eigh_tridiagonal(diag, off, eigvals_only=True, select="v", select_range=(-np.inf, 0.0))
-    u = np.concatenate(([0.0], vectors[:, 0] / np.sqrt(mass)))
-    u = u / u[np.argmax(np.abs(u))]
-    return float(values[0]) * length**2, len(negative), u
+    diag = (diag + eta[:, None] * mass * w_tt[:, 1:]) / mass
+    return diag, -1.0 / h / np.sqrt(mass[:-1] * mass[1:]), mass
 
 
-def _equilibrium_residual(theta, kappa, eta, h, length, q, p) -> float:
-    """max |theta' - kappa0 - eta M|, M(s) = ((Gamma(S) - Gamma(s)) x P + int_s^S (Gamma(t) - Gamma(s)) x q dt)_z."""
-    x, y = _positions(theta, h).T
+def _lowest(diag: np.ndarray, off: np.ndarray, max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest eigenvalue (B,) and unit eigenvector (B, m) of B symmetric tridiagonal matrices.
+
+    Shifted inverse iteration, all rods at once. The shift is always one for which T - shift I is positive
+    definite (`_solve_tridiagonal` says so), so it lies below lambda_1 and lambda_1's component is the one
+    amplified; it follows the Rayleigh quotient down to rho - 2 |r|, which makes the convergence quadratic, and
+    falls back to the last positive-definite shift where that overshoots. A rod not converged in max_iter steps,
+    or one with an eigenvalue below the one found (T - (value - 1e-6 (1 + |value|)) I not positive definite), is
+    redone by LAPACK.
+    """
+    b, m = diag.shape
+
+    def apply(d, v):
+        out = d * v
+        out[:, :-1] += off * v[:, 1:]
+        out[:, 1:] += off * v[:, :-1]
+        return out
+
+    radius = np.zeros(m)
+    radius[:-1] += np.abs(off)
+    radius[1:] += np.abs(off)
+    safe = (diag - radius).min(axis=1)  # Gershgorin: T - safe I > 0 once moved down a little
+    safe = safe - 1e-3 * (1.0 + np.abs(safe))
+    tol = 1e-13 * (np.abs(diag) + radius).max(axis=1)  # |r| at a few rounding errors of |T|
+    values, vectors = np.zeros(b), np.zeros((b, m))
+    rows = np.arange(b)
+    shift = safe.copy()
+    v = np.broadcast_to(np.sin(0.5 * np.pi * np.arange(1, m + 1) / m), (b, m))  # unloaded mode: positive,
+    # like the lowest mode of every such T (negative off-diagonal), so never orthogonal to it
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(max_iter):
+            d = diag[rows]
+            y, pd = _solve_tridiagonal(d - shift[:, None], off, v)
+            if not pd.all():
+                shift[~pd] = safe[~pd]
+                y[~pd], _ = _solve_tridiagonal(d[~pd] - safe[~pd, None], off, v[~pd])
+            safe = np.maximum(safe, shift)
+            v = y / np.linalg.norm(y, axis=1)[:, None]
+            tv = apply(d, v)
+            rho = np.einsum("ij,ij->i", v, tv)
+            res = np.linalg.norm(tv - rho[:, None] * v, axis=1)
+            done = res <= tol[rows]
+            values[rows[done]], vectors[rows[done]] = rho[done], v[done]
+            keep = ~done
+            rows, v, safe = rows[keep], v[keep], safe[keep]
+            if not rows.size:
+                break
+            shift = np.maximum(safe, rho[keep] - 2.0 * res[keep])
+    redo = np.zeros(b, dtype=bool)
+    redo[rows] = True
+    _, above = _solve_tridiagonal(diag - (values - 1e-6 * (1.0 + np.abs(values)))[:, None], off, np.zeros((b, m)))
+    redo |= ~above  # an eigenvalue below the one found: not lambda_1
+    for r in np.flatnonzero(redo):
+        value, vec = eigh_tridiagonal(diag[r], off, select="i", select_range=(0, 0))
+        values[r], vectors[r] = value[0], vec[:, 0]
+    return values, vectors
+
+
+def _positions(theta: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """x, y (B, n) from the clamp by the trapezoid rule, for theta (B, n)."""
+    c, s = _cos_sin(theta)
+    zero = np.zeros((theta.shape[0], 1))
+    x = np.concatenate((zero, np.cumsum(0.5 * h * (c[:, 1:] + c[:, :-1]), axis=1)), axis=1)
+    y = np.concatenate((zero, np.cumsum(0.5 * h * (s[:, 1:] + s[:, :-1]), axis=1)), axis=1)
+    return x, y
+
+
+def _equilibrium_residual(theta, kappa, eta, h, length, q, p) -> np.ndarray:
+    """max |theta' - kappa0 - eta M| (B,) for theta, kappa (B, n), eta (B,), with the moment of the loads beyond s
+    M(s) = ((Gamma(S) - Gamma(s)) x P + int_s^S (Gamma(t) - Gamma(s)) x q dt)_z."""
+    x, y = _positions(theta, h)
 
     def tail(v):  # int_s^S v dt by the trapezoid rule
-        c = np.concatenate(([0.0], np.cumsum(0.5 * h * (v[1:] + v[:-1]))))
-        return c[-1] - c
+        c = np.cumsum(0.5 * h * (v[:, 1:] + v[:, :-1]), axis=1)
+        return np.concatenate((c[:, -1:], c[:, -1:] - c), axis=1)
 
-    rest = length - np.arange(len(theta)) * h
+    rest = length - np.arange(theta.shape[1]) * h
     dx = tail(x) - rest * x
     dy = tail(y) - rest * y
-    moment = dx * q[1] - dy * q[0] + (x[-1] - x) * p[1] - (y[-1] - y) * p[0]
-    return float(np.abs(np.gradient(theta, h, edge_order=2) - kappa - eta * moment).max())
+    moment = dx * q[1] - dy * q[0] + (x[:, -1:] - x) * p[1] - (y[:, -1:] - y) * p[0]
+    slope = np.gradient(theta, h, axis=1, edge_order=2)
+    return np.abs(slope - kappa - eta[:, None] * moment).max(axis=1)
 
 
 def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityReport:
-    """Second-variation stability of the equilibria theta of B rods (module docstring).
+    """Second-variation stability of the equilibria theta of B rods, all at once (module docstring).
 
     Args:
         kappa0: (B, N) or (N,) natural curvature on the N uniform nodes of theta, or a callable of s. Only the
@@ -192,14 +315,21 @@ def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityRepo
     h = length / (n - 1)
     s = np.linspace(0.0, length, n)
     fx, fy = _carried(s, length, q, p)
-    lam, index, modes, resid = np.empty(b), np.empty(b, dtype=np.int64), np.empty((b, n)), np.empty(b)
-    for r in range(b):
-        w_tt = fx * np.cos(th[r]) + fy * np.sin(th[r])
-        lam[r], index[r], modes[r] = _lowest(w_tt, eta[r], h, length)
-        if n >= 21 and (n - 1) % 2 == 0:  # one Richardson step with the every-other-node grid
-            coarse, _, _ = _lowest(w_tt[::2], eta[r], 2 * h, length)
-            lam[r] = (4 * lam[r] - coarse) / 3
-        resid[r] = _equilibrium_residual(th[r], kap[r], eta[r], h, length, q, p)
+    c, sn = _cos_sin(th)
+    w_tt = fx * c + fy * sn
+    diag, off, mass = _operator(w_tt, eta, h)
+    lam, vec = _lowest(diag, off)
+    index = np.zeros(b, dtype=np.int64)
+    near = lam - 1e-6 * (1.0 + np.abs(lam)) <= 0.0  # elsewhere `_lowest` has shown all eigenvalues > 0
+    if near.any():
+        index[near] = _count_below(diag[near], off, np.zeros(int(near.sum())))
+    modes = np.concatenate((np.zeros((b, 1)), vec / np.sqrt(mass)), axis=1)
+    modes = modes / np.take_along_axis(modes, np.abs(modes).argmax(axis=1)[:, None], axis=1)
+    lam = lam * length**2
+    if n >= 21 and (n - 1) % 2 == 0:  # one Richardson step with the every-other-node grid
+        coarse, _ = _lowest(*_operator(w_tt[:, ::2], eta, 2 * h)[:2])
+        lam = (4 * lam - coarse * length**2) / 3
+    resid = _equilibrium_residual(th, kap, eta, h, length, q, p)
     lam_t = torch.from_numpy(lam)
     return StabilityReport(stable=lam_t > margin, min_eigenvalue=lam_t, morse_index=torch.from_numpy(index),
                            mode=torch.from_numpy(modes), equilibrium_residual=torch.from_numpy(resid))
@@ -293,13 +423,6 @@ def _minimise(energy: _Energy, u: np.ndarray, eta: float, max_iter: int = 100) -
     return u, False
 
 
-def _positions(theta: np.ndarray, h: float) -> np.ndarray:
-    """(n, 2) positions from the clamp by the trapezoid rule."""
-    x = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.cos(theta[1:]) + np.cos(theta[:-1])))))
-    y = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.sin(theta[1:]) + np.sin(theta[:-1])))))
-    return np.stack((x, y), axis=-1)
-
-
 def _load_path(energy: _Energy, u: np.ndarray, eta_end: float, length: float, max_turn: float,
                max_steps: int) -> tuple[np.ndarray, int, int, bool]:
     """Follow the minimum from eta = 0 (natural shape u) to eta_end. Returns (u, steps, snaps, ok).
@@ -375,7 +498,9 @@ def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_
         natural = theta0[r] + np.concatenate(([0.0], np.cumsum(h * kappa_mean[r])))
         u, steps[r], snaps[r], ok = _load_path(energy, natural[1:], float(eta[r]), length, max_turn, max_steps)
         out[r] = energy.full(u)
-        dist[r] = np.linalg.norm(_positions(out[r], h) - _positions(target[r], h), axis=-1).max() if ok else np.inf
+        dist[r] = 0.0 if ok else np.inf
+    (x, y), (xt, yt) = _positions(out, h), _positions(target, h)
+    dist = np.where(np.isfinite(dist), np.hypot(x - xt, y - yt).max(axis=1), np.inf)
     dist_t = torch.from_numpy(dist)
     return LoadingReport(reached=dist_t <= tol * length, distance=dist_t, theta=torch.from_numpy(out),
                          s=torch.from_numpy(s_fine), steps=torch.from_numpy(steps), snaps=torch.from_numpy(snaps))

@@ -29,6 +29,8 @@ from rodnet.stability import (
     _carried,
     _kappa_rows,
     _loads,
+    _lowest,
+    _solve_tridiagonal,
     reached_by_loading,
     stability,
     verify_design,
@@ -462,3 +464,32 @@ def test_verify_design_of_a_batch_gives_each_rod_its_own_verdict():
     parts = verdict["warning"].split(" | ")
     assert [p.split(":")[0] for p in parts] == ["rod 1", "rod 2", "rod 3", "rod 7"]
     assert "unstable" in parts[2] and "unstable" not in parts[0]
+
+
+def test_tridiagonal_solve_names_the_indefinite_rods():
+    # four rods in one call, the second and the last indefinite: the others solved as alone (against a dense
+    # solve, 1e-12 relative), and the factorisation resumes after each indefinite one
+    rng = np.random.default_rng(1)
+    m = 7
+    off = -np.ones(m - 1)
+    d = 2.5 + rng.random((4, m))
+    d[1, 3] = -1.0
+    d[3, -1] = 0.1
+    r = rng.random((4, m))
+    x, pd = _solve_tridiagonal(d, off, r)
+    assert pd.tolist() == [True, False, True, False]
+    for k in (0, 2):
+        dense = np.diag(d[k]) + np.diag(off, 1) + np.diag(off, -1)
+        np.testing.assert_allclose(x[k], np.linalg.solve(dense, r[k]), rtol=1e-12)
+
+
+def test_lowest_eigenpair_falls_back_to_lapack_and_agrees():
+    # with no inverse iteration allowed every rod goes to LAPACK; with it, the same pair (1e-10 relative)
+    rng = np.random.default_rng(2)
+    diag, off = 2.0 + rng.normal(size=(3, 40)), -np.ones(39)
+    values, vectors = _lowest(diag, off)
+    fallback, fvectors = _lowest(diag, off, max_iter=0)
+    for k in range(3):
+        ref = eigh_tridiagonal(diag[k], off, eigvals_only=True, select="i", select_range=(0, 0))[0]
+        assert abs(values[k] - ref) < 1e-10 * (1 + abs(ref)) and fallback[k] == pytest.approx(ref, rel=1e-12)
+        assert abs(abs(vectors[k] @ fvectors[k]) - 1) < 1e-10
