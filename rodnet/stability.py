@@ -1,6 +1,6 @@
 """Is an equilibrium the shape a real rod hangs in? The second variation and an independent loading path.
 
-Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5):
+Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5), both for B rods at once:
 
 - `stability`: is the equilibrium theta(s) a local minimum of the energy? For dead loads the scaled energy is
   a local functional of theta alone. With x, y integrated by parts (int_0^S y ds = int_0^S (S - t) sin theta dt),
@@ -35,15 +35,17 @@ Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5):
   path-following that shares no code with `rodnet.shooting`: the energy above, discretised with linear
   elements in theta on a fine grid, is *minimised* at each of a sequence of loads eta_k from 0 (where the
   minimiser is the natural shape) up to eta. Each minimisation is a damped Newton with a Levenberg shift on
-  the tridiagonal Hessian (banded Cholesky); a point where the Hessian is indefinite is left along its
+  the tridiagonal Hessian (L D L^T, LAPACK pttrf); a point where the Hessian is indefinite is left along its
   negative-curvature direction, so every load ends in a local minimum. Why minimise instead of solving the
   equilibrium equations: an overdamped real rod follows a local minimum of its energy and, where that
   minimum disappears (a fold), snaps to another one. A descent method does the same; a root finder may
   follow an unstable branch or stall at the fold.
 
-Batching: `stability` treats the B rods in the same array operations, and their tridiagonal systems go to
-LAPACK as one block-diagonal system (`_solve_tridiagonal`); tests/test_stability.py compares it with the
-per-rod code path it replaced.
+Batching: the B rods advance together, one Newton iteration of every rod still loading per pass of one loop
+(`_load_paths`); each rod keeps its own load step, iterate, shift, line search and verdict, and leaves the
+batch when it arrives or fails. The tridiagonal systems of all rods go to LAPACK as one block-diagonal system
+(`_solve_tridiagonal`). A rod's answer is that of the same algorithm run on it alone, up to rounding:
+tests/test_stability.py compares both checks with the per-rod code path they replaced.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
-from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal, lapack
+from scipy.linalg import eigh_tridiagonal, lapack
 
 from .scene import Scene
 
@@ -150,20 +152,23 @@ def _cos_sin(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return torch.cos(t).numpy(), torch.sin(t).numpy()
 
 
-def _solve_tridiagonal(d: np.ndarray, e: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _solve_tridiagonal(d: np.ndarray, e: np.ndarray, r: np.ndarray, overwrite: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Solve T x = r for B symmetric tridiagonal T at once, and say which T are positive definite.
 
-    d (B, m) diagonal, e (m - 1,) off-diagonal, r (B, m). Returns x (B, m) and pd (B,) bool: T = L D L^T with
-    every pivot in D > 0. Where pd is False, x is meaningless.
+    d (B, m) diagonal, e (m - 1,) off-diagonal, r (B, m); with overwrite, d and r (C-contiguous float64) are
+    used as workspace. Returns x (B, m) and pd (B,) bool: T = L D L^T with every pivot in D > 0. Where pd is
+    False, x is meaningless.
 
     Why one LAPACK call for all rods: stacked into one block-diagonal tridiagonal system (zero coupling between
     rods, so every rod is factored exactly as alone), the B systems cost one pttrf and one pttrs, a few ns per
     unknown, instead of B calls of Python overhead. pttrf stops at the first pivot <= 0, which names a rod that
     is not positive definite; the factorisation resumes after that rod, so a batch costs one call more than it
-    has such rods (rare: the inverse iteration of `_lowest` is built to avoid them).
+    has such rods (they are rare: the Levenberg shift of `_newton` and the inverse iteration of `_lowest` are
+    built to avoid them).
     """
     b, m = d.shape
-    dd = d.copy().reshape(-1)  # pttrf and pttrs work in place
+    dd = (d if overwrite else d.copy()).reshape(-1)  # pttrf and pttrs work in place
     ee = np.empty(b * m)
     ee.reshape(b, m)[:, :-1] = e
     ee[m - 1 :: m] = 0.0  # no coupling between rods
@@ -179,7 +184,7 @@ def _solve_tridiagonal(d: np.ndarray, e: np.ndarray, r: np.ndarray) -> tuple[np.
         dd[bad * m : (bad + 1) * m] = 1.0  # a harmless identity in its place, for pttrs
         ee[bad * m : (bad + 1) * m - 1] = 0.0
         lo = (bad + 1) * m
-    x, _ = lapack.dpttrs(dd, ee, r.copy().reshape(-1), overwrite_b=1)
+    x, _ = lapack.dpttrs(dd, ee, (r if overwrite else r.copy()).reshape(-1), overwrite_b=1)
     return x.reshape(b, m), pd
 
 
@@ -336,129 +341,240 @@ def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityRepo
 
 
 # -- loading path by energy minimisation -------------------------------------------------------------------
-class _Energy:
-    """eta * E_h for one rod on a uniform grid of n nodes; unknowns theta_1..theta_{n-1} (theta_0 clamped).
+@dataclass
+class _Grid:
+    """The fine grid of the loading path, common to all rods: spacing h, the carried dead load of `_carried`
+    times the trapezoid weights, w fx and w fy (n,), and the bending part of the Hessian diagonal (n-1,)."""
 
-    eta E_h = sum_e (theta_{e+1} - theta_e - h k_e)^2 / (2h) + eta sum_i w_i W(s_i, theta_i), with k_e the
-    element mean of kappa0 and w the trapezoid weights. Scaling by eta keeps eta = 0 regular.
-    """
+    h: float
+    wfx: np.ndarray
+    wfy: np.ndarray
+    bend: np.ndarray
 
-    def __init__(self, kappa_mean: np.ndarray, theta0: float, s: np.ndarray, length: float, q, p):
-        self.h = s[1] - s[0]
-        self.hk = self.h * kappa_mean
-        self.theta0 = theta0
-        self.w = np.full(len(s), self.h)
-        self.w[0] = self.w[-1] = self.h / 2
-        self.fx, self.fy = _carried(s, length, q, p)
+    def potential(self, theta: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """eta w W_tt = eta w (fx cos theta + fy sin theta) = -eta w W and eta w W_t = eta w (fx sin theta -
+        fy cos theta), both (B, n), at theta (B, n) and load eta (B,): all that the energy and its derivatives
+        need of the angles."""
+        c, s = _cos_sin(theta)
+        ey = eta[:, None] * self.wfy
+        if not self.wfx.any():  # gravity alone: half the products
+            np.multiply(s, ey, out=s)
+            np.multiply(c, np.negative(ey, out=ey), out=c)
+            return s, c
+        ex = eta[:, None] * self.wfx
+        w_tt, w_t = ex * c, ex * s
+        w_tt += ey * s
+        w_t -= ey * c
+        return w_tt, w_t
 
-    def full(self, u: np.ndarray) -> np.ndarray:
-        return np.concatenate(([self.theta0], u))
+    def energy(self, theta, hk, w_tt) -> tuple[np.ndarray, np.ndarray]:
+        """eta E_h (B,) at theta (B, n) with w_tt from `potential`, and the strains z = theta_{e+1} - theta_e -
+        h k_e (B, n-1); hk is h times the element means of kappa0. eta E_h = sum_e z_e^2 / (2h) + eta sum_i w_i
+        W(s_i, theta_i): scaling by eta keeps eta = 0 regular."""
+        z = np.subtract(theta[:, 1:], theta[:, :-1])
+        z -= hk
+        return np.einsum("ij,ij->i", z, z) / (2 * self.h) - w_tt.sum(axis=1), z
 
-    def value(self, u: np.ndarray, eta: float) -> float:
-        th = self.full(u)
-        bend = np.sum((np.diff(th) - self.hk) ** 2) / (2 * self.h)
-        return bend + eta * np.sum(self.w * (-self.fx * np.cos(th) - self.fy * np.sin(th)))
+    def derivatives(self, z, w_tt, w_t) -> tuple[np.ndarray, np.ndarray]:
+        """Gradient and Hessian diagonal of eta E_h, both (B, n-1), in the unknowns theta_1..theta_{n-1}
+        (theta_0 clamped), from the strains z of `energy` and w_tt, w_t of `potential`; the Hessian's
+        off-diagonal is -1/h throughout."""
+        grad = np.empty_like(z)
+        np.subtract(z[:, :-1], z[:, 1:], out=grad[:, :-1])
+        grad[:, -1] = z[:, -1]
+        grad /= self.h
+        grad += w_t[:, 1:]
+        return grad, self.hessian_diagonal(w_tt)
 
-    def derivatives(self, u: np.ndarray, eta: float):
-        """Gradient (n-1,) and the Hessian as the upper band (2, n-1) for scipy's banded routines."""
-        th = self.full(u)
-        strain = (np.diff(th) - self.hk) / self.h
-        grad = np.zeros(len(th))
-        grad[1:] += strain
-        grad[:-1] -= strain
-        c, sn = np.cos(th), np.sin(th)
-        grad += eta * self.w * (self.fx * sn - self.fy * c)
-        diag = np.full(len(th), 2.0 / self.h)
-        diag[-1] = 1.0 / self.h
-        diag += eta * self.w * (self.fx * c + self.fy * sn)
-        band = np.zeros((2, len(th) - 1))
-        band[0, 1:] = -1.0 / self.h
-        band[1] = diag[1:]
-        return grad[1:], band
+    def hessian_diagonal(self, w_tt) -> np.ndarray:
+        return w_tt[:, 1:] + self.bend
 
 
-def _minimise(energy: _Energy, u: np.ndarray, eta: float, max_iter: int = 100) -> tuple[np.ndarray, bool]:
-    """A local minimum of energy near u at load eta: Levenberg-damped Newton with a backtracking line search,
-    leaving saddles along the Hessian's negative-curvature direction. Returns (u, converged)."""
-    f = energy.value(u, eta)
-    escapes = 0
-    for _ in range(max_iter):
-        grad, band = energy.derivatives(u, eta)
-        shift = 0.0
-        for _ in range(60):
-            shifted = band.copy()
-            shifted[1] += shift
-            try:
-                factor = cholesky_banded(shifted)
+class _Rods:
+    """The rods still loading, one row each in every array; `keep` drops the others from all of them."""
+
+    def __init__(self, **arrays):
+        self.__dict__.update(arrays)
+
+    def keep(self, mask: np.ndarray) -> None:
+        for name, value in vars(self).items():
+            setattr(self, name, value[mask])
+
+
+def _newton(rods: _Rods, grid: _Grid, max_iter: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """One iteration of every rod's minimisation of its energy at its load `target`, from its iterate x: a
+    Levenberg-damped Newton step with a backtracking line search, leaving saddles along the Hessian's
+    negative-curvature direction. Returns the masks (B,) finished and converged; x, f, z, w_tt, w_t are
+    updated."""
+    b, m = rods.x.shape[0], rods.x.shape[1] - 1
+    off = np.full(m - 1, -1.0 / grid.h)
+    rods.its += 1
+    grad, diag = grid.derivatives(rods.z, rods.w_tt, rods.w_t)
+    shift = np.zeros(b)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        step, pd = _solve_tridiagonal(diag, off, -grad, overwrite=True)
+        todo = np.flatnonzero(~pd)
+        diag[todo] = grid.hessian_diagonal(rods.w_tt[todo])  # the solve used diag
+        scale = 1e-6 * np.abs(diag[todo]).max(axis=1, initial=0.0)
+        for _ in range(59):
+            if not todo.size:
                 break
-            except np.linalg.LinAlgError:
-                shift = max(4 * shift, 1e-6 * float(np.abs(band[1]).max()))
-        step = -cho_solve_banded((factor, False), grad)
-        small = np.abs(step).max() < 1e-11
-        if small and shift == 0.0:
-            return u, True
-        if small:
-            # a saddle with zero gradient (e.g. a perfectly straight column past buckling): leave it along
-            # the negative-curvature direction, which lowers the energy to second order
-            if escapes >= 4:
-                return u, False
-            escapes += 1
-            _, vec = eigh_tridiagonal(band[1], band[0, 1:], select="i", select_range=(0, 0))
-            step = 0.1 * vec[:, 0] / np.abs(vec[:, 0]).max()
-        elif shift == 0.0 and np.abs(step).max() < 1e-6:
-            # quadratic convergence: energy differences are below rounding, so take the step unchecked
-            u = u + step
-            f = energy.value(u, eta)
-            continue
-        alpha = 1.0
-        for _ in range(40):
-            trial = u + alpha * step
-            f_trial = energy.value(trial, eta)
-            if np.isfinite(f_trial) and f_trial <= f + 1e-4 * alpha * float(grad @ step):
-                break
-            alpha *= 0.5
-        else:
-            return u, False
-        u, f = trial, f_trial
-    return u, False
+            shift[todo] = np.maximum(4 * shift[todo], scale)
+            x, pd = _solve_tridiagonal(diag[todo] + shift[todo, None], off, -grad[todo])
+            step[todo[pd]] = x[pd]
+            todo, scale = todo[~pd], scale[~pd]
+    broken = np.zeros(b, dtype=bool)
+    broken[todo] = True  # no positive-definite shift found: give up on it
+    size = np.abs(step).max(axis=1)
+    small = (size < 1e-11) & ~broken
+    converged = small & (shift == 0.0)
+    saddle = small & (shift != 0.0)
+    stuck = saddle & (rods.escapes >= 4)
+    for r in np.flatnonzero(saddle & ~stuck):
+        # a saddle with zero gradient (e.g. a perfectly straight column past buckling): leave it along the
+        # negative-curvature direction, which lowers the energy to second order
+        rods.escapes[r] += 1
+        _, vec = eigh_tridiagonal(diag[r], off, select="i", select_range=(0, 0))
+        step[r] = 0.1 * vec[:, 0] / np.abs(vec[:, 0]).max()
+    # quadratic convergence (a step below 1e-6): energy differences are below rounding, so the step is taken
+    # unchecked; every other step is searched
+    quick = ~small & ~broken & (shift == 0.0) & (size < 1e-6)
+    move = (~small & ~broken) | (saddle & ~stuck)
+    step[~move] = 0.0
+    failed = broken | stuck | _line_search(rods, grid, grad, step, quick)
+    finished = converged | failed
+    finished |= rods.its >= max_iter
+    return finished, converged
 
 
-def _load_path(energy: _Energy, u: np.ndarray, eta_end: float, length: float, max_turn: float,
-               max_steps: int) -> tuple[np.ndarray, int, int, bool]:
-    """Follow the minimum from eta = 0 (natural shape u) to eta_end. Returns (u, steps, snaps, ok).
+def _line_search(rods: _Rods, grid: _Grid, grad: np.ndarray, step: np.ndarray, unchecked: np.ndarray) -> np.ndarray:
+    """Backtrack every rod along its step (B, n-1) from x until the energy drops enough (Armijo, halving the
+    step up to 40 times), except that the `unchecked` rods take their full step as it is; x, f, w_tt, w_t move
+    to the accepted point (and z, the strains there). Returns the mask (B,) of rods that found none.
 
-    Steps in eta start at 0.25 / S^3, grow by 1.5 after an easy step and halve when the minimum found turns
-    by more than `max_turn` from the predictor; a step still refused at a 1e-4 fraction of the load is
-    accepted as a snap (the minimum the rod sat in has gone).
+    The full step is tried on all rods at once (a zero step leaves a rod where it is), so that the common case
+    costs no gathering of rows."""
+    slope = np.einsum("ij,ij->i", grad, step)
+    trial = np.empty_like(rods.x)
+    trial[:, 0] = rods.x[:, 0]
+    np.add(rods.x[:, 1:], step, out=trial[:, 1:])
+    w_tt, w_t = grid.potential(trial, rods.target)
+    f, z = grid.energy(trial, rods.hk, w_tt)
+    todo = np.flatnonzero(~(unchecked | (np.isfinite(f) & (f <= rods.f + 1e-4 * slope))))
+    for name, new in (("x", trial), ("w_tt", w_tt), ("w_t", w_t), ("f", f), ("z", z)):
+        new[todo] = getattr(rods, name)[todo]
+        setattr(rods, name, new)
+    alpha = np.ones(step.shape[0])
+    for _ in range(39):
+        if not todo.size:
+            break
+        alpha[todo] *= 0.5
+        trial = rods.x[todo]
+        trial[:, 1:] += alpha[todo, None] * step[todo]
+        w_tt, w_t = grid.potential(trial, rods.target[todo])
+        f, z = grid.energy(trial, rods.hk[todo], w_tt)
+        ok = np.isfinite(f) & (f <= rods.f[todo] + 1e-4 * alpha[todo] * slope[todo])
+        took = todo[ok]
+        rods.x[took], rods.f[took], rods.z[took] = trial[ok], f[ok], z[ok]
+        rods.w_tt[took], rods.w_t[took] = w_tt[ok], w_t[ok]
+        todo = todo[~ok]
+    failed = np.zeros(step.shape[0], dtype=bool)
+    failed[todo] = True
+    return failed
+
+
+def _begin(rods: _Rods, grid: _Grid, rows: np.ndarray) -> None:
+    """Start the next load step of the given rows (a mask): its target load, the secant predictor as the first
+    iterate x, and the energy and potential terms there."""
+    rods.target[rows] = np.minimum(rods.eta[rows] + rods.step[rows], rods.eta_end[rows])
+    moved = rows & (rods.eta > rods.eta_prev)
+    pred = rods.u[rows]
+    slope = (rods.u[moved] - rods.u_prev[moved]) / (rods.eta[moved] - rods.eta_prev[moved])[:, None]
+    pred[moved[rows]] += slope * (rods.target[moved] - rods.eta[moved])[:, None]
+    rods.pred[rows] = pred
+    rods.x[rows] = pred
+    rods.escapes[rows] = 0
+    rods.its[rows] = 0
+    w_tt, w_t = grid.potential(pred, rods.target[rows])
+    rods.w_tt[rows], rods.w_t[rows] = w_tt, w_t
+    rods.f[rows], rods.z[rows] = grid.energy(pred, rods.hk[rows], w_tt)
+
+
+def _load_paths(kappa_mean: np.ndarray, theta0: np.ndarray, eta_end: np.ndarray, s: np.ndarray, length: float,
+                q: np.ndarray, p: np.ndarray, max_turn: float, max_steps: int):
+    """Follow the minimum of each of B rods from eta = 0 (its natural shape) to its eta_end, all rods at once.
+
+    kappa_mean (B, n-1) element means of kappa0 on the fine grid s (n,); theta0, eta_end (B,). Returns theta
+    (B, n), steps (B,), snaps (B,), ok (B,). Every rod keeps its own load step, Newton iterate and line search;
+    one pass of the loop is one Newton iteration of every rod still loading, and a rod leaves when it reaches
+    eta_end or fails.
+
+    Per rod: steps in eta start at 0.25 / S^3, grow by 1.5 after an easy step and halve when the minimum
+    found turns by more than `max_turn` from the predictor; a step still refused at a 1e-4 fraction of the
+    load is accepted as a snap (the minimum the rod sat in has gone).
     """
-    eta, step = 0.0, min(eta_end, 0.25 / length**3)
-    u_prev, eta_prev = u.copy(), 0.0
-    steps = snaps = 0
-    floor = 1e-4 * max(eta_end, 1e-12)
-    while eta < eta_end:
-        if steps >= max_steps:
-            return u, steps, snaps, False
-        target = min(eta + step, eta_end)
-        slope = (u - u_prev) / (eta - eta_prev) if eta > eta_prev else 0.0 * u
-        pred = u + slope * (target - eta)
-        new, ok = _minimise(energy, pred, target)
-        turn = np.abs(new - pred).max() if ok else np.inf
-        if turn > max_turn and step > floor:
-            step *= 0.5
-            continue
-        if not ok:
-            return u, steps, snaps, False
-        snaps += turn > max_turn
-        u_prev, eta_prev, u, eta = u, eta, new, target
-        steps += 1
-        if turn < 0.5 * max_turn:
-            step *= 1.5
-    return u, steps, snaps, True
+    b, n = kappa_mean.shape[0], s.size
+    h = s[1] - s[0]
+    w = np.full(n, h)
+    w[0] = w[-1] = h / 2
+    fx, fy = _carried(s, length, q, p)
+    bend = np.full(n - 1, 2.0 / h)
+    bend[-1] = 1.0 / h
+    grid = _Grid(h, w * fx, w * fy, bend)
+    hk = h * kappa_mean
+    natural = theta0[:, None] + np.concatenate((np.zeros((b, 1)), np.cumsum(hk, axis=1)), axis=1)
+    theta, steps, snaps, ok = natural.copy(), np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64), np.ones(b, bool)
+    zeros, ints, shapes = np.zeros(b), np.zeros(b, dtype=np.int64), np.zeros((b, n))
+    rods = _Rods(
+        id=np.arange(b), hk=hk, eta_end=eta_end.copy(), floor=1e-4 * np.maximum(eta_end, 1e-12),
+        eta=zeros.copy(), eta_prev=zeros.copy(), step=np.minimum(eta_end, 0.25 / length**3), steps=ints.copy(),
+        snaps=ints.copy(), u=natural, u_prev=natural.copy(),  # the path: accepted loads and shapes
+        target=zeros.copy(), pred=natural.copy(), x=natural.copy(), f=zeros.copy(), z=np.zeros((b, n - 1)),
+        w_tt=shapes.copy(), w_t=shapes.copy(), escapes=ints.copy(), its=ints.copy())  # the minimisation
+    rods.keep(rods.eta < rods.eta_end)
+
+    def retire(mask, reached):
+        ids = rods.id[mask]
+        theta[ids], steps[ids], snaps[ids], ok[ids] = rods.u[mask], rods.steps[mask], rods.snaps[mask], reached
+        rods.keep(~mask)
+
+    begin = np.ones(rods.id.size, dtype=bool)
+    while rods.id.size:
+        over = begin & (rods.steps >= max_steps)
+        if over.any():
+            retire(over, False)
+            begin = begin[~over]
+            if not rods.id.size:
+                break
+        if begin.any():
+            _begin(rods, grid, begin)
+        finished, converged = _newton(rods, grid)
+        turn = np.full(rods.id.size, np.inf)
+        turn[converged] = np.abs(rods.x[converged] - rods.pred[converged]).max(axis=1)
+        refine = finished & (turn > max_turn) & (rods.step > rods.floor)
+        rods.step[refine] *= 0.5
+        failed = finished & ~refine & ~converged
+        accept = finished & ~refine & converged
+        rods.snaps[accept] += turn[accept] > max_turn
+        rods.u_prev[accept], rods.eta_prev[accept] = rods.u[accept], rods.eta[accept]
+        rods.u[accept], rods.eta[accept] = rods.x[accept], rods.target[accept]
+        rods.steps[accept] += 1
+        rods.step[accept & (turn < 0.5 * max_turn)] *= 1.5
+        arrived = accept & (rods.eta >= rods.eta_end)
+        begin = refine | (accept & ~arrived)
+        if failed.any():
+            retire(failed, False)
+            begin, arrived = begin[~failed], arrived[~failed]
+        if arrived.any():
+            retire(arrived, True)
+            begin = begin[~arrived]
+    return theta, steps, snaps, ok
 
 
 def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_nodes: int | None = None,
                        max_turn: float = 0.3, max_steps: int = 2000) -> LoadingReport:
-    """Whether quasi-static loading from eta = 0 ends on the equilibrium theta_target (module docstring).
+    """Whether quasi-static loading from eta = 0 ends on the equilibrium theta_target, for B rods at once
+    (module docstring).
 
     Args:
         kappa0: (B, N) or (N,) natural curvature on the N uniform nodes of theta_target, or a callable of s.
@@ -490,17 +606,9 @@ def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_
     kap = _kappa_rows(kappa0, 2 * n_nodes - 1, length, b)  # nodes and element midpoints
     kappa_mean = (kap[:, 0:-2:2] + 4 * kap[:, 1::2] + kap[:, 2::2]) / 6  # Simpson: element means
     target = CubicSpline(np.linspace(0.0, length, n), th, axis=1)(s_fine)
-    out = np.empty((b, n_nodes))
-    dist = np.empty(b)
-    steps, snaps = np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64)
-    for r in range(b):
-        energy = _Energy(kappa_mean[r], float(theta0[r]), s_fine, length, q, p)
-        natural = theta0[r] + np.concatenate(([0.0], np.cumsum(h * kappa_mean[r])))
-        u, steps[r], snaps[r], ok = _load_path(energy, natural[1:], float(eta[r]), length, max_turn, max_steps)
-        out[r] = energy.full(u)
-        dist[r] = 0.0 if ok else np.inf
+    out, steps, snaps, ok = _load_paths(kappa_mean, theta0, eta, s_fine, length, q, p, max_turn, max_steps)
     (x, y), (xt, yt) = _positions(out, h), _positions(target, h)
-    dist = np.where(np.isfinite(dist), np.hypot(x - xt, y - yt).max(axis=1), np.inf)
+    dist = np.where(ok, np.hypot(x - xt, y - yt).max(axis=1), np.inf)
     dist_t = torch.from_numpy(dist)
     return LoadingReport(reached=dist_t <= tol * length, distance=dist_t, theta=torch.from_numpy(out),
                          s=torch.from_numpy(s_fine), steps=torch.from_numpy(steps), snaps=torch.from_numpy(snaps))
