@@ -59,8 +59,9 @@ def test_patterns_are_unit_single_strokes_from_the_clamp(name):
 def test_pattern_etas_are_the_papers():
     assert circle().eta == 15.0 and spiral().eta == 15.0 and make_target("cross").eta == 5.0
     assert letter_a().eta == 10.0 and letter_a(eta=5.0).eta == 5.0
+    assert letter_a(eta=7.0).eta == 7.0  # any eta: the letters' shapes do not depend on it
     with pytest.raises(ValueError, match="eta"):
-        letter_a(eta=7.0)
+        letter_a(eta=-1.0)
 
 
 def test_circle_is_a_circle():
