@@ -486,16 +486,18 @@ def _line_search(rods: _Rods, grid: _Grid, grad: np.ndarray, step: np.ndarray, u
 def _begin(rods: _Rods, grid: _Grid, rows: np.ndarray) -> None:
     """Start the next load step of the given rows (a mask): its target load, the secant predictor as the first
     iterate x, and the energy and potential terms there."""
-    rods.target[rows] = np.minimum(rods.eta[rows] + rods.step[rows], rods.eta_end[rows])
-    moved = rows & (rods.eta > rods.eta_prev)
-    pred = rods.u[rows]
-    slope = (rods.u[moved] - rods.u_prev[moved]) / (rods.eta[moved] - rods.eta_prev[moved])[:, None]
-    pred[moved[rows]] += slope * (rods.target[moved] - rods.eta[moved])[:, None]
+    eta, target = rods.eta[rows], np.minimum(rods.eta[rows] + rods.step[rows], rods.eta_end[rows])
+    rods.target[rows] = target
+    u, back = rods.u[rows], eta - rods.eta_prev[rows]
+    lead = np.divide(target - eta, back, out=np.zeros_like(back), where=back > 0)  # none on the first step
+    pred = u - rods.u_prev[rows]
+    pred *= lead[:, None]
+    pred += u
     rods.pred[rows] = pred
     rods.x[rows] = pred
     rods.escapes[rows] = 0
     rods.its[rows] = 0
-    w_tt, w_t = grid.potential(pred, rods.target[rows])
+    w_tt, w_t = grid.potential(pred, target)
     rods.w_tt[rows], rods.w_t[rows] = w_tt, w_t
     rods.f[rows], rods.z[rows] = grid.energy(pred, rods.hk[rows], w_tt)
 
