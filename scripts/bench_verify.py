@@ -1,9 +1,10 @@
-"""verify_design timing, per-rod reference vs batched: python scripts/bench_verify.py [--direct] [--repeats 2]
+"""verify_design timing, one rod at a time vs batched: python scripts/bench_verify.py [--direct] [--repeats 2]
 
 Times `rodnet.verify_design` (second-variation eigenvalue and loading path, docs/physics.md §3.6) on B = 1, 150
-and 1000 designed rods at N = 201, next to the per-rod code path it replaced (`reference_stability` and
-`reference_loading` of tests/test_stability.py), in the same run and on the same rods. Both are timed on one
-thread, best of --repeats; the table also says whether the verdicts agree and by how much the numbers differ.
+and 1000 designed rods at N = 201, called once per rod and once for the whole batch, in the same run and on the
+same rods. Both are timed on one thread, best of --repeats; the table also says whether the verdicts agree and
+by how much the numbers differ. (tests/test_stability.py checks the batched path against the per-rod reference
+code it replaced.)
 
 The rods: B = 1 and 150 are the paper's 150-target grid (eta in {5, 10, 15} x 5 noise levels x 10 seeds, as
 scripts/reproduce_paper.py draws it), B = 1000 are random targets (seeds 0..999, eta cycling 5, 10, 15, sigma
@@ -21,17 +22,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
 import rodnet
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_stability import direct_design, reference_loading, reference_stability  # noqa: E402
 
 ETAS = (5.0, 10.0, 15.0)
 SIGMAS = (0.0005, 0.001, 0.0015, 0.002, 0.003)
@@ -62,10 +58,16 @@ def engine_rods(cases: list[tuple[float, float, int]], n: int) -> tuple[Designed
 
 
 def direct_rods(cases: list[tuple[float, float, int]], n: int) -> tuple[Designed, rodnet.Scene]:
-    """The direct statics inverse of each target's clean curve (sigma is ignored)."""
-    rows = [direct_design(seed, eta, n) for eta, _, seed in cases]
-    kappa, theta = torch.stack([k for k, _, _ in rows]), torch.stack([t for _, t, _ in rows])
-    return Designed(kappa, theta), rodnet.Scene(eta=torch.tensor([c[0] for c in cases]), theta0=theta[:, 0].clone())
+    """The direct statics inverse of each target's clean curve (sigma is ignored), solved from that curve."""
+    from rodnet.baselines import direct_inverse
+    from rodnet.targets import make_target
+
+    targets = [make_target("random", seed=seed) for _, _, seed in cases]
+    kappa = torch.stack([direct_inverse(t, eta, n_nodes=n) for t, (eta, _, _) in zip(targets, cases)])
+    scene = rodnet.Scene(eta=torch.tensor([c[0] for c in cases]),
+                         theta0=torch.tensor([float(t.theta0) for t in targets]))
+    sol = rodnet.solve(kappa, scene)
+    return Designed(kappa, sol.theta, sol.converged, sol.residual), scene
 
 
 def best_time(fn, repeats: int):
@@ -77,9 +79,12 @@ def best_time(fn, repeats: int):
     return best, out
 
 
-def reference(sol: Designed, scene: rodnet.Scene) -> dict:
-    st, ld = reference_stability(sol.kappa0, scene, sol.theta), reference_loading(sol.kappa0, scene, sol.theta)
-    return dict(stable=st["stable"], reached=ld["reached"], lam=st["min_eigenvalue"], dist=ld["distance"])
+def one_at_a_time(sol: Designed, scene: rodnet.Scene) -> dict:
+    rows = [batched(Designed(sol.kappa0[i:i + 1], sol.theta[i:i + 1], sol.converged[i:i + 1],
+                             sol.residual[i:i + 1]),
+                    rodnet.Scene(eta=scene.eta[i:i + 1], theta0=scene.theta0[i:i + 1]))
+            for i in range(len(sol.theta))]
+    return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
 
 
 def batched(sol: Designed, scene: rodnet.Scene) -> dict:
@@ -110,13 +115,13 @@ def main() -> None:
     kappa = torch.zeros(1, args.n_nodes)
     cold, _ = best_time(lambda: rodnet.solve(kappa, rodnet.Scene(eta=10.0)), max(args.repeats, 3))
     print(f"one cold forward solve (B = 1, eta = 10, N = {args.n_nodes}): {cold * 1e3:.1f} ms\n")
-    print(f"| {'B':>4} | {'per-rod':>9} | {'batched':>9} | {'speed-up':>8} | {'batched/rod':>11} | "
+    print(f"| {'B':>4} | {'one by one':>9} | {'batched':>9} | {'speed-up':>8} | {'batched/rod':>11} | "
           f"{'cold solves':>11} | verdicts | max dlambda | max ddist | unstable | unreached |")
     print("|" + "---|" * 11)
     for b in (1, 150, 1000):
         sol, scene = sets[b]
         batched(sol, scene)  # warm-up
-        old_t, old = best_time(lambda: reference(sol, scene), args.repeats)
+        old_t, old = best_time(lambda: one_at_a_time(sol, scene), args.repeats)
         new_t, new = best_time(lambda: batched(sol, scene), args.repeats)
         same = (old["stable"] == new["stable"]).all() and (old["reached"] == new["reached"]).all()
         finite = np.isfinite(old["dist"])
