@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rodnet.targets import fit_theta_auto, make_target, measure
+from rodnet.targets import fit_theta_auto, fit_theta_positions, make_target, measure
 from rodnet.targets.curvefit import fit_curve, fit_target
 from rodnet.targets.geometry import distance_to_polyline
 from rodnet.targets.smoothing import GCV_GAMMA, Smoother
@@ -111,8 +111,8 @@ def test_fixed_fit_of_clean_points_recovers_theta_and_its_derivative():
     fit = fit_target(measure(clean, sigma=0.0))
     s = np.linspace(0.0, 1.0, 401)
     assert fit.placement == "fixed" and np.array_equal(fit.stations, clean.s)
-    assert np.abs(fit.theta(s) - theta(s)).max() <= 1e-9
-    assert np.abs(fit.theta(s, 1) - theta(s, 1)).max() <= 1e-6
+    assert np.abs(fit.theta(s) - theta(s)).max() <= 1e-10
+    assert np.abs(fit.theta(s, 1) - theta(s, 1)).max() <= 1e-8
     assert np.abs(fit.positions(clean.s) - clean.points).max() <= 1e-13
 
 
@@ -128,6 +128,24 @@ def test_fixed_fit_of_noisy_points_lies_near_the_clean_curve_and_estimates_sigma
         assert fit.n_obs == 2 * target.n and 3 <= fit.edf <= 15
         s = np.linspace(0.0, 1.0, 201)  # theta' carries the noise one derivative amplified, still well below 1
         assert np.sqrt(np.mean((fit.theta(s, 1) - theta(s, 1)) ** 2)) <= 300 * sigma
+
+
+def test_fixed_fit_scores_no_worse_than_any_brute_force_degree():
+    """The smoothing choice against a brute-force reference: nonlinear least-squares fits of every Legendre
+    degree (`fit_theta_positions`). With sigma known, the fit's robust UBRE score rss + 2 gamma sigma^2 edf is
+    no worse than the best degree's; where the fit is such a truncated series (lam = 0) it is that degree's."""
+    sigma = 0.002
+    for seed in range(6):
+        target = measure(make_target("random", seed=seed), sigma=sigma, seed=seed)
+        fit = fit_target(target)
+        brute = []
+        for k in range(2, 16):
+            fk = fit_theta_positions(target.points, target.s, 1.0, k, target.theta0)
+            brute.append((fk.rss + 2.0 * GCV_GAMMA * sigma**2 * k, k, fk.rss))
+        best_score, best_k, best_rss = min(brute)
+        assert fit.rss + 2.0 * GCV_GAMMA * sigma**2 * fit.edf <= best_score * (1.0 + 1e-4)
+        if fit.lam == 0.0:
+            assert fit.edf == pytest.approx(best_k) and fit.rss == pytest.approx(best_rss, rel=1e-6)
 
 
 def test_unknown_sigma_and_unknown_clamp_angle_are_estimated():
@@ -147,7 +165,7 @@ def test_fit_target_fits_once_and_refits_when_the_data_change():
     assert fit_target(target) is first
     target.sigma = 0.004  # a different noise level is a different smoothing choice
     second = fit_target(target)
-    assert second is not first and second.lam > first.lam
+    assert second is not first and second.edf <= first.edf
     assert "curve_fit" not in measure(target, sigma=0.001, seed=2).meta
 
 

@@ -24,11 +24,13 @@ grows with the number of points only by one interpolation each.
 The fit is Gauss-Newton on the residuals, from the tangent angles of a smooth curve through the points. The
 smoothing weight lam is chosen afresh on every linearised problem from one decomposition
 (`rodnet.targets.smoothing`): with sigma known, by robust UBRE (fixed) or the discrepancy principle (project);
-without it, by robust GCV. With the "project" placement the reduced Jacobian is the normal projection of
-dGamma(s_i)/dc (at a foot the tangential residual and its derivative in the station vanish: variable
-projection); after each step the stations move to the new feet by Newton steps along the curve. The last point,
-when the length is estimated, stays at s = L and keeps both residual components, which fixes L. Finally
-sigma_hat^2 = rss / (m - edf), edf the trace of the hat matrix.
+without it, by robust GCV. A Legendre fit also competes with its own truncations (fewer terms, no penalty)
+under the same score, and the better is kept: a theta that is a low-degree polynomial (the paper's random
+targets) is then fitted without the penalty's bias. With the "project" placement the reduced Jacobian is the
+normal projection of dGamma(s_i)/dc (at a foot the tangential residual and its derivative in the station
+vanish: variable projection); after each step the stations move to the new feet by Newton steps along the
+curve. The last point, when the length is estimated, stays at s = L and keeps both residual components, which
+fixes L. Finally sigma_hat^2 = rss / (m - edf), edf the trace of the hat matrix.
 """
 
 from __future__ import annotations
@@ -40,8 +42,10 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import legendre as L
 from scipy.interpolate import BSpline
+from scipy.linalg import qr
+from scipy.sparse import csr_matrix
 
-from .smoothing import Smoother
+from .smoothing import GCV_GAMMA, Smoother
 
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
 PLACEMENTS = ("fixed", "project")
@@ -186,25 +190,29 @@ class _Grid:
 
     def hermite(self, u: np.ndarray, g: np.ndarray, coef: np.ndarray, dg: np.ndarray | None = None):
         """Cubic Hermite interpolation of G (and dG/dx) at u (n,) in [0, 1], with G' = (cos, sin) theta, on a
-        uniform grid. Returns positions (n, 2) and, with dg, their Jacobian (n, 2, q)."""
+        uniform grid. Returns positions (n, 2) and, with dg, their Jacobian (n, 2, q).
+
+        Why sparse matrices for the Jacobian: each u reads two grid nodes, so the interpolation is two
+        (n, M + 1) matrices with two entries a row (values, tangents), and the Jacobian two sparse products
+        without (n, q, 2) temporaries for every node read (about half the time at n = 10 000)."""
         u = np.clip(u, 0.0, 1.0)
         k = np.minimum((u / self.h).astype(np.int64), self.m - 1)
         t = u / self.h - k
         t2, t3 = t * t, t * t * t
-        h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
-        h10, h11 = self.h * h10, self.h * h11
+        h00, h01, h10, h11 = 2 * t3 - 3 * t2 + 1, -2 * t3 + 3 * t2, self.h * (t3 - 2 * t2 + t), self.h * (t3 - t2)
         thg = self.basis_g @ coef
         cg, sg = np.cos(thg), np.sin(thg)
         dgk = np.stack((cg, sg), axis=1)  # G' at the grid nodes
-        pos = (h00[:, None] * g[k] + h10[:, None] * dgk[k] + h01[:, None] * g[k + 1] + h11[:, None] * dgk[k + 1])
+        pos = h00[:, None] * g[k] + h10[:, None] * dgk[k] + h01[:, None] * g[k + 1] + h11[:, None] * dgk[k + 1]
         if dg is None:
             return pos, None
-        jac = h00[:, None, None] * dg[k] + h01[:, None, None] * dg[k + 1]  # (n, q, 2)
-        for kk, hh in ((k, h10), (k + 1, h11)):  # d/dx of G' = (cos, sin) theta at the grid nodes
-            b = hh[:, None] * self.bx_g[kk]
-            jac[:, :, 0] -= sg[kk][:, None] * b
-            jac[:, :, 1] += cg[kk][:, None] * b
-        return pos, jac.transpose(0, 2, 1)
+        n = len(u)
+        rows, cols = np.concatenate((np.arange(n), np.arange(n))), np.concatenate((k, k + 1))
+        values = csr_matrix((np.concatenate((h00, h01)), (rows, cols)), shape=(n, self.m + 1))
+        tangents = csr_matrix((np.concatenate((h10, h11)), (rows, cols)), shape=(n, self.m + 1))
+        jx = values @ dg[:, :, 0] - tangents @ (sg[:, None] * self.bx_g)  # G' = (cos, sin) theta: d/dx
+        jy = values @ dg[:, :, 1] + tangents @ (cg[:, None] * self.bx_g)
+        return pos, np.stack((jx, jy), axis=1)
 
 
 @dataclass(frozen=True)
@@ -427,11 +435,47 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -
         return (big_l * g[at] - pts).ravel(), big_l * dg[at].transpose(0, 2, 1).reshape(2 * n, -1), aux
 
     x, _, rho, lam, edf, it = _gauss_newton(linearise, x, None, pen, sigma, rule, max_iter, tol)
+    if basis.kind == "legendre" and rule != "discrepancy":
+        k = _truncation(linearise, x, rho, edf, sigma, rule)
+        if k is not None:  # a truncated series scores better: refit it, unpenalised
+            q = len(x)
+
+            def linearise_k(xk, aux):
+                r, j, aux = linearise(np.concatenate((xk, np.zeros(q - k))), aux)
+                return r, j[:, :k], aux
+
+            xk, _, rho, lam, edf, it2 = _gauss_newton(linearise_k, x[:k], None, np.zeros((k, k)), sigma, rule,
+                                                      max_iter, tol)
+            x, it = np.concatenate((xk, np.zeros(q - k))), it + it2
     rss = float(rho @ rho)
     return CurveFit(coef=offset + t_map @ x, basis=basis, length=big_l, stations=u * big_l,
                     sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
                     lam=float(lam), length_estimated=False, theta0_estimated=theta0 is None, iterations=it,
                     placement="fixed")
+
+
+def _truncation(linearise, x, rho, edf, sigma, rule, gamma=GCV_GAMMA) -> int | None:
+    """The number of leading parameters k (a Legendre series truncated, unpenalised) whose fit scores better
+    than the penalised one by the same risk estimate on the final linearisation, or None.
+
+    Why: a curve whose theta is a low-degree polynomial (the paper's random targets) is fitted without bias by
+    its own degree; the penalised series pays a little bias for its smoothness there. All truncations come from
+    one QR of [J z]: the rss of the first k columns' fit is the full fit's plus the tail of (Q^T z)^2.
+    """
+    _, jr, _ = linearise(x, None)
+    m, q = jr.shape
+    r_full = qr(np.hstack((jr, (jr @ x - rho)[:, None])), mode="r", check_finite=False)[0]
+    qtz2 = r_full[:q, q] ** 2
+    rss_k = float(r_full[q, q]) ** 2 + np.concatenate((np.cumsum(qtz2[::-1])[::-1][1:], [0.0]))  # k = 1..q
+    k = np.arange(1, q + 1)
+    rss_pen = float(rho @ rho)
+    if rule == "gcv" or sigma is None:
+        scores, pen_score = m * rss_k / np.maximum(m - gamma * k, 1e-300) ** 2, m * rss_pen / (m - gamma * edf) ** 2
+    else:
+        scores, pen_score = rss_k + 2.0 * gamma * sigma**2 * k, rss_pen + 2.0 * gamma * sigma**2 * edf
+    scores = np.where(m - gamma * k > 0, scores, np.inf)
+    best = int(np.argmin(scores))
+    return int(k[best]) if scores[best] < pen_score and k[best] < q else None
 
 
 def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol) -> CurveFit:

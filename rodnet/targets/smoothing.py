@@ -17,7 +17,8 @@ So after O(m q^2 + q^3) once, each lam costs O(q), and the choice is a 1-D searc
   rss(lam) + 2 gamma sigma^2 k edf(lam), minimised in log lam;
 - "gcv" (sigma unknown, the default then): the robust GCV score n rss / (n - gamma k edf)^2 (Kim and Gu 2004);
 - "discrepancy" (sigma known): the smoothest fit whose rss reaches the noise level,
-  rss(lam) = sigma^2 (n - k edf(lam)), the expected rss of a fit at the noise floor (a root in log lam);
+  rss(lam) = sigma^2 (n - k edf(lam)), the expected rss of a fit at the noise floor (the largest root in
+  log lam);
   when no lam reaches it, GCV.
 gamma = 1.4: plain GCV and C_p (gamma = 1) now and then undersmooth. Why UBRE and not the discrepancy principle
 by default: the discrepancy level sits above the rss of the risk-optimal fit (by sigma^2 sum_i s_i (1 - s_i),
@@ -31,13 +32,13 @@ import math
 
 import numpy as np
 from scipy.linalg import eigh, qr, solve_triangular
-from scipy.optimize import brentq, minimize_scalar
 
 GCV_GAMMA = 1.4
 RIDGE = 1e-12  # the ridge's weight relative to J's mean squared column norm
 DECADES = 4.0  # the lam grid reaches this many decades beyond 1 / max(d) and 1 / min(d > 0)
 PER_DECADE = 8
 RULES = ("ubre", "gcv", "discrepancy")
+REFINE, SUB = 4, 17  # rounds of refining the best grid interval, points per round (a root to 2e-6 decades)
 
 
 class Smoother:
@@ -142,17 +143,21 @@ class Smoother:
             i = int(below[-1])
             if i == len(lams) - 1:
                 return float(lams[-1])
-            return float(math.exp(brentq(lambda t: float(self.discrepancy(math.exp(t), sigma)),
-                                         math.log(lams[i]), math.log(lams[i + 1]), xtol=1e-10)))
+            lo, hi = math.log(lams[i]), math.log(lams[i + 1])
+            for _ in range(REFINE):  # the bracket [lo, hi] of the root, narrowed on a vectorised sub-grid
+                t = np.linspace(lo, hi, SUB)
+                j = int(np.flatnonzero(self.discrepancy(np.exp(t), sigma) <= 0)[-1])
+                lo, hi = t[j], t[min(j + 1, SUB - 1)]
+            return float(math.exp(lo))
         if rule == "ubre":
             def score(lam):
                 return self.ubre(lam, sigma, gamma)
         else:
             def score(lam):
                 return self.gcv(lam, gamma)
-        values = score(lams)
-        i = int(np.argmin(values))
-        lo, hi = math.log(lams[max(i - 1, 0)]), math.log(lams[min(i + 1, len(lams) - 1)])
-        res = minimize_scalar(lambda t: float(score(math.exp(t))), bounds=(lo, hi), method="bounded",
-                              options={"xatol": 1e-6})
-        return float(math.exp(res.x)) if res.fun <= values[i] else float(lams[i])
+        t = np.log(lams)
+        i = int(np.argmin(score(lams)))
+        for _ in range(REFINE):  # the minimum, between the neighbours of the best point of a finer sub-grid
+            t = np.linspace(t[max(i - 1, 0)], t[min(i + 1, len(t) - 1)], SUB)
+            i = int(np.argmin(score(np.exp(t))))
+        return float(math.exp(t[i]))
