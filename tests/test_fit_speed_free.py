@@ -11,6 +11,7 @@ from rodnet.targets import fit_theta_auto, fit_theta_positions, make_target, mea
 from rodnet.targets.curvefit import fit_curve, fit_target
 from rodnet.targets.geometry import distance_to_polyline
 from rodnet.targets.smoothing import GCV_GAMMA, Smoother
+from rodnet.targets.synthetic import camera_points
 
 
 def _problem(m=150, q=14, k=1, seed=0):
@@ -184,3 +185,16 @@ def test_ten_thousand_exact_points_fit():
     dense = make_target("random", seed=1, n_points=4001).points
     assert 0.95 <= fit.sigma / 0.002 <= 1.05
     assert distance_to_polyline(fit.positions(np.linspace(0.0, 1.0, 2001)), dense).mean() <= 0.05 * 0.002
+
+
+def test_fit_target_picks_the_placement_from_what_the_target_knows():
+    clean = make_target("random", seed=0)
+    exact = fit_target(measure(clean, sigma=0.002, seed=0))
+    assert exact.placement == "fixed" and not exact.length_estimated
+    chord_target = measure(clean, sigma=0.002, seed=0, arc_length="chord")
+    chord = fit_target(chord_target)
+    assert chord.placement == "project" and chord.length_estimated
+    assert chord_target.length > 1.02 and abs(chord.length - 1.0) < 0.01  # the polyline is inflated, the fit not
+    assert chord.n_obs == chord_target.n and np.all(np.diff(chord.stations) > -1e-3)
+    camera = camera_points("letter_l", n_points=190, sigma_px=1.0, seed=3)  # from_points fitted it for theta0
+    assert fit_target(camera) is camera.meta["curve_fit"][1]

@@ -221,8 +221,11 @@ class CurveFit:
 
     stations: (n,) arc length of each point on the curve (its foot, or its given s with placement "fixed");
     length: the rod length L (given or estimated, `length_estimated`); sigma: the per-axis noise level
-    estimated from the residuals (rss over n_obs residuals with edf effective parameters); lam: the smoothing
-    weight chosen; iterations: Gauss-Newton steps; placement: "fixed" or "project".
+    estimated from the residuals, sqrt(rss / (n_obs - edf)), whether or not the target gave one; rss: the
+    residual sum of squares over n_obs residuals (2 per point with "fixed", the normal one per point with
+    "project", plus the tip's tangential one when the length is estimated); edf: the effective number of
+    parameters (the hat matrix's trace; a whole number for a truncated series); lam: the smoothing weight
+    (0 for a truncated series); iterations: Gauss-Newton steps; placement: "fixed" or "project".
     """
 
     coef: np.ndarray
