@@ -132,21 +132,26 @@ def test_fixed_fit_of_noisy_points_lies_near_the_clean_curve_and_estimates_sigma
 
 
 def test_fixed_fit_scores_no_worse_than_any_brute_force_degree():
-    """The smoothing choice against a brute-force reference: nonlinear least-squares fits of every Legendre
-    degree (`fit_theta_positions`). With sigma known, the fit's robust UBRE score rss + 2 gamma sigma^2 edf is
-    no worse than the best degree's; where the fit is such a truncated series (lam = 0) it is that degree's."""
+    """The choice between the penalised series and its truncations against a brute-force reference:
+    nonlinear least-squares fits of every Legendre degree (`fit_theta_positions`). With sigma known, the fit's
+    BIC rss + log(m) sigma^2 edf is no worse than the best degree's; where the fit is such a truncated series
+    (lam = 0) it is that degree's fit."""
     sigma = 0.002
+    truncated = 0
     for seed in range(6):
         target = measure(make_target("random", seed=seed), sigma=sigma, seed=seed)
         fit = fit_target(target)
+        weight = math.log(fit.n_obs) * sigma**2
         brute = []
         for k in range(2, 16):
             fk = fit_theta_positions(target.points, target.s, 1.0, k, target.theta0)
-            brute.append((fk.rss + 2.0 * GCV_GAMMA * sigma**2 * k, k, fk.rss))
+            brute.append((fk.rss + weight * k, k, fk.rss))
         best_score, best_k, best_rss = min(brute)
-        assert fit.rss + 2.0 * GCV_GAMMA * sigma**2 * fit.edf <= best_score * (1.0 + 1e-4)
+        assert fit.rss + weight * fit.edf <= best_score * (1.0 + 1e-4)
         if fit.lam == 0.0:
+            truncated += 1
             assert fit.edf == pytest.approx(best_k) and fit.rss == pytest.approx(best_rss, rel=1e-6)
+    assert truncated >= 3  # these targets' theta is a degree-5 polynomial
 
 
 def test_unknown_sigma_and_unknown_clamp_angle_are_estimated():

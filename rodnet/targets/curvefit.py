@@ -24,8 +24,8 @@ grows with the number of points only by one interpolation each.
 The fit is Gauss-Newton on the residuals, from the tangent angles of a smooth curve through the points. The
 smoothing weight lam is chosen afresh on every linearised problem from one decomposition
 (`rodnet.targets.smoothing`): with sigma known, by robust UBRE (fixed) or the discrepancy principle (project);
-without it, by robust GCV. A Legendre fit also competes with its own truncations (fewer terms, no penalty)
-under the same score, and the better is kept: a theta that is a low-degree polynomial (the paper's random
+without it, by robust GCV. A Legendre fit also competes with its own truncations (fewer terms, no penalty) by
+the Bayesian information criterion, and the better is kept: a theta that is a low-degree polynomial (the paper's random
 targets) is then fitted without the penalty's bias. With the "project" placement the reduced Jacobian is the
 normal projection of dGamma(s_i)/dc (at a foot the tangential residual and its derivative in the station
 vanish: variable projection); after each step the stations move to the new feet by Newton steps along the
@@ -45,7 +45,7 @@ from scipy.interpolate import BSpline
 from scipy.linalg import qr
 from scipy.sparse import csr_matrix
 
-from .smoothing import GCV_GAMMA, Smoother
+from .smoothing import Smoother
 
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
 PLACEMENTS = ("fixed", "project")
@@ -439,7 +439,7 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -
 
     x, _, rho, lam, edf, it = _gauss_newton(linearise, x, None, pen, sigma, rule, max_iter, tol)
     if basis.kind == "legendre" and rule != "discrepancy":
-        k = _truncation(linearise, x, rho, edf, sigma, rule)
+        k = _truncation(linearise, x, rho, edf, sigma)
         if k is not None:  # a truncated series scores better: refit it, unpenalised
             q = len(x)
 
@@ -457,28 +457,29 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -
                     placement="fixed")
 
 
-def _truncation(linearise, x, rho, edf, sigma, rule, gamma=GCV_GAMMA) -> int | None:
-    """The number of leading parameters k (a Legendre series truncated, unpenalised) whose fit scores better
-    than the penalised one by the same risk estimate on the final linearisation, or None.
+def _truncation(linearise, x, rho, edf, sigma) -> int | None:
+    """The number of leading parameters k of a truncated, unpenalised Legendre series whose fit beats the
+    penalised one on the final linearisation by the Bayesian information criterion rss + log(m) sigma^2 k
+    (edf for the penalised fit; sigma^2 its estimate rss / (m - edf) when not given), or None.
 
-    Why: a curve whose theta is a low-degree polynomial (the paper's random targets) is fitted without bias by
-    its own degree; the penalised series pays a little bias for its smoothness there. All truncations come from
-    one QR of [J z]: the rss of the first k columns' fit is the full fit's plus the tail of (Q^T z)^2.
+    Why: a theta that is a low-degree polynomial (the paper's random targets) is fitted without bias by its
+    own degree, where the penalised series pays a little bias (in theta' most) for its smoothness. Why BIC and
+    not the risk estimate that chose lam: choosing among ~q nested truncations, UBRE now and then takes a
+    degree or so too many, and each costs theta' more than it gains in the positions (on the paper protocol
+    the direct baseline's e_clean: UBRE 0.130 sigma, BIC 0.124 sigma, the old degree search 0.124 sigma).
+    All truncations come from one QR of [J z]: the rss of the first k columns' fit is the full fit's plus the
+    tail of (Q^T z)^2.
     """
     _, jr, _ = linearise(x, None)
     m, q = jr.shape
     r_full = qr(np.hstack((jr, (jr @ x - rho)[:, None])), mode="r", check_finite=False)[0]
     qtz2 = r_full[:q, q] ** 2
     rss_k = float(r_full[q, q]) ** 2 + np.concatenate((np.cumsum(qtz2[::-1])[::-1][1:], [0.0]))  # k = 1..q
-    k = np.arange(1, q + 1)
     rss_pen = float(rho @ rho)
-    if rule == "gcv" or sigma is None:
-        scores, pen_score = m * rss_k / np.maximum(m - gamma * k, 1e-300) ** 2, m * rss_pen / (m - gamma * edf) ** 2
-    else:
-        scores, pen_score = rss_k + 2.0 * gamma * sigma**2 * k, rss_pen + 2.0 * gamma * sigma**2 * edf
-    scores = np.where(m - gamma * k > 0, scores, np.inf)
+    weight = math.log(m) * (sigma**2 if sigma else rss_pen / max(m - edf, 1.0))
+    scores = rss_k + weight * np.arange(1, q + 1)
     best = int(np.argmin(scores))
-    return int(k[best]) if scores[best] < pen_score and k[best] < q else None
+    return best + 1 if scores[best] < rss_pen + weight * edf and best + 1 < q else None
 
 
 def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol) -> CurveFit:
