@@ -8,10 +8,10 @@ Times (one thread, best of a few runs, the target's fit cache cleared before eac
 protocol) and chord-length targets (a traced photo, the paper's chord protocol), from 101 to 10 000 points, also
 as a multiple of one cold forward solve (B = 1, eta = 10, N = 201). Quality:
 - the paper protocol (random targets seeds 0-9, sigma 0.001 / 0.002 / 0.005 known, exact s): the fit's mean
-  distance to the clean curve / sigma over 5 noise draws (150 fits), and on the first draw, for eta 1 / 5 / 10 /
-  15, the direct baseline's e / (1.2533 sigma) and e_clean / sigma (`rodnet.baselines.evaluate_e` of
+  distance to the clean curve / sigma over 5 noise draws (150 fits), and on the first 3 draws, for eta 1 / 5 /
+  10 / 15, the direct baseline's e / (1.2533 sigma) and e_clean / sigma (`rodnet.baselines.evaluate_e` of
   `direct_kappa0`), mean and median (a few designs land on another equilibrium, docs/physics.md §3.5, and
-  dominate the means);
+  dominate the means, so e_clean is also given without them);
 - the smoothing rules on the same 150 targets (fit distance only);
 - the chord protocol (seeds 0-4 x sigma 0.0005-0.003, nothing known): sigma_hat / sigma, the length error and
   the fit's distance to the true curve / sigma.
@@ -143,13 +143,13 @@ def stats(values) -> str:
 
 
 def print_quality(fitters):
-    print("\nPaper protocol, exact s, sigma known (150 fits; e on 30 of them x 4 eta):")
+    print("\nPaper protocol, exact s, sigma known (150 fits; e on 90 of them x 4 eta):")
     for name, fit in fitters.items():
         dist, e, e_clean = [], [], []
         for target, dense, sigma, draw in paper_protocol():
             f = fit(target)
             dist.append(fit_distance(f, dense) / sigma)
-            for eta in ETAS if draw == 0 else ():
+            for eta in ETAS if draw < 3 else ():
                 ev = evaluate_e(direct_kappa0(f, eta, 101), target, eta)
                 e.append(ev.e / (sigma * math.sqrt(math.pi / 2)))
                 e_clean.append(ev.e_clean / sigma)
