@@ -19,7 +19,7 @@ from ..gradients import GRADIENTS
 from ..surrogates import SURROGATES
 from ..targets.base import Target
 from ..targets.curvefit import fit_target
-from ..targets.fit import fit_theta_auto, fit_theta_tangent
+from ..targets.fit import fit_theta_tangent
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
 
@@ -152,10 +152,7 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     kinds = sorted({init, "theory", "direct"} if baselines else {init})
     theta_fit = curve_fit
     if theta_fit is None and ("direct" in kinds or branch == "target"):
-        theta_fit = cache.get(("theta", key))
-        if theta_fit is None:
-            theta_fit = cache[("theta", key)] = fit_theta_auto(target.points, target.s, length, target.theta0,
-                                                               target.sigma, s_is_chord=target.s_is_chord)
+        theta_fit = cache.get(("theta", key)) or cache.setdefault(("theta", key), fit_target(target))
     base, error, failures = {}, None, {}
     for kind in kinds:
         try:
@@ -181,8 +178,8 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     target_rms = (discrepancy or 0.0) * (sigma or 0.0)
     if sigma_estimated is not None and curve_fit is not None and placement == "project":
         # an estimated sigma: stop where the smooth fit itself stands (its RMS normal residual), not at sigma,
-        # which the estimate may put a little high (plus 5%: the design has fewer degrees of freedom than the fit)
-        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
+        # which the estimate may put a little high
+        target_rms = (discrepancy or 0.0) * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
     guess = None
     if branch == "target" and theta_fit is not None:
         guess = np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
