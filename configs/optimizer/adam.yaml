@@ -1,6 +1,18 @@
-# Adam on the surrogate parameters.
+# Adam on the surrogate parameters, per rod, for training from scratch: a linear warm-up over 50 iterations to
+# lr = 0.1, then a cosine decay to 1e-4 over the rest of max_iter (decay_iter: null). betas (0.9, 0.9), not
+# torch's 0.999: the loss falls by three to four decades in a few hundred iterations, and a second moment that
+# remembers 1000 iterations keeps the early, large gradients and shrinks every later step (measured in the
+# README, "Training a neural surrogate"). Adam sees each rod's loss over its initial loss (loss_scale: initial).
 _target_: rodnet.inverse.Adam
-lr: 1.0e-3
-betas: [0.9, 0.999]
+lr: 0.1
+betas: [0.9, 0.9]
 eps: 1.0e-8
-patience: 20
+schedule: cosine     # constant | cosine | plateau
+warmup: 50           # iterations of linear warm-up to lr
+lr_min: 1.0e-4       # where the cosine (or plateau) decay ends
+decay_iter: null     # cosine: iterations from lr to lr_min; null: max_iter - warmup
+factor: 0.5          # plateau: lr times factor once the best loss has not improved ...
+plateau: 50          # ... for this many iterations ...
+threshold: 1.0e-2    # ... by this fraction
+loss_scale: initial  # initial | none
+patience: 1000       # rel_tol's window: long, as the loss wanders above its best while lr is high

@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-INITS = ("theory", "direct", "zero")
+# the baseline kappa0 the surrogate is regressed onto first; "random": none, the surrogate's own seeded start
+INITS = ("theory", "direct", "zero", "random")
 PLACEMENTS = ("auto", "fixed", "project")
 # stops that are convergence: the discrepancy level, the user's loss threshold or the paper's, or a first-order
 # optimum (Levenberg-Marquardt's gradient test). A stall (rel_tol, no_decrease, max_iter) is not.
@@ -49,18 +50,19 @@ class Adam:
     has not improved by a fraction `threshold` over `plateau` iterations, down to `lr_min`), or "constant".
     """
 
-    lr: float = 1e-3  # peak step size
-    betas: tuple[float, float] = (0.9, 0.999)  # moment decay rates
+    lr: float = 0.1  # peak step size
+    betas: tuple[float, float] = (0.9, 0.9)  # moment decay rates
     eps: float = 1e-8  # denominator guard, on the gradient of the loss over its scale (`loss_scale`)
-    schedule: str = "constant"  # constant | cosine | plateau
-    warmup: int = 0  # iterations of linear warm-up to lr
-    lr_min: float = 0.0  # where the cosine or plateau decay ends
+    schedule: str = "cosine"  # constant | cosine | plateau
+    warmup: int = 50  # iterations of linear warm-up to lr
+    lr_min: float = 1e-4  # where the cosine or plateau decay ends
     decay_iter: int | None = None  # cosine: iterations from lr to lr_min (None: max_iter - warmup)
     factor: float = 0.5  # plateau: lr times this ...
     plateau: int = 50  # ... once the best loss has not improved for this many iterations ...
     threshold: float = 1e-2  # ... by this fraction
     loss_scale: str = "initial"  # initial: Adam sees loss / the rod's initial loss | none: the loss as it is
-    patience: int = 20  # rel_tol compares the best loss with the best `patience` iterations earlier
+    patience: int = 1000  # rel_tol compares the best loss with the best `patience` iterations earlier (long:
+    # while the lr is high Adam's loss wanders for hundreds of iterations above its best, then decays below it)
     name: ClassVar[str] = "adam"
 
     def __post_init__(self):
@@ -122,9 +124,9 @@ class AdamLBFGS:
     otherwise), then `lbfgs` from where Adam stopped, its history empty and its loss over the loss there.
     Adam finds the basin from a far start; L-BFGS converges in it."""
 
-    adam: Adam = Adam(lr=1e-2, schedule="cosine", lr_min=1e-3)
+    adam: Adam = Adam()
     lbfgs: LBFGS = LBFGS()
-    adam_iter: int = 100  # Adam iterations before the hand-over
+    adam_iter: int = 200  # Adam iterations before the hand-over
     name: ClassVar[str] = "adam_lbfgs"
 
     def __post_init__(self):
@@ -135,6 +137,11 @@ class AdamLBFGS:
                              f"{type(self.lbfgs).__name__}")
 
     @property
+    def lr(self) -> float:
+        """The first phase's peak step size (what iteration 0 records)."""
+        return self.adam.lr
+
+    @property
     def patience(self) -> int:
         """rel_tol's window: L-BFGS's (Adam's phase is bounded by adam_iter)."""
         return self.lbfgs.patience
@@ -142,4 +149,5 @@ class AdamLBFGS:
 
 OPTIMIZERS = {cls.name: cls for cls in (Adam, PaperAdam, LBFGS, GaussNewton, AdamLBFGS)}
 
-__all__ = ["Adam", "AdamLBFGS", "LOSS_SCALES", "SCHEDULES", "CONVERGED_STOPS", "GaussNewton", "INITS", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam"]
+__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "GaussNewton", "INITS", "LBFGS", "LOSS_SCALES", "OPTIMIZERS",
+           "PLACEMENTS", "PaperAdam", "SCHEDULES"]
