@@ -6,10 +6,12 @@
   condition number ~1e10, so Adam's per-coordinate steps and any least-squares solve are badly scaled
   (docs/physics.md §7). The normalised Legendre basis spans the same polynomials with a condition number near 1
   on a uniform grid.
-- `MLPCurvature`: a small fully connected network of u, with per-rod weights applied by batched matmuls.
+- `MLPCurvature`: a fully connected network of u (or of Fourier features of u), with per-rod weights applied
+  by batched matmuls: width, depth and activation (tanh, SiLU, sine with SIREN's initialisation, ...).
 
 Both map s (N,) to kappa0 (B, N), offer `fit(kappa_target, s)` (least-squares regression, the
-initialisation of Algorithm 1) and report `n_parameters` per rod.
+initialisation of Algorithm 1), `reset_parameters(generator)` (a seeded random start, design's init="random")
+and report `n_parameters` per rod.
 """
 
 from __future__ import annotations
@@ -110,6 +112,12 @@ class PolynomialCurvature(_Surrogate):
         self.degree = _check_positive_int("degree", degree, minimum=0)
         self.coef = nn.Parameter(torch.zeros(self.batch, self.degree + 1))
 
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """A random start: every coefficient N(0, 1 / (degree + 1)), so kappa0 S has unit mean square."""
+        self.coef.copy_(torch.randn(self.coef.shape, generator=generator, dtype=self.coef.dtype)
+                        / math.sqrt(self.degree + 1))
+
     def basis(self, s: torch.Tensor) -> torch.Tensor:
         """(N, degree + 1) design matrix at s (N,): d kappa0 / d coef for every rod."""
         return legendre_features(self.normalised(s), self.degree)
@@ -133,51 +141,104 @@ class PolynomialCurvature(_Surrogate):
         return (coef @ a.T - kappa_target).pow(2).mean(-1).sqrt()
 
 
-class MLPCurvature(_Surrogate):
-    """kappa0(s) = MLP(u), u = 2 s / S - 1, `depth` hidden layers of `width` units, one network per rod.
+def fourier_features(u: torch.Tensor, n_frequencies: int) -> torch.Tensor:
+    """[u, sin(pi 2^k u), cos(pi 2^k u) for k = 0..n_frequencies - 1] at u (N,): (N, 1 + 2 n_frequencies).
 
-    Weights are (B, fan_in, fan_out) and applied with batched matmuls; initialised like nn.Linear
-    (uniform in +-1/sqrt(fan_in)) from `generator` or torch's global RNG, except the first layer, whose
-    weights and biases are `first_layer_scale` times larger. Why: with the nn.Linear scale, tanh of u in
-    [-1, 1] is nearly linear and the features cannot resolve a kappa0 that changes sign several times.
+    The positional encoding of NeRF (octave frequencies): an MLP on these features represents a sharp turn
+    with a few units, where one on u alone needs many (the spectral bias of MLPs towards low frequencies).
+    """
+    if n_frequencies == 0:
+        return u[:, None]
+    w = math.pi * 2.0 ** torch.arange(n_frequencies, dtype=u.dtype, device=u.device)
+    z = u[:, None] * w
+    return torch.cat((u[:, None], torch.sin(z), torch.cos(z)), dim=1)
+
+
+class MLPCurvature(_Surrogate):
+    """kappa0(s) = output_scale * MLP(features(u)), u = 2 s / S - 1, `depth` hidden layers of `width` units
+    with `activation`, one network per rod.
+
+    Weights are (B, fan_in, fan_out), applied with batched matmuls, and drawn from `generator` (or torch's
+    global RNG):
+    - tanh, softplus, gelu, silu: like nn.Linear (uniform in +-1/sqrt(fan_in)), except the first layer,
+      `first_layer_scale` times larger. Why: with the nn.Linear scale, tanh of u in [-1, 1] is nearly linear and
+      the features cannot resolve a kappa0 that changes sign several times.
+    - sin: SIREN's (Sitzmann et al. 2020): the first layer uniform in +-omega_0 / fan_in with omega_0 =
+      `first_layer_scale`, the hidden layers in +-sqrt(6 / fan_in), so every pre-activation stays of unit
+      spread and the sines neither saturate nor collapse with depth. (SIREN's omega_0 = 30 suits images; a
+      rod's kappa0 on ~100 points wants a few oscillations, so the same default as tanh.)
+    - the output layer: uniform in +-1/sqrt(fan_in), times `output_scale`. The design works in the rod's unit
+      frame, so the output is already kappa0 S (kappa0 in units of 1/S, O(10) on the paper's targets); a scale
+      of 10 lets a small learning rate grow the output faster, but at Adam's default lr 1 trains better
+      (README, "Training a neural surrogate"), so 1 is the default.
+
+    The default, 1 x 32 SiLU, has 97 parameters: fewer than the paper's 101 points, which Levenberg-Marquardt
+    needs. SiLU, not tanh: trained from scratch with Adam it reaches the floor on more targets (same README
+    section). fourier: 0 for the network of u alone, or F octaves of Fourier features (`fourier_features`) for
+    sharp turns.
     """
 
-    def __init__(self, batch: int = 1, width: int = 32, depth: int = 2, activation: str = "tanh",
-                 length: float = 1.0, first_layer_scale: float = 3.0, generator: torch.Generator | None = None):
+    def __init__(self, batch: int = 1, width: int = 32, depth: int = 1, activation: str = "silu",
+                 length: float = 1.0, first_layer_scale: float = 3.0, output_scale: float = 1.0, fourier: int = 0,
+                 generator: torch.Generator | None = None):
         super().__init__(batch, length)
         self.width = _check_positive_int("width", width)
         self.depth = _check_positive_int("depth", depth)
+        self.fourier = _check_positive_int("fourier", fourier, minimum=0)
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        for name, value in (("first_layer_scale", first_layer_scale), ("output_scale", output_scale)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         self.activation = activation
-        sizes = [1] + [width] * depth + [1]
+        self.first_layer_scale, self.output_scale = float(first_layer_scale), float(output_scale)
+        sizes = [1 + 2 * self.fourier] + [width] * depth + [1]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
-            bound = (first_layer_scale if i == 0 else 1.0) / math.sqrt(fan_in)
-            w = (torch.rand(self.batch, fan_in, fan_out, generator=generator) * 2 - 1) * bound
-            b = (torch.rand(self.batch, 1, fan_out, generator=generator) * 2 - 1) * bound
-            self.weights.append(nn.Parameter(w))
-            self.biases.append(nn.Parameter(b))
+            self.weights.append(nn.Parameter(torch.empty(self.batch, fan_in, fan_out)))
+            self.biases.append(nn.Parameter(torch.empty(self.batch, 1, fan_out)))
+        self.reset_parameters(generator)
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """Draw every rod's weights afresh (the rules in the class docstring), each rod its own draw."""
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            fan_in = w.shape[1]
+            if i == last:
+                bound = 1.0 / math.sqrt(fan_in)
+            elif self.activation == "sin":
+                bound = self.first_layer_scale / fan_in if i == 0 else math.sqrt(6.0 / fan_in)
+            else:
+                bound = (self.first_layer_scale if i == 0 else 1.0) / math.sqrt(fan_in)
+            bias_bound = bound if self.activation != "sin" or i == last else 1.0 / math.sqrt(fan_in)
+            w.copy_((torch.rand(w.shape, generator=generator, dtype=w.dtype) * 2 - 1) * bound)
+            b.copy_((torch.rand(b.shape, generator=generator, dtype=b.dtype) * 2 - 1) * bias_bound)
+
+    def features(self, s: torch.Tensor) -> torch.Tensor:
+        """The network's input at s (N,): (B, N, 1 + 2 fourier)."""
+        f = fourier_features(self.normalised(s), self.fourier)
+        return f[None].expand(self.batch, -1, -1)
 
     def hidden(self, s: torch.Tensor) -> torch.Tensor:
         """Last hidden layer's features at s (N,): (B, N, width)."""
         act = ACTIVATIONS[self.activation]
-        h = self.normalised(s)[None, :, None].expand(self.batch, -1, 1)
+        h = self.features(s)
         for w, b in zip(list(self.weights)[:-1], list(self.biases)[:-1]):
             h = act(torch.baddbmm(b, h, w))
         return h
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """s (N,) -> kappa0 (B, N)."""
-        return torch.baddbmm(self.biases[-1], self.hidden(s), self.weights[-1])[..., 0]
+        return self.output_scale * torch.baddbmm(self.biases[-1], self.hidden(s), self.weights[-1])[..., 0]
 
     @torch.no_grad()
     def jacobian(self, s: torch.Tensor) -> torch.Tensor:
         """d kappa0(s_j) / d phi of every rod: (B, N, P), columns in the order of `parameters()` (the weights
         of every layer, then the biases), by backpropagation per position in closed form (no autograd loop)."""
         act = ACTIVATIONS[self.activation]
-        a = [self.normalised(s)[None, :, None].expand(self.batch, -1, 1)]
+        a = [self.features(s)]
         zs = []
         for w, b in zip(list(self.weights)[:-1], list(self.biases)[:-1]):
             zs.append(torch.baddbmm(b, a[-1], w))
@@ -193,7 +254,7 @@ class MLPCurvature(_Surrogate):
         dw = [(a[layer][..., :, None] * delta[layer][..., None, :]).reshape(b, n, -1) for layer in range(len(zs))]
         dw.append(a[-1])  # output layer weights (width, 1)
         db = [d for d in delta] + [torch.ones(b, n, 1, dtype=a[0].dtype, device=a[0].device)]
-        return torch.cat(dw + db, -1)
+        return self.output_scale * torch.cat(dw + db, -1)
 
     def fit(self, kappa_target: torch.Tensor, s: torch.Tensor, steps: int = 200, lr: float = 1e-3,
             ridge: float = 1e-8) -> torch.Tensor:
@@ -212,6 +273,7 @@ class MLPCurvature(_Surrogate):
             lam = ridge * gram.diagonal(dim1=1, dim2=2).mean(-1)[:, None, None]
             eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
             sol = torch.linalg.solve(gram + lam * eye, feats.transpose(1, 2) @ kappa_target[..., None])
+            sol = sol / self.output_scale
             self.weights[-1].copy_(sol[:, :-1])
             self.biases[-1].copy_(sol[:, -1:].transpose(1, 2))
 
@@ -257,4 +319,5 @@ def make_surrogate(name: str, **params) -> _Surrogate:
     return SURROGATES[name](**params)
 
 
-__all__ = ["MLPCurvature", "PolynomialCurvature", "SURROGATES", "legendre_features", "make_surrogate"]
+__all__ = ["MLPCurvature", "PolynomialCurvature", "SURROGATES", "fourier_features", "legendre_features",
+           "make_surrogate"]

@@ -82,7 +82,8 @@ def design(
             of targets); it maps s / S in [0, 1] (N,) to S kappa0 (B, N).
         optimizer: a name in OPTIMIZERS or a settings instance (`Adam`, `PaperAdam`, `LBFGS`, `GaussNewton`),
             or one per target (targets with different optimisers run as separate batches).
-        init: "theory" | "direct" | "zero": the baseline kappa0 the surrogate is regressed onto first.
+        init: "theory" | "direct" | "zero": the baseline kappa0 the surrogate is regressed onto first;
+            "random": none, the surrogate starts from its own initial parameters drawn with `seed`.
         gradient: how first-order optimisers get d Gamma / d kappa0 (`rodnet.deformed_curve`); the
             Levenberg-Marquardt Jacobian is the tangent-linear model (`rodnet.tangent`).
         max_iter: optimiser iterations (0: the initial design alone).
@@ -99,7 +100,7 @@ def design(
         n_nodes: N, the solver grid; solver_options: `SolverOptions` of the forward solves.
         effects: the loads (default gravity alone). The baselines assume gravity alone.
         theory_degree: polynomial degree of the paper's theory baseline.
-        seed: seeds the MLP's initial weights (every rod starts from the same weights).
+        seed: seeds the surrogate's initial parameters (every rod starts from the same ones).
         baselines: also score the theory and direct baselines (e_theory, e_direct).
         branch: "target": the first solve starts from the target's own shape (its smooth fit), so the design
             follows the equilibrium nearest the target, as the paper's BVP solves do; "loading": it starts
@@ -227,13 +228,17 @@ def _rows_of(module: nn.Module, idx: list[int], b: int) -> nn.Module:
                      "lengths; pass one optimiser, or make the surrogate by name")
 
 
-def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: torch.Tensor, s_nodes, kw):
-    """The batched surrogate, regressed onto kappa (B, N) (unit frame). Returns (module, name, fit RMS)."""
+def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: torch.Tensor, s_nodes, kw,
+               regress: bool = True):
+    """The batched surrogate, regressed onto kappa (B, N) (unit frame). Returns (module, name, fit RMS).
+    regress False (init="random"): its own seeded initial parameters, the same for every rod."""
     if isinstance(name_or_module, nn.Module):
         module = name_or_module.to(**kw)
         if hasattr(module, "length"):
             module.length = 1.0
-        rms = module.fit(kappa, s_nodes)
+        if not regress and hasattr(module, "reset_parameters"):
+            module.reset_parameters(torch.Generator().manual_seed(seed))
+        rms = module.fit(kappa, s_nodes) if regress else (module(s_nodes) - kappa).detach().square().mean(-1).sqrt()
         return module, type(module).__name__, rms
     params = dict(options or {})
     params["length"] = 1.0
@@ -243,16 +248,23 @@ def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: t
         singles = []
         for i in range(b):
             one = MLPCurvature(batch=1, generator=torch.Generator().manual_seed(seed), **params).to(**kw)
-            one.fit(kappa[i:i + 1], s_nodes)
+            if regress:
+                one.fit(kappa[i:i + 1], s_nodes)
             singles.append(one)
         module = MLPCurvature(batch=b, **params).to(**kw)
         with torch.no_grad():
             for p, parts in zip(module.parameters(), zip(*[list(m.parameters()) for m in singles])):
                 p.copy_(torch.cat(parts))
-        rms = (module(s_nodes) - kappa).square().mean(-1).sqrt()
+        rms = (module(s_nodes) - kappa).detach().square().mean(-1).sqrt()
         return module, "mlp", rms
     module = make_surrogate(name_or_module, batch=b, **params).to(**kw)
-    rms = module.fit(kappa, s_nodes)
+    if not regress:
+        one = make_surrogate(name_or_module, batch=1, **params).to(**kw)
+        one.reset_parameters(torch.Generator().manual_seed(seed))
+        with torch.no_grad():
+            for p, q in zip(module.parameters(), one.parameters()):
+                p.copy_(q.expand_as(p))
+    rms = module.fit(kappa, s_nodes) if regress else (module(s_nodes) - kappa).detach().square().mean(-1).sqrt()
     return module, name_or_module, rms
 
 
@@ -293,7 +305,8 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
     guess = None
     if all(p.guess is not None for p in prep):
         guess = torch.stack([torch.as_tensor(p.guess, **kw) for p in prep])
-    module, sur_name, fit_rms = _surrogate(surrogate, b, surrogate_options, seed, kappa_init, s_nodes, kw)
+    module, sur_name, fit_rms = _surrogate(surrogate, b, surrogate_options, seed, kappa_init, s_nodes, kw,
+                                           regress=init != "random")
     n_params = sum(p.numel() for p in module.parameters()) // b
     too_few = [i for i, p in enumerate(prep) if p.target.n < n_params and isinstance(settings, GaussNewton)]
     if too_few:
@@ -305,7 +318,8 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
                  f"{float(fit_rms[i]) / prep[i].length:.3g} 1/m"
                  + ("; the rest is kept as a fixed offset" if keep_remainder else ""))
     with torch.no_grad():
-        offset = (kappa_init - module(s_nodes)).detach() if keep_remainder else torch.zeros_like(kappa_init)
+        offset = ((kappa_init - module(s_nodes)).detach() if keep_remainder and init != "random"
+                  else torch.zeros_like(kappa_init))
     eta_unit = torch.tensor([p.eta * p.length ** 3 for p in prep], **kw)
     opts = solver_options or SolverOptions()
     if opts.segments is None:  # one segment count for every solve of the batch: warm starts need the same K
