@@ -253,10 +253,12 @@ def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", 
 class TensorBoardCallback(Callback):
     """Logs to TensorBoard what changes during a design, one step per iteration:
 
-    - `loss`, `e`, `grad_norm`;
+    - `loss`, `e`, `grad_norm`, and against the noise floor where sigma is known (docs/physics.md §6.2):
+      `floor/e_over_floor` = e / (1.2533 sigma) and `floor/loss_over_floor` = loss / (2 sigma^2), the loss of a
+      fit equal to the clean curve;
     - `optimizer/damping` (Levenberg-Marquardt's lambda) and `optimizer/accepted_step_ratio` (1 / trial steps
       of the iteration, when the record carries `trials`) for gauss_newton, `optimizer/step_size` for the
-      others;
+      others (the scheduled learning rate of Adam, the accepted line-search step of L-BFGS), from iteration 1;
     - `solver/newton_iterations` of the warm-started forward solve, and `solver/residual` only where it is
       not zero;
     - the shape and kappa0 figures every `every` iterations and at the end, and an hparams summary.
@@ -277,6 +279,7 @@ class TensorBoardCallback(Callback):
         self.optimizer = optimizer
         self.points: np.ndarray | None = None
         self._last: IterationRecord | None = None
+        self._sigma: tuple[float, float] | None = None  # (sigma, S) of the run, for the floor scalars
 
     @property
     def writer(self):
@@ -291,16 +294,22 @@ class TensorBoardCallback(Callback):
         self.optimizer = info.get("optimizer") or self.optimizer
         if info.get("points") is not None:
             self.points = np.asarray(info["points"])
+        if info.get("sigma") and info.get("length"):
+            self._sigma = float(info["sigma"]), float(info["length"])
 
     def on_iteration(self, record: IterationRecord) -> None:
         w, i = self.writer, record.iteration
         scalars = {"loss": record.loss, "e": record.e, "grad_norm": record.grad_norm}
+        if self._sigma:
+            sigma, length = self._sigma
+            scalars["floor/e_over_floor"] = record.e * length / (FLOOR * sigma)
+            scalars["floor/loss_over_floor"] = record.loss / (2.0 * sigma**2)
         if self.optimizer == "gauss_newton":
             scalars["optimizer/damping"] = record.lr
             trials = getattr(record, "trials", None)
             if trials:
                 scalars["optimizer/accepted_step_ratio"] = 1.0 / trials
-        else:
+        elif i:  # iteration 0 took no step
             scalars["optimizer/step_size"] = record.lr
         if record.residual:
             scalars["solver/residual"] = record.residual
