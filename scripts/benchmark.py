@@ -316,14 +316,18 @@ def pareto(rows, path: Path) -> None:
         rs = [r for r in designs if r["setting"] == setting]
         points.append((setting, float(np.median([r["time_s"] for r in rs])),
                        float(np.median([r["e_clean"] for r in rs])), rs[0]["axis"]))
-    fig = Figure(figsize=(9, 6))
+    fig = Figure(figsize=(10, 6.5))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     colours = {"optimizer": "tab:blue", "surrogate": "tab:orange"}
-    for setting, t, e, axis in points:
+    placed: list[tuple[float, float]] = []
+    for setting, t, e, axis in sorted(points, key=lambda p: (p[2], p[1])):
         ax.loglog(t, e, "o", color=colours[axis], ms=6)
-        ax.annotate(setting.split(" (")[0] if axis == "optimizer" else setting, (t, e), fontsize=7,
-                    xytext=(4, 3), textcoords="offset points")
+        # stack the labels of points that sit close together (same accuracy, similar time)
+        near = sum(abs(math.log10(t / t2)) < 0.35 and abs(math.log10(e / e2)) < 0.08 for t2, e2 in placed)
+        placed.append((t, e))
+        ax.annotate(setting, (t, e), fontsize=7, xytext=(5, 2 + 12 * near),
+                    textcoords="offset points", arrowprops=dict(arrowstyle="-", lw=0.4) if near else None)
     front, best = [], math.inf
     for setting, t, e, _ in sorted(points, key=lambda p: p[1]):
         if e < best:
@@ -336,7 +340,7 @@ def pareto(rows, path: Path) -> None:
     ax.set_xlabel("wall time per design (s, median over the suite targets)")
     ax.set_ylabel("e_clean: mean distance to the true curve / S (median)")
     ax.set_title("Design accuracy against time (lower left is better)")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left")
     ax.grid(True, which="major", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
