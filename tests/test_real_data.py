@@ -172,7 +172,8 @@ def test_first_order_optimisers_from_a_start_off_the_floor(optimizer):
     res = rodnet.design(target, 10.0, init="theory", optimizer=settings, max_iter=400, baselines=False,
                         surrogate_options=dict(degree=10), keep_remainder=False)
     assert res.e_init > 1.5 * res.e
-    assert res.chosen == "iterate" and res.e * res.length <= 1.1 * 0.80 * 0.002
+    # they stop at the discrepancy level, 1.05 x the smooth fit's RMS (rodnet/inverse/setup.py), just under it
+    assert res.chosen == "iterate" and res.e * res.length <= 1.15 * 0.80 * 0.002
 
 
 # -- many points, unordered points, honest exits ---------------------------------------------------------------------

@@ -178,8 +178,9 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     target_rms = (discrepancy or 0.0) * (sigma or 0.0)
     if sigma_estimated is not None and curve_fit is not None and placement == "project":
         # an estimated sigma: stop where the smooth fit itself stands (its RMS normal residual), not at sigma,
-        # which the estimate may put a little high
-        target_rms = (discrepancy or 0.0) * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
+        # which the estimate may put a little high; plus 5 %: on sharp shapes (letters) the fit bends more freely
+        # than the design's surrogate can, and without it a design at 0.88 of the floor stalls short of the level
+        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
     guess = None
     if branch == "target" and theta_fit is not None:
         guess = np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
