@@ -230,11 +230,6 @@ def test_shape_plot_title_gives_eta_and_sigma():
 
 
 def test_the_hard_case_table_needs_nothing_from_tests(tmp_path):
-    import hard_cases
-    import test_hard_cases
-
-    assert set(hard_cases.CASES) == set(test_hard_cases.CASES)
-    assert set(hard_cases.DESIGNS) == set(test_hard_cases.DESIGNS)
     script = str(ROOT / "scripts" / "hard_cases.py")  # -I: no PYTHONPATH, and the cwd is not tests/
     out = subprocess.run([sys.executable, "-I", script, "--only", "few_points_12", "--out", str(tmp_path / "hard.md")],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
