@@ -50,7 +50,7 @@ import torch
 from torchdiffeq import odeint
 
 from .curvature import GridCurvature
-from .curve import check_query, converged_solution, hermite_curve
+from .curve import check_query, converged_solution, hermite_basis, hermite_curve
 from .shooting import Solution, SolverOptions, prepare
 
 _GAUSS_U, _GAUSS_W = (torch.from_numpy(a) for a in np.polynomial.legendre.leggauss(3))
@@ -249,11 +249,7 @@ def curve_jacobian(kappa0: torch.Tensor, scene, s, options: SolverOptions | None
     table = table.view(b, 3 * n, n)
 
     # chain with the Hermite interpolant (`hermite_curve`): point i reads nodes j_i and j_i + 1
-    u_all = s / h
-    j = torch.floor(u_all).long().clamp(0, n - 2)
-    u = u_all - j
-    h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
-    h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+    j, h00, h10, h01, h11 = hermite_basis(s, h, n)
     th0, th1 = torch.gather(sol.theta, 1, j), torch.gather(sol.theta, 1, j + 1)
     ht0, ht1 = h * h10, h * h11
     weights = torch.stack((torch.stack((h00, h01, -ht0 * torch.sin(th0), -ht1 * torch.sin(th1)), -1),

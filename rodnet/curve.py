@@ -20,14 +20,17 @@ class NotConvergedError(RuntimeError):
         self.solution = solution
 
 
-def hermite_curve(s_nodes_h: float, x, y, theta, s_query: torch.Tensor) -> torch.Tensor:
-    """Positions (B, n, 2) at s_query (B, n) from node values x, y, theta (B, N) on a uniform grid."""
-    n_nodes = x.shape[1]
-    u_all = s_query / s_nodes_h
+def hermite_basis(s_query: torch.Tensor, h: float, n_nodes: int):
+    """Interval j (B, n) of each query and the cubic Hermite weights h00, h10, h01, h11 (B, n) there."""
+    u_all = s_query / h
     j = torch.floor(u_all).long().clamp(0, n_nodes - 2)
     u = u_all - j
-    h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
-    h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+    return j, 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+
+
+def hermite_curve(s_nodes_h: float, x, y, theta, s_query: torch.Tensor) -> torch.Tensor:
+    """Positions (B, n, 2) at s_query (B, n) from node values x, y, theta (B, N) on a uniform grid."""
+    j, h00, h10, h01, h11 = hermite_basis(s_query, s_nodes_h, x.shape[1])
 
     def at(v, idx):
         return torch.gather(v, 1, idx)
@@ -83,4 +86,4 @@ def converged_solution(kappa0: torch.Tensor, scene, options: SolverOptions | Non
     return sol
 
 
-__all__ = ["NotConvergedError", "check_query", "converged_solution", "hermite_curve"]
+__all__ = ["NotConvergedError", "check_query", "converged_solution", "hermite_basis", "hermite_curve"]

@@ -26,6 +26,7 @@ import torch
 from torchdiffeq import odeint
 
 from .curvature import GridCurvature
+from .curve import hermite_basis
 from .shooting import Solution, SolverOptions, prepare
 
 _MAX_STATE = 1 << 25  # entries of the augmented state per pass (~256 MB in float64); rods go in chunks above it
@@ -123,11 +124,7 @@ def _tangents(sol: Solution, scene, s, directions, options) -> torch.Tensor:
         xy_nodes = torch.cat((body_xy, dxy[m, :, -1:]), 1)[:, :n] + offsets  # (B, N, 2, P)
 
         # Hermite chaining to the query points (`hermite_curve`, differentiated in x, y, theta)
-        u_all = s / h
-        j = torch.floor(u_all).long().clamp(0, n - 2)
-        u = u_all - j
-        h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
-        h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+        j, h00, h10, h01, h11 = hermite_basis(s, h, n)
         th0, th1 = torch.gather(sol.theta, 1, j), torch.gather(sol.theta, 1, j + 1)
         idx = j[..., None].expand(-1, -1, p)
         a0, a1 = torch.gather(th_nodes, 1, idx), torch.gather(th_nodes, 1, idx + 1)  # (B, n, P)
