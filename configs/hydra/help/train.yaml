@@ -21,7 +21,7 @@ template: |-
                     unknown_sigma (0.001, not told to the design: it estimates sigma)
     rod             default (rod.eta=10; any rod.eta > 0)
     surrogate       the model of kappa0(s): poly (Legendre series, degree 14), mlp
-    optimizer       gauss_newton (Levenberg-Marquardt), lbfgs, adam, paper (the paper's Algorithm 1)
+    optimizer       gauss_newton (Levenberg-Marquardt), lbfgs, adam, adam_lbfgs (Adam, then L-BFGS), paper (the paper's Algorithm 1)
     solver          the forward solver: rk4 (solver.n_nodes is the grid N), dopri5
     experiment      presets, added with +: +experiment=paper_preset, +experiment=honest_chord
     hydra/launcher  where -m sweeps run: basic (one after another), joblib (in parallel here), slurm
