@@ -1,0 +1,268 @@
+"""Training a neural surrogate from scratch: schedules, the Adam -> L-BFGS preset, MLPs as people use them, and
+the from-scratch runs reaching the noise floor (docs/physics.md §6) on paper-protocol targets.
+
+The targets are `measure(make_target("random", seed=k), sigma=0.002, seed=k)` at eta = 10 with known s, for
+seeds whose from-zero path is not cut by a fold of the equilibrium branch (README, "Training a neural
+surrogate": from zero even Levenberg-Marquardt stalls in a local minimum on some targets).
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+import rodnet
+from rodnet.inverse import OPTIMIZERS, Adam, AdamLBFGS
+from rodnet.inverse.schedules import Schedule
+from rodnet.surrogates import MLPCurvature, fourier_features
+from rodnet.targets import make_target, measure
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SIGMA, ETA = 0.002, 10.0
+FLOOR = 1.2533 * SIGMA  # docs/physics.md §6.2, exact s
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def paper_target(k: int):
+    return measure(make_target("random", seed=k), sigma=SIGMA, seed=k)
+
+
+def at_the_floor(r) -> bool:
+    return r.chosen == "iterate" and r.e / FLOOR <= 1.05 and r.e_clean <= 0.5 * SIGMA
+
+
+def first_at_floor(r) -> int | None:
+    return next((i for i, e in zip(r.history["iteration"], r.history["e"]) if e / FLOOR <= 1.05), None)
+
+
+# -- schedules -----------------------------------------------------------------------------------------------------
+def test_warmup_then_cosine_reaches_lr_min_at_the_horizon():
+    st = Adam(lr=0.1, lr_min=1e-3, warmup=10, schedule="cosine")
+    sched = Schedule(st, 1, horizon=110)
+    lrs = [float(sched.step(torch.tensor([0]))[0]) for _ in range(120)]
+    np.testing.assert_allclose(lrs[:10], 0.1 * np.arange(1, 11) / 10, rtol=1e-12)
+    t = (np.arange(11, 111) - 10) / 100
+    np.testing.assert_allclose(lrs[10:110], 1e-3 + (0.1 - 1e-3) * 0.5 * (1 + np.cos(np.pi * t)), rtol=1e-12)
+    assert lrs[109] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-3)  # stays at lr_min past the horizon
+
+
+def test_plateau_decays_per_rod():
+    sched = Schedule(Adam(lr=1.0, schedule="plateau", plateau=2, factor=0.5, lr_min=0.1, warmup=0), 2, horizon=100)
+    both = torch.arange(2)
+    lrs = []
+    for k in range(12):
+        lrs.append(sched.step(both).tolist())
+        # rod 0 keeps improving, rod 1 never does after its first step
+        sched.observe(both, torch.tensor([1.0 / (k + 1), 1.0]))
+    assert all(lr[0] == 1.0 for lr in lrs)
+    assert [lr[1] for lr in lrs] == [1.0] * 4 + [0.5] * 3 + [0.25] * 3 + [0.125] * 2
+    sched = Schedule(Adam(lr=1.0, schedule="plateau", plateau=1, factor=0.1, lr_min=0.05, warmup=0), 1, horizon=10)
+    for _ in range(10):
+        lr = sched.step(torch.tensor([0]))
+        sched.observe(torch.tensor([0]), torch.tensor([1.0]))
+    assert float(lr[0]) == 0.05  # never below lr_min
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(schedule="linear"), "schedule must be one of"), (dict(loss_scale="sigma"), "loss_scale must be one of"),
+    (dict(lr=0.0), "lr > 0"), (dict(lr_min=1.0, lr=0.1), "lr_min <= lr"), (dict(warmup=-1), "warmup must be"),
+    (dict(decay_iter=0), "decay_iter must be"), (dict(factor=1.0), "factor must be in"),
+])
+def test_bad_schedule_settings_are_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        Adam(**kw)
+
+
+def test_configs_are_the_settings_defaults():
+    """configs/optimizer/{adam,adam_lbfgs}.yaml and configs/surrogate/mlp.yaml say what the API's defaults are."""
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        adam = instantiate(compose(config_name="train", overrides=["optimizer=adam"]).optimizer)
+        preset = instantiate(compose(config_name="train", overrides=["optimizer=adam_lbfgs"]).optimizer)
+        mlp = instantiate(compose(config_name="train", overrides=["surrogate=mlp"]).surrogate)
+    assert adam == Adam() and preset == AdamLBFGS() and OPTIMIZERS["adam_lbfgs"] is AdamLBFGS
+    default = MLPCurvature()
+    for key in ("width", "depth", "activation", "first_layer_scale", "output_scale", "fourier"):
+        assert getattr(mlp, key) == getattr(default, key), key
+    assert default.n_parameters == 97  # 1 x 32: under the 101 points of the paper's targets
+
+
+# -- MLPs ----------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("activation, fourier", [("tanh", 0), ("sin", 0), ("silu", 2), ("gelu", 0),
+                                                 ("softplus", 1)])
+def test_mlp_jacobian_is_autograd(activation, fourier):
+    s = torch.linspace(0.0, 1.0, 7)
+    mlp = MLPCurvature(2, width=5, depth=2, activation=activation, fourier=fourier, output_scale=3.0,
+                       generator=torch.Generator().manual_seed(1))
+    jac = mlp.jacobian(s)
+    params = list(mlp.parameters())
+    rows = []
+    for j in range(s.numel()):
+        g = torch.autograd.grad(mlp(s)[:, j].sum(), params)
+        rows.append(torch.cat([gi.reshape(2, -1) for gi in g], 1))
+    torch.testing.assert_close(jac, torch.stack(rows, 1), rtol=1e-12, atol=1e-12)
+    assert jac.shape == (2, 7, mlp.n_parameters)
+
+
+def test_siren_initialisation_keeps_unit_preactivations():
+    """SIREN's rule: first layer +-omega_0 / fan_in, hidden +-sqrt(6 / fan_in); the sines' inputs keep a spread of
+    order one through depth, where nn.Linear's +-1/sqrt(fan_in) would shrink them layer by layer."""
+    mlp = MLPCurvature(1, width=256, depth=4, activation="sin", generator=torch.Generator().manual_seed(0))
+    mlp.requires_grad_(False)
+    assert float(mlp.weights[0].abs().max()) <= 3.0 and float(mlp.weights[0].abs().max()) > 2.9
+    bound = math.sqrt(6.0 / 256)
+    for w in list(mlp.weights)[1:-1]:
+        assert float(w.abs().max()) <= bound and float(w.abs().max()) > 0.99 * bound
+    h = mlp.features(torch.linspace(0.0, 1.0, 501))
+    for w, b in zip(list(mlp.weights)[:-1], list(mlp.biases)[:-1]):
+        z = torch.baddbmm(b, h, w)
+        assert 0.4 < float(z.std()) < 2.5
+        h = torch.sin(z)
+
+
+def test_fourier_features_and_sizes():
+    u = torch.linspace(-1.0, 1.0, 9)
+    f = fourier_features(u, 3)
+    assert f.shape == (9, 7)
+    torch.testing.assert_close(f[:, 0], u)
+    torch.testing.assert_close(f[:, 3], torch.sin(4 * math.pi * u))
+    torch.testing.assert_close(f[:, 6], torch.cos(4 * math.pi * u))
+    mlp = MLPCurvature(1, width=16, depth=2, fourier=3)
+    assert mlp.n_parameters == 7 * 16 + 16 + 16 * 16 + 16 + 16 + 1
+    with pytest.raises(ValueError, match="fourier must be an integer >= 0"):
+        MLPCurvature(fourier=-1)
+    with pytest.raises(ValueError, match="output_scale must be a finite number > 0"):
+        MLPCurvature(output_scale=0.0)
+
+
+def test_output_scale_scales_the_output_and_its_fit():
+    s = torch.linspace(0.0, 1.0, 51)
+    a = MLPCurvature(1, generator=torch.Generator().manual_seed(0))
+    b = MLPCurvature(1, output_scale=10.0, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(b(s), 10.0 * a(s))
+    target = 12.0 * torch.sin(3 * s)
+    assert float(b.fit(target, s, steps=0).max()) < 0.05 * 12.0
+
+
+# -- the design API ------------------------------------------------------------------------------------------------
+def test_default_mlp_designs_a_paper_target():
+    r = rodnet.design(paper_target(4), ETA, surrogate="mlp")
+    assert r.n_parameters == 97 and r.n_points == 101 and r.optimizer == "gauss_newton" and r.converged
+
+
+def test_levenberg_marquardt_refuses_an_overparameterised_mlp_and_adam_takes_it():
+    t = paper_target(4)
+    big = dict(width=64, depth=2)
+    with pytest.raises(ValueError, match=r"fewer points than the design's 4353 parameters.*first-order optimiser"):
+        rodnet.design(t, ETA, surrogate="mlp", surrogate_options=big)
+    r = rodnet.design(t, ETA, surrogate="mlp", surrogate_options=big, optimizer="adam", init="zero", max_iter=3,
+                      baselines=False, verify=False, discrepancy=None)
+    assert r.n_parameters == 4353 and r.iterations == 3
+
+
+@pytest.mark.parametrize("surrogate", ["poly", "mlp"])
+def test_random_init_is_seeded_and_starts_off_zero(surrogate):
+    t = paper_target(4)
+    kw = dict(surrogate=surrogate, optimizer="adam", init="random", max_iter=2, baselines=False, verify=False,
+              discrepancy=None)
+    a, b, c = (rodnet.design(t, ETA, seed=seed, **kw) for seed in (1, 1, 2))
+    zero = rodnet.design(t, ETA, **dict(kw, init="zero", max_iter=0))
+    assert a.history["loss"] == b.history["loss"] and a.history["loss"] != c.history["loss"]
+    assert a.history["loss"][0] != zero.history["loss"][0]
+    batch = rodnet.design([t, t], ETA, seed=1, **kw)  # every rod starts from the same seeded parameters
+    for r in batch:  # to round-off: a batched solve sums in another order
+        np.testing.assert_allclose(r.history["loss"], a.history["loss"], rtol=1e-10)
+
+
+def test_recorded_lr_is_the_scheduled_one():
+    st = Adam(lr=0.1, warmup=5, schedule="cosine", lr_min=1e-3)
+    r = rodnet.design(paper_target(4), ETA, surrogate="poly", optimizer=st, init="zero", max_iter=12,
+                      baselines=False, verify=False, discrepancy=None)
+    sched = Schedule(st, 1, horizon=12)
+    expect = [float(sched.step(torch.tensor([0]))[0]) for _ in range(12)]
+    np.testing.assert_allclose(r.history["lr"][1:], expect, rtol=1e-12)
+
+
+# -- from scratch to the floor -------------------------------------------------------------------------------------
+# one batched call per surrogate (rods share every solve, so two targets cost little more than one)
+EASY = (2, 4)  # seeds whose from-zero path reaches the floor for every optimiser (README, the sweep's table)
+
+
+@pytest.mark.parametrize("surrogate", ["poly", "mlp"])
+def test_adam_lbfgs_from_zero_reaches_the_floor(surrogate):
+    """The default suite's representative of the sweep: Adam -> L-BFGS from zero within 500 iterations."""
+    rs = rodnet.design([paper_target(4)], ETA, surrogate=surrogate, optimizer="adam_lbfgs", init="zero",
+                       max_iter=500, baselines=False, verify=False)
+    for k, r in zip([4], rs):
+        assert at_the_floor(r), (k, r.e / FLOOR, r.e_clean / SIGMA, r.stop_reason)
+        assert r.iterations <= 500 and r.stop_reason == "discrepancy"
+
+
+@pytest.mark.parametrize("optimizer", ["adam", AdamLBFGS(adam_iter=3)])
+def test_training_from_scratch_is_deterministic(optimizer):
+    kw = dict(surrogate="mlp", optimizer=optimizer, init="zero", max_iter=6, baselines=False, verify=False,
+              discrepancy=None)
+    a, b = rodnet.design(paper_target(4), ETA, **kw), rodnet.design(paper_target(4), ETA, **kw)
+    assert a.history["loss"] == b.history["loss"] and torch.equal(a.kappa0, b.kappa0)
+    assert a.history["lr"][1:4] != a.history["lr"][4:7]  # Adam's warm-up, then L-BFGS's step
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("init", ["zero", "random"])
+@pytest.mark.parametrize("surrogate", ["poly", "mlp"])
+def test_adam_from_scratch_reaches_the_floor(surrogate, init):
+    rs = rodnet.design([paper_target(k) for k in EASY], ETA, surrogate=surrogate, optimizer="adam", init=init,
+                       max_iter=3000, baselines=False, verify=False)
+    for k, r in zip(EASY, rs):
+        assert at_the_floor(r), (k, r.e / FLOOR, r.e_clean / SIGMA, r.stop_reason)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("surrogate", ["poly", "mlp"])
+def test_adam_lbfgs_from_a_random_start_reaches_the_floor(surrogate):
+    rs = rodnet.design([paper_target(k) for k in EASY], ETA, surrogate=surrogate, optimizer="adam_lbfgs",
+                       init="random", max_iter=500, baselines=False, verify=False)
+    for k, r in zip(EASY, rs):
+        assert at_the_floor(r), (k, r.e / FLOOR, r.e_clean / SIGMA, r.stop_reason)
+
+
+@pytest.mark.slow
+def test_an_overparameterised_mlp_trains_with_adam():
+    """2 x 64 (4353 parameters for 101 points): Levenberg-Marquardt refuses it, Adam trains it to the floor."""
+    rs = rodnet.design([paper_target(k) for k in (4, 6)], ETA, surrogate="mlp", optimizer="adam", init="zero",
+                       max_iter=3000, surrogate_options=dict(width=64, depth=2), baselines=False, verify=False)
+    for r in rs:
+        assert r.n_parameters == 4353 and at_the_floor(r), (r.e / FLOOR, r.e_clean / SIGMA, r.stop_reason)
+
+
+def test_tensorboard_records_a_from_scratch_run(tmp_path):
+    """The floor scalars, the scheduled lr as it changes, the gradient norm and the shape every k iterations."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from rodnet.report import FLOOR as RAYLEIGH_MEAN
+    from rodnet.report import TensorBoardCallback
+
+    tb = TensorBoardCallback(tmp_path, every=3)
+    r = rodnet.design(paper_target(4), ETA, surrogate="mlp", optimizer="adam", init="zero", max_iter=7,
+                      baselines=False, verify=False, discrepancy=None, callbacks=[tb])
+    tb.close()
+    acc = EventAccumulator(str(tmp_path), size_guidance={"images": 0})
+    acc.Reload()
+    scalars = {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+    lr = scalars["optimizer/step_size"]
+    assert [s for s, _ in lr] == list(range(1, 8))
+    np.testing.assert_allclose([v for _, v in lr], r.history["lr"][1:], rtol=1e-6)
+    assert lr[1][1] > lr[0][1]  # the warm-up
+    ratio = [v for _, v in scalars["floor/e_over_floor"]]
+    np.testing.assert_allclose(ratio, np.array(r.history["e"]) / (RAYLEIGH_MEAN * SIGMA), rtol=1e-6)
+    np.testing.assert_allclose([v for _, v in scalars["floor/loss_over_floor"]],
+                               np.array(r.history["loss"]) / (2 * SIGMA**2), rtol=1e-6)
+    assert len(scalars["grad_norm"]) == 8 and all(v > 0 for _, v in scalars["grad_norm"])
+    assert [e.step for e in acc.Images("shape/deformed")] == [0, 3, 6, 7]  # every 3, and the last
