@@ -3,9 +3,10 @@ running, and trial points are solved batched over the rods still looking for one
 
 Each rod keeps its own optimiser state, so a rod's iterates do not depend on the other rods in the batch:
 - Levenberg-Marquardt: its own damping lambda, its own accept/reject, MINPACK's gtol first-order test;
-- Adam (and the paper's preset): elementwise moments, the step of torch.optim.Adam; the paper's gradient
-  scaling and norm clipping per rod;
-- L-BFGS: its own history and Armijo backtracking line search.
+- Adam (and the paper's preset): elementwise moments, the step of torch.optim.Adam, its own learning-rate
+  schedule (`rodnet.inverse.schedules`); the paper's gradient scaling and norm clipping per rod;
+- L-BFGS: its own history and Armijo backtracking line search;
+- Adam -> L-BFGS (`AdamLBFGS`): Adam for a fixed number of iterations, then L-BFGS from there.
 """
 
 from __future__ import annotations
