@@ -19,10 +19,12 @@ import numpy as np
 
 from . import Callback, DesignResult, IterationRecord
 from .targets.base import Target
+from .targets.frame import Frame, frame_of, user_points
 
 METRIC_KEYS = ("e", "e_clean", "e_init", "e_theory", "e_direct", "iterations", "converged", "wall_time_s", "eta",
                "sigma", "n_points", "surrogate", "optimizer", "stop_reason", "interrupted")
 FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")
+TABLES = ("natural_shape.csv", "deformed_shape.csv", "deformed_curve.csv")
 FLOOR = math.sqrt(math.pi / 2)  # E|r| / sigma for 2-D Gaussian noise of sigma per axis (docs/physics.md §6.2)
 
 
@@ -65,58 +67,101 @@ def _sigma(result: DesignResult) -> float | None:
     return result.sigma if result.sigma is not None else result.sigma_estimated
 
 
-def metrics(result: DesignResult, **extra) -> dict:
-    """The run's scalar summary: METRIC_KEYS plus how it stopped, the placement and `extra`."""
-    m = dict(e=result.e, e_clean=result.e_clean, e_init=result.e_init, e_theory=result.e_theory,
-             e_direct=result.e_direct, iterations=result.iterations, converged=result.converged,
-             wall_time_s=result.wall_time_s, eta=result.eta, sigma=result.sigma, n_points=result.n_points,
+def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict:
+    """The run's scalar summary: METRIC_KEYS plus how it stopped, the placement and `extra`.
+
+    Every length-like figure is in the user's frame (`rodnet.targets.Frame`, docs/physics.md §5.5): e and
+    e_clean are mean distances in the user's units (the measured points to the designed curve at their placed
+    stations; the clean points to it), e_relative = e / length (the paper's metric), sigma, sigma_estimated,
+    length and the clamp too; `frame` records the transform. Without a target the frame is the identity.
+    """
+    frame = Frame() if target is None else frame_of(target)
+    to_user = frame.length
+    d = result.length  # internal e's are mean distances / S
+    sigma = _sigma(result)
+    m = dict(e=to_user(result.e * d), e_clean=to_user(None if result.e_clean is None else result.e_clean * d),
+             e_init=to_user(result.e_init * d),
+             e_theory=to_user(None if result.e_theory is None else result.e_theory * d),
+             e_direct=to_user(None if result.e_direct is None else result.e_direct * d),
+             e_relative=result.e, iterations=result.iterations, converged=result.converged,
+             wall_time_s=result.wall_time_s, eta=result.eta, eta_L3=result.eta * result.length**3,
+             sigma=to_user(result.sigma), n_points=result.n_points,
              surrogate=result.surrogate, optimizer=result.optimizer, stop_reason=result.stop_reason,
-             interrupted=result.interrupted, loss=result.loss, best_iteration=result.best_iteration,
+             interrupted=result.interrupted, loss=result.loss / frame.factor**2, best_iteration=result.best_iteration,
              message=result.message, placement=result.placement,
              n_parameters=result.n_parameters, stable=result.stable, reached_by_loading=result.reached,
-             loading_distance=result.reach_distance, min_eigenvalue=result.min_eigenvalue, warning=result.warning,
-             e_over_floor=(result.e * result.length / (FLOOR * result.sigma)) if result.sigma else None,
-             sigma_estimated=result.sigma_estimated, sigma_source="estimated" if result.sigma_estimated is not None
-             else ("given" if result.sigma is not None else None), length=result.length,
-             length_source=result.length_source, theta0=result.theta0, theta0_source=result.theta0_source,
-             chosen=result.chosen, events=list(result.events))
+             loading_distance=to_user(result.reach_distance), min_eigenvalue=result.min_eigenvalue,
+             warning=result.warning,
+             e_over_floor=(result.e * d / (FLOOR * sigma)) if sigma else None,
+             sigma_estimated=to_user(result.sigma_estimated), sigma_source="estimated"
+             if result.sigma_estimated is not None else ("given" if result.sigma is not None else None),
+             length=to_user(result.length), length_source=result.length_source,
+             clamp=[float(v) for v in frame.origin], clamp_source=frame.clamp_source,
+             theta0=result.theta0, theta0_source=result.theta0_source,
+             chosen=result.chosen, events=list(result.events), frame=frame.as_dict())
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}
 
 
 def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, **extra) -> dict:
     """Write metrics.json, natural_shape.csv (s, kappa0, x, y), deformed_shape.csv (s, x, y, x_measured,
-    y_measured; s the points' placed arc lengths, x, y the designed positions there) and the FIGURES into
-    out_dir. Returns the metrics dict."""
+    y_measured; s the points' placed arc lengths, x, y the designed positions there, x_measured, y_measured
+    the measured points exactly as given), deformed_curve.csv (s, x, y, theta: the designed rod's deformed
+    curve, densely, for scoring it: `rodnet.score`) and the FIGURES into out_dir, all in the user's frame.
+    Returns the metrics dict."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    m = metrics(result, **extra)
+    m = metrics(result, target, **extra)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     try:
         _write_shapes(result, target, out)
     except KeyboardInterrupt:  # the metrics must not claim a complete, converged run
-        m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*FIGURES, "natural_shape.csv",
-                                                                                   "deformed_shape.csv")
+        m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*FIGURES, *TABLES)
                                                                       if not (out / f).exists()])
         (out / "metrics.json").write_text(json.dumps(m, indent=2))
         raise
     return m
 
 
+def dense_curve(result: DesignResult, per_interval: int = 8) -> np.ndarray:
+    """(M, 4) s, x, y, theta of the deformed curve at per_interval points per node interval (design frame),
+    read off the solver's cubic Hermite interpolant (exact tangent at the nodes)."""
+    import torch
+
+    from .curve import hermite_curve
+
+    sol = result.solution
+    n = sol.theta.shape[1]
+    length = float(result.length)
+    s = torch.linspace(0.0, length, per_interval * (n - 1) + 1, dtype=sol.theta.dtype, device=sol.theta.device)
+    xy = hermite_curve(length / (n - 1), sol.x[:1], sol.y[:1], sol.theta[:1], s[None])[0]
+    theta = np.interp(s.cpu().numpy(), np.linspace(0.0, length, n), sol.theta[0].cpu().numpy())
+    return np.column_stack((s.cpu().numpy(), xy.cpu().numpy(), theta))
+
+
 def _write_shapes(result: DesignResult, target: Target, out: Path) -> None:
+    frame = frame_of(target)
     s = result.s.numpy()
     kappa = result.kappa0.numpy()
     sol = result.solution
-    deformed = np.stack((sol.x[0].cpu().numpy(), sol.y[0].cpu().numpy()), 1)
-    natural = natural_shape(s, kappa, float(sol.theta[0, 0]), tuple(deformed[0]))  # the clamp angle solved at
-    write_csv(out / "natural_shape.csv", {"s": s, "kappa0": kappa, "x": natural[:, 0], "y": natural[:, 1]})
-    curve = result.curve.numpy()
-    write_csv(out / "deformed_shape.csv", {"s": result.s_points.numpy(), "x": curve[:, 0], "y": curve[:, 1],
-                                           "x_measured": target.points[:, 0], "y_measured": target.points[:, 1]})
-    save_figure(shape_figure(deformed, target.points, target.clean, shape_title(result, target.name)),
+    deformed = frame.to_user(np.stack((sol.x[0].cpu().numpy(), sol.y[0].cpu().numpy()), 1))
+    natural = natural_shape(s / frame.factor, kappa * frame.factor, float(sol.theta[0, 0]), tuple(deformed[0]))
+    write_csv(out / "natural_shape.csv", {"s": s / frame.factor, "kappa0": kappa * frame.factor,
+                                          "x": natural[:, 0], "y": natural[:, 1]})
+    curve = frame.to_user(result.curve.numpy())
+    measured = user_points(target)
+    write_csv(out / "deformed_shape.csv", {"s": result.s_points.numpy() / frame.factor, "x": curve[:, 0],
+                                           "y": curve[:, 1], "x_measured": measured[:, 0],
+                                           "y_measured": measured[:, 1]})
+    dense = dense_curve(result)
+    xy = frame.to_user(dense[:, 1:3])
+    write_csv(out / "deformed_curve.csv", {"s": dense[:, 0] / frame.factor, "x": xy[:, 0], "y": xy[:, 1],
+                                           "theta": dense[:, 3]})
+    clean = None if target.clean is None else frame.to_user(target.clean)
+    save_figure(shape_figure(deformed, measured, clean, shape_title(result, target.name, frame)),
                 out / "deformed_shape.png")
     save_figure(natural_figure(natural, deformed), out / "natural_shape.png")
-    save_figure(kappa_figure(s, kappa), out / "kappa0.png")
+    save_figure(kappa_figure(s / frame.factor, kappa * frame.factor), out / "kappa0.png")
     save_figure(loss_figure(result.history, sigma=_sigma(result), length=result.length,
                             title=_loss_title(result)), out / "loss.png")
 
@@ -133,13 +178,14 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     return Path(path)
 
 
-def shape_title(result: DesignResult, name: str) -> str:
-    """'name: eta = 10, sigma = 0.001 (given); e = ..., e/floor = ...' for the shape figure."""
+def shape_title(result: DesignResult, name: str, frame: Frame | None = None) -> str:
+    """'name: eta = 10, sigma = 0.001 (given); e = ..., e/floor = ...' for the shape figure (user's units)."""
+    frame = frame or Frame()
     sigma = _sigma(result)
     source = "estimated" if result.sigma_estimated is not None else "given"
-    sig = "unknown" if sigma is None else (f"{sigma:.3g} ({source})" if sigma else "0 (no noise)")
+    sig = "unknown" if sigma is None else (f"{frame.length(sigma):.3g} ({source})" if sigma else "0 (no noise)")
     floor = f", e/floor = {result.e * result.length / (FLOOR * sigma):.2f}" if sigma else ""
-    return (f"{name}: eta = {result.eta:g}, sigma = {sig}\ne = {result.e:.3g}{floor}"
+    return (f"{name}: eta = {result.eta:g}, sigma = {sig}\ne = {frame.length(result.e * result.length):.3g}{floor}"
             + (" (interrupted)" if result.interrupted else ""))
 
 
@@ -261,7 +307,8 @@ class TensorBoardCallback(Callback):
       others (the scheduled learning rate of Adam, the accepted line-search step of L-BFGS), from iteration 1;
     - `solver/newton_iterations` of the warm-started forward solve, and `solver/residual` only where it is
       not zero;
-    - the shape and kappa0 figures every `every` iterations and at the end, and an hparams summary.
+    - the shape and kappa0 figures every `every` iterations and at the end, in the user's frame (`frame`), and
+      an hparams summary.
 
     A run with no iterations (a baseline scored alone) gets its final scalars and figures at step 0.
     hparams: the run's settings to record (str/int/float/bool values); optimizer: its name, when the design
@@ -269,7 +316,7 @@ class TensorBoardCallback(Callback):
     """
 
     def __init__(self, log_dir: str | Path, every: int = 10, hparams: dict | None = None,
-                 optimizer: str | None = None):
+                 optimizer: str | None = None, frame: Frame | None = None):
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
         self.log_dir = Path(log_dir)
@@ -277,6 +324,7 @@ class TensorBoardCallback(Callback):
         self.every = every
         self.hparams = dict(hparams or {})
         self.optimizer = optimizer
+        self.frame = frame or Frame()  # the shapes are drawn in the user's frame
         self.points: np.ndarray | None = None
         self._last: IterationRecord | None = None
         self._sigma: tuple[float, float] | None = None  # (sigma, S) of the run, for the floor scalars
@@ -322,9 +370,11 @@ class TensorBoardCallback(Callback):
         self._last = record
 
     def _figures(self, step: int, curve, points, s_nodes, kappa0, e: float) -> None:
-        fig = shape_figure(curve, points, None, f"iteration {step}: e = {e:.3g}")
+        f = self.frame
+        fig = shape_figure(f.to_user(curve), f.to_user(points), None, f"iteration {step}: e = {e:.3g}")
         self.writer.add_figure("shape/deformed", fig, step)
-        self.writer.add_figure("shape/kappa0", kappa_figure(s_nodes, kappa0), step)
+        self.writer.add_figure("shape/kappa0", kappa_figure(np.asarray(s_nodes) / f.factor,
+                                                            np.asarray(kappa0) * f.factor), step)
 
     def on_end(self, result: DesignResult) -> None:
         last = self._last

@@ -33,7 +33,8 @@ DTYPES = {"float64": torch.float64, "float32": torch.float32}
 CONFIG_ERRORS = (ValueError, TypeError, FileNotFoundError, OmegaConfBaseException, HydraException)
 # What a run of these scripts leaves in its directory; a directory holding any of the first five holds a run.
 RUN_MARKERS = (".hydra", "metrics.json", "simulate.json", "tensorboard", "multirun.yaml")
-RUN_OUTPUTS = (*RUN_MARKERS, "config.yaml", "natural_shape.csv", "deformed_shape.csv", "deformed_shape.png",
+RUN_OUTPUTS = (*RUN_MARKERS, "config.yaml", "natural_shape.csv", "deformed_shape.csv", "deformed_curve.csv",
+               "deformed_shape.png",
                "natural_shape.png", "kappa0.png", "loss.png", "rod.csv", "rod.png", "error.txt", "summary.csv",
                "summary.md", "natural_shape.dxf", "natural_shape.svg", "tolerance.md", "tolerance.json",
                "calibration.csv", "fitted_rod.csv", "calibration.png")

@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
@@ -35,7 +36,7 @@ from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
 from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
-from rodnet.targets import make_target, measure  # noqa: E402
+from rodnet.targets import frame_of, make_target, measure  # noqa: E402
 
 log = logging.getLogger(__name__)
 METHODS = ("learn", "theory", "direct")
@@ -67,13 +68,16 @@ def build_target(cfg: DictConfig):
     """The measured target from cfg.target (make_target) and cfg.noise (measure, seeded by cfg.seed)."""
     params = OmegaConf.to_container(cfg.target, resolve=True)
     kind = params.pop("kind")
+    length = rod_length(cfg)
+    measured = kind in ("file", "image")
+    if measured and length is not None:  # the user knows the rod's length (in the user's units): no estimate
+        params["length"] = length
     clean = make_target(kind, **params)
     noise = cfg.noise
     target = measure(clean, sigma=float(noise.sigma), known_sigma=bool(noise.known_sigma),
                      quantize=None if noise.quantize is None else float(noise.quantize),
                      rotate=float(noise.rotate), seed=int(cfg.seed), arc_length=str(cfg.get("arc_length", "known")))
-    length = rod_length(cfg)
-    if length is not None:  # the user knows the rod's length (in the target's units): no estimate
+    if not measured and length is not None:
         target = replace(target, length=length, length_known=True)
     return target
 
@@ -99,7 +103,8 @@ def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, ex
                        project=result.placement == "project", theta0=result.theta0, effects=effects, options=options)
     if exports:
         export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options)
-    return dict(sensitivity=sens, eta_uncertainty=uncertainty, export=list(exports))
+    return dict(sensitivity=_sensitivity_in_user_frame(sens, frame_of(target)), eta_uncertainty=uncertainty,
+                export=list(exports))
 
 
 def run_name(overrides: list[str]) -> str:
@@ -162,7 +167,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     tb = None
     if cfg.tensorboard.enabled:
         tb = TensorBoardCallback(out_dir / "tensorboard" / name, every=int(cfg.tensorboard.every), hparams=hparams,
-                                 optimizer=getattr(optimizer, "name", None) if learn else cfg.method)
+                                 optimizer=getattr(optimizer, "name", None) if learn else cfg.method,
+                                 frame=frame_of(target))
     try:
         if learn:
             callbacks = [ProgressBar(int(cfg.max_iter), enabled=progress), *([tb] if tb else [])]
@@ -186,6 +192,17 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options)
     return write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
                          init=cfg.init if learn else cfg.method, **fabrication)
+
+
+def _sensitivity_in_user_frame(sens: dict | None, frame) -> dict | None:
+    """metrics.json's sensitivity with its length-like figures (e_*, tip_*) in the user's units."""
+    if not sens:
+        return sens
+    out = dict(sens)
+    for key, value in sens.items():
+        if key.startswith(("e_", "tip_")) and value is not None:
+            out[key] = (np.asarray(value, dtype=float) / frame.factor).tolist()
+    return out
 
 
 def summary_line(m: dict) -> str:

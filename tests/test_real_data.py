@@ -21,7 +21,7 @@ import rodnet
 from rodnet.gradients import hermite_curve
 from rodnet.targets import Target, from_points, make_target, measure, save_points
 from rodnet.targets.curvefit import fit_curve
-from rodnet.targets.geometry import distance_to_polyline
+from rodnet.targets.geometry import chord_length, distance_to_polyline
 from rodnet.targets.synthetic import camera_points, chord_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,8 +95,9 @@ def test_sigma_and_length_estimates_on_chord_targets():
         truth = target.meta["truth"]
         assert 0.7 <= fit.sigma / truth["sigma"] <= 1.4
         # the polyline is inflated by ~ (n-1)^2 sigma^2; the fitted length is not
-        assert abs(fit.length / truth["length"] - 1) < 0.01
-        assert target.length > truth["length"]
+        assert abs(fit.length / truth["length"] - 1) < 0.005
+        assert abs(target.length / truth["length"] - 1) < 0.005
+        assert chord_length(target.points)[-1] > truth["length"] * (1 + 0.3 * (100 * sigma) ** 2)
 
 
 # -- S != 1 ------------------------------------------------------------------------------------------------------
@@ -125,7 +126,9 @@ def test_design_on_a_rod_of_length_other_than_one(length_known):
     assert res.length == pytest.approx(length, rel=1e-12 if length_known else 5e-3)
     floor = float(distance_to_polyline(noisy, dense).mean())
     assert 0.85 <= res.e * res.length / floor <= 1.05
-    assert res.e == pytest.approx(float(np.linalg.norm(res.curve.numpy() - noisy, axis=1).mean()) / res.length)
+    pts = target.points  # the design's frame: the user's, the clamp (estimated) at the origin
+    assert np.allclose(target.meta["frame"].to_user(pts), noisy, rtol=0, atol=1e-12)
+    assert res.e == pytest.approx(float(np.linalg.norm(res.curve.numpy() - pts, axis=1).mean()) / res.length)
     assert 0.7 <= res.sigma_estimated / sigma <= 1.4
 
 
@@ -143,7 +146,7 @@ def test_file_target_in_physical_units_with_given_length(tmp_path):
     assert m["converged"] and m["length"] == pytest.approx(length) and m["length_source"] == "given"
     assert m["sigma_source"] == "estimated" and 0.7 <= m["sigma_estimated"] / sigma <= 1.4
     floor = float(distance_to_polyline(noisy, dense).mean())
-    assert 0.85 <= m["e"] * m["length"] / floor <= 1.05
+    assert 0.85 <= m["e"] / floor <= 1.05  # a distance in the user's units (m)
     assert "(estimated)" in out.stdout and "length 2.5 (given)" in out.stdout
 
 
@@ -183,16 +186,17 @@ def test_ten_thousand_points_design_in_bounded_memory(tmp_path):
         "torch.set_num_threads(1)\n"
         "from rodnet.targets import make_target, measure, from_points\n"
         "t = measure(make_target('random', seed=1, n_points=10000), sigma=0.002, seed=0, arc_length='chord')\n"
-        "r = rodnet.design(from_points(t.points), 10.0)\n"
+        "f = from_points(t.points)\n"
+        "r = rodnet.design(f, 10.0)\n"
         "peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
-        "print(r.converged, r.e, r.sigma_estimated, r.length, peak)\n")
+        "print(r.converged, r.e, r.sigma_estimated / f.meta['frame'].factor, 1 / f.meta['frame'].factor, peak)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     converged, e, sig, length, peak_mb = out.stdout.split()
     assert converged == "True" and peak_mb and float(peak_mb) < 2048
-    # the polyline of 10 000 noisy points is ~20x the rod, and from_points scaled it to 1: in those units the
-    # rod is `length` long and sigma is 0.002 * length; the fit is not fooled
-    assert float(length) < 0.1 and 0.7 <= float(sig) / (0.002 * float(length)) <= 1.4
+    # the polyline of 10 000 noisy points is ~20x the rod of length 1; the fit is not fooled: the rod length
+    # (which from_points divides by, units="unit") and sigma, in the file's units
+    assert abs(float(length) - 1.0) < 0.005 and 0.7 <= float(sig) / 0.002 <= 1.4
 
 
 def test_unordered_points_are_refused_with_a_clear_error():

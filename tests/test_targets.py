@@ -21,6 +21,7 @@ from rodnet.targets import (
     save_points,
     spiral,
     trace_image,
+    user_points,
 )
 from rodnet.targets.patterns import PATTERNS
 
@@ -137,15 +138,35 @@ def test_csv_header_may_order_and_name_columns_freely(tmp_path):
     assert np.array_equal(s, np.arange(6))
 
 
-def test_file_target_is_moved_to_the_clamp_and_normalised(tmp_path):
+def test_file_target_frame_is_the_files_clamp_and_rod_length(tmp_path):
+    """Exact points of a circle of length 1, scaled by 5 and moved to (2, 3): the design's frame has the clamp
+    at the origin and unit rod length (the fitted length, not the polyline's), the Frame maps back exactly."""
     clean = circle(n_points=101, theta0=0.4)
-    path = save_points(tmp_path / "c.txt", 5.0 * clean.points + [2.0, 3.0])
+    file_points = 5.0 * clean.points + [2.0, 3.0]
+    path = save_points(tmp_path / "c.txt", file_points)
     t = make_target("file", path=str(path))
-    assert np.array_equal(t.points[0], [0.0, 0.0]) and t.length == pytest.approx(1.0)
-    assert np.allclose(t.points, clean.points / _arc_length(clean.points), atol=1e-12)
-    assert t.theta0 == pytest.approx(0.4, abs=2e-3)
+    frame = t.meta["frame"]
+    assert np.allclose(frame.origin, [2.0, 3.0], atol=1e-9) and frame.clamp_source == "estimated"
+    assert 1.0 / frame.factor == pytest.approx(5.0 * clean.length, rel=1e-8)  # the arc length, not the chords'
+    assert _arc_length(file_points) < 5.0 * clean.length * (1 - 1e-5)
+    assert t.length == pytest.approx(1.0, rel=1e-12) and not t.length_known
+    assert np.allclose(t.points, clean.points / clean.length, atol=1e-9)
+    assert np.array_equal(user_points(t), file_points)
+    assert t.theta0 == pytest.approx(0.4, abs=1e-6)
     phys = make_target("file", path=str(path), units="physical", scale=0.01)
-    assert phys.length == pytest.approx(0.05 * _arc_length(clean.points))
+    assert phys.length == pytest.approx(0.05 * clean.length, rel=1e-8)
+    assert np.allclose(phys.meta["frame"].origin, [0.02, 0.03], atol=1e-11)
+    given = make_target("file", path=str(path), clamp=[2.0, 3.0], length=5.0 * clean.length)
+    assert given.meta["frame"].clamp_source == "given" and given.length_known
+    assert np.array_equal(given.meta["frame"].origin, [2.0, 3.0])
+
+
+def test_bad_clamp_and_length_are_refused(tmp_path):
+    path = save_points(tmp_path / "c.txt", circle(n_points=31).points)
+    with pytest.raises(ValueError, match="clamp must be"):
+        make_target("file", path=str(path), clamp=[0.0])
+    with pytest.raises(ValueError, match="length must be"):
+        make_target("file", path=str(path), length=-1.0)
 
 
 def test_too_few_points_is_refused(tmp_path):
@@ -224,7 +245,10 @@ def test_image_trace_recovers_a_drawn_curve(tmp_path):
     scaled = trace_image(path, n_points=201, px_to_m=1e-3)
     assert np.allclose(scaled, 1e-3 * pts)
     t = make_target("image", path=str(path))
-    assert t.n == 101 and t.length == pytest.approx(1.0) and np.array_equal(t.points[0], [0.0, 0.0])
+    assert t.n == 101 and t.length == pytest.approx(1.0)  # unit rod length in the design's frame
+    traced = trace_image(path, n_points=101)
+    assert np.linalg.norm(np.asarray(t.meta["frame"].origin) - traced[0]) <= 1.0  # the clamp, in pixels
+    assert np.array_equal(user_points(t), traced)
 
 
 def test_image_without_a_curve_is_refused(tmp_path):

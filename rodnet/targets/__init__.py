@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .base import Target, check_order, check_points
-from .curvefit import CurveFit, fit_curve, fit_target
+from .curvefit import CurveFit, cache_fit, fit_curve, fit_target
 from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent
+from .frame import Frame, frame_of, user_points
 from .geometry import chord_length, positions_from_theta
 from .image import trace_image
 from .io import load_points, save_points
@@ -24,41 +27,48 @@ UNITS = ("unit", "physical")
 
 def from_points(points, s=None, length: float | None = None, theta0: float | None = None,
                 eta: float | None = None, sigma: float | None = None, units: str = "unit", scale: float = 1.0,
-                name: str = "points") -> Target:
-    """A `Target` from a measured polyline (n, 2) ordered from the clamped end.
+                clamp=None, name: str = "points") -> Target:
+    """A `Target` from a measured polyline (n, 2) ordered from the clamped end (docs/physics.md §5.5).
 
-    The points are validated (`check_points`, which also refuses points that are not in order along a
-    curve) and moved so the first point, the clamp, is at the origin. units="unit" divides them by their
-    polyline length (the paper's code does this; noise makes that length longer than the rod, so the rod is
-    then a little shorter than 1 and its length is estimated by the design), "physical" multiplies them by
-    `scale` (e.g. metres per file unit). s: given arc lengths (scaled alike) or None for chord length.
-    length: the rod length in the output units when it is known; None: unknown, estimated from the points
-    (`rodnet.targets.curvefit`). theta0: the clamp angle, or None to estimate it from the same fit.
-    sigma: the sensor's noise level in the file's units, when known (scaled with the points).
-    meta["units"] records the factor the points were multiplied by.
+    The user's frame is the file's coordinates times `scale`; every point is a measurement, the first too.
+    One fit (`fit_curve`) estimates what is not given: the clamp's position (`clamp`, in the file's units, when
+    the fixture's position is known), the clamp angle `theta0`, the rod length `length` (in the user's units)
+    and where the points sit. The returned target is in the design's frame, the clamp at the origin:
+    units="unit" divides by the rod length (given or estimated, never the noisy polyline's), so that the given
+    eta is eta L^3 of the real rod; units="physical" keeps the user's units. target.meta["frame"] is the
+    `Frame` that maps it back: every output of a run is written in the user's frame.
+    s: given arc lengths from the clamp (in the file's units; None: unknown, the points are placed by the fit).
+    sigma: the sensor's noise level in the file's units, when known.
     """
     if units not in UNITS:
         raise ValueError(f"units must be one of {UNITS}, got {units!r}")
-    if not (math.isfinite(scale) and scale > 0):
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+    if length is not None and not (isinstance(length, (int, float)) and math.isfinite(length) and length > 0):
+        raise ValueError(f"length must be None or a finite number > 0 (the rod length), got {length!r}")
     pts, s = check_points(points, s=s, name=name)
     check_order(pts, name=name)
-    pts = pts - pts[0]
-    s = chord_length(pts) if s is None else s - s[0]
-    factor = 1.0 / float(s[-1]) if units == "unit" else scale
-    if units == "unit" and length is not None:
-        raise ValueError("length is given in the file's units but units='unit' rescales the points to unit "
-                         "polyline length; use units='physical' (with scale) to give a rod length")
-    pts, s = pts * factor, s * factor
-    length_known = length is not None
-    length = float(length) * factor if length_known else float(s[-1])
-    sigma = None if sigma is None else float(sigma) * factor
-    meta = {"units": {"units": units, "factor": factor}}
-    target = Target(points=pts, s=s, length=length, theta0=0.0 if theta0 is None else float(theta0),
-                    sigma=sigma, eta=eta, name=name, meta=meta, length_known=length_known,
-                    theta0_known=theta0 is not None)
-    if theta0 is None:
-        target.theta0 = fit_target(target).theta0
+    user = pts * scale
+    s = None if s is None else s * scale
+    sigma = None if sigma is None else float(sigma) * scale
+    if clamp is not None:
+        c = np.asarray(clamp, dtype=np.float64)
+        if c.shape != (2,) or not np.isfinite(c).all():
+            raise ValueError(f"clamp must be None or a finite [x, y] in the file's units, got {clamp!r}")
+        clamp = c * scale
+    probe = Target(points=user, s=s, length=length, theta0=0.0 if theta0 is None else float(theta0), sigma=sigma,
+                   length_known=length is not None, theta0_known=theta0 is not None)
+    fit = fit_curve(user, s=probe.s, length=length, theta0=theta0, sigma=sigma if sigma else None,
+                    placement="project" if probe.needs_placement else "fixed", origin=clamp)
+    origin = fit.origin
+    factor = 1.0 / fit.length if units == "unit" else 1.0
+    frame = Frame(origin=origin, factor=factor, units=units, scale=float(scale),
+                  clamp_source="estimated" if clamp is None else "given", points=user)
+    target = Target(points=frame.to_internal(user), s=None if s is None else s * factor,
+                    length=fit.length * factor, theta0=fit.theta0, sigma=None if sigma is None else sigma * factor,
+                    eta=eta, name=name, meta={"units": {"units": units, "factor": factor}, "frame": frame},
+                    length_known=length is not None, theta0_known=theta0 is not None)
+    cache_fit(target, fit.scaled(factor))
     return target
 
 
@@ -81,10 +91,10 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     for `from_points`; `scale` is refused (px_to_m is the image's scale).
 
     meta["trace"] reports the tracing: traced_length_px (the traced centreline's length in pixels),
-    traced_length (the same in the target's units), n_points, stroke_width_px, threshold (the method used),
-    units and per_px (target units per pixel), with the rest of `trace_image`'s info. The target's own length
-    is its n_points polyline's, a little shorter than traced_length on a curved stroke (chords cut the
-    bends: about 0.1 % for a U at 101 points).
+    traced_length (the same in the user's units: metres with px_to_m, else pixels), n_points,
+    stroke_width_px, threshold (the method used), units and per_px (the user's units per pixel), with the rest
+    of `trace_image`'s info. As for every target, the clamp and the rod length are then estimated by the fit
+    (`from_points`) and the design's frame divides by that length with units="unit".
     """
     import dataclasses
 
@@ -102,7 +112,7 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     params.setdefault("name", f"image:{path}")
     physical = px_to_m is not None
     target = from_points(points, units="physical" if physical else "unit", scale=1.0, **params)
-    per_px = float(px_to_m) if physical else float(target.s[-1] / chord_length(points)[-1])
+    per_px = float(px_to_m) if physical else 1.0  # the user's units per pixel: metres, or pixels
     info.update(units="physical" if physical else "unit", per_px=per_px,
                 traced_length=info["traced_length_px"] * per_px)
     return dataclasses.replace(target, meta={**target.meta, "trace": info})
@@ -130,6 +140,9 @@ __all__ = [
     "CurveFit",
     "fit_curve",
     "fit_target",
+    "Frame",
+    "frame_of",
+    "user_points",
     "chord_length",
     "circle",
     "cross",

@@ -36,7 +36,7 @@ fixes L. Finally sigma_hat^2 = rss / (m - edf), edf the trace of the hat matrix.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -49,6 +49,7 @@ from .smoothing import Smoother
 
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
 PLACEMENTS = ("fixed", "project")
+_FREE = object()  # fit_curve's origin while it is being estimated (the points already relative to the first)
 FIT_PANELS = 256  # grid panels (at least) while fitting, and for a fit's positions
 MAX_DEGREE = 40  # Legendre degree of a fixed-placement fit: min(MAX_DEGREE, n / 3)
 
@@ -241,6 +242,8 @@ class CurveFit:
     theta0_estimated: bool
     iterations: int
     placement: str = "project"
+    origin: tuple = (0.0, 0.0)  # the clamp's position Gamma(0), given or estimated (`origin_estimated`)
+    origin_estimated: bool = False
 
     @property
     def kind(self) -> str:
@@ -264,11 +267,18 @@ class CurveFit:
         return float(self.basis.value(self.coef, np.zeros(1))[0])
 
     def positions(self, s) -> np.ndarray:
-        """Gamma(s) (m, 2) of the fitted curve clamped at the origin, at s (m,) in [0, L] in any order (exact
+        """Gamma(s) (m, 2) of the fitted curve clamped at `origin`, at s (m,) in [0, L] in any order (exact
         to round-off: the grid's panels break at every s)."""
         u = np.clip(np.asarray(s, dtype=np.float64) / self.length, 0.0, 1.0)
         grid = _Grid(self.basis, 4 * FIT_PANELS, breaks=u)
-        return self.length * grid.integrate(self.coef, jacobian=False)[0][grid.edge_index(u)]
+        return np.asarray(self.origin) + self.length * grid.integrate(self.coef, jacobian=False)[0][grid.edge_index(u)]
+
+    def scaled(self, factor: float, origin=(0.0, 0.0)) -> CurveFit:
+        """The same fit in a frame moved and scaled like the points: p -> (p - self.origin) * factor + origin.
+        theta(u) is unchanged; lengths scale by factor, the residual sum of squares (and lam) by factor^2."""
+        return replace(self, length=self.length * factor, stations=self.stations * factor,
+                       sigma=self.sigma * factor, rss=self.rss * factor**2, lam=self.lam * factor**2,
+                       origin=(float(origin[0]), float(origin[1])))
 
 
 def _project(basis, grid: _Grid, g, coef, length, points, u, steps: int = 3):
@@ -348,11 +358,11 @@ def _check_common(pts, length, sigma, placement):
 def fit_curve(points, s=None, length: float | None = None, theta0: float | None = None,
               sigma: float | None = None, knots: int | None = None, max_iter: int = 40,
               panels: int = FIT_PANELS, tol: float = 1e-6, placement: str = "project",
-              degree: int | None = None, rule: str | None = None) -> CurveFit:
-    """Fit a smooth curve clamped at the origin to ordered points; see the module docstring.
+              degree: int | None = None, rule: str | None = None, origin=(0.0, 0.0)) -> CurveFit:
+    """Fit a smooth curve clamped at `origin` to ordered points; see the module docstring.
 
     Args:
-        points: (n, 2) ordered from the clamped end, the first at the origin (the clamp).
+        points: (n, 2) ordered from the clamped end; every point is a measurement, the first too.
         s: (n,) stations: with placement "project" the starting ones, e.g. the chord length (default), refined
             to the feet; with "fixed" the points' exact arc lengths (required), kept as they are.
         length: the rod length when known (required with "fixed"); None estimates it (the last point is the
@@ -371,9 +381,25 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
             clean curve); with fitted stations a wiggly curve reaches points by moving their feet, which the
             linearised edf does not count, and UBRE then now and then undersmooths (scripts/bench_fit.py).
         tol: Gauss-Newton stops once a step predicts a decrease below tol times the penalised objective.
+        origin: the clamp's position (x, y) when it is known (default: the points' frame has the clamp at
+            (0, 0)); None estimates it as two more unknowns (docs/physics.md §5.5): with "fixed" stations by
+            variable projection (the residuals' mean is the shift), with "project" the first point keeps both
+            residual components at s = 0 (as the tip does for the length), which fixes the clamp along the rod.
     """
     pts = np.asarray(points, dtype=np.float64)
     _check_common(pts, length, sigma, placement)
+    if origin is None:
+        fit = fit_curve(pts - pts[0], s, length, theta0, sigma, knots, max_iter, panels, tol, placement, degree,
+                        rule, origin=_FREE)
+        return replace(fit, origin=(float(pts[0, 0] + fit.origin[0]), float(pts[0, 1] + fit.origin[1])))
+    free_origin = origin is _FREE
+    if not free_origin:
+        o = np.asarray(origin, dtype=np.float64)
+        if o.shape != (2,) or not np.isfinite(o).all():
+            raise ValueError(f"origin must be None or a finite (x, y) pair, got {origin!r}")
+        if o.any():
+            fit = fit_curve(pts - o, s, length, theta0, sigma, knots, max_iter, panels, tol, placement, degree, rule)
+            return replace(fit, origin=(float(o[0]), float(o[1])))
     sigma = sigma if sigma else None
     if rule is None:
         rule = "gcv" if sigma is None else ("ubre" if placement == "fixed" else "discrepancy")
@@ -381,7 +407,7 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
     if placement == "project":
         key = ("legendre", int(degree)) if degree is not None else (
             "bspline", default_knots(n) if knots is None else int(knots))
-        return _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol)
+        return _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
     if s is None or length is None:
         raise ValueError("placement='fixed' needs the points' arc lengths s and the rod length")
     s = np.asarray(s, dtype=np.float64)
@@ -389,11 +415,11 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
         raise ValueError(f"s must be a finite non-decreasing array of shape ({n},), got shape {s.shape}")
     key = ("bspline", int(knots)) if knots is not None else (
         "legendre", default_degree(n) if degree is None else int(degree))
-    return _fit_fixed(pts, s, float(length), theta0, sigma, rule, key, max_iter, panels, tol)
+    return _fit_fixed(pts, s, float(length), theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
 
 
 def smooth_tangent_angles(points, s, length: float, theta0: float | None = None, sigma: float | None = None,
-                          degree: int | None = None, at=None) -> np.ndarray:
+                          degree: int | None = None, at=None, free_origin: bool = False) -> np.ndarray:
     """Tangent angles of a penalised smooth curve through the points, clamped at the origin (unwrapped).
 
     x(s) and y(s) are one Legendre series (default degree `default_degree(n) + 1`) with the penalty
@@ -406,7 +432,7 @@ def smooth_tangent_angles(points, s, length: float, theta0: float | None = None,
     pts = np.asarray(points, dtype=np.float64)
     u = np.asarray(s, dtype=np.float64) / length
     basis = LegendreBasis((default_degree(len(pts)) if degree is None else degree) + 1)
-    _, t_map = _clamp_map(basis, 0.0)
+    _, t_map = _clamp_map(basis, None if free_origin else 0.0)  # free_origin: x(0), y(0) fitted too
     b = basis.matrix(u) @ t_map
     sm = Smoother(b, pts, t_map.T @ basis.penalty(basis.penalty_order + 1) @ t_map)
     coef = t_map @ sm.solve(sm.choose(sigma if sigma else None))  # (nb, 2)
@@ -418,8 +444,12 @@ def smooth_tangent_angles(points, s, length: float, theta0: float | None = None,
     return angles
 
 
-def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -> CurveFit:
-    """Placement "fixed": residuals Gamma(s_i) - p_i, both components, at the given s_i."""
+def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> CurveFit:
+    """Placement "fixed": residuals Gamma(s_i) - p_i, both components, at the given s_i.
+
+    free_origin: Gamma(0) = c is fitted too. c enters linearly with a constant Jacobian, so it is projected
+    out exactly (variable projection): the residuals and their Jacobian are centred over the points, c is
+    their mean, and c costs 2 in edf."""
     n = len(pts)
     u = np.clip(s / big_l, 0.0, 1.0)
     basis, _, unit, t_map, pen = _setup(key, panels, theta0 is not None)
@@ -428,14 +458,17 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -
     at = grid.edge_index(u)
 
     # start: the tangent angles of a smooth curve through the points, projected onto the basis
-    ang = smooth_tangent_angles(pts, s, big_l, theta0, sigma, at=grid.nodes * big_l)
+    ang = smooth_tangent_angles(pts, s, big_l, theta0, sigma, at=grid.nodes * big_l, free_origin=free_origin)
     sw = np.sqrt(grid.w)[:, None]
     x, *_ = np.linalg.lstsq(sw * grid.bx_q, sw[:, 0] * (ang - grid.basis_q @ offset), rcond=None)
 
     def linearise(x, aux):
         coef = offset + t_map @ x
         g, dg = grid.integrate(coef)
-        return (big_l * g[at] - pts).ravel(), big_l * dg[at].transpose(0, 2, 1).reshape(2 * n, -1), aux
+        r, j = big_l * g[at] - pts, big_l * dg[at]
+        if free_origin:
+            r, j = r - r.mean(0), j - j.mean(0)
+        return r.ravel(), j.transpose(0, 2, 1).reshape(2 * n, -1), aux
 
     x, _, rho, lam, edf, it = _gauss_newton(linearise, x, None, pen, sigma, rule, max_iter, tol)
     if basis.kind == "legendre" and rule != "discrepancy":
@@ -451,10 +484,14 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol) -
                                                       max_iter, tol)
             x, it = np.concatenate((xk, np.zeros(q - k))), it + it2
     rss = float(rho @ rho)
-    return CurveFit(coef=offset + t_map @ x, basis=basis, length=big_l, stations=u * big_l,
+    coef, c = offset + t_map @ x, np.zeros(2)
+    if free_origin:
+        edf += 2.0
+        c = (pts - big_l * grid.integrate(coef, jacobian=False)[0][at]).mean(0)
+    return CurveFit(coef=coef, basis=basis, length=big_l, stations=u * big_l,
                     sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
                     lam=float(lam), length_estimated=False, theta0_estimated=theta0 is None, iterations=it,
-                    placement="fixed")
+                    placement="fixed", origin=(float(c[0]), float(c[1])), origin_estimated=free_origin)
 
 
 def _truncation(linearise, x, rho, edf, sigma) -> int | None:
@@ -482,10 +519,14 @@ def _truncation(linearise, x, rho, edf, sigma) -> int | None:
     return best + 1 if scores[best] < rss_pen + weight * edf and best + 1 < q else None
 
 
-def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol) -> CurveFit:
-    """Placement "project": every point at its foot, normal residuals; the length is fitted when not given."""
+def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> CurveFit:
+    """Placement "project": every point at its foot, normal residuals; the length is fitted when not given,
+    the clamp's position Gamma(0) = c when free_origin (the first point then stays at s = 0 with both residual
+    components: the clamp's counterpart of the tip, which pins c along the rod)."""
     n = len(pts)
-    chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+    # chord length from the clamp (the first point need not be on it)
+    chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))) + \
+        float(np.linalg.norm(pts[0]))
     s0 = chord if s is None else np.asarray(s, dtype=np.float64)
     smooth = pts
     if n > 400:  # dense points: their chord length is mostly noise; start from a running mean's instead
@@ -515,41 +556,67 @@ def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, t
     x0 = sm.solve(sm.choose(None))
 
     def unpack(x):
-        return offset + t_map @ x[:q_c], (float(x[-1]) if free_length else big_l)
+        c = np.asarray(x[-2:], dtype=np.float64) if free_origin else np.zeros(2)
+        return offset + t_map @ x[:q_c], (float(x[q_c]) if free_length else big_l), c
 
     def linearise(x, u):
         """Feet, residuals (m,) and their Jacobian (m, q) in the free parameters at x."""
-        coef, lx = unpack(x)
+        coef, lx, c = unpack(x)
         g, dg = grid.integrate(coef)
-        u = _project(basis, grid, g, coef, lx, pts, u)
+        u = _project(basis, grid, g, coef, lx, pts - c, u)
         if free_length:
             u[-1] = 1.0
-        u[0] = 0.0
+        if free_origin:
+            u[0] = 0.0
         pos, jac = grid.hermite(u, g, coef, dg)
-        pos, jac = lx * pos, lx * jac
+        pos, jac = lx * pos, lx * jac  # relative to the clamp c
         th = basis.value(coef, u)
         nrm = np.stack((-np.sin(th), np.cos(th)), axis=1)
-        r = pos - pts
-        rho = (nrm * r).sum(1)[1:]  # the clamp point is exact
-        jr = np.einsum("ik,ikj->ij", nrm, jac)[1:]
-        if free_length:  # dGamma/dL = Gamma / L at fixed u; the tip keeps its tangential residual too
-            jl = (nrm * pos).sum(1)[1:] / lx
+        r = pos + c - pts
+        k = 1 if free_origin else 0  # the first point's residual is its whole vector then (below)
+        rho, cols = (nrm * r).sum(1)[k:], [np.einsum("ik,ikj->ij", nrm, jac)[k:]]
+        if free_length:  # dGamma/dL = (Gamma - c) / L at fixed u
+            cols.append(((nrm * pos).sum(1) / lx)[k:, None])
+        if free_origin:  # dGamma/dc = I
+            cols.append(nrm[k:])
+        jr, rows, extra = np.hstack(cols), [], []
+        if free_length:  # the tip keeps its tangential residual too
             tan = np.array([math.cos(th[-1]), math.sin(th[-1])])
-            jr = np.vstack((np.hstack((jr, jl[:, None])), np.append(tan @ jac[-1], tan @ pos[-1] / lx)[None]))
-            rho = np.append(rho, tan @ r[-1])
+            rows.append(np.concatenate((tan @ jac[-1], [tan @ pos[-1] / lx], tan if free_origin else [])))
+            extra.append(tan @ r[-1])
+        if free_origin:  # the first point at s = 0: Gamma(0) - p_0 = c - p_0, both components
+            rows.extend(np.hstack((np.zeros((2, jr.shape[1] - 2)), np.eye(2))))
+            extra.extend(r[0])
+        if rows:
+            jr, rho = np.vstack((jr, np.array(rows))), np.concatenate((rho, extra))
         return rho, jr, u
 
     x = np.append(x0, big_l) if free_length else x0
+    if free_origin:
+        x = np.append(x, [0.0, 0.0])
     pen = np.zeros((len(x), len(x)))
     pen[:q_c, :q_c] = pen_c
     x, u, rho, lam, edf, it = _gauss_newton(linearise, x, u, pen, sigma, rule, max_iter, tol,
-                                            valid=lambda xt: not free_length or xt[-1] > 0.2 * big_l)
-    coef, big_l = unpack(x)
+                                            valid=lambda xt: not free_length or xt[q_c] > 0.2 * big_l)
+    coef, big_l, c = unpack(x)
     rss = float(rho @ rho)
     return CurveFit(coef=coef, basis=basis, length=float(big_l), stations=u * big_l,
                     sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
                     lam=float(lam), length_estimated=free_length, theta0_estimated=theta0 is None,
-                    iterations=it, placement="project")
+                    iterations=it, placement="project", origin=(float(c[0]), float(c[1])),
+                    origin_estimated=free_origin)
+
+
+def _fit_key(target) -> tuple:
+    """What `fit_target`'s fit depends on."""
+    return (hash(target.points.tobytes()), hash(target.s.tobytes()), target.length_known,
+            target.length if target.length_known else None, target.theta0_known,
+            target.theta0 if target.theta0_known else None, target.sigma, not target.needs_placement)
+
+
+def cache_fit(target, fit: CurveFit) -> None:
+    """Make `fit` the target's fit (e.g. the one `from_points` made in the user's frame, moved and scaled)."""
+    target.meta["curve_fit"] = (_fit_key(target), fit)
 
 
 def fit_target(target) -> CurveFit:
@@ -557,18 +624,16 @@ def fit_target(target) -> CurveFit:
 
     Placement "fixed" when the target's s are exact arc lengths and its length is known (the paper protocol;
     the known sigma, when > 0, sets the smoothing by the discrepancy principle), else "project" (chord-length s
-    or an unknown length: stations, length and sigma estimated). The fit is cached in target.meta["curve_fit"]
-    under a fingerprint of its data, so a design fits each target once; `measure` drops the cache.
+    or an unknown length: stations, length and sigma estimated). The clamp is at the target's origin; every
+    point, the first too, is a measurement. The fit is cached in target.meta["curve_fit"] under a fingerprint
+    of its data, so a design fits each target once; `measure` drops the cache when it changes the points.
     """
-    fixed = not target.needs_placement
-    key = (hash(target.points.tobytes()), hash(target.s.tobytes()), target.length_known,
-           target.length if target.length_known else None, target.theta0_known,
-           target.theta0 if target.theta0_known else None, target.sigma, fixed)
+    key = _fit_key(target)
     cached = target.meta.get("curve_fit")
     if cached is not None and cached[0] == key:
         return cached[1]
     fit = fit_curve(target.points, s=target.s, length=target.length if target.length_known else None,
                     theta0=target.theta0 if target.theta0_known else None,
-                    sigma=target.sigma if target.sigma else None, placement="fixed" if fixed else "project")
+                    sigma=target.sigma if target.sigma else None, placement="fixed" if key[-1] else "project")
     target.meta["curve_fit"] = (key, fit)
     return fit

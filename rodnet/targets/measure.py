@@ -25,6 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 from .base import Target
+from .frame import Frame
 from .geometry import chord_length
 
 ARC_LENGTHS = ("known", "chord", "chord-known-length")
@@ -105,6 +106,9 @@ def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quanti
         reported = None
     meta = dict(target.meta, measure=dict(sigma=sigma, known_sigma=known_sigma, quantize=quantize,
                                           rotate=rotate, seed=seed, units=units, arc_length=arc_length))
-    meta.pop("curve_fit", None)
+    if changed or rotate or units == "unit" or arc_length != "known":
+        meta.pop("curve_fit", None)
+        if isinstance(meta.get("frame"), Frame):  # the points are no longer the user's as read
+            meta["frame"] = replace(meta["frame"], points=None)
     return replace(target, points=points, s=s, length=length, theta0=target.theta0 + rotate, clean=truth,
                    sigma=reported, meta=meta, length_known=length_known)

@@ -2,9 +2,9 @@
 
 `camera_points` turns a pattern into what a camera trace or a digitiser hands rodnet: the curve drawn at a
 given resolution, sampled at points whose positions along it are unknown (chord length), rounded to the pixel
-grid, optionally with Gaussian sensor noise, scaled to unit polyline length, with no sigma, no rod length and no
-clamp angle given. The truth travels along in `clean` (the exact curve at the same points, scaled alike) and in
-meta["truth"], so a test can score a design against the curve the points came from.
+grid, optionally with Gaussian sensor noise, with no sigma, no rod length, no clamp and no clamp angle given.
+The truth travels along in `clean` (the exact curve at the same points, in the design's frame) and in
+meta["truth"] (clean_user: where it was), so a test can score a design against the curve the points came from.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from .frame import frame_of
 from .geometry import chord_length, distance_to_polyline
 from .patterns import PATTERNS
 from .random import random_target
@@ -32,8 +33,8 @@ def camera_points(kind: str = "letter_l", n_points: int = 200, pixels: int = 100
 
     The unit-length curve is drawn so that its bounding box is `pixels` across; n_points samples, uniform in
     true arc length, get Gaussian noise of sigma_px pixels per axis and are rounded to whole pixels (as a
-    tracer's output is), then go through `from_points` like a file would: clamp moved to the origin, scaled
-    to unit polyline length, chord-length s, sigma, length and theta0 unknown.
+    tracer's output is), then go through `from_points` like a file would: clamp, length and theta0
+    estimated, chord-length s, sigma unknown.
     meta["truth"]: px (the pixel size in the target's units), sigma (the noise per axis in those units, pixel
     rounding included), length (the true rod length in those units), theta0, clean_dense (4001 points of the
     true curve in those units) and floor_distance: the mean distance from the measured points to the true
@@ -50,32 +51,34 @@ def camera_points(kind: str = "letter_l", n_points: int = 200, pixels: int = 100
     px = float(np.ptp(dense, axis=0).max()) / pixels  # curve units per pixel
     rng = np.random.default_rng(seed)
     measured = np.round((exact.points + sigma_px * px * rng.standard_normal(exact.points.shape)) / px) * px
-    return _with_truth(from_points(measured, name=f"camera:{kind}"), measured[0], exact, dense,
+    return _with_truth(from_points(measured, name=f"camera:{kind}"), exact, dense,
                        math.sqrt((sigma_px * px) ** 2 + px**2 / 12.0), px=px, kind=kind, sigma_px=sigma_px,
                        pixels=pixels)
 
 
-def _with_truth(target, origin, exact, dense, sigma: float, **info):
-    """Attach the truth, moved and scaled like the measured points were."""
-    factor = target.meta["units"]["factor"]
-    clean = (exact.points - origin) * factor
-    dense = (dense - origin) * factor
-    target.clean = clean
+def _with_truth(target, exact, dense, sigma: float, **info):
+    """Attach the truth: the clean curve where it was, in the user's frame, mapped into the design's frame by
+    the target's own `Frame` (the estimated clamp and length; never by the noisy points themselves)."""
+    frame = frame_of(target)
+    factor = frame.factor
+    target.clean = frame.to_internal(exact.points)
+    dense = frame.to_internal(dense)
     info = {k: (v * factor if k == "px" else v) for k, v in info.items()}
     target.meta["truth"] = dict(info, sigma=sigma * factor, length=exact.length * factor, theta0=exact.theta0,
-                                clean_dense=dense,
+                                clean_dense=dense, clean_user=exact.points,
                                 floor_distance=float(distance_to_polyline(target.points, dense).mean()))
     return target
 
 
 def chord_protocol(seed: int, sigma: float, n_points: int = 101):
-    """The paper's code on its own random targets (Sec. 5.1): noisy points, chord-length s, scaled to unit
-    polyline length, no sigma given. meta["truth"] as for `camera_points` (sigma in the scaled units)."""
+    """The paper's protocol on its own random targets (Sec. 5.1): noise on every point (the first too),
+    chord-length s, no sigma, clamp or length given. meta["truth"] as for `camera_points` (sigma in the design's
+    units)."""
     from . import from_points
 
     exact = random_target(seed=seed, n_points=n_points)
     rng = np.random.default_rng(1000 + seed)
     noisy = exact.points + sigma * rng.standard_normal(exact.points.shape)
     target = from_points(noisy, name=f"chord:random-{seed}")
-    return _with_truth(target, noisy[0], exact, random_target(seed=seed, n_points=4001).points, sigma,
+    return _with_truth(target, exact, random_target(seed=seed, n_points=4001).points, sigma,
                        kind="random", seed=seed, sigma_unscaled=sigma, polyline=float(chord_length(noisy)[-1]))
