@@ -1,7 +1,7 @@
 # Calibrate eta = rho*A*g/(E*I) from a rod of known natural shape hanging under gravity:
 #   python scripts/calibrate.py target.path=sag.csv                     # points (x y | x y 0 | csv x,y[,s]), metres
 #   python scripts/calibrate.py target.path=rod.jpg target.px_to_m=2.5e-4 rod.length=0.5
-#   python scripts/calibrate.py target.path=sag.csv natural.path=kappa0.csv rod.theta0=null
+#   python scripts/calibrate.py target.path=sag.csv natural.path=kappa0.csv rod.theta0=0.0   # a known clamp angle
 # train.py's loader presets work too: target=file | target=image (and the old scene=file | scene=image).
 defaults:
   - _self_
@@ -32,7 +32,7 @@ natural:
 
 rod:
   length: null            # the rod length in the target's units when known; null: estimated from the points
-  theta0: 0.0             # the clamp angle (rad from +x) when known; null: estimated
+  theta0: null            # the clamp angle (rad from +x) when known; null (the default): estimated, like train.py
   eta_guess: null         # a start for eta (> 0); null: the direct statics estimate (docs/calibration.md)
   eta_bounds: null        # [low, high], both > 0: keep eta inside
   si: null                # {density, radius | (area, second_moment), g}: also report Young's modulus E (Pa)

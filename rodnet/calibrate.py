@@ -27,10 +27,15 @@ The fit. Levenberg-Marquardt on p = (log eta, theta0, log L, x0, y0), the free o
   eta from the direct statics of docs/physics.md §3.1 on that fit: theta' - kappa0 = eta M(s), with
   M(s) = -int_s^L (L - t) cos theta dt, solved for eta by least squares.
 
-Why the clamp position is estimated by default: the points are in a frame whose origin is the first measured
-point, which carries its own noise. Anchoring the rod there puts that one noise sample into every residual, an
-error correlated across all points: it biases eta by about as much as the whole standard error and the 95 %
-interval no longer covers the truth 95 % of the time. Two more unknowns cost little.
+Why the clamp position is estimated by default: the points' frame has its origin at the clamp that the
+loader estimated (`rodnet.targets.from_points`), itself an estimate carrying the noise of the points near
+the clamp. Anchoring the rod there puts that noise into every residual, an error correlated across all
+points: it biases eta by about as much as the whole standard error, and the 95 % interval no longer covers
+the truth 95 % of the time. Two more unknowns cost little.
+
+Lack of fit (`lack_of_fit`): a fit whose residuals are well above the data's own noise (the smooth fit's
+sigma), or trend over a stretch of the rod, is not converged, whatever the optimiser's stop says: the
+model (theta0, the natural shape, the loads) does not describe the data.
 
 The covariance. C = sigma^2 (J^T J)^-1 with sigma^2 = rss / (m - p), m residuals (two per fixed point, one per
 projected point, two per pinned end) and p free parameters; the interval for eta is exp(log eta +- t se),
@@ -55,8 +60,9 @@ from .io_kappa import read_natural_curvature
 from .scene import STANDARD_GRAVITY, Scene
 from .sensitivity import parameter_jacobian
 from .shooting import Solution, SolverOptions, default_segments, solve
-from .targets import Target, check_order, check_points, fit_curve
-from .targets.curvefit import default_knots
+from .targets import Target, check_order, check_points, fit_curve, from_points
+from .targets.curvefit import default_knots, fit_target
+from .targets.frame import Frame, frame_of
 
 PARAMETERS = ("log_eta", "theta0", "log_length", "x0", "y0")
 PLACEMENTS = ("auto", "fixed", "project")
@@ -187,7 +193,7 @@ def _as_target(target) -> Target:
         return target
     pts, _ = check_points(target, name="points")
     check_order(pts, name="points")
-    return Target(points=pts - pts[0], name="points", length_known=False, theta0_known=False)
+    return from_points(pts, units="physical")  # the clamp and theta0 estimated; the result in these coordinates
 
 
 @dataclass
@@ -630,8 +636,71 @@ def calibrate(target, natural=None, *, length: float | None = None, theta0: floa
                          callback)
         wall = time.perf_counter() - start
         for j, i in enumerate(idx):
-            results[i] = _result(group, j, out, wall)
+            res = _result(group, j, out, wall)
+            lack = lack_of_fit(res, fit_target(specs[i].target).sigma)
+            if lack and res.converged:
+                res = replace(res, converged=False, message=lack)
+            results[i] = _in_user_frame(res, frame_of(specs[i].target))
     return results if batch else results[0]
+
+
+LACK_OF_FIT_RATIO = 1.5  # residual sigma over the smooth fit's beyond which the model does not fit the data
+TREND_SIGMAS = 4.0  # a window's mean normal residual beyond this many standard errors is a trend, not noise
+RESOLUTION = 1e-7  # residual sigma / L below which the misfit is the forward model's discretisation
+
+
+def lack_of_fit(result: CalibrationResult, sigma_data: float) -> str | None:
+    """Why the fitted rod does not describe the data, or None (docs/calibration.md §3).
+
+    sigma_data: the data's own noise, the smooth fit's estimate (`fit_target`). Two tests, both above the
+    model's resolution (RESOLUTION L): the residual sigma exceeds LACK_OF_FIT_RATIO x sigma_data, or the mean
+    normal residual over a window of w = max(5, n / 10) consecutive points exceeds TREND_SIGMAS sigma_data /
+    sqrt(w) (a trend, e.g. near the clamp, that the whole-rod RMS dilutes)."""
+    floor = RESOLUTION * result.length
+    sigma_data = max(float(sigma_data), floor)
+    if result.sigma_estimated <= floor:
+        return None
+    causes = ("the clamp angle (give rod.theta0=null to estimate it), the natural shape (natural.path), loads "
+              "other than gravity, or points that are not on the rod (a fixture traced as rod)")
+    ratio = result.sigma_estimated / sigma_data
+    if ratio > LACK_OF_FIT_RATIO:
+        return (f"lack of fit: the residual sigma {result.sigma_estimated:.3g} is {ratio:.1f} x the data's own "
+                f"noise {sigma_data:.3g} (the smooth fit's); likely causes: {causes}")
+    pts, fitted = result.points, result.fitted_points
+    tangent = np.gradient(fitted, axis=0)
+    normal = np.stack((-tangent[:, 1], tangent[:, 0]), 1) / np.maximum(np.linalg.norm(tangent, axis=1), 1e-300)[:, None]
+    r = ((pts - fitted) * normal).sum(1)
+    w = max(5, len(r) // 10)
+    if len(r) < 2 * w:
+        return None
+    means = np.convolve(r, np.ones(w) / w, mode="valid")
+    k = int(np.argmax(np.abs(means)))
+    if abs(means[k]) > TREND_SIGMAS * sigma_data / math.sqrt(w):
+        where = (f"s = {result.s_points[k]:.4g} to {result.s_points[k + w - 1]:.4g} of {result.length:.4g}")
+        return (f"lack of fit: the residuals trend by {means[k]:+.3g} on average over {w} points ({where}), "
+                f"{abs(means[k]) / (sigma_data / math.sqrt(w)):.1f} standard errors of the data's noise "
+                f"{sigma_data:.3g}; likely causes: {causes}")
+    return None
+
+
+def _in_user_frame(result: CalibrationResult, frame: Frame) -> CalibrationResult:
+    """The result in the user's frame (`rodnet.targets.Frame`): positions moved back, lengths / factor, eta
+    (1 / length^3) times factor^3, curvatures times factor; eta L^3 and theta0 are unchanged."""
+    if frame.is_identity:
+        return result
+    k = frame.factor
+
+    def opt(v):
+        return None if v is None else v / k
+
+    return replace(result, eta=result.eta * k**3, eta_stderr=result.eta_stderr * k**3,
+                   eta_ci95=tuple(v * k**3 for v in result.eta_ci95), sigma_estimated=result.sigma_estimated / k,
+                   length=result.length / k, length_stderr=opt(result.length_stderr),
+                   origin=tuple(float(v) for v in frame.to_user(np.asarray(result.origin))),
+                   rss=result.rss / k**2, s=result.s / k, x=frame.to_user(np.column_stack((result.x, result.y)))[:, 0],
+                   y=frame.to_user(np.column_stack((result.x, result.y)))[:, 1], kappa0=result.kappa0 * k,
+                   s_points=result.s_points / k, fitted_points=frame.to_user(result.fitted_points),
+                   residuals=result.residuals / k, points=frame.to_user(result.points))
 
 
 __all__ = ["CalibrationResult", "PARAMETERS", "calibrate", "natural_curvature", "youngs_modulus_from_eta"]

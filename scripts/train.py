@@ -99,8 +99,16 @@ def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, ex
     files and tolerance report in the run directory (rodnet.export_design)."""
     if result.interrupted or getattr(result, "failed", False) or not bool(result.solution.converged.all()):
         return dict(sensitivity=None)
-    sens = sensitivity(result.kappa0, result.s, target.points, result.eta, uncertainty, s_points=result.s_points,
-                       project=result.placement == "project", theta0=result.theta0, effects=effects, options=options)
+    try:
+        sens = sensitivity(result.kappa0, result.s, target.points, result.eta, uncertainty, s_points=result.s_points,
+                           project=result.placement == "project", theta0=result.theta0, effects=effects,
+                           options=options)
+    except RuntimeError as err:  # no equilibrium near the design somewhere in the interval: say so, keep the design
+        why = (f"sensitivity over eta (1 +- {uncertainty:g}) not computed: {err} (the design sits near a fold of "
+               "its equilibrium branch, or eta_uncertainty is too wide)") + (
+            f"; export {list(exports)} skipped: its tolerance report needs the same solves" if exports else "")
+        log.warning(why)
+        return dict(sensitivity=None, sensitivity_warning=why, eta_uncertainty=uncertainty, export=[])
     if exports:
         export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options)
     return dict(sensitivity=_sensitivity_in_user_frame(sens, frame_of(target)), eta_uncertainty=uncertainty,

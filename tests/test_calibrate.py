@@ -22,7 +22,7 @@ from scipy.integrate import cumulative_trapezoid, solve_bvp
 import rodnet
 from rodnet.calibrate import PARAMETERS, _Group, _spec, youngs_modulus_from_eta
 from rodnet.sensitivity import parameter_jacobian
-from rodnet.targets import Target, make_target
+from rodnet.targets import Target, from_points, make_target
 from rodnet.targets.geometry import chord_length
 from rodnet.targets.image import render_stroke
 
@@ -347,3 +347,52 @@ def test_script_exits_2_when_not_converged(sag_file, tmp_path):
     assert run.returncode == 2, run.stderr
     assert "NOT CONVERGED" in run.stderr
     assert json.loads((tmp_path / "metrics.json").read_text())["converged"] is False
+
+
+# -- the user's frame: theta0 and the clamp estimated by default, lack of fit (issue 18) -------------------------
+
+@pytest.fixture(scope="module")
+def clamped_at_angle(tmp_path_factory):
+    """Sag data of a straight rod, eta = 7, clamped at theta0 = +-0.3 at (0.2, -0.1), sigma = 0.001 on every
+    point (the first too), at unknown positions: what a user's points file holds."""
+    files = {}
+    for theta0 in (0.3, -0.3):
+        pts, _ = sag_points("straight", 7.0, theta0=theta0)
+        measured = pts + [0.2, -0.1] + 0.001 * np.random.default_rng(7).standard_normal(pts.shape)
+        path = tmp_path_factory.mktemp("angle") / f"sag_{theta0:+.1f}.txt"
+        np.savetxt(path, measured)
+        files[theta0] = path
+    return files
+
+
+@pytest.mark.parametrize("theta0", [0.3, -0.3])
+def test_script_estimates_the_clamp_angle_and_position_by_default(clamped_at_angle, tmp_path, theta0):
+    script = calibrate_script()
+    m = script.calibrate_run(compose_calibrate(f"target.path={clamped_at_angle[theta0]}"), tmp_path)
+    assert m["converged"] and m["theta0_source"] == "estimated", m["message"]
+    assert m["eta"] == pytest.approx(7.0, rel=0.02) and m["eta_ci95"][0] < 7.0 < m["eta_ci95"][1]
+    assert m["theta0"] == pytest.approx(theta0, abs=0.02)
+    assert np.allclose(m["origin"], [0.2, -0.1], atol=0.003)  # in the file's coordinates
+
+
+def test_a_wrong_clamp_angle_is_a_lack_of_fit_and_exits_2(clamped_at_angle, tmp_path):
+    run = subprocess.run([sys.executable, str(ROOT / "scripts" / "calibrate.py"),
+                          f"target.path={clamped_at_angle[0.3]}", "rod.theta0=0.0", "tensorboard.enabled=false",
+                          f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 2, run.stderr
+    assert "lack of fit" in run.stderr and "clamp angle" in run.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["converged"] is False and m["message"].startswith("lack of fit")
+
+
+def test_lack_of_fit_sees_a_trend_near_the_clamp():
+    """Points of the first tenth of the rod pushed up to 6 sigma off to one side (a fixture traced as rod): the
+    whole-rod RMS barely moves, the windowed trend test names it."""
+    pts, s = sag_points("straight", 10.0, n=201)
+    sigma = 0.001
+    measured = pts + sigma * np.random.default_rng(3).standard_normal(pts.shape)
+    clean_fit = rodnet.calibrate(from_points(measured, units="physical", length=1.0), theta0=0.0)
+    assert clean_fit.converged, clean_fit.message
+    measured[:20, 1] += 6 * sigma * np.linspace(1.0, 0.0, 20)
+    res = rodnet.calibrate(from_points(measured, units="physical", length=1.0), theta0=0.0)
+    assert not res.converged and res.message.startswith("lack of fit: the residuals trend")
