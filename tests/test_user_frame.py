@@ -17,7 +17,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from rodnet.score import distances, read_points, score_run
-from rodnet.targets import random_target
+from rodnet.targets import from_points, random_target
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -106,7 +106,7 @@ def test_outputs_are_in_the_files_coordinates(tmp_path):
     m, run, path = design_file(tmp_path, points, 10.0, name="unit")
     table = np.genfromtxt(run / "deformed_shape.csv", delimiter=",", names=True)
     assert np.abs(np.column_stack((table["x_measured"], table["y_measured"])) - points).max() <= 1e-12
-    assert m["length"] == pytest.approx(2.0, rel=0.005)  # units=unit: the real rod's length, estimated
+    assert m["length"] == pytest.approx(2.0, rel=0.01)  # units=unit: the real rod's length, estimated
     assert m["frame"]["factor"] == pytest.approx(1.0 / m["length"])
     assert m["sigma_estimated"] == pytest.approx(0.006, rel=0.25)
     natural = np.genfromtxt(run / "natural_shape.csv", delimiter=",", names=True)
@@ -118,6 +118,18 @@ def test_outputs_are_in_the_files_coordinates(tmp_path):
     assert np.abs(np.column_stack((table["x_measured"], table["y_measured"])) - points).max() <= 1e-12
     assert mm["length"] == pytest.approx(m["length"], rel=1e-6)  # eta L^3 = 10 in both
     assert score_run(run_mm, 1000.0 * points, scale=0.001)["e"] == pytest.approx(m["e"], rel=1e-3)
+
+
+def test_rod_length_at_sigma_0_003_with_100_points():
+    """The rod length a file target reports (units=unit divides by it): within 0.5 % in the median over five
+    targets of the paper's generator, 1.5 % at worst. Each end's position along the rod rests on one point's
+    tangential noise, so a single target's length is uncertain by about sqrt(2) sigma / L = 0.42 %."""
+    errors = []
+    for seed in range(5):
+        clean = 2.0 * random_target(seed=seed, n_points=100).points
+        target = from_points(noisy(clean, 0.006, seed=seed + 7))
+        errors.append(abs(1.0 / target.meta["frame"].factor / 2.0 - 1.0))
+    assert np.median(errors) <= 0.005 and max(errors) <= 0.015, errors
 
 
 def test_a_known_clamp_is_used_and_reported(tmp_path):

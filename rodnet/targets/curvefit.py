@@ -407,7 +407,11 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
     if placement == "project":
         key = ("legendre", int(degree)) if degree is not None else (
             "bspline", default_knots(n) if knots is None else int(knots))
-        return _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
+        if n > 400:  # dense points: one start, from a running mean (below)
+            return _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
+        polyline = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum() + np.linalg.norm(pts[0]))
+        return _better_start(*(_fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol,
+                                              free_origin, start) for start in PROJECTED_STARTS), polyline)
     if s is None or length is None:
         raise ValueError("placement='fixed' needs the points' arc lengths s and the rod length")
     s = np.asarray(s, dtype=np.float64)
@@ -519,7 +523,34 @@ def _truncation(linearise, x, rho, edf, sigma) -> int | None:
     return best + 1 if scores[best] < rss_pen + weight * edf and best + 1 < q else None
 
 
-def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> CurveFit:
+PROJECTED_STARTS = ("segments", "smooth")
+SAME_SIGMA = 1.15  # two fits whose sigma estimates are within this factor explain the points equally well
+LONGER_THAN_POLYLINE = 0.02  # a fitted length past the points' polyline by more than this fraction loops
+
+
+def _better_start(a: CurveFit, b: CurveFit, polyline: float) -> CurveFit:
+    """Of two projected fits from different starts, the one that explains the points (the lower sigma) unless
+    both do about equally well (within SAME_SIGMA): then the shorter curve. A curve longer than the points'
+    own polyline (which noise only lengthens; `polyline`, plus LONGER_THAN_POLYLINE) loops between points that
+    are close together, and loses to one that does not.
+
+    Why two starts: with noise a good fraction of the point spacing (sigma = 0.003 at 100 points) the
+    polyline's segment angles are noisy by ~ sigma sqrt(2) / h, and Gauss-Newton from them can settle in a
+    curve with a small spurious loop (its feet jump along the loop; the length comes out ~15 % long); the
+    angles of a smooth curve through the points (`smooth_tangent_angles`) avoid that but now and then cut a
+    tight bend and stall far from the points. Why the shorter of two equal fits: a loop that the points do not
+    ask for adds length while it lowers sigma a little by fitting noise."""
+    plausible = [f for f in (a, b) if f.length <= (1.0 + LONGER_THAN_POLYLINE) * polyline]
+    if len(plausible) == 1:
+        return plausible[0]
+    lo, hi = sorted((a, b), key=lambda f: f.sigma)
+    if hi.sigma <= SAME_SIGMA * lo.sigma:
+        return min(a, b, key=lambda f: f.length)
+    return lo
+
+
+def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False,
+                   start: str = "segments") -> CurveFit:
     """Placement "project": every point at its foot, normal residuals; the length is fitted when not given,
     the clamp's position Gamma(0) = c when free_origin (the first point then stays at s = 0 with both residual
     components: the clamp's counterpart of the tip, which pins c along the rod)."""
@@ -546,11 +577,15 @@ def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, t
     offset = unit * (0.0 if theta0 is None else float(theta0))
     q_c = pen_c.shape[0]
 
-    # start: the penalised spline through the polyline's segment angles (robust GCV on that linear problem)
+    # start: the penalised spline through the polyline's segment angles (robust GCV on that linear problem), or
+    # through the tangent angles of a smooth curve through the points (`_better_start` says why two)
     seg = np.diff(smooth, axis=0)
     ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
     if theta0 is not None:
         ang += 2.0 * math.pi * round((theta0 - ang[0]) / (2.0 * math.pi))
+    if start == "smooth":
+        ang = smooth_tangent_angles(pts, s0, float(s0[-1]), theta0, sigma, at=0.5 * (s0[1:] + s0[:-1]),
+                                    free_origin=free_origin)
     b_mid = basis.matrix(np.clip(0.5 * (u[1:] + u[:-1]), 0.0, 1.0))
     sm = Smoother(b_mid @ t_map, ang - b_mid @ offset, pen_c)
     x0 = sm.solve(sm.choose(None))
