@@ -30,7 +30,8 @@ device: cpu        # cpu | cuda
 dtype: float64     # float64 | float32
 threads: 1         # torch intra-op threads: the tensors are small, and more threads only contend
 overwrite: false   # true: reuse a run directory that holds a previous run's outputs (they are deleted first)
-export: []         # [dxf, svg]: natural_shape.dxf / .svg (mm) and tolerance.md / .json in the run dir; []: none
+export: []         # [dxf, svg, pyelastica]: natural_shape.dxf / .svg (mm), rod_pyelastica.npz + build_rod.py
+                   # (SI, docs/pyelastica.md) and tolerance.md / .json in the run dir; []: none
 
 tensorboard:
   enabled: true

@@ -20,6 +20,12 @@ length in mm over the design's length.
 - SVG: width and height in mm, the viewBox in mm (1 user unit = 1 mm), y up turned to SVG's y down; the path
   id="rod" uses A (arc) commands; the clamp is marked; title, desc and metadata carry the length and eta.
 - tolerance.md / tolerance.json: `rodnet.sensitivity.tolerance` in mm.
+- rod_pyelastica.npz / build_rod.py: the rod for PyElastica in SI units (rodnet.elastica_export,
+  docs/pyelastica.md).
+
+Frames. A design lives in an internal frame with the clamp at the origin; `frame` = {"origin": (x, y),
+"factor": k} says internal = (user - origin) k, and every file is written in the user's coordinates (lengths / k,
+kappa0 k, eta k^3, the clamp at origin).
 """
 
 from __future__ import annotations
@@ -35,10 +41,11 @@ import numpy as np
 import torch
 
 from .curvature import GridCurvature
+from .elastica_export import DEFAULT_ELEMENTS, pyelastica_rod, write_pyelastica
 from .scene import Gravity
 from .sensitivity import DEFAULT_ETA_UNCERTAINTY, tolerance
 
-FORMATS = ("dxf", "svg")
+FORMATS = ("dxf", "svg", "pyelastica")
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(3)
 
 
@@ -81,8 +88,10 @@ def _sinc(x: np.ndarray) -> np.ndarray:
     return np.sinc(np.asarray(x) / np.pi)
 
 
-def natural_arcs(kappa0, s_nodes, theta0: float = 0.0, mm_per_unit: float = 1000.0, refine: int = 8) -> ArcChain:
-    """The natural shape of kappa0 (N,) on uniform nodes s_nodes (N,) over [0, S] as arcs in mm, clamp at 0.
+def natural_arcs(kappa0, s_nodes, theta0: float = 0.0, mm_per_unit: float = 1000.0, refine: int = 8,
+                 origin=(0.0, 0.0)) -> ArcChain:
+    """The natural shape of kappa0 (N,) on uniform nodes s_nodes (N,) over [0, S] as arcs in mm, the clamp at
+    `origin` (in target units, default 0).
 
     Each of the N - 1 grid intervals is cut into `refine` arcs; an arc's turn is the 3-point Gauss integral of the
     solver's piecewise-cubic kappa0 over it (exact for that cubic), so theta is exact at every vertex and the
@@ -115,8 +124,20 @@ def natural_arcs(kappa0, s_nodes, theta0: float = 0.0, mm_per_unit: float = 1000
     lengths = 2.0 * half
     chord = lengths * _sinc(turns / 2)
     steps = chord[:, None] * np.stack((np.cos(theta[:-1] + turns / 2), np.sin(theta[:-1] + turns / 2)), -1)
-    vertices = np.concatenate((np.zeros((1, 2)), np.cumsum(steps, 0)), 0)
+    clamp = _point("origin", origin)
+    vertices = clamp + np.concatenate((np.zeros((1, 2)), np.cumsum(steps, 0)), 0)
     return ArcChain(vertices * mm_per_unit, turns, lengths * mm_per_unit, theta)
+
+
+def _point(name: str, value) -> np.ndarray:
+    """Two finite numbers as an array (2,), else ValueError naming the parameter."""
+    try:
+        point = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        point = np.full(3, np.nan)
+    if point.shape != (2,) or not np.isfinite(point).all():
+        raise ValueError(f"{name} must be two finite numbers (x, y), got {value!r}")
+    return point
 
 
 def _info(length_mm: float, eta: float | None, eta_l3: float | None, radius_mm: float | None) -> list[str]:
@@ -146,9 +167,10 @@ def write_dxf(path, chain: ArcChain, eta: float | None = None, eta_l3: float | N
     size = _marker_size(chain)
     t0 = chain.theta[0]
     normal = np.array([-math.sin(t0), math.cos(t0)])
-    msp.add_line(tuple(-size * normal), tuple(size * normal), dxfattribs={"layer": "CLAMP"})
-    msp.add_circle((0.0, 0.0), 0.3 * size, dxfattribs={"layer": "CLAMP"})
-    back = -1.5 * size * np.array([math.cos(t0), math.sin(t0)])
+    c = chain.vertices[0]
+    msp.add_line(tuple(c - size * normal), tuple(c + size * normal), dxfattribs={"layer": "CLAMP"})
+    msp.add_circle(tuple(c), 0.3 * size, dxfattribs={"layer": "CLAMP"})
+    back = c - 1.5 * size * np.array([math.cos(t0), math.sin(t0)])
     msp.add_text("CLAMP", height=0.5 * size, dxfattribs={"layer": "CLAMP"}).set_placement(tuple(back))
     lo = chain.sample().min(0)
     for i, line in enumerate(_info(chain.length, eta, eta_l3, min_bend_radius_mm)):
@@ -197,8 +219,8 @@ def write_svg(path, chain: ArcChain, eta: float | None = None, eta_l3: float | N
     ET.SubElement(root, f"{{{ns}}}title").text = "rodnet natural shape"
     ET.SubElement(root, f"{{{ns}}}desc").text = "; ".join(info)
     meta = ET.SubElement(root, f"{{{ns}}}metadata")
-    meta.text = json.dumps(dict(length_mm=chain.length, eta=eta, eta_L3=eta_l3,
-                                min_bend_radius_mm=min_bend_radius_mm, units="mm", clamp=[0.0, 0.0]))
+    meta.text = json.dumps(dict(length_mm=chain.length, eta=eta, eta_L3=eta_l3, min_bend_radius_mm=min_bend_radius_mm,
+                                units="mm", clamp=[float(v) for v in chain.vertices[0]]))
     v = chain.vertices
     d = [f"M {v[0, 0]:.9f} {-v[0, 1]:.9f}"]
     for k, turn in enumerate(chain.turns):
@@ -216,9 +238,11 @@ def write_svg(path, chain: ArcChain, eta: float | None = None, eta_l3: float | N
     nx, ny = -math.sin(t0) * size, math.cos(t0) * size
     clamp = ET.SubElement(root, f"{{{ns}}}g", id="clamp", stroke="red", fill="none",
                           **{"stroke-width": f"{stroke_mm:g}"})
-    ET.SubElement(clamp, f"{{{ns}}}line", x1=f"{-nx:.6f}", y1=f"{ny:.6f}", x2=f"{nx:.6f}", y2=f"{-ny:.6f}")
-    ET.SubElement(clamp, f"{{{ns}}}circle", cx="0", cy="0", r=f"{0.3 * size:.6f}")
-    label = ET.SubElement(root, f"{{{ns}}}text", x=f"{0.5 * size:.6f}", y=f"{-0.5 * size:.6f}", fill="red",
+    cx, cy = chain.vertices[0, 0], -chain.vertices[0, 1]  # SVG's y down
+    ET.SubElement(clamp, f"{{{ns}}}line", x1=f"{cx - nx:.6f}", y1=f"{cy + ny:.6f}", x2=f"{cx + nx:.6f}",
+                  y2=f"{cy - ny:.6f}")
+    ET.SubElement(clamp, f"{{{ns}}}circle", cx=f"{cx:.6f}", cy=f"{cy:.6f}", r=f"{0.3 * size:.6f}")
+    label = ET.SubElement(root, f"{{{ns}}}text", x=f"{cx + 0.5 * size:.6f}", y=f"{cy - 0.5 * size:.6f}", fill="red",
                           **{"font-size": f"{0.5 * size:.3f}", "font-family": "sans-serif"})
     label.text = "CLAMP"
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
@@ -257,25 +281,34 @@ def tolerance_report(report: dict, mm_per_unit: float = 1000.0) -> tuple[dict, s
     return out, "\n".join(lines)
 
 
-def export_design(result, directory, formats=FORMATS, *, eta: float | None = None,
+def export_design(result, directory, formats=("dxf", "svg"), *, eta: float | None = None,
                   eta_uncertainty: float = DEFAULT_ETA_UNCERTAINTY, mm_per_unit: float = 1000.0,
                   theta0: float | None = None, name: str = "natural_shape", tolerances: bool = True,
-                  effects: tuple = (Gravity(),), options=None, refine: int = 8) -> dict[str, Path]:
-    """Write a design's natural shape for fabrication, and its tolerance report, into `directory`.
+                  effects: tuple = (Gravity(),), options=None, refine: int = 8, frame: dict | None = None,
+                  material: dict | None = None, elements: int = DEFAULT_ELEMENTS) -> dict[str, Path]:
+    """Write a design's natural shape for fabrication (and simulation), and its tolerance report, into `directory`.
 
     Args:
         result: a `rodnet.DesignResult` (or anything with kappa0 (N,), s (N,) uniform nodes over [0, S], eta and
-            theta0).
-        formats: a subset of ("dxf", "svg"), or one of them as a string; () writes only the report.
+            theta0), in the design's internal frame: the clamp at the origin.
+        formats: a subset of FORMATS ("dxf", "svg", "pyelastica"), or one of them as a string; () writes only the
+            report. "pyelastica": rod_pyelastica.npz and build_rod.py (docs/pyelastica.md).
         eta: the design's eta (default result.eta); eta_uncertainty: the relative half-width of the eta interval
             the report covers (default 0.05).
-        mm_per_unit: millimetres per target unit (1000: the target is in metres).
+        mm_per_unit: millimetres per user unit (1000: the user's coordinates are metres).
         theta0: the clamp angle the shape is drawn with (default result.theta0, else 0).
         name: the files' stem: natural_shape.dxf, natural_shape.svg.
         tolerances: also write tolerance.md and tolerance.json (`rodnet.sensitivity.tolerance`).
-        effects, options: the loads and `SolverOptions` of the tolerance solves.
+        effects, options: the loads and `SolverOptions` of the tolerance solves; the loads also go to PyElastica.
+        frame: {"origin": (x, y), "factor": k}, the user's frame: internal = (user - origin) k. Every file is
+            written in the user's coordinates: lengths / k, the clamp at origin, kappa0 k, eta k^3. None: the
+            identity.
+        material: rod.si's dict (youngs_modulus, density, radius | area and second_moment, g, optional
+            shear_modulus) in SI units for the PyElastica rod; None: a nominal rod with the design's eta.
+        elements: the PyElastica rod's element count in the .npz (build_rod.py resamples for others).
 
-    Returns {"dxf": path, "svg": path, "tolerance_md": path, "tolerance_json": path} for what was written.
+    Returns {"dxf": path, "svg": path, "pyelastica": path, "build_rod": path, "tolerance_md": path,
+    "tolerance_json": path} for what was written.
     """
     formats = (formats,) if isinstance(formats, str) else tuple(formats)
     unknown = [f for f in formats if f not in FORMATS]
@@ -284,19 +317,28 @@ def export_design(result, directory, formats=FORMATS, *, eta: float | None = Non
     kappa0, s = getattr(result, "kappa0", None), getattr(result, "s", None)
     if kappa0 is None or s is None:
         raise ValueError("result must carry kappa0 (N,) and s (N,), as a DesignResult does")
-    eta = float(getattr(result, "eta", None) if eta is None else eta)
+    origin, factor = user_frame(frame)
+    kap = np.asarray(kappa0.detach().cpu() if isinstance(kappa0, torch.Tensor) else kappa0, dtype=np.float64) * factor
+    s = np.asarray(s.detach().cpu() if isinstance(s, torch.Tensor) else s, dtype=np.float64) / factor
+    eta = float(getattr(result, "eta", None) if eta is None else eta) * factor**3
     theta0 = float(getattr(result, "theta0", 0.0) if theta0 is None else theta0)
     out_dir = Path(directory)
+    chain = natural_arcs(kap, s, theta0, mm_per_unit, refine, origin=origin)
+    rod = None
+    if "pyelastica" in formats:  # validated before anything is written
+        rod = pyelastica_rod(kap, s, eta, theta0, m_per_unit=mm_per_unit / 1000.0, origin=origin,
+                             material=material, effects=effects, n_elements=elements)
     out_dir.mkdir(parents=True, exist_ok=True)
-    chain = natural_arcs(kappa0, s, theta0, mm_per_unit, refine)
-    kap = np.asarray(kappa0.detach().cpu() if isinstance(kappa0, torch.Tensor) else kappa0, dtype=np.float64)
     kmax = float(np.abs(kap).max())
     radius_mm = mm_per_unit / kmax if kmax > 0 else None
-    length = float(np.asarray(s)[-1] - np.asarray(s)[0])
+    length = float(s[-1] - s[0])
     written: dict[str, Path] = {}
     for fmt in formats:
-        writer = write_dxf if fmt == "dxf" else write_svg
-        written[fmt] = writer(out_dir / f"{name}.{fmt}", chain, eta, eta * length**3, radius_mm)
+        if fmt == "pyelastica":
+            written.update(write_pyelastica(out_dir, rod))
+        else:
+            writer = write_dxf if fmt == "dxf" else write_svg
+            written[fmt] = writer(out_dir / f"{name}.{fmt}", chain, eta, eta * length**3, radius_mm)
     if tolerances:
         report, text = tolerance_report(tolerance(kap, s, eta, eta_uncertainty, theta0=theta0, effects=effects,
                                                   options=options), mm_per_unit)
@@ -307,5 +349,17 @@ def export_design(result, directory, formats=FORMATS, *, eta: float | None = Non
     return written
 
 
-__all__ = ["FORMATS", "ArcChain", "export_design", "natural_arcs", "svg_box", "tolerance_report", "write_dxf",
-           "write_svg"]
+def user_frame(frame: dict | None) -> tuple[np.ndarray, float]:
+    """(origin (2,), factor k) of {"origin": (x, y), "factor": k}, internal = (user - origin) k; None: (0, 1)."""
+    if frame is None:
+        return np.zeros(2), 1.0
+    if not isinstance(frame, dict) or set(frame) - {"origin", "factor"}:
+        raise ValueError(f"frame must be a dict with keys origin (x, y) and factor k, got {frame!r}")
+    factor = frame.get("factor", 1.0)
+    if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not (math.isfinite(factor) and factor > 0):
+        raise ValueError(f"frame's factor must be a finite number > 0, got {factor!r}")
+    return _point("frame's origin", frame.get("origin", (0.0, 0.0))), float(factor)
+
+
+__all__ = ["FORMATS", "ArcChain", "export_design", "natural_arcs", "svg_box", "tolerance_report", "user_frame",
+           "write_dxf", "write_svg"]

@@ -35,8 +35,8 @@ CONFIG_ERRORS = (ValueError, TypeError, FileNotFoundError, OmegaConfBaseExceptio
 RUN_MARKERS = (".hydra", "metrics.json", "simulate.json", "tensorboard", "multirun.yaml")
 RUN_OUTPUTS = (*RUN_MARKERS, "config.yaml", "natural_shape.csv", "deformed_shape.csv", "deformed_shape.png",
                "natural_shape.png", "kappa0.png", "loss.png", "rod.csv", "rod.png", "error.txt", "summary.csv",
-               "summary.md", "natural_shape.dxf", "natural_shape.svg", "tolerance.md", "tolerance.json",
-               "calibration.csv", "fitted_rod.csv", "calibration.png")
+               "summary.md", "natural_shape.dxf", "natural_shape.svg", "rod_pyelastica.npz", "build_rod.py",
+               "tolerance.md", "tolerance.json", "calibration.csv", "fitted_rod.csv", "calibration.png")
 
 
 # -- config -> rodnet ----------------------------------------------------------------------------------------

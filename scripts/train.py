@@ -90,15 +90,17 @@ def fabrication_settings(cfg: DictConfig) -> tuple[float, tuple[str, ...]]:
     return uncertainty, exports
 
 
-def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, exports, effects, options) -> dict:
+def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, exports, effects, options,
+                           material: dict | None = None) -> dict:
     """metrics.json's sensitivity over the eta interval (rodnet.sensitivity) and, with export, the natural shape's
-    files and tolerance report in the run directory (rodnet.export_design)."""
+    files and tolerance report in the run directory (rodnet.export_design; material: rod.si for pyelastica)."""
     if result.interrupted or getattr(result, "failed", False) or not bool(result.solution.converged.all()):
         return dict(sensitivity=None)
     sens = sensitivity(result.kappa0, result.s, target.points, result.eta, uncertainty, s_points=result.s_points,
                        project=result.placement == "project", theta0=result.theta0, effects=effects, options=options)
     if exports:
-        export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options)
+        export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options,
+                      material=material)
     return dict(sensitivity=sens, eta_uncertainty=uncertainty, export=list(exports))
 
 
@@ -183,7 +185,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     finally:
         if tb is not None:
             tb.close()
-    fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options)
+    material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
+    fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options, material)
     return write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
                          init=cfg.init if learn else cfg.method, **fabrication)
 
