@@ -68,11 +68,12 @@ def slowest_rate(data: dict) -> float:
 
 
 def time_step(data: dict, n_elements: int, radius: float, safety: float) -> float:
-    """safety * min(dx, r, dx^2 / r) / c, c = sqrt(E / rho) (docs/pyelastica.md §4)."""
+    """safety * min(r, dx^2 / r) / c, c = sqrt(E / rho): the shear-rotation mode (r / c) and the shortest bending
+    wave (dx^2 / (r c)) bound PositionVerlet's step (docs/pyelastica.md §4)."""
     dx = float(data["length"]) / n_elements
     scale = (float(data["radius"]) / radius) ** 2  # build_rod keeps E r^4 and rho r^2: c scales as r0 / r
     c = math.sqrt(float(data["youngs_modulus"]) * scale / float(data["density"]))
-    return safety * min(dx, radius, dx * dx / radius) / c
+    return safety * min(radius, dx * dx / radius) / c
 
 
 def relax(build, data: dict, n_elements: int, damping: float, final_time: float, safety: float,
@@ -113,8 +114,9 @@ def roundtrip(result, effects, elements=(40, 80), damping: float | None = None, 
     """Export `result` for PyElastica and relax it at each element count (the design is in metres, L = result's).
 
     damping (1/s) defaults to 2 omega_1 (critical for the first mode), final_time (s) to 14 / omega_1.
-    Returns {"rows": [{n, max, mean, steps, dt, wall_s, speed}], "order_max", "order_mean", "damping", "time"};
-    distances are in units of L.
+    Returns {"rows": [{n, max, mean, steps, dt, wall_s, speed, at_rest}], "order_max", "order_mean", "damping",
+    "time", "radius"}; distances are in units of L. at_rest: the largest speed left is below 1e-3 L omega_1 (the
+    first mode's at an amplitude of 1e-3 L), and finite; a blown-up (too large dt) run is not at rest.
     """
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(out_dir or tmp)
@@ -130,7 +132,8 @@ def roundtrip(result, effects, elements=(40, 80), damping: float | None = None, 
         run = relax(build, data, int(n), damping, final_time, safety, radius)
         d = distances(result, run["s"], run["positions"], data["clamp_position"]) / length
         rows.append(dict(n=int(n), max=float(d.max()), mean=float(d.mean()), steps=run["steps"], dt=run["dt"],
-                         wall_s=run["wall_s"], speed=run["speed"]))
+                         wall_s=run["wall_s"], speed=run["speed"],
+                         at_rest=bool(math.isfinite(run["speed"]) and run["speed"] < 1e-3 * length * rate)))
     out = dict(rows=rows, damping=damping, time=final_time, radius=float(data["radius"]) if radius is None else radius)
     if len(rows) >= 2:
         ratio = math.log(rows[-1]["n"] / rows[-2]["n"])
@@ -147,7 +150,7 @@ def main(argv=None) -> int:
     p.add_argument("--elements", type=int, nargs="+", default=[40, 80])
     p.add_argument("--damping", type=float, default=None, help="1/s; default 2 omega_1")
     p.add_argument("--time", type=float, default=None, help="simulated seconds; default 14 / omega_1")
-    p.add_argument("--safety", type=float, default=0.5, help="dt = safety min(dx, r, dx^2/r) / sqrt(E/rho)")
+    p.add_argument("--safety", type=float, default=0.5, help="dt = safety min(r, dx^2/r) / sqrt(E/rho)")
     p.add_argument("--radius", type=float, default=None, help="m, same eta; default the export's (L/50)")
     p.add_argument("--out", type=Path, default=None, help="keep the export here")
     a = p.parse_args(argv)
@@ -168,11 +171,14 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     for r in out["rows"]:
         print(f"| {r['n']} | {r['max']:.4g} | {r['mean']:.4g} | {r['steps']} | {r['dt']:.3g} | {r['wall_s']:.1f} | "
-              f"{r['speed']:.2g} |")
-    if "order_max" in out:
+              f"{r['speed']:.2g}{'' if r['at_rest'] else ' NOT AT REST'} |")
+    rest = all(r["at_rest"] for r in out["rows"])
+    if "order_max" in out and rest:
         print(f"observed order: {out['order_max']:.2f} (largest), {out['order_mean']:.2f} (mean)")
     print(f"total {time.perf_counter() - t0:.1f} s")
-    return 0
+    if not rest:
+        print("error: a run is not at rest (a blown-up step or too little damping or time); no order", file=sys.stderr)
+    return 0 if rest else 1
 
 
 if __name__ == "__main__":

@@ -213,6 +213,6 @@ def test_a_design_hangs_in_pyelastica_as_rodnet_says(loads):
 
     result = default_design(10.0, loads)
     out = roundtrip(result, effects_of(loads), elements=(40, 80))
-    assert all(row["speed"] < 1e-4 for row in out["rows"])  # at rest
+    assert all(row["at_rest"] and row["speed"] < 1e-4 for row in out["rows"]), out
     assert out["order_max"] >= 0.8 and out["order_mean"] >= 0.8, out
     assert out["rows"][-1]["max"] <= 0.02, out  # in units of L
