@@ -300,9 +300,9 @@ def export_design(result, directory, formats=("dxf", "svg"), *, eta: float | Non
         name: the files' stem: natural_shape.dxf, natural_shape.svg.
         tolerances: also write tolerance.md and tolerance.json (`rodnet.sensitivity.tolerance`).
         effects, options: the loads and `SolverOptions` of the tolerance solves; the loads also go to PyElastica.
-        frame: {"origin": (x, y), "factor": k}, the user's frame: internal = (user - origin) k. Every file is
-            written in the user's coordinates: lengths / k, the clamp at origin, kappa0 k, eta k^3. None: the
-            identity.
+        frame: {"origin": (x, y), "factor": k} (or a `rodnet.targets.Frame`), the user's frame: internal =
+            (user - origin) k. Every file is written in the user's coordinates: lengths / k, the clamp at origin,
+            kappa0 k, eta k^3. None: the identity.
         material: rod.si's dict (youngs_modulus, density, radius | area and second_moment, g, optional
             shear_modulus) in SI units for the PyElastica rod; None: a nominal rod with the design's eta.
         elements: the PyElastica rod's element count in the .npz (build_rod.py resamples for others).
@@ -349,10 +349,13 @@ def export_design(result, directory, formats=("dxf", "svg"), *, eta: float | Non
     return written
 
 
-def user_frame(frame: dict | None) -> tuple[np.ndarray, float]:
-    """(origin (2,), factor k) of {"origin": (x, y), "factor": k}, internal = (user - origin) k; None: (0, 1)."""
+def user_frame(frame) -> tuple[np.ndarray, float]:
+    """(origin (2,), factor k) of {"origin": (x, y), "factor": k} (or an object with those attributes, like
+    `rodnet.targets.Frame`), internal = (user - origin) k; None: (0, 1)."""
     if frame is None:
         return np.zeros(2), 1.0
+    if not isinstance(frame, dict) and hasattr(frame, "origin") and hasattr(frame, "factor"):
+        frame = dict(origin=frame.origin, factor=frame.factor)
     if not isinstance(frame, dict) or set(frame) - {"origin", "factor"}:
         raise ValueError(f"frame must be a dict with keys origin (x, y) and factor k, got {frame!r}")
     factor = frame.get("factor", 1.0)

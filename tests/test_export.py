@@ -226,7 +226,8 @@ def test_tolerance_without_an_eta_interval_reports_curvature_cases_only():
 
 # -- train.py: export=[dxf,svg] and the sensitivity in metrics.json ------------------------------------------------
 
-def test_train_writes_the_sensitivity_and_the_fabrication_files(tmp_path):
+def test_train_writes_the_sensitivity_and_the_fabrication_files(tmp_path, monkeypatch):
+    """export=[dxf,svg,pyelastica] with loads=tip_force and rod.si (eta = 10), PyElastica not importable."""
     import sys
     from pathlib import Path
 
@@ -236,10 +237,21 @@ def test_train_writes_the_sensitivity_and_the_fabrication_files(tmp_path):
     sys.path.insert(0, str(root / "scripts"))
     from train import train
 
+    monkeypatch.setitem(sys.modules, "elastica", None)  # as if PyElastica were not installed
+    r, rho, g = 0.02, 1000.0, 9.80665
+    youngs = 4 * rho * g / (10.0 * r**2)
     with initialize_config_dir(config_dir=str(root / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["max_iter=3", "solver.n_nodes=101", "tensorboard.enabled=false",
-                                                      "export=[dxf,svg]", "rod.eta_uncertainty=0.1"])
+        cfg = compose(config_name="train", overrides=[
+            "max_iter=3", "solver.n_nodes=101", "tensorboard.enabled=false", "export=[dxf,svg,pyelastica]",
+            "rod.eta_uncertainty=0.1", "loads=tip_force",
+            f"rod.si={{youngs_modulus: {youngs!r}, density: {rho}, radius: {r}, g: {g}}}"])
     m = train(cfg, tmp_path, progress=False)
+    assert m["eta"] == pytest.approx(10.0)
+    rod = np.load(tmp_path / "rod_pyelastica.npz")
+    assert (tmp_path / "build_rod.py").is_file() and str(rod["material"]) == "rod.si"
+    assert rod["youngs_modulus"] == pytest.approx(youngs) and rod["radius"] == r
+    assert rod["theta0"] == pytest.approx(m["theta0"])
+    assert rod["tip_force"] == pytest.approx([0.0, -0.3 * rho * math.pi * r**2 * g, 0.0])  # loads=tip_force, in N
     sens = json.loads((tmp_path / "metrics.json").read_text())["sensitivity"]
     assert set(sens) >= {"eta_interval", "e_worst", "e_mean", "tip_deta"}
     assert sens["eta_interval"] == pytest.approx([0.9 * m["eta"], 1.1 * m["eta"]])

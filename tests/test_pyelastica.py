@@ -3,8 +3,9 @@
 The default suite reads the .npz back with numpy alone: its kappa0 integrates (scipy spline, 20 001 trapezoids) to
 rodnet's natural shape, its rest_kappa is that kappa0 on the Voronoi points, the discrete stress-free pose that
 build_rod.py makes converges to the natural shape, the material and loads are in SI, and a shifted and scaled
-frame moves every file's geometry. The slow tests run PyElastica (the `sim` extra): the natural pose has no
-stress, and a design hangs in PyElastica at rodnet's shape within first-order discretisation error.
+frame moves every file's geometry (train.py's export=[pyelastica] is in tests/test_export.py). The slow tests run
+PyElastica (the `sim` extra): the natural pose has no stress, and a design hangs in PyElastica at rodnet's shape
+within first-order discretisation error.
 """
 
 from __future__ import annotations
@@ -158,30 +159,12 @@ def test_a_shifted_and_scaled_frame_moves_every_file(tmp_path):
     assert np.linalg.norm(pos[:2].T - ref, axis=1).max() < 2e-3 * LENGTH / k  # first order at 400 elements
     report = json.loads(written["tolerance_json"].read_text())
     assert report["length_mm"] == pytest.approx(1000 * LENGTH / k) and report["eta"] == pytest.approx(ETA * k**3)
+    as_object = rodnet.export_design(design_like(), tmp_path / "object", formats="pyelastica", tolerances=False,
+                                     frame=types.SimpleNamespace(origin=tuple(origin), factor=k))  # a Frame's fields
+    assert np.load(as_object["pyelastica"])["clamp_position"] == pytest.approx(f["clamp_position"])
     for bad in ({"origin": (0.0,), "factor": 1.0}, {"origin": (0, 0), "factor": -1.0}, {"shift": (0, 0)}):
         with pytest.raises(ValueError, match="frame"):
             rodnet.export_design(design_like(), tmp_path / "bad", formats="dxf", frame=bad)
-
-
-def test_train_writes_the_pyelastica_rod_without_pyelastica(tmp_path, no_elastica):
-    from hydra import compose, initialize_config_dir
-
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from train import train
-
-    r, rho = 0.02, 1000.0
-    youngs = 4 * rho * G / (10.0 * r**2)  # eta = 10
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[
-            "method=direct", "solver.n_nodes=101", "tensorboard.enabled=false", "export=[pyelastica]",
-            "loads=tip_force", f"rod.si={{youngs_modulus: {youngs!r}, density: {rho}, radius: {r}}}"])
-    m = train(cfg, tmp_path, progress=False)
-    assert m["eta"] == pytest.approx(10.0)
-    f = np.load(tmp_path / "rod_pyelastica.npz")
-    assert (tmp_path / "build_rod.py").is_file()
-    assert f["youngs_modulus"] == pytest.approx(youngs) and f["radius"] == r and str(f["material"]) == "rod.si"
-    assert f["tip_force"] == pytest.approx([0.0, -0.3 * rho * math.pi * r**2 * G, 0.0])
-    assert f["theta0"] == pytest.approx(m["theta0"])
 
 
 # -- PyElastica itself (pip install -e '.[sim]') ------------------------------------------------------------------
