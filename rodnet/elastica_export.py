@@ -86,7 +86,8 @@ def pyelastica_rod(kappa0, s, eta: float, theta0: float = 0.0, *, m_per_unit: fl
                    material: dict | None = None, effects=(Gravity(),), n_elements: int = DEFAULT_ELEMENTS) -> dict:
     """The .npz's arrays for kappa0 (N,) on uniform nodes s (N,) in the user's units.
 
-    m_per_unit: metres per user unit; origin: the clamp (user units); eta in 1/unit^3. Returns SI arrays.
+    m_per_unit: metres per user unit; origin: the clamp (user units); eta in 1/unit^3; effects with their tip
+    loads in user units (rho*A*g times a length). Returns SI arrays.
     """
     if isinstance(n_elements, bool) or not isinstance(n_elements, int) or n_elements < 2:
         raise ValueError(f"n_elements must be an integer >= 2, got {n_elements!r}")
@@ -104,7 +105,8 @@ def pyelastica_rod(kappa0, s, eta: float, theta0: float = 0.0, *, m_per_unit: fl
                 clamp_position=np.array([*(np.asarray(origin, dtype=np.float64) * m_per_unit), 0.0]),
                 clamp_directors=np.array([[-math.sin(t0), math.cos(t0), 0.0], [0.0, 0.0, 1.0],
                                           [math.cos(t0), math.sin(t0), 0.0]]),
-                tip_force=np.array([tip[0], tip[1], 0.0]) * weight, tip_follower_tension=follower * weight,
+                tip_force=np.array([tip[0], tip[1], 0.0]) * m_per_unit * weight,
+                tip_follower_tension=follower * m_per_unit * weight,
                 s_design=s_si, kappa0_design=kap / m_per_unit, m_per_unit=float(m_per_unit),
                 material=sec["material"],
                 units="SI: m, kg/m^3, Pa, N, m/s^2; rest_kappa and kappa0_design in 1/m, eta in 1/m^3")

@@ -25,7 +25,7 @@ length in mm over the design's length.
 
 Frames. A design lives in an internal frame with the clamp at the origin; `frame` = {"origin": (x, y),
 "factor": k} says internal = (user - origin) k, and every file is written in the user's coordinates (lengths / k,
-kappa0 k, eta k^3, the clamp at origin).
+tip loads / k, as they are lengths of rod in rho*A*g units, kappa0 k, eta k^3, the clamp at origin).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import json
 import logging
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,7 @@ import torch
 
 from .curvature import GridCurvature
 from .elastica_export import DEFAULT_ELEMENTS, pyelastica_rod, write_pyelastica
-from .scene import Gravity
+from .scene import Gravity, TipFollowerForce, TipForce
 from .sensitivity import DEFAULT_ETA_UNCERTAINTY, tolerance
 
 FORMATS = ("dxf", "svg", "pyelastica")
@@ -301,8 +301,8 @@ def export_design(result, directory, formats=("dxf", "svg"), *, eta: float | Non
         tolerances: also write tolerance.md and tolerance.json (`rodnet.sensitivity.tolerance`).
         effects, options: the loads and `SolverOptions` of the tolerance solves; the loads also go to PyElastica.
         frame: {"origin": (x, y), "factor": k} (or a `rodnet.targets.Frame`), the user's frame: internal =
-            (user - origin) k. Every file is written in the user's coordinates: lengths / k, the clamp at origin,
-            kappa0 k, eta k^3. None: the identity.
+            (user - origin) k. Every file is written in the user's coordinates: lengths / k (tip loads too: in
+            rho*A*g units they are lengths), the clamp at origin, kappa0 k, eta k^3. None: the identity.
         material: rod.si's dict (youngs_modulus, density, radius | area and second_moment, g, optional
             shear_modulus) in SI units for the PyElastica rod; None: a nominal rod with the design's eta.
         elements: the PyElastica rod's element count in the .npz (build_rod.py resamples for others).
@@ -318,6 +318,7 @@ def export_design(result, directory, formats=("dxf", "svg"), *, eta: float | Non
     if kappa0 is None or s is None:
         raise ValueError("result must carry kappa0 (N,) and s (N,), as a DesignResult does")
     origin, factor = user_frame(frame)
+    effects = effects_in_user_units(effects, factor)
     kap = np.asarray(kappa0.detach().cpu() if isinstance(kappa0, torch.Tensor) else kappa0, dtype=np.float64) * factor
     s = np.asarray(s.detach().cpu() if isinstance(s, torch.Tensor) else s, dtype=np.float64) / factor
     eta = float(getattr(result, "eta", None) if eta is None else eta) * factor**3
@@ -347,6 +348,18 @@ def export_design(result, directory, formats=("dxf", "svg"), *, eta: float | Non
         written["tolerance_md"] = out_dir / "tolerance.md"
         written["tolerance_md"].write_text(text)
     return written
+
+
+def effects_in_user_units(effects, factor: float) -> tuple:
+    """The effects with their lengths (a tip force in rho*A*g units is a length of rod) divided by factor."""
+    out = []
+    for e in effects:
+        if isinstance(e, TipForce):
+            e = replace(e, fx=e.fx / factor, fy=e.fy / factor)
+        elif isinstance(e, TipFollowerForce):
+            e = replace(e, tension=e.tension / factor)
+        out.append(e)
+    return tuple(out)
 
 
 def user_frame(frame) -> tuple[np.ndarray, float]:

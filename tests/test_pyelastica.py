@@ -159,6 +159,17 @@ def test_a_shifted_and_scaled_frame_moves_every_file(tmp_path):
     assert np.linalg.norm(pos[:2].T - ref, axis=1).max() < 2e-3 * LENGTH / k  # first order at 400 elements
     report = json.loads(written["tolerance_json"].read_text())
     assert report["length_mm"] == pytest.approx(1000 * LENGTH / k) and report["eta"] == pytest.approx(ETA * k**3)
+    # a tip force is a length of rod (rho*A*g units): / k, and the hanging shape's moves scale by 1 / k
+    tip = (rodnet.Gravity(), rodnet.TipForce(0.0, -0.3))
+    scaled = rodnet.export_design(design_like(), tmp_path / "tip", formats="pyelastica", effects=tip,
+                                  eta_uncertainty=0.1, frame={"origin": tuple(origin), "factor": k}, mm_per_unit=1.0)
+    plain = rodnet.export_design(design_like(), tmp_path / "plain", formats="pyelastica", effects=tip,
+                                 eta_uncertainty=0.1, mm_per_unit=1.0)
+    rod = np.load(scaled["pyelastica"])  # in metres: a user unit is a millimetre here
+    weight = float(rod["density"]) * math.pi * float(rod["radius"]) ** 2 * G
+    assert rod["tip_force"][1] == pytest.approx(-0.3 / k * 1e-3 * weight)
+    moves = [[c["max_move"] for c in json.loads(w["tolerance_json"].read_text())["cases"]] for w in (scaled, plain)]
+    assert moves[0] == pytest.approx(np.array(moves[1]) / k, rel=1e-5)  # the solver's tolerance
     as_object = rodnet.export_design(design_like(), tmp_path / "object", formats="pyelastica", tolerances=False,
                                      frame=types.SimpleNamespace(origin=tuple(origin), factor=k))  # a Frame's fields
     assert np.load(as_object["pyelastica"])["clamp_position"] == pytest.approx(f["clamp_position"])
