@@ -94,9 +94,10 @@ def fabrication_settings(cfg: DictConfig) -> tuple[float, tuple[str, ...]]:
     return uncertainty, exports
 
 
-def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, exports, effects, options) -> dict:
+def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, exports, effects, options,
+                           material: dict | None = None) -> dict:
     """metrics.json's sensitivity over the eta interval (rodnet.sensitivity) and, with export, the natural shape's
-    files and tolerance report in the run directory (rodnet.export_design)."""
+    files and tolerance report in the run directory (rodnet.export_design; material: rod.si for pyelastica)."""
     if result.interrupted or getattr(result, "failed", False) or not bool(result.solution.converged.all()):
         return dict(sensitivity=None)
     try:
@@ -110,7 +111,8 @@ def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, ex
         log.warning(why)
         return dict(sensitivity=None, sensitivity_warning=why, eta_uncertainty=uncertainty, export=[])
     if exports:
-        export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options)
+        export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options,
+                      material=material, frame=frame_of(target))
     return dict(sensitivity=_sensitivity_in_user_frame(sens, frame_of(target)), eta_uncertainty=uncertainty,
                 export=list(exports))
 
@@ -197,7 +199,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     finally:
         if tb is not None:
             tb.close()
-    fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options)
+    material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
+    fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options, material)
     return write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
                          init=cfg.init if learn else cfg.method, **fabrication)
 
