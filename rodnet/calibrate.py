@@ -650,12 +650,12 @@ RESOLUTION = 1e-7  # residual sigma / L below which the misfit is the forward mo
 
 
 def lack_of_fit(result: CalibrationResult, sigma_data: float) -> str | None:
-    """Why the fitted rod does not describe the data, or None (docs/calibration.md §3).
+    """Why the fitted rod does not describe the data, or None.
 
-    sigma_data: the data's own noise, the smooth fit's estimate (`fit_target`). Two tests, both above the
-    model's resolution (RESOLUTION L): the residual sigma exceeds LACK_OF_FIT_RATIO x sigma_data, or the mean
-    normal residual over a window of w = max(5, n / 10) consecutive points exceeds TREND_SIGMAS sigma_data /
-    sqrt(w) (a trend, e.g. near the clamp, that the whole-rod RMS dilutes)."""
+    sigma_data: the data's own noise, the smooth fit's estimate (`fit_target`). Two tests (docs/calibration.md
+    §2.6), both above the model's resolution (RESOLUTION L): the residual sigma exceeds LACK_OF_FIT_RATIO x
+    sigma_data, or the mean normal residual over a window of w = max(5, n / 10) consecutive points exceeds
+    TREND_SIGMAS sigma_data / sqrt(w) (a trend, e.g. near the clamp, that the whole-rod RMS dilutes)."""
     floor = RESOLUTION * result.length
     sigma_data = max(float(sigma_data), floor)
     if result.sigma_estimated <= floor:

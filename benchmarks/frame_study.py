@@ -1,0 +1,119 @@
+"""Does rodnet answer in the user's frame? Designs from points files, scored from what train.py wrote.
+
+    python benchmarks/frame_study.py             # 3 targets per cell, about 2 minutes
+    python benchmarks/frame_study.py --seeds 1   # a quick look
+
+The paper's protocol as a user's file holds it (docs/physics.md §5.5): the clean curve of unit length where the
+generator put it (the clamp at the origin), Gaussian noise on every point, the first one included, x y columns
+only (no arc length, sigma, clamp or length given). Each file is designed by `scripts/train.py target=file`
+with its defaults and scored by `rodnet.score` (which shares no code with the design) in the file's
+coordinates: e, the mean distance from the file's points to the designed curve; truth, the same from the clean
+curve. Floors: about 0.80 sigma for e (nearest points), 0 for truth.
+
+The before/after rows put back one cause at a time, through the same CLI:
+- clamp: the clamp at the first (noisy) point, `target.clamp=[x0, y0]`, as the loader did before;
+- scale: the points divided by their noisy polyline length P (`target.units=physical target.scale=1/P`, the
+  given eta then applies to a frame 1 / P the size of the user's), as the loader did before; scored in the
+  file's coordinates.
+Writes docs/results/frame.md (the tables) unless --no-write.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+from train import train  # noqa: E402
+
+from rodnet.score import score_run  # noqa: E402
+from rodnet.targets import random_target  # noqa: E402
+
+ETAS = (5.0, 10.0, 15.0)
+SIGMAS = (0.001, 0.002, 0.003)
+
+
+def run(points: np.ndarray, eta: float, work: Path, name: str, *overrides: str) -> tuple[dict, Path, Path]:
+    path = work / f"{name}.txt"
+    np.savetxt(path, points)
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["target=file", f"target.path={path}", f"rod.eta={eta}",
+                                                      "tensorboard.enabled=false", *overrides])
+    out = work / name
+    return train(cfg, out, progress=False), out, path
+
+
+def case(seed: int, eta: float, sigma: float, work: Path, variant: str) -> dict:
+    clean = random_target(seed=seed, n_points=101).points
+    pts = clean + sigma * np.random.default_rng(1000 + seed).standard_normal(clean.shape)
+    scale = 1.0
+    overrides = []
+    if variant == "clamp at the first point":
+        overrides = [f"target.clamp=[{float(pts[0, 0])!r},{float(pts[0, 1])!r}]"]
+    elif variant == "divided by the polyline":
+        scale = 1.0 / float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        overrides = ["target.units=physical", f"target.scale={scale!r}"]
+    t0 = time.perf_counter()
+    m, out, path = run(pts, eta, work, f"{variant[:5]}_{seed}_{eta:g}_{sigma:g}".replace(" ", "_"), *overrides)
+    sc = score_run(out, path, clean=clean, scale=scale)
+    return dict(variant=variant, seed=seed, eta=eta, sigma=sigma, e=sc["e"] / scale / sigma,
+                truth=sc["truth"] / scale / sigma, converged=bool(m["converged"]),
+                length=m["length"] / scale, time=time.perf_counter() - t0)
+
+
+def table(rows: list[dict], by: str) -> list[str]:
+    lines = [f"| {by} | targets | converged | median e / sigma | median truth / sigma | worst truth / sigma | "
+             "median length error |", "|---|---|---|---|---|---|---|"]
+    keys = sorted({r[by] for r in rows}, key=lambda v: (isinstance(v, str), v))
+    for k in keys:
+        sel = [r for r in rows if r[by] == k]
+        lines.append(f"| {k} | {len(sel)} | {sum(r['converged'] for r in sel)} | "
+                     f"{np.median([r['e'] for r in sel]):.3f} | {np.median([r['truth'] for r in sel]):.3f} | "
+                     f"{max(r['truth'] for r in sel):.3f} | "
+                     f"{100 * np.median([abs(r['length'] - 1.0) for r in sel]):.2f} % |")
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3, help="targets per (eta, sigma) cell")
+    ap.add_argument("--no-write", action="store_true", help="print only; do not rewrite docs/results/frame.md")
+    args = ap.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for variant in ("rodnet (clamp and length estimated)", "clamp at the first point", "divided by the polyline"):
+            for eta in ETAS:
+                for sigma in SIGMAS:
+                    for seed in range(args.seeds):
+                        rows.append(case(seed, eta, sigma, work, variant))
+                        r = rows[-1]
+                        print(f"{variant[:24]:24s} eta={eta:g} sigma={sigma:g} seed={seed}: e/sigma={r['e']:.3f} "
+                              f"truth/sigma={r['truth']:.3f} converged={r['converged']} ({r['time']:.1f} s)",
+                              flush=True)
+    ours = [r for r in rows if r["variant"].startswith("rodnet")]
+    text = ["# The user's frame: designs scored from what a run wrote", "",
+            f"`python benchmarks/frame_study.py --seeds {args.seeds}`: the paper's protocol with noise on every point, "
+            "as points files through `scripts/train.py target=file`, scored by `rodnet.score` in the file's "
+            "coordinates (benchmarks/frame_study.py says how). Floors: e about 0.80 sigma, truth 0.", "",
+            "## rodnet, by noise level (eta 5, 10, 15 pooled)", "", *table(ours, "sigma"), "",
+            "## One cause at a time put back (all cells pooled)", "", *table(rows, "variant"), ""]
+    print("\n".join(text))
+    if not args.no_write:
+        out = ROOT / "docs" / "results" / "frame.md"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("\n".join(text))
+        print(f"wrote {out.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
