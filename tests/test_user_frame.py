@@ -142,6 +142,19 @@ def test_a_known_clamp_is_used_and_reported(tmp_path):
     assert saved["frame"]["origin"] == [1.0, 2.0]
 
 
+def test_score_cli_prints_the_scores(tmp_path, capsys):
+    import score as score_cli  # scripts/score.py
+
+    clean = random_target(seed=1, n_points=61).points
+    m, run, path = design_file(tmp_path, noisy(clean, 0.002, seed=2), 10.0, name="cli")
+    clean_path = tmp_path / "clean.txt"
+    np.savetxt(clean_path, clean)
+    assert score_cli.main([str(run), str(path), "--clean", str(clean_path)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == score_run(run, path, clean=clean_path) and printed["n_points"] == 61
+    assert score_cli.main([str(tmp_path / "nowhere"), str(path)]) == 1
+
+
 def test_an_exact_first_point_at_sigma_0_003_converges(tmp_path):
     """Issue 18: with the first point exactly at the clamp and the rest noisy, the design converges."""
     sigma = 0.003
