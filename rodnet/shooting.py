@@ -101,7 +101,7 @@ def default_segments(eta_max: float, length: float, n_intervals: int, batch: int
     Conditioning needs segment sensitivity ~ exp(sqrt(eta S^3) / K) to stay O(e). Speed: a Newton evaluation
     runs the RK4 steps of one segment in series (Python overhead per step), then factors a dense matrix of
     dK rows per rod. Few rods are overhead-bound and want short segments (2 steps); many rods are
-    compute-bound and want a smaller matrix (5 steps). Measured with scripts/bench_forward.py. dopri5 keeps
+    compute-bound and want a smaller matrix (5 steps). Measured with benchmarks/bench_forward.py. dopri5 keeps
     5-step segments: its continuity residual only reaches ~rtol, and each segment seam adds that much.
     """
     softness = math.ceil(1.5 * math.sqrt(max(eta_max, 0.0) * length**3))

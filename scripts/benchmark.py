@@ -245,7 +245,7 @@ def engine_axis(cfg) -> list[dict]:
 
 
 def _paper_grid(seeds: int) -> list:
-    """The paper's random-target grid (scripts/reproduce_paper.py), eta in target.eta."""
+    """The paper's random-target grid (benchmarks/reproduce_paper.py), eta in target.eta."""
     out = []
     for eta in (5.0, 10.0, 15.0):
         for sig in (0.0005, 0.001, 0.0015, 0.002, 0.003):

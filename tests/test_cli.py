@@ -230,7 +230,7 @@ def test_shape_plot_title_gives_eta_and_sigma():
 
 
 def test_the_hard_case_table_needs_nothing_from_tests(tmp_path):
-    script = str(ROOT / "scripts" / "hard_cases.py")  # -I: no PYTHONPATH, and the cwd is not tests/
+    script = str(ROOT / "benchmarks" / "hard_cases.py")  # -I: no PYTHONPATH, and the cwd is not tests/
     out = subprocess.run([sys.executable, "-I", script, "--only", "few_points_12", "--out", str(tmp_path / "hard.md")],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr

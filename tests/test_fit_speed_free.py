@@ -1,6 +1,6 @@
 """The one theta fit (`rodnet.targets.curvefit.fit_target`) and its closed-form smoothing choice, against answers
 computed independently: brute-force penalised least squares on a grid of lambdas, and curves whose theta is known.
-No timings here (scripts/bench_fit.py measures them)."""
+No timings here (benchmarks/bench_fit.py measures them)."""
 
 import math
 

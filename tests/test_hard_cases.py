@@ -14,7 +14,7 @@ Design cases run `rodnet.design` on targets and assert convergence, e within a s
 expected verdict (one case is designed onto an unstable equilibrium that loading never reaches, and must be
 flagged with a warning); the design's own cold-solve reach check must agree with the independent one.
 
-The catalogue, `run_case` and `run_design` live in scripts/hard_cases.py (which tabulates them); this file asserts
+The catalogue, `run_case` and `run_design` live in benchmarks/hard_cases.py (which tabulates them); this file asserts
 their records. Slow members (marked `slow`) are the real rubber rod (eta S^3 = 1e4 on N = 1001 and 2001), a
 four-turn spiral and two longer designs; the default suite keeps a fast representative of each group.
 """
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from hard_cases import CASES, DESIGNS, run_case, run_design  # noqa: E402
 
 

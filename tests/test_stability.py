@@ -6,7 +6,7 @@ direct statics inverse by plain quadrature (docs/physics.md §3), not with rodne
 
 The batched checks are also compared, rod by rod, with `reference_stability` and `reference_loading` below: the
 per-rod code path they replaced (scipy's tridiagonal eigensolver and banded Cholesky, one rod at a time), kept
-here as the reference and for scripts/bench_verify.py.
+here as the reference and for benchmarks/bench_verify.py.
 """
 
 import math

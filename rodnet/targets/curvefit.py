@@ -369,7 +369,7 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
             "ubre" for placement "fixed" and "discrepancy" for "project". Why two: with fixed stations the
             discrepancy level oversmooths (its fits of the paper's random targets lie ~1.3x as far from the
             clean curve); with fitted stations a wiggly curve reaches points by moving their feet, which the
-            linearised edf does not count, and UBRE then now and then undersmooths (scripts/bench_fit.py).
+            linearised edf does not count, and UBRE then now and then undersmooths (benchmarks/bench_fit.py).
         tol: Gauss-Newton stops once a step predicts a decrease below tol times the penalised objective.
     """
     pts = np.asarray(points, dtype=np.float64)

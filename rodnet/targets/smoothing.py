@@ -23,7 +23,7 @@ So after O(m q^2 + q^3) once, each lam costs O(q), and the choice is a 1-D searc
 gamma = 1.4: plain GCV and C_p (gamma = 1) now and then undersmooth. Why UBRE and not the discrepancy principle
 by default: the discrepancy level sits above the rss of the risk-optimal fit (by sigma^2 sum_i s_i (1 - s_i),
 s_i the shrink factors), so it oversmooths; on the paper's random targets with exact s its fits lie ~1.3x as
-far from the clean curve as the UBRE or GCV ones (scripts/bench_fit.py).
+far from the clean curve as the UBRE or GCV ones (benchmarks/bench_fit.py).
 """
 
 from __future__ import annotations

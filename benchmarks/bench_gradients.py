@@ -1,4 +1,4 @@
-"""What gradient accuracy costs in time: python scripts/bench_gradients.py [--quick]
+"""What gradient accuracy costs in time: python benchmarks/bench_gradients.py [--quick]
 
 Every gradient method on the same problems: a loss MSE(Gamma(s_i), target_i) at 41 points, differentiated
 with respect to the 6 Legendre coefficients of kappa0. For each eta and grid size N it reports the wall time

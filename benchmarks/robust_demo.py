@@ -1,4 +1,4 @@
-"""Robust design under an uncertain eta: python scripts/robust_demo.py [--u 0.3] [--seeds 5]
+"""Robust design under an uncertain eta: python benchmarks/robust_demo.py [--u 0.3] [--seeds 5]
 
 For random paper-protocol targets (known s, sigma = 0.002, eta = 10), designs kappa0 for the nominal eta and for
 the expected loss over [eta (1 - u), eta (1 + u)] (`rodnet.design(..., robust=True)`), then scores both by

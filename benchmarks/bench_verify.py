@@ -1,4 +1,4 @@
-"""verify_design timing, one rod at a time vs batched: python scripts/bench_verify.py [--direct] [--repeats 2]
+"""verify_design timing, one rod at a time vs batched: python benchmarks/bench_verify.py [--direct] [--repeats 2]
 
 Times `rodnet.verify_design` (second-variation eigenvalue and loading path, docs/physics.md §3.6) on B = 1, 150
 and 1000 designed rods at N = 201, called once per rod and once for the whole batch, in the same run and on the
@@ -7,7 +7,7 @@ by how much the numbers differ. (tests/test_stability.py checks the batched path
 code it replaced.)
 
 The rods: B = 1 and 150 are the paper's 150-target grid (eta in {5, 10, 15} x 5 noise levels x 10 seeds, as
-scripts/reproduce_paper.py draws it), B = 1000 are random targets (seeds 0..999, eta cycling 5, 10, 15, sigma
+benchmarks/reproduce_paper.py draws it), B = 1000 are random targets (seeds 0..999, eta cycling 5, 10, 15, sigma
 0.002), all designed by `rodnet.design` with verify=False. --direct designs the same targets' clean curves with
 the direct statics inverse instead (no design engine; seconds instead of half a minute of set-up).
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 
-# one BLAS thread, set before numpy loads (as scripts/reproduce_paper.py does)
+# one BLAS thread, set before numpy loads (as benchmarks/reproduce_paper.py does)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")

@@ -1,8 +1,8 @@
 """How long one target's theta fit takes, and how good it is: `rodnet.targets.curvefit.fit_target`.
 
-    .venv/bin/python scripts/bench_fit.py              # times and quality of the fit in the working tree
-    .venv/bin/python scripts/bench_fit.py --old REV    # the same, side by side with the fits at git revision REV
-    .venv/bin/python scripts/bench_fit.py --quick      # times only
+    .venv/bin/python benchmarks/bench_fit.py              # times and quality of the fit in the working tree
+    .venv/bin/python benchmarks/bench_fit.py --old REV    # the same, side by side with the fits at git revision REV
+    .venv/bin/python benchmarks/bench_fit.py --quick      # times only
 
 Times (one thread, best of a few runs, the target's fit cache cleared before each) for exact-s targets (the paper
 protocol) and chord-length targets (a traced photo, the paper's chord protocol), from 101 to 10 000 points, also

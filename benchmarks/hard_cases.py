@@ -1,4 +1,4 @@
-"""The hard-case catalogue, and its table: python scripts/hard_cases.py [--fast] [--only NAME ...]
+"""The hard-case catalogue, and its table: python benchmarks/hard_cases.py [--fast] [--only NAME ...]
 
 The catalogue (issue 7) lives here, so the script needs nothing from tests/; tests/test_hard_cases.py asserts
 the same cases. Each forward case is a natural curvature kappa0(s) = sum_k c_k P_k(2s/S - 1) (a few Legendre
@@ -344,7 +344,7 @@ def main() -> None:
     text = "\n".join([
         "# Hard cases",
         "",
-        f"`python scripts/hard_cases.py{' --fast' if args.fast else ''}`: {n_pass} of {len(records)} passed, "
+        f"`python benchmarks/hard_cases.py{' --fast' if args.fast else ''}`: {n_pass} of {len(records)} passed, "
         f"{time.perf_counter() - t0:.0f} s in all (torch {torch.__version__}, 1 thread).",
         "",
         "Newton it. and load steps are the forward solver's (cold solve for forward cases, the best design "

@@ -1,4 +1,4 @@
-"""Reproduce the paper's Fig. error grid in one batched job: python scripts/reproduce_paper.py [--quick]
+"""Reproduce the paper's Fig. error grid in one batched job: python benchmarks/reproduce_paper.py [--quick]
 
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.0015, 0.002, 0.003} x 10 seeded random targets (the paper's
 generator: theta a random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points) = 150 targets,
@@ -7,7 +7,7 @@ init, discrepancy-principle stop with each target's sigma, rel_tol 1e-6, verifie
 
 Protocol (primary): arc_length="known": the points carry the generator's exact arc lengths s_i, placement
 fixed, rod length S = 1 known. Its floor is E[e] = 1.2533 sigma (docs/physics.md §6). The chord protocol
-(`arc_length="chord-known-length"`, placement "project", floor ~0.80 sigma): see scripts/noise_suite.py
+(`arc_length="chord-known-length"`, placement "project", floor ~0.80 sigma): see benchmarks/noise_suite.py
 --protocol chord. The paper itself used chord-length s and the
 inflated chord length as S (docs/physics.md §5).
 

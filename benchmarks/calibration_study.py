@@ -1,4 +1,4 @@
-"""Measure rodnet.calibrate on rods made by an independent solver: python scripts/calibration_study.py [--seeds 200]
+"""Measure rodnet.calibrate on rods made by an independent solver: python benchmarks/calibration_study.py [--seeds 200]
 
 Every measured rod here comes from scipy's `solve_bvp` on the paper's full 6-state ODE (written below, nothing
 from rodnet), followed from eta = 0 by continuation. Three studies, each one batched `rodnet.calibrate` call:

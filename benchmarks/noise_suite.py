@@ -1,4 +1,4 @@
-"""The paper's noisy random-target study, with rodnet's default design: python scripts/noise_suite.py
+"""The paper's noisy random-target study, with rodnet's default design: python benchmarks/noise_suite.py
 
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.002, 0.003} x seeds {0, 1, 2}; the paper's generator (theta a
 random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points). For every case it reports

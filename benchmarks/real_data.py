@@ -1,4 +1,4 @@
-"""How rodnet does on real-looking measured data: python scripts/real_data.py [--quick] [--seeds N] [--out DIR]
+"""How rodnet does on real-looking measured data: python benchmarks/real_data.py [--quick] [--seeds N] [--out DIR]
 
 Every target here is what a measurement hands rodnet: points with chord-length s, scaled to unit polyline
 length, with no sigma, no rod length and no clamp angle given (`rodnet.targets.synthetic`). `rodnet.design`
@@ -300,12 +300,12 @@ def main(argv=None) -> int:
     md = [
         "# rodnet on real-looking measured data",
         "",
-        f"`python scripts/real_data.py{' --quick' if args.quick else ''}"
+        f"`python benchmarks/real_data.py{' --quick' if args.quick else ''}"
         f"{f' --seeds {args.seeds}' if not args.quick and args.seeds != 5 else ''}`; "
         f"{len(jobs)} designs in {total:.1f} s (torch threads = 1; {provenance()}). rodnet.design defaults; "
         "sigma, rod length "
         "and clamp angle are estimated by rodnet, never given. Column meanings: the module docstring of "
-        "scripts/real_data.py (e/floor = 1: as good as the true curve on these points; e/1.2533σ at the noise "
+        "benchmarks/real_data.py (e/floor = 1: as good as the true curve on these points; e/1.2533σ at the noise "
         "is about 0.64 with nearest-point placement).",
         "",
         f"## Camera-like targets (n = 200 points, 1000 px, seed 1, eta = {CAMERA_ETA:g})",

@@ -1,4 +1,4 @@
-"""Forward-solve timing: python scripts/bench_forward.py [--eta 10] [--repeats 3]
+"""Forward-solve timing: python benchmarks/bench_forward.py [--eta 10] [--repeats 3]
 
 Times cold solves (continuation from the natural shape) and warm solves (Newton from a nearby solution,
 as in a design loop) for B rods at once, rk4 at N = 101 and dopri5 at rtol 1e-8.

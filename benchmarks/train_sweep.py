@@ -1,4 +1,4 @@
-"""From-scratch training, measured: python scripts/train_sweep.py [--seeds 0,1,...] [--only NAME ...] [--ablation]
+"""From-scratch training, measured: python benchmarks/train_sweep.py [--seeds 0,1,...] [--only NAME ...] [--ablation]
 
 Each row of the sweep is one surrogate x optimiser x init, run as one batched `rodnet.design` call over the
 paper-protocol targets `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (known s, eta = 10) with
