@@ -1,5 +1,9 @@
 """How long one target's theta fit takes, and how good it is: `rodnet.targets.curvefit.fit_target`.
 
+The question: How long does one target's theta fit take, and how close to the clean curve does it land?
+The answer's page: docs/results/cost.md (the fit's share of a design's set-up);
+its tables are what this script prints (rerun it, paste them there).
+
     .venv/bin/python benchmarks/bench_fit.py              # times and quality of the fit in the working tree
     .venv/bin/python benchmarks/bench_fit.py --old REV    # the same, side by side with the fits at git revision REV
     .venv/bin/python benchmarks/bench_fit.py --quick      # times only

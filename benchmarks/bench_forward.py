@@ -1,5 +1,9 @@
 """Forward-solve timing: python benchmarks/bench_forward.py [--eta 10] [--repeats 3]
 
+The question: What does one forward solve cost, cold and warm, and what does batching buy?
+The answer's page: docs/results/forward.md;
+its tables are what this script prints (rerun it, paste them there).
+
 Times cold solves (continuation from the natural shape) and warm solves (Newton from a nearby solution,
 as in a design loop) for B rods at once, rk4 at N = 101 and dopri5 at rtol 1e-8.
 """

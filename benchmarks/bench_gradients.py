@@ -1,5 +1,9 @@
 """What gradient accuracy costs in time: python benchmarks/bench_gradients.py [--quick]
 
+The question: What does gradient accuracy cost in time and memory, for each gradient method?
+The answer's page: docs/results/gradients.md;
+its tables are what this script prints (rerun it, paste them there).
+
 Every gradient method on the same problems: a loss MSE(Gamma(s_i), target_i) at 41 points, differentiated
 with respect to the 6 Legendre coefficients of kappa0. For each eta and grid size N it reports the wall time
 of forward + backward, the peak memory the call added (resident set, measured in a fresh subprocess), and the

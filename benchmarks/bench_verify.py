@@ -1,5 +1,9 @@
 """verify_design timing, one rod at a time vs batched: python benchmarks/bench_verify.py [--direct] [--repeats 2]
 
+The question: How much faster is the batched stability verdict than one rod at a time, and do they agree?
+The answer's page: docs/results/cost.md (the verification's share);
+its tables are what this script prints (rerun it, paste them there).
+
 Times `rodnet.verify_design` (second-variation eigenvalue and loading path, docs/physics.md §3.6) on B = 1, 150
 and 1000 designed rods at N = 201, called once per rod and once for the whole batch, in the same run and on the
 same rods. Both are timed on one thread, best of --repeats; the table also says whether the verdicts agree and

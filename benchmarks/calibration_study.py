@@ -1,5 +1,9 @@
 """Measure rodnet.calibrate on rods made by an independent solver: python benchmarks/calibration_study.py [--seeds 200]
 
+The question: How accurately does rodnet.calibrate recover eta, and do its 95 % intervals cover?
+The answer's page: docs/calibration.md §4;
+its tables are what this script prints (rerun it, paste them there).
+
 Every measured rod here comes from scipy's `solve_bvp` on the paper's full 6-state ODE (written below, nothing
 from rodnet), followed from eta = 0 by continuation. Three studies, each one batched `rodnet.calibrate` call:
 

@@ -1,5 +1,9 @@
 """The hard-case catalogue, and its table: python benchmarks/hard_cases.py [--fast] [--only NAME ...]
 
+The question: Do the forward solve, the gradient, the verdict and the design hold on the hardest cases we know?
+The answer's page: docs/results/hard_cases.md;
+its tables are what this script prints (rerun it, paste them there).
+
 The catalogue (issue 7) lives here, so the script needs nothing from tests/; tests/test_hard_cases.py asserts
 the same cases. Each forward case is a natural curvature kappa0(s) = sum_k c_k P_k(2s/S - 1) (a few Legendre
 coefficients, the smooth parametrisation the gradient is taken in), a softness eta (S = 1, so eta = eta S^3), a

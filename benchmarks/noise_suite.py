@@ -1,5 +1,9 @@
 """The paper's noisy random-target study, with rodnet's default design: python benchmarks/noise_suite.py
 
+The question: How close to the noise floor does the default design get on the paper's random targets?
+The answer's page: docs/results/noise.md;
+its tables are what this script prints (rerun it, paste them there).
+
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.002, 0.003} x seeds {0, 1, 2}; the paper's generator (theta a
 random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points). For every case it reports
 e / (1.2533 sigma) (1.2533 sigma = sigma sqrt(pi/2) is E[e] of the clean curve itself against points at exact

@@ -1,5 +1,9 @@
 """How rodnet does on real-looking measured data: python benchmarks/real_data.py [--quick] [--seeds N] [--out DIR]
 
+The question: How close to the noise floor are designs from data without exact s, sigma, length or clamp angle?
+The answer's page: docs/results/real_data.md;
+its tables are what this script prints (rerun it, paste them there).
+
 Every target here is what a measurement hands rodnet: points with chord-length s, scaled to unit polyline
 length, with no sigma, no rod length and no clamp angle given (`rodnet.targets.synthetic`). `rodnet.design`
 (default settings) has to estimate all three and place every point on the rod itself. The truth the points

@@ -1,5 +1,9 @@
 """Reproduce the paper's Fig. error grid in one batched job: python benchmarks/reproduce_paper.py [--quick]
 
+The question: Does rodnet's default design beat the paper's released errors on its Fig. error grid?
+The answer's page: docs/results/paper.md;
+its tables are what this script prints (rerun it, paste them there).
+
 eta in {5, 10, 15} x sigma in {0.0005, 0.001, 0.0015, 0.002, 0.003} x 10 seeded random targets (the paper's
 generator: theta a random degree-5 polynomial, coefficients in [-10, 10], S = 1, 101 points) = 150 targets,
 all designed together by one `rodnet.design` call (batched Levenberg-Marquardt, Legendre degree 14, direct

@@ -1,5 +1,9 @@
 """Robust design under an uncertain eta: python benchmarks/robust_demo.py [--u 0.3] [--seeds 5]
 
+The question: What does robust design over an uncertain eta buy over the nominal design?
+The answer's page: docs/design.md §7;
+its tables are what this script prints (rerun it, paste them there).
+
 For random paper-protocol targets (known s, sigma = 0.002, eta = 10), designs kappa0 for the nominal eta and for
 the expected loss over [eta (1 - u), eta (1 + u)] (`rodnet.design(..., robust=True)`), then scores both by
 independent solves at 9 eta values across the interval: the expected MSE (Gauss-Legendre, 3 nodes, what the

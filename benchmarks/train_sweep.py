@@ -1,13 +1,17 @@
 """From-scratch training, measured: python benchmarks/train_sweep.py [--seeds 0,1,...] [--only NAME ...] [--ablation]
 
+The question: From zero or random weights, which surrogate and optimiser reach the noise floor, and how fast?
+The answer's page: docs/results/training.md;
+its tables are what this script prints (rerun it, paste them there).
+
 Each row of the sweep is one surrogate x optimiser x init, run as one batched `rodnet.design` call over the
 paper-protocol targets `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (known s, eta = 10) with
 the design's defaults otherwise (the discrepancy stop included) and no baselines, so that what is scored is the
 optimiser's own best iterate. Per row: how many targets reach the floor (e / (1.2533 sigma) <= 1.05 and
 e_clean <= 0.5 sigma, docs/physics.md §6), the median iteration at which e first falls to 1.05 x the floor, the
 median iterations run, the wall time per rod (the batched call's time over its rods: rods share every solve, so a
-rod alone costs more), and the median final e / floor and e_clean / sigma. The README's "Training a neural
-surrogate" table is this script's output.
+rod alone costs more), and the median final e / floor and e_clean / sigma. docs/results/training.md's tables
+are this script's output.
 
 --ablation measures the choices behind the defaults instead: Adam from zero for 1000 iterations on seeds 2, 3, 4, 6
 (unless --seeds), the default settings against one change each (torch's betas and lr, no schedule, no warm-up,

@@ -170,11 +170,11 @@ class MLPCurvature(_Surrogate):
     - the output layer: uniform in +-1/sqrt(fan_in), times `output_scale`. The design works in the rod's unit
       frame, so the output is already kappa0 S (kappa0 in units of 1/S, O(10) on the paper's targets); a scale
       of 10 lets a small learning rate grow the output faster, but at Adam's default lr 1 trains better
-      (README, "Training a neural surrogate"), so 1 is the default.
+      (docs/results/training.md), so 1 is the default.
 
     The default, 1 x 32 SiLU, has 97 parameters: fewer than the paper's 101 points, which Levenberg-Marquardt
-    needs. SiLU, not tanh: trained from scratch with Adam it reaches the floor on more targets (same README
-    section). fourier: 0 for the network of u alone, or F octaves of Fourier features (`fourier_features`) for
+    needs. SiLU, not tanh: trained from scratch with Adam it reaches the floor on more targets (same
+    page). fourier: 0 for the network of u alone, or F octaves of Fourier features (`fourier_features`) for
     sharp turns.
     """
 

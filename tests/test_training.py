@@ -2,8 +2,8 @@
 the from-scratch runs reaching the noise floor (docs/physics.md §6) on paper-protocol targets.
 
 The targets are `measure(make_target("random", seed=k), sigma=0.002, seed=k)` at eta = 10 with known s, for
-seeds whose from-zero path is not cut by a fold of the equilibrium branch (README, "Training a neural
-surrogate": from zero even Levenberg-Marquardt stalls in a local minimum on some targets).
+seeds whose from-zero path is not cut by a fold of the equilibrium branch (docs/results/training.md:
+from zero even Levenberg-Marquardt stalls in a local minimum on some targets).
 """
 
 import math
@@ -192,7 +192,7 @@ def test_recorded_lr_is_the_scheduled_one():
 
 # -- from scratch to the floor -------------------------------------------------------------------------------------
 # one batched call per surrogate (rods share every solve, so two targets cost little more than one)
-EASY = (2, 4)  # seeds whose from-zero path reaches the floor for every optimiser (README, the sweep's table)
+EASY = (2, 4)  # seeds whose from-zero path reaches the floor for every optimiser (docs/results/training.md)
 
 
 @pytest.mark.parametrize("surrogate", ["poly", "mlp"])

@@ -1,8 +1,8 @@
 # kappa0(s) = output_scale * MLP(features(2s/S - 1)): `depth` hidden layers of `width` units. The default, 1 x 32
 # SiLU, is MLPCurvature()'s: 97 parameters, under the 101 points of the paper's targets, so Levenberg-Marquardt
 # (which needs at least as many points as parameters) takes it; first-order optimisers (adam, adam_lbfgs, lbfgs)
-# take any size, e.g. surrogate.width=64 surrogate.depth=2. SiLU trains from scratch better than tanh (README,
-# "Training a neural surrogate").
+# take any size, e.g. surrogate.width=64 surrogate.depth=2. SiLU trains from scratch better than tanh
+# (docs/results/training.md).
 _target_: rodnet.surrogates.MLPCurvature
 batch: 1
 width: 32
