@@ -23,7 +23,7 @@ Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5), both for B rods
 
   Why an eigenvalue and not the bare conjugate-point test: it says *how* stable (a margin that can be
   tracked along a design), and on the grid it is the lowest eigenvalue of a symmetric tridiagonal matrix,
-  O(N) per rod by shifted inverse iteration (`_lowest`), all rods in the same array operations.
+  O(N) per rod by shifted inverse iteration (`rodnet.tridiagonal.lowest`), all rods in the same array operations.
 
   Discretisation: linear finite elements for u on the solver's grid with the mass and potential lumped on
   the nodes (trapezoid rule), i.e. the standard second-order finite-difference operator with the half cell at
@@ -44,7 +44,7 @@ Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5), both for B rods
 Batching: the B rods advance together, one Newton iteration of every rod still loading per pass of one loop
 (`_load_paths`); each rod keeps its own load step, iterate, shift, line search and verdict, and leaves the
 batch when it arrives or fails. The tridiagonal systems of all rods go to LAPACK as one block-diagonal system
-(`_solve_tridiagonal`). A rod's answer is that of the same algorithm run on it alone, up to rounding:
+(`rodnet.tridiagonal.solve`). A rod's answer is that of the same algorithm run on it alone, up to rounding:
 tests/test_stability.py compares both checks with the per-rod code path they replaced.
 """
 
@@ -56,8 +56,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
-from scipy.linalg import eigh_tridiagonal, lapack
+from scipy.linalg import eigh_tridiagonal
 
+from . import tridiagonal
 from .scene import Scene
 
 
@@ -152,56 +153,6 @@ def _cos_sin(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return torch.cos(t).numpy(), torch.sin(t).numpy()
 
 
-def _solve_tridiagonal(d: np.ndarray, e: np.ndarray, r: np.ndarray, overwrite: bool = False
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """Solve T x = r for B symmetric tridiagonal T at once, and say which T are positive definite.
-
-    d (B, m) diagonal, e (m - 1,) off-diagonal, r (B, m); with overwrite, d and r (C-contiguous float64) are
-    used as workspace. Returns x (B, m) and pd (B,) bool: T = L D L^T with every pivot in D > 0. Where pd is
-    False, x is meaningless.
-
-    Why one LAPACK call for all rods: stacked into one block-diagonal tridiagonal system (zero coupling between
-    rods, so every rod is factored exactly as alone), the B systems cost one pttrf and one pttrs, a few ns per
-    unknown, instead of B calls of Python overhead. pttrf stops at the first pivot <= 0, which names a rod that
-    is not positive definite; the factorisation resumes after that rod, so a batch costs one call more than it
-    has such rods (rare in practice: on 1000 random designs about one Newton iteration of `_newton` in 60 meets
-    an indefinite Hessian, which its Levenberg shift then removes).
-    """
-    b, m = d.shape
-    dd = (d if overwrite else d.copy()).reshape(-1)  # pttrf and pttrs work in place
-    ee = np.empty(b * m)
-    ee.reshape(b, m)[:, :-1] = e
-    ee[m - 1 :: m] = 0.0  # no coupling between rods
-    ee = ee[:-1]
-    pd = np.ones(b, dtype=bool)
-    lo = 0
-    while lo < b * m:
-        info = lapack.dpttrf(dd[lo:], ee[lo:], overwrite_d=1, overwrite_e=1)[2]
-        if info == 0:
-            break
-        bad = (lo + info - 1) // m  # the rod of the first pivot <= 0
-        pd[bad] = False
-        dd[bad * m : (bad + 1) * m] = 1.0  # a harmless identity in its place, for pttrs
-        ee[bad * m : (bad + 1) * m - 1] = 0.0
-        lo = (bad + 1) * m
-    x, _ = lapack.dpttrs(dd, ee, (r if overwrite else r.copy()).reshape(-1), overwrite_b=1)
-    return x.reshape(b, m), pd
-
-
-def _count_below(d: np.ndarray, off: np.ndarray, shift: np.ndarray) -> np.ndarray:
-    """Number of eigenvalues below shift (B,) of B symmetric tridiagonal matrices (d (B, m), common off (m - 1,)):
-    the Sturm count (negative pivots of T - shift I in natural order), safeguarded as LAPACK's stebz does."""
-    pivmin = np.finfo(np.float64).tiny * max(1.0, float(np.max(off**2, initial=0.0)))
-    piv = d[:, 0] - shift
-    count = np.zeros(d.shape[0], dtype=np.int64)
-    for i in range(d.shape[1]):
-        if i:
-            piv = d[:, i] - shift - off[i - 1] ** 2 / piv
-        piv = np.where(np.abs(piv) < pivmin, -pivmin, piv)
-        count += piv < 0
-    return count
-
-
 # -- second variation ------------------------------------------------------------------------------------
 def _operator(w_tt: np.ndarray, eta: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """-u'' + eta W_tt u on the nodes 1..n-1 of a uniform grid for B rods (w_tt (B, n)), in the symmetric form
@@ -213,64 +164,6 @@ def _operator(w_tt: np.ndarray, eta: np.ndarray, h: float) -> tuple[np.ndarray, 
     diag[-1] = 1.0 / h
     diag = (diag + eta[:, None] * mass * w_tt[:, 1:]) / mass
     return diag, -1.0 / h / np.sqrt(mass[:-1] * mass[1:]), mass
-
-
-def _lowest(diag: np.ndarray, off: np.ndarray, max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
-    """Lowest eigenvalue (B,) and unit eigenvector (B, m) of B symmetric tridiagonal matrices.
-
-    Shifted inverse iteration, all rods at once. The shift is always one for which T - shift I is positive
-    definite (`_solve_tridiagonal` says so), so it lies below lambda_1 and lambda_1's component is the one
-    amplified; it follows the Rayleigh quotient down to rho - 2 |r|, which makes the convergence quadratic, and
-    falls back to the last positive-definite shift where that overshoots. A rod not converged in max_iter steps,
-    or one with an eigenvalue below the one found (T - (value - 1e-6 (1 + |value|)) I not positive definite), is
-    redone by LAPACK.
-    """
-    b, m = diag.shape
-
-    def apply(d, v):
-        out = d * v
-        out[:, :-1] += off * v[:, 1:]
-        out[:, 1:] += off * v[:, :-1]
-        return out
-
-    radius = np.zeros(m)
-    radius[:-1] += np.abs(off)
-    radius[1:] += np.abs(off)
-    safe = (diag - radius).min(axis=1)  # Gershgorin: T - safe I > 0 once moved down a little
-    safe = safe - 1e-3 * (1.0 + np.abs(safe))
-    tol = 1e-13 * (np.abs(diag) + radius).max(axis=1)  # |r| at a few rounding errors of |T|
-    values, vectors = np.zeros(b), np.zeros((b, m))
-    rows = np.arange(b)
-    shift = safe.copy()
-    v = np.broadcast_to(np.sin(0.5 * np.pi * np.arange(1, m + 1) / m), (b, m))  # unloaded mode: positive,
-    # like the lowest mode of every such T (negative off-diagonal), so never orthogonal to it
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for _ in range(max_iter):
-            d = diag[rows]
-            y, pd = _solve_tridiagonal(d - shift[:, None], off, v)
-            if not pd.all():
-                shift[~pd] = safe[~pd]
-                y[~pd], _ = _solve_tridiagonal(d[~pd] - safe[~pd, None], off, v[~pd])
-            safe = np.maximum(safe, shift)
-            v = y / np.linalg.norm(y, axis=1)[:, None]
-            tv = apply(d, v)
-            rho = np.einsum("ij,ij->i", v, tv)
-            res = np.linalg.norm(tv - rho[:, None] * v, axis=1)
-            done = res <= tol[rows]
-            values[rows[done]], vectors[rows[done]] = rho[done], v[done]
-            keep = ~done
-            rows, v, safe = rows[keep], v[keep], safe[keep]
-            if not rows.size:
-                break
-            shift = np.maximum(safe, rho[keep] - 2.0 * res[keep])
-    redo = np.zeros(b, dtype=bool)
-    redo[rows] = True
-    _, above = _solve_tridiagonal(diag - (values - 1e-6 * (1.0 + np.abs(values)))[:, None], off, np.zeros((b, m)))
-    redo |= ~above  # an eigenvalue below the one found: not lambda_1
-    for r in np.flatnonzero(redo):
-        value, vec = eigh_tridiagonal(diag[r], off, select="i", select_range=(0, 0))
-        values[r], vectors[r] = value[0], vec[:, 0]
-    return values, vectors
 
 
 def _positions(theta: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -323,16 +216,16 @@ def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityRepo
     c, sn = _cos_sin(th)
     w_tt = fx * c + fy * sn
     diag, off, mass = _operator(w_tt, eta, h)
-    lam, vec = _lowest(diag, off)
+    lam, vec = tridiagonal.lowest(diag, off)
     index = np.zeros(b, dtype=np.int64)
-    near = lam - 1e-6 * (1.0 + np.abs(lam)) <= 0.0  # elsewhere `_lowest` has shown all eigenvalues > 0
+    near = lam - 1e-6 * (1.0 + np.abs(lam)) <= 0.0  # elsewhere `tridiagonal.lowest` has shown all eigenvalues > 0
     if near.any():
-        index[near] = _count_below(diag[near], off, np.zeros(int(near.sum())))
+        index[near] = tridiagonal.count_below(diag[near], off, np.zeros(int(near.sum())))
     modes = np.concatenate((np.zeros((b, 1)), vec / np.sqrt(mass)), axis=1)
     modes = modes / np.take_along_axis(modes, np.abs(modes).argmax(axis=1)[:, None], axis=1)
     lam = lam * length**2
     if n >= 21 and (n - 1) % 2 == 0:  # one Richardson step with the every-other-node grid
-        coarse, _ = _lowest(*_operator(w_tt[:, ::2], eta, 2 * h)[:2])
+        coarse, _ = tridiagonal.lowest(*_operator(w_tt[:, ::2], eta, 2 * h)[:2])
         lam = (4 * lam - coarse * length**2) / 3
     resid = _equilibrium_residual(th, kap, eta, h, length, q, p)
     lam_t = torch.from_numpy(lam)
@@ -412,7 +305,7 @@ def _newton(rods: _Rods, grid: _Grid, max_iter: int = 100) -> tuple[np.ndarray, 
     grad, diag = grid.derivatives(rods.z, rods.w_tt, rods.w_t)
     shift = np.zeros(b)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        step, pd = _solve_tridiagonal(diag, off, -grad, overwrite=True)
+        step, pd = tridiagonal.solve(diag, off, -grad, overwrite=True)
         todo = np.flatnonzero(~pd)
         diag[todo] = grid.hessian_diagonal(rods.w_tt[todo])  # the solve used diag
         scale = 1e-6 * np.abs(diag[todo]).max(axis=1, initial=0.0)
@@ -420,7 +313,7 @@ def _newton(rods: _Rods, grid: _Grid, max_iter: int = 100) -> tuple[np.ndarray, 
             if not todo.size:
                 break
             shift[todo] = np.maximum(4 * shift[todo], scale)
-            x, pd = _solve_tridiagonal(diag[todo] + shift[todo, None], off, -grad[todo])
+            x, pd = tridiagonal.solve(diag[todo] + shift[todo, None], off, -grad[todo])
             step[todo[pd]] = x[pd]
             todo, scale = todo[~pd], scale[~pd]
     broken = np.zeros(b, dtype=bool)

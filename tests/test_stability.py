@@ -29,12 +29,11 @@ from rodnet.stability import (
     _carried,
     _kappa_rows,
     _loads,
-    _lowest,
-    _solve_tridiagonal,
     reached_by_loading,
     stability,
     verify_design,
 )
+from rodnet.tridiagonal import count_below, lowest, solve
 
 UP = math.pi / 2
 
@@ -476,7 +475,7 @@ def test_tridiagonal_solve_names_the_indefinite_rods():
     d[1, 3] = -1.0
     d[3, -1] = 0.1
     r = rng.random((4, m))
-    x, pd = _solve_tridiagonal(d, off, r)
+    x, pd = solve(d, off, r)
     assert pd.tolist() == [True, False, True, False]
     for k in (0, 2):
         dense = np.diag(d[k]) + np.diag(off, 1) + np.diag(off, -1)
@@ -487,9 +486,20 @@ def test_lowest_eigenpair_falls_back_to_lapack_and_agrees():
     # with no inverse iteration allowed every rod goes to LAPACK; with it, the same pair (1e-10 relative)
     rng = np.random.default_rng(2)
     diag, off = 2.0 + rng.normal(size=(3, 40)), -np.ones(39)
-    values, vectors = _lowest(diag, off)
-    fallback, fvectors = _lowest(diag, off, max_iter=0)
+    values, vectors = lowest(diag, off)
+    fallback, fvectors = lowest(diag, off, max_iter=0)
     for k in range(3):
         ref = eigh_tridiagonal(diag[k], off, eigvals_only=True, select="i", select_range=(0, 0))[0]
         assert abs(values[k] - ref) < 1e-10 * (1 + abs(ref)) and fallback[k] == pytest.approx(ref, rel=1e-12)
         assert abs(abs(vectors[k] @ fvectors[k]) - 1) < 1e-10
+
+
+def test_sturm_count_matches_the_eigenvalues():
+    # the number of eigenvalues below each rod's shift, against numpy's dense eigenvalues
+    rng = np.random.default_rng(3)
+    diag, off = rng.normal(size=(5, 30)), -np.ones(29)
+    shift = rng.normal(size=5)
+    counts = count_below(diag, off, shift)
+    for k in range(5):
+        eig = np.linalg.eigvalsh(np.diag(diag[k]) + np.diag(off, 1) + np.diag(off, -1))
+        assert counts[k] == int((eig < shift[k]).sum())
