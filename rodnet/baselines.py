@@ -23,14 +23,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from numpy.polynomial import legendre as L
-from scipy.interpolate import CubicHermiteSpline, CubicSpline
+from scipy.interpolate import CubicSpline
 
 from .scene import Scene
 from .shooting import Solution, SolverOptions, solve
 from .targets.base import Target
 from .targets.curvefit import CurveFit, fit_curve, fit_target
 from .targets.fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent, legendre_basis
-from .targets.geometry import Quadrature, distance_to_polyline
+from .targets.geometry import Quadrature
 
 THETA_SOURCES = ("tangent", "positions")
 
@@ -180,9 +180,13 @@ def evaluate_e(kappa0: torch.Tensor, target: Target, eta: float, n_nodes: int | 
 
     The scene is gravity alone with eta, S = target.length and clamp angle target.theta0 at the origin.
     n_nodes: the forward grid; kappa0 is interpolated onto it (cubic) when it differs from N.
-    Gamma(s_i) is read off the solution by cubic Hermite interpolation (x' = cos theta, y' = sin theta),
-    at s_i clipped to [0, S]. e_clean uses the deformed curve refined 16x by the same interpolant.
+    e and e_clean are the design's own scores (`rodnet.inverse.result.curve_errors`: Gamma(s_i) by cubic Hermite
+    interpolation at s_i clipped to [0, S], e_clean with every clean point at its foot on the deformed curve),
+    so a baseline and a design are scored alike.
     """
+    # imported here, not at the top: rodnet.inverse imports this module (for its baselines)
+    from .inverse.result import curve_errors
+
     _check_common(target, eta, 2 if n_nodes is None else n_nodes)
     kappa0 = torch.as_tensor(kappa0, dtype=torch.float64)
     if kappa0.ndim != 1 or kappa0.numel() < 2:
@@ -192,15 +196,6 @@ def evaluate_e(kappa0: torch.Tensor, target: Target, eta: float, n_nodes: int | 
         grid = np.linspace(0.0, length, kappa0.numel())
         kappa0 = torch.from_numpy(CubicSpline(grid, kappa0.numpy())(np.linspace(0.0, length, n_nodes)))
     sol = solve(kappa0[None], Scene(eta=float(eta), length=length, theta0=target.theta0), options=options)
-    s = sol.s.numpy()
-    th, x, y = sol.theta[0].numpy(), sol.x[0].numpy(), sol.y[0].numpy()
-    cx, cy = CubicHermiteSpline(s, x, np.cos(th)), CubicHermiteSpline(s, y, np.sin(th))
-    si = np.clip(target.s, 0.0, length)
-    gamma = np.stack((cx(si), cy(si)), axis=1)
-    e = float(np.linalg.norm(gamma - target.points, axis=1).mean() / length)
-    e_clean = None
-    if target.clean is not None:
-        fine = np.linspace(0.0, length, 16 * (len(s) - 1) + 1)
-        curve = np.stack((cx(fine), cy(fine)), axis=1)
-        e_clean = float(distance_to_polyline(target.clean, curve).mean() / length)
+    s_points = torch.from_numpy(np.clip(np.asarray(target.s, dtype=np.float64), 0.0, length))
+    e, e_clean, _ = curve_errors(sol, np.asarray(target.points), s_points, target.clean, length, float(eta))
     return Evaluation(e=e, e_clean=e_clean, converged=bool(sol.converged[0]), solution=sol)

@@ -153,6 +153,20 @@ def test_evaluate_e_measures_a_known_offset(known_rod):
     assert ev.e_clean <= 1e-7  # the clean points lie on the curve
 
 
+def test_evaluate_e_clean_is_the_distance_to_the_curve(known_rod):
+    # the clean points moved 1e-3 off the curve along its normal: each is 1e-3 from its foot (the radius of
+    # curvature is far larger), in whatever order they come, so e_clean = 1e-3 / S; the design's one e_clean
+    # definition gives it (points at their feet, not at their own s)
+    sol, kappa0, target = known_rod
+    idx = np.arange(0, N_FINE, 10)
+    theta = sol.theta[0].numpy()[idx]
+    normal = np.stack((-np.sin(theta), np.cos(theta)), axis=1)
+    off = np.stack((sol.x[0].numpy()[idx], sol.y[0].numpy()[idx]), axis=1) + 1e-3 * normal
+    moved = Target(points=target.points, s=target.s, length=1.0, theta0=THETA0, clean=off[::-1].copy())
+    ev = evaluate_e(kappa0, moved, ETA)
+    assert ev.e_clean == pytest.approx(1e-3, rel=1e-5)
+
+
 def test_evaluate_e_interpolates_kappa0_onto_another_grid(known_rod):
     _, kappa0, target = known_rod
     ev = evaluate_e(kappa0[::10], target, ETA, n_nodes=401)
