@@ -38,7 +38,6 @@ import math
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +49,9 @@ from rodnet.targets import from_points, make_target, measure
 from rodnet.targets.curvefit import fit_curve, fit_target
 from rodnet.targets.geometry import distance_to_polyline
 from rodnet.targets.synthetic import camera_points, chord_protocol
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_time
 
 ROOT = Path(__file__).resolve().parents[1]
 ETAS = (1.0, 5.0, 10.0, 15.0)
@@ -88,13 +90,8 @@ def old_fitter(old):
 
 
 def best_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * min(times)
+    """Best of `repeats` timed calls after one untimed call, in milliseconds."""
+    return 1e3 * best_time(fn, repeats, warmup=True)[0]
 
 
 def timing_targets():

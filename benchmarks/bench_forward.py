@@ -11,11 +11,15 @@ as in a design loop) for B rods at once, rk4 at N = 101 and dopri5 at rtol 1e-8.
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
 import torch
 
 import rodnet
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_time
 
 
 def batch_kappa(b: int, n: int, seed: int = 0) -> torch.Tensor:
@@ -24,15 +28,6 @@ def batch_kappa(b: int, n: int, seed: int = 0) -> torch.Tensor:
     c = torch.rand(b, 4, generator=g) * 8 - 4
     s = torch.linspace(0, 1, n)
     return sum(c[:, k:k + 1] * s**k for k in range(4))
-
-
-def best_time(fn, repeats: int) -> tuple[float, object]:
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
 
 
 def main() -> None:

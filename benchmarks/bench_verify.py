@@ -26,12 +26,17 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 import rodnet
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_time
 
 ETAS = (5.0, 10.0, 15.0)
 SIGMAS = (0.0005, 0.001, 0.0015, 0.002, 0.003)
@@ -72,15 +77,6 @@ def direct_rods(cases: list[tuple[float, float, int]], n: int) -> tuple[Designed
                          theta0=torch.tensor([float(t.theta0) for t in targets]))
     sol = rodnet.solve(kappa, scene)
     return Designed(kappa, sol.theta, sol.converged, sol.residual), scene
-
-
-def best_time(fn, repeats: int):
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
 
 
 def one_at_a_time(sol: Designed, scene: rodnet.Scene) -> dict:

@@ -4,8 +4,9 @@ The question: How accurately does rodnet.calibrate recover eta, and do its 95 % 
 The answer's page: docs/calibration.md §4;
 its tables are what this script prints (rerun it, paste them there).
 
-Every measured rod here comes from scipy's `solve_bvp` on the paper's full 6-state ODE (written below, nothing
-from rodnet), followed from eta = 0 by continuation. Three studies, each one batched `rodnet.calibrate` call:
+Every measured rod here comes from scipy's `solve_bvp` on the paper's full 6-state ODE (`rodnet.reference`, which
+shares nothing with rodnet's solver), followed from eta = 0 by continuation. Three studies, each one batched
+`rodnet.calibrate` call:
 
 1. recovery: straight and curved natural shapes, eta in {2, 10, 40}, sigma in {0, 0.001}, exact arc lengths;
 2. coverage of the 95 % interval over --seeds noisy copies (sigma = 0.001, eta = 10 and 40) for three protocols:
@@ -28,45 +29,22 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.integrate import cumulative_trapezoid, solve_bvp
 
 import rodnet
+from rodnet.reference import bvp_reference
 from rodnet.targets import Target, make_target
 from rodnet.targets.geometry import chord_length
 from rodnet.targets.image import render_stroke
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import markdown_table
+
 NATURAL = {"straight": None, "curved": lambda s: 1.5 + 2.0 * np.asarray(s)}
-
-
-def hanging_rod(kappa0, eta: float, length: float = 1.0, n_steps: int = 12):
-    """s -> (theta, M, V, T, x, y) of the rod hanging from a horizontal clamp, by collocation."""
-    kappa0 = kappa0 or (lambda s: np.zeros_like(np.asarray(s, dtype=float)))
-
-    def fun(e):
-        def rhs(s, q):
-            th, m, v, t = q[:4]
-            bend = e * m + kappa0(s)
-            return np.vstack((bend, v, -np.cos(th) + t * bend, np.sin(th) - v * bend, np.cos(th), np.sin(th)))
-        return rhs
-
-    def bc(qa, qb):
-        return np.array((qa[0], qa[4], qa[5], qb[1], qb[2], qb[3]))
-
-    s = np.linspace(0.0, length, 401)
-    th = cumulative_trapezoid(kappa0(s) + 0 * s, s, initial=0.0)
-    q = np.vstack((th, 0 * s, 0 * s, 0 * s, cumulative_trapezoid(np.cos(th), s, initial=0.0),
-                   cumulative_trapezoid(np.sin(th), s, initial=0.0)))
-    for e in np.geomspace(1e-3, eta, n_steps):
-        sol = solve_bvp(fun(e), bc, s, q, tol=1e-10, bc_tol=1e-10, max_nodes=200000)
-        if sol.status != 0:
-            raise RuntimeError(f"solve_bvp failed at eta={e}: {sol.message}")
-        q = sol.sol(s)
-    return sol.sol
 
 
 def points(shape: str, eta: float, n: int = 101, length: float = 1.0):
     s = np.linspace(0.0, length, n)
-    q = hanging_rod(NATURAL[shape], eta, length)(s)
+    q = bvp_reference(NATURAL[shape], eta, length, n_eta=12, tol=1e-10, n_mesh=401)(s)
     return np.stack((q[4], q[5]), 1), s
 
 
@@ -141,27 +119,22 @@ def photo(seed: int, out: Path | None = None) -> dict:
 
 
 def markdown(rec, cov, photos) -> str:
-    lines = ["## Recovery (exact s, known length; one batch of 12 rods in "
-             f"{rec[0]['wall_time_s']:.2f} s)", "",
-             "| natural shape | eta | sigma | eta recovered | relative error | 95 % interval | sigma estimated |",
-             "|---|---|---|---|---|---|---|"]
-    for r in rec[0]["rows"]:
-        lines.append(f"| {r['shape']} | {r['eta_true']:g} | {r['sigma']:g} | {r['eta']:.8g} | {r['rel_error']:.1e} | "
-                     f"[{r['eta_ci95'][0]:.5g}, {r['eta_ci95'][1]:.5g}] | {r['sigma_estimated']:.2g} |")
-    lines += ["", "## Coverage of the 95 % interval (straight rod, sigma = 0.001)", "",
-              "| eta | protocol | unknowns | covered | z mean | z sd | mean relative se | time (s) |",
-              "|---|---|---|---|---|---|---|---|"]
-    for c in cov:
-        lines.append(f"| {c['eta_true']:g} | {c['protocol']} | {', '.join(c['parameters'])} | {c['covered']}/"
-                     f"{c['seeds']} | {c['z_mean']:+.2f} | {c['z_std']:.2f} | {c['rel_stderr']:.2e} | "
-                     f"{c['wall_time_s']:.2f} |")
-    lines += ["", "## Photos (0.5 m straight rod, eta = 64 1/m^3, camera-like render, traced)", "",
-              "| seed | eta recovered | relative error | 95 % interval | covered | length (m) | time (s) |",
-              "|---|---|---|---|---|---|---|"]
-    for p in photos:
-        lines.append(f"| {p['seed']} | {p['eta']:.5g} | {p['rel_error']:+.2%} | [{p['eta_ci95'][0]:.4g}, "
-                     f"{p['eta_ci95'][1]:.4g}] | {p['covered']} | {p['length']:.4f} | {p['wall_time_s']:.2f} |")
-    return "\n".join(lines) + "\n"
+    recovery = markdown_table(
+        ("natural shape", "eta", "sigma", "eta recovered", "relative error", "95 % interval", "sigma estimated"),
+        ((r["shape"], f"{r['eta_true']:g}", f"{r['sigma']:g}", f"{r['eta']:.8g}", f"{r['rel_error']:.1e}",
+          f"[{r['eta_ci95'][0]:.5g}, {r['eta_ci95'][1]:.5g}]", f"{r['sigma_estimated']:.2g}") for r in rec[0]["rows"]))
+    coverage = markdown_table(
+        ("eta", "protocol", "unknowns", "covered", "z mean", "z sd", "mean relative se", "time (s)"),
+        ((f"{c['eta_true']:g}", c["protocol"], ", ".join(c["parameters"]), f"{c['covered']}/{c['seeds']}",
+          f"{c['z_mean']:+.2f}", f"{c['z_std']:.2f}", f"{c['rel_stderr']:.2e}", f"{c['wall_time_s']:.2f}")
+         for c in cov))
+    photo = markdown_table(
+        ("seed", "eta recovered", "relative error", "95 % interval", "covered", "length (m)", "time (s)"),
+        ((p["seed"], f"{p['eta']:.5g}", f"{p['rel_error']:+.2%}", f"[{p['eta_ci95'][0]:.4g}, {p['eta_ci95'][1]:.4g}]",
+          p["covered"], f"{p['length']:.4f}", f"{p['wall_time_s']:.2f}") for p in photos))
+    return "\n".join([f"## Recovery (exact s, known length; one batch of 12 rods in {rec[0]['wall_time_s']:.2f} s)", "",
+                      recovery, "", "## Coverage of the 95 % interval (straight rod, sigma = 0.001)", "", coverage, "",
+                      "## Photos (0.5 m straight rod, eta = 64 1/m^3, camera-like render, traced)", "", photo]) + "\n"
 
 
 def main(argv=None) -> int:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +34,9 @@ import numpy as np
 import torch
 
 from rodnet import Scene, SolverOptions, deformed_curve, design, solve, verify_design
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import fmt, markdown_table
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -289,29 +293,24 @@ def run_design(name: str, case: DesignCase) -> dict:
 
 
 # -- the table --------------------------------------------------------------------------------------------
-def _fmt(value, spec: str = ".1e") -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    return format(value, spec)
+HEADER = ("case", "kind", "passed", "Newton it.", "load steps", "wall (s)", "residual (tol)", "gradient error (bound)",
+          "e (bound)", "stable (lambda_1)", "reached", "notes")
 
 
 def table(records: list[dict]) -> str:
-    head = ("| case | kind | passed | Newton it. | load steps | wall (s) | residual (tol) | gradient error (bound) "
-            "| e (bound) | stable (lambda_1) | reached | notes |")
-    rows = [head, "|" + "---|" * 12]
+    rows = []
     for r in records:
-        grad = f"{_fmt(r.get('grad_error'))} ({_fmt(r.get('grad_tol'), '.0e')})" if "grad_tol" in r else "-"
-        e = f"{_fmt(r.get('e'), '.2e')} ({_fmt(r.get('e_bound'), '.1e')})" if "e_bound" in r else "-"
+        grad = f"{fmt(r.get('grad_error'), '.1e')} ({fmt(r.get('grad_tol'), '.0e')})" if "grad_tol" in r else "-"
+        e = f"{fmt(r.get('e'), '.2e')} ({fmt(r.get('e_bound'), '.1e')})" if "e_bound" in r else "-"
         lam = r.get("min_eigenvalue")
-        stable = f"{r.get('stable')} ({_fmt(lam, '.3g')})" if lam is not None else str(r.get("stable"))
+        stable = f"{r.get('stable')} ({fmt(lam, '.3g')})" if lam is not None else str(r.get("stable"))
         retries = f"retries: {r['retries']}" if r.get("retries") else None
         notes = "; ".join(x for x in (r.get("note"), r.get("claim"), r.get("stop_reason"), retries,
                                        r.get("known_issue"), *r["failures"]) if x)
-        residual = f"{_fmt(r['residual'])} ({_fmt(r['residual_tol'], '.0e')})"
-        rows.append(f"| {r['case']} | {r['kind']} | {'yes' if r['passed'] else '**no**'} | {r['newton_iterations']} "
-                    f"| {r['load_steps']} | {r['wall_s']:.2f} | {residual} | {grad} | {e} | {stable} "
-                    f"| {r.get('reached')} | {notes} |")
-    return "\n".join(rows)
+        residual = f"{fmt(r['residual'], '.1e')} ({fmt(r['residual_tol'], '.0e')})"
+        rows.append((r["case"], r["kind"], "yes" if r["passed"] else "**no**", r["newton_iterations"],
+                     r["load_steps"], f"{r['wall_s']:.2f}", residual, grad, e, stable, r.get("reached"), notes))
+    return markdown_table(HEADER, rows)
 
 
 def main() -> None:

@@ -61,6 +61,9 @@ from rodnet.report import natural_shape  # noqa: E402
 from rodnet.targets.geometry import distance_to_polyline  # noqa: E402
 from rodnet.targets.synthetic import camera_points, chord_protocol  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import fmt, markdown_table  # noqa: E402
+
 KINDS = ("letter_l", "letter_a", "letter_u", "letter_c", "random")
 SIGMA_PX = (0.0, 1.0)
 CAMERA_ETA = 10.0
@@ -123,24 +126,16 @@ def flags(e_floor, sigma_ratio, converged, warned) -> str:
     return out
 
 
-def fmt(v, spec=".3f") -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    return format(v, spec)
+CAMERA_HEADER = ("target", "σ_px", "e", "e/floor", "e/1.2533σ", "truth/σ", "truth/px", "σ̂/σ", "ΔL", "e_theory/floor",
+                 "e_direct/floor", "chosen", "iters", "conv", "t (s)", "flags")
 
 
 def camera_table(rows: list[dict]) -> str:
-    head = ("| target | σ_px | e | e/floor | e/1.2533σ | truth/σ | truth/px | σ̂/σ | ΔL | e_theory/floor | "
-            "e_direct/floor | chosen | iters | conv | t (s) | flags |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for r in rows:
-        lines.append(
-            f"| {r['kind']} | {r['sigma_px']:g} | {fmt(r['e'], '.2e')} | {fmt(r['e_over_floor'])} | "
-            f"{fmt(r['e_over_paper'])} | {fmt(r['truth_over_sigma'])} | {fmt(r['truth_over_px'])} | "
-            f"{fmt(r['sigma_ratio'])} | {fmt(r['length_error'], '+.2e')} | {fmt(r['e_theory_over_floor'])} | "
-            f"{fmt(r['e_direct_over_floor'])} | {r['chosen']} | {r['iterations']} | "
-            f"{'yes' if r['converged'] else 'no'} | {r['wall_time_s']:.2f} | {r['flags'] or '-'} |")
-    return "\n".join(lines)
+    return markdown_table(CAMERA_HEADER, ((
+        r["kind"], f"{r['sigma_px']:g}", fmt(r["e"], ".2e"), fmt(r["e_over_floor"]), fmt(r["e_over_paper"]),
+        fmt(r["truth_over_sigma"]), fmt(r["truth_over_px"]), fmt(r["sigma_ratio"]), fmt(r["length_error"], "+.2e"),
+        fmt(r["e_theory_over_floor"]), fmt(r["e_direct_over_floor"]), r["chosen"], r["iterations"],
+        "yes" if r["converged"] else "no", f"{r['wall_time_s']:.2f}", r["flags"] or "-") for r in rows))
 
 
 def median(rows, key):
@@ -166,19 +161,17 @@ def chord_cells(rows: list[dict]) -> list[dict]:
     return cells
 
 
+CHORD_HEADER = ("eta", "σ", "n", "e", "e/floor", "max e/floor", "e/1.2533σ", "truth/σ", "σ̂/σ", "ΔL", "e_theory/floor",
+                "e_direct/floor", "iters", "conv", "t (s)", "flags (seeds)")
+
+
 def chord_table(cells: list[dict]) -> str:
-    head = ("| eta | σ | n | e | e/floor | max e/floor | e/1.2533σ | truth/σ | σ̂/σ | ΔL | e_theory/floor | "
-            "e_direct/floor | iters | conv | t (s) | flags (seeds) |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for c in cells:
-        fl = f"{c['flags']} ({c['flagged_seeds']})" if c["flags"] else "-"
-        lines.append(
-            f"| {c['eta']:g} | {c['sigma']:g} | {c['n']} | {fmt(c['e'], '.2e')} | {fmt(c['e_over_floor'])} | "
-            f"{fmt(c['max_e_over_floor'])} | {fmt(c['e_over_paper'])} | {fmt(c['truth_over_sigma'])} | "
-            f"{fmt(c['sigma_ratio'])} | {fmt(c['length_error'], '+.2e')} | {fmt(c['e_theory_over_floor'])} | "
-            f"{fmt(c['e_direct_over_floor'])} | {fmt(c['iterations'], '.0f')} | {c['converged']}/{c['n']} | "
-            f"{fmt(c['wall_time_s'], '.2f')} | {fl} |")
-    return "\n".join(lines)
+    return markdown_table(CHORD_HEADER, ((
+        f"{c['eta']:g}", f"{c['sigma']:g}", c["n"], fmt(c["e"], ".2e"), fmt(c["e_over_floor"]),
+        fmt(c["max_e_over_floor"]), fmt(c["e_over_paper"]), fmt(c["truth_over_sigma"]), fmt(c["sigma_ratio"]),
+        fmt(c["length_error"], "+.2e"), fmt(c["e_theory_over_floor"]), fmt(c["e_direct_over_floor"]),
+        fmt(c["iterations"], ".0f"), f"{c['converged']}/{c['n']}", fmt(c["wall_time_s"], ".2f"),
+        f"{c['flags']} ({c['flagged_seeds']})" if c["flags"] else "-") for c in cells))
 
 
 def plot(path: Path, example, cam_rows: list[dict], chord_rows: list[dict], cells: list[dict]) -> None:

@@ -6,10 +6,10 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from oracles import bvp_oracle
 
 import rodnet
 from rodnet import Scene, SolverOptions, solve
+from rodnet.reference import bvp_reference
 
 POLY = (1.5, -4.0, 6.0, -3.0)  # a fixed "random" polynomial kappa0 = sum c_k s^k
 
@@ -32,7 +32,7 @@ ETAS = (0.1, 1.0, 5.0, 10.0, 15.0, 30.0, 100.0)
 def test_agrees_with_collocation_oracle(shape, eta):
     # scipy solve_bvp on the paper's full 6-state BVP at tol 1e-9: an independent method and code path.
     fn = SHAPES[shape]
-    ref = bvp_oracle(lambda s: fn(np.asarray(s)), eta)
+    ref = bvp_reference(lambda s: fn(np.asarray(s)), eta)
     sol = solve(lambda s: fn(s), Scene(eta=eta), n_nodes=201)
     assert sol.converged.all()
     r = ref(sol.s.numpy())
@@ -90,14 +90,14 @@ def test_moment_is_weight_of_hanging_part():
 
 
 def test_tip_force_against_oracle():
-    ref = bvp_oracle(lambda s: 3.0 + 0 * s, 6.0, tip=(0.2, -0.3))
+    ref = bvp_reference(lambda s: 3.0 + 0 * s, 6.0, tip=(0.2, -0.3))
     sol = solve(lambda s: 3.0 + 0 * s, Scene(eta=6.0, tip_force=(0.2, -0.3)), n_nodes=201)
     r = ref(sol.s.numpy())
     assert np.abs(sol.x[0].numpy() - r[4]).max() < 1e-6 and np.abs(sol.y[0].numpy() - r[5]).max() < 1e-6
 
 
 def test_follower_force_against_oracle():
-    ref = bvp_oracle(lambda s: 1.0 + 0 * s, 5.0, follower=0.4)
+    ref = bvp_reference(lambda s: 1.0 + 0 * s, 5.0, follower=0.4)
     sol = solve(lambda s: 1.0 + 0 * s, Scene(eta=5.0, tip_follower_force=0.4), n_nodes=201)
     assert sol.converged.all()
     r = ref(sol.s.numpy())
@@ -167,7 +167,7 @@ def test_hard_cases_stable_branch(case):
     sol = solve(lambda s: fn(s), Scene(eta=eta), n_nodes=401)
     assert sol.converged.all() and sol.residual.max() <= 1e-10
     assert torch.isfinite(sol.x).all() and torch.isfinite(sol.theta).all()
-    ref = bvp_oracle(lambda s: fn(np.asarray(s)), eta, n_eta=80)  # follows the loading path from eta = 0
+    ref = bvp_reference(lambda s: fn(np.asarray(s)), eta, n_eta=80)  # follows the loading path from eta = 0
     r = ref(sol.s.numpy())
     assert np.abs(sol.x[0].numpy() - r[4]).max() < 1e-6 and np.abs(sol.y[0].numpy() - r[5]).max() < 1e-6
 

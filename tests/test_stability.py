@@ -1,7 +1,7 @@
 """Stability of equilibria and the loading-path check, against closed forms and an independent solver.
 
 Independent answers used here: Greenhill's self-weight column (first zero of the Bessel function J_{-1/3}),
-Euler's tip-loaded column (pi^2/4), the collocation oracle of tests/oracles.py, and designs built with the
+Euler's tip-loaded column (pi^2/4), the collocation reference of rodnet/reference.py, and designs built with the
 direct statics inverse by plain quadrature (docs/physics.md §3), not with rodnet.baselines.
 
 The batched checks are also compared, rod by rod, with `reference_stability` and `reference_loading` below: the
@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 from numpy.polynomial import polynomial as P
-from oracles import bvp_oracle
 from scipy.integrate import cumulative_trapezoid
 from scipy.interpolate import CubicSpline
 from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal
@@ -24,6 +23,7 @@ from scipy.special import jv
 
 import rodnet
 from rodnet import Scene
+from rodnet.reference import bvp_reference
 from rodnet.stability import (
     _as_rows,
     _carried,
@@ -112,7 +112,7 @@ def test_loading_path_agrees_with_collocation_oracle():
     # the loaded end shape itself (not only the verdict) against scipy's solve_bvp; tolerance 1e-4
     kappa = lambda s: 1.0 + 3.0 * s  # noqa: E731
     report = reached_by_loading(kappa, Scene(eta=12.0), torch.zeros(101))
-    ref = bvp_oracle(lambda s: kappa(np.asarray(s)), 12.0, n_eta=8, tol=1e-8)(report.s.numpy())
+    ref = bvp_reference(lambda s: kappa(np.asarray(s)), 12.0, n_eta=8, tol=1e-8)(report.s.numpy())
     assert np.abs(report.theta[0].numpy() - ref[0]).max() < 1e-4
 
 
