@@ -47,6 +47,7 @@ dtype: float64
 threads: 1
 tensorboard:
   enabled: true
+overwrite: false          # true: reuse a run directory that holds a previous run's outputs (they are deleted first)
 
 hydra:
   run:
@@ -54,3 +55,6 @@ hydra:
   sweep:
     dir: outputs/calibrate-multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra:job.num}
+  callbacks:
+    run_dir_guard:        # refuse a run (or sweep) directory that already holds a run's outputs, unless overwrite=true
+      _target_: common.RunDirGuard

@@ -9,7 +9,9 @@
 `calibrate_run(cfg, out_dir)` is plain code (tests call it); `main` is the thin Hydra shell. Outputs land in
 Hydra's run directory: config.yaml, metrics.json (eta, eta_stderr, eta_ci95, sigma_estimated, converged, ...),
 calibration.csv (each point, its station and the fitted rod there), fitted_rod.csv, calibration.png,
-tensorboard/. Exit status: 0 converged, 1 bad config, 2 not converged (outputs written), 130 interrupted.
+tensorboard/. Config errors, used run directories and overwrite=true are handled as for train.py (scripts/common.py:
+`cli`, `run_job`, `RunDirGuard`). Exit status: 0 converged, 1 bad config or a refused run directory (one
+`error: ...` line), 2 not converged (outputs written), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import dtype_of, solver_from_cfg  # noqa: E402
+from common import cli, dtype_of, optional_number, run_job, solver_from_cfg  # noqa: E402
 
 import rodnet  # noqa: E402
 from rodnet.calibrate import youngs_modulus_from_eta  # noqa: E402
@@ -38,18 +40,6 @@ LOADER_KEYS = {  # what each loader takes from cfg.target; the rest of the node 
     "image": ("path", "px_to_m", "clamp", "n_points", "method", "threshold", "background_px", "denoise_px",
               "smooth_px", "min_area_fraction", "units", "sigma", "name"),
 }
-
-
-def _number(value, name: str, positive: bool = True) -> float | None:
-    if value is None:
-        return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = math.nan
-    if not math.isfinite(v) or (positive and v <= 0):
-        raise ValueError(f"{name} must be a {'number > 0' if positive else 'finite number'} or null, got {value!r}")
-    return v
 
 
 def build_target(cfg: DictConfig):
@@ -70,7 +60,7 @@ def build_target(cfg: DictConfig):
     if not Path(str(path)).is_file():
         raise ValueError(f"target.path={path!r}: no such file")
     kw = {k: params[k] for k in LOADER_KEYS[kind] if params.get(k) is not None}
-    theta0 = _number(cfg.rod.get("theta0"), "rod.theta0", positive=False)
+    theta0 = optional_number(cfg.rod.get("theta0"), "rod.theta0", positive=False)
     if theta0 is not None:
         kw["theta0"] = theta0  # known: the loader need not estimate it
     return make_target(kind, **kw), kind
@@ -164,9 +154,9 @@ def calibrate_run(cfg: DictConfig, out_dir: str | Path) -> dict:
     options, n_nodes = solver_from_cfg(cfg)
     target, kind = build_target(cfg)
     rod = cfg.rod
-    length = _number(rod.get("length"), "rod.length")
-    theta0 = _number(rod.get("theta0"), "rod.theta0", positive=False)
-    eta_guess = _number(rod.get("eta_guess"), "rod.eta_guess")
+    length = optional_number(rod.get("length"), "rod.length")
+    theta0 = optional_number(rod.get("theta0"), "rod.theta0", positive=False)
+    eta_guess = optional_number(rod.get("eta_guess"), "rod.eta_guess")
     bounds = rod.get("eta_bounds")
     bounds = None if bounds is None else tuple(float(v) for v in bounds)
     si = OmegaConf.to_container(rod.si) if rod.get("si") else None
@@ -208,23 +198,21 @@ def summary_line(m: dict) -> str:
             f"{m['wall_time_s']:.2f} s")
 
 
-@hydra.main(config_path="../configs", config_name="calibrate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    try:
-        m = calibrate_run(cfg, out_dir)
-    except (ValueError, FileNotFoundError, OmegaConfBaseException) as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
-    except KeyboardInterrupt:
-        print(f"interrupted; outputs so far in {out_dir}", file=sys.stderr)
-        sys.exit(130)
+def _task(cfg: DictConfig, out_dir: Path) -> int:
+    """The calibration in out_dir, its summary line printed; the exit status (0 converged, 2 not)."""
+    m = calibrate_run(cfg, out_dir)
     print(summary_line(m))
     print(f"outputs in {out_dir}")
     if not m["converged"]:
         print(f"NOT CONVERGED: {m['message'] or m['stop_reason']}", file=sys.stderr)
-        sys.exit(2)
+        return 2
+    return 0
+
+
+@hydra.main(config_path="../configs", config_name="calibrate", version_base="1.3")
+def main(cfg: DictConfig) -> int:
+    return run_job(_task, cfg)
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -1,9 +1,10 @@
 """The Hydra shell's shared pieces: config -> rodnet objects, the CLI's error handling, and Hydra callbacks.
 
-This is the only place that turns a DictConfig into typed arguments. `run_job` gives every script the same
-exits: one clean `error: ...` line and status 1 for a bad config (no traceback, no half-written run
-directory), 130 on Ctrl-C. The callbacks are configured in configs/train.yaml under hydra.callbacks:
-`RunDirGuard` refuses a run directory that already holds a run, `SweepSummary` tabulates a multirun.
+This is the only place that turns a DictConfig into typed arguments. `cli` and `run_job` give every app
+(train, simulate, calibrate) the same exits: one clean `error: ...` line and status 1 for a bad config or one
+Hydra cannot compose (no traceback, no half-written run directory), 130 on Ctrl-C. The callbacks are configured
+in each app's config under hydra.callbacks: `RunDirGuard` refuses a run directory that already holds a run
+(unless overwrite=true), `SweepSummary` tabulates a multirun of train.py.
 """
 
 from __future__ import annotations
@@ -56,18 +57,22 @@ def device_of(cfg: DictConfig) -> torch.device:
     return device
 
 
-def rod_length(cfg: DictConfig) -> float | None:
-    """cfg.rod.length as a number > 0, or None when it is not given."""
-    length = cfg.rod.get("length")
-    if length is None:
+def optional_number(value, name: str, positive: bool = True) -> float | None:
+    """value as a finite float (> 0 where positive), None for None; otherwise a ValueError naming `name`."""
+    if value is None:
         return None
     try:
-        value = float(length)
+        v = float(value)
     except (TypeError, ValueError):
-        value = math.nan
-    if not (value > 0 and math.isfinite(value)):
-        raise ValueError(f"rod.length must be a number > 0 or null, got {length!r}")
-    return value
+        v = math.nan
+    if not math.isfinite(v) or (positive and v <= 0):
+        raise ValueError(f"{name} must be a {'number > 0' if positive else 'finite number'} or null, got {value!r}")
+    return v
+
+
+def rod_length(cfg: DictConfig) -> float | None:
+    """cfg.rod.length as a number > 0, or None when it is not given."""
+    return optional_number(cfg.rod.get("length"), "rod.length")
 
 
 def scene_from_cfg(cfg: DictConfig) -> rodnet.Scene:

@@ -1,8 +1,8 @@
 """Calibration of eta from a rod of known natural shape hanging under gravity (`rodnet.calibrate`).
 
-The measured rods come from an independent solver written here: scipy's `solve_bvp` on the paper's full 6-state
-ODE (`eq:ODE`, `eq:clamped_BC`, `eq:free_BC`), followed from eta = 0 by continuation. Nothing below uses rodnet to
-make its data, only to read them back.
+The measured rods come from an independent solver, `rodnet.reference`: scipy's `solve_bvp` on the paper's full
+6-state ODE (`eq:ODE`, `eq:clamped_BC`, `eq:free_BC`), followed from eta = 0 by continuation. Nothing below uses
+rodnet's solver to make its data, only to read them back.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -17,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from scipy.integrate import cumulative_trapezoid, solve_bvp
 
 import rodnet
 from rodnet.calibrate import PARAMETERS, _Group, _spec, youngs_modulus_from_eta
+from rodnet.reference import bvp_reference
 from rodnet.sensitivity import parameter_jacobian
 from rodnet.targets import Target, make_target
 from rodnet.targets.geometry import chord_length
@@ -30,29 +31,9 @@ NATURAL = {"straight": None, "curved": lambda s: 1.5 + 2.0 * np.asarray(s)}
 
 
 @functools.cache
-def hanging_rod(shape: str, eta: float, length: float = 1.0, theta0: float = 0.0, n_steps: int = 12):
-    """The hanging rod by collocation: a function s -> (theta, M, V, T, x, y), each shaped like s."""
-    kappa0 = NATURAL[shape] or (lambda s: np.zeros_like(np.asarray(s, dtype=float)))
-
-    def fun(e):
-        def rhs(s, q):
-            th, m, v, t = q[:4]
-            bend = e * m + kappa0(s)
-            return np.vstack((bend, v, -np.cos(th) + t * bend, np.sin(th) - v * bend, np.cos(th), np.sin(th)))
-        return rhs
-
-    def bc(qa, qb):
-        return np.array((qa[0] - theta0, qa[4], qa[5], qb[1], qb[2], qb[3]))
-
-    s = np.linspace(0.0, length, 401)
-    th = theta0 + cumulative_trapezoid(kappa0(s) + 0 * s, s, initial=0.0)
-    q = np.vstack((th, 0 * s, 0 * s, 0 * s, cumulative_trapezoid(np.cos(th), s, initial=0.0),
-                   cumulative_trapezoid(np.sin(th), s, initial=0.0)))
-    for e in np.geomspace(1e-3, eta, n_steps):
-        sol = solve_bvp(fun(e), bc, s, q, tol=1e-10, bc_tol=1e-10, max_nodes=200000)
-        assert sol.status == 0, sol.message
-        q = sol.sol(s)
-    return sol.sol
+def hanging_rod(shape: str, eta: float, length: float = 1.0, theta0: float = 0.0):
+    """The hanging rod by collocation (`rodnet.reference`): a function s -> (theta, M, V, T, x, y), cached."""
+    return bvp_reference(NATURAL[shape], eta, length, theta0, n_eta=12, tol=1e-10, n_mesh=401)
 
 
 def sag_points(shape: str, eta: float, n: int = 101, length: float = 1.0,
@@ -340,10 +321,41 @@ def test_script_bad_config_errors_before_solving(sag_file, tmp_path, overrides, 
     assert not (tmp_path / "metrics.json").exists()
 
 
-def test_script_exits_2_when_not_converged(sag_file, tmp_path):
+def test_script_exits_2_when_not_converged_and_overwrite_replaces_an_old_run(sag_file, tmp_path):
+    (tmp_path / "metrics.json").write_text('{"old": true}')  # a run was here; overwrite=true replaces it
     run = subprocess.run([sys.executable, str(ROOT / "scripts" / "calibrate.py"), f"target.path={sag_file}",
                           "target.scale=0.001", "fit.max_iter=1", "rod.eta_guess=1", "tensorboard.enabled=false",
-                          f"hydra.run.dir={tmp_path}"], capture_output=True, text=True, cwd=ROOT)
+                          f"hydra.run.dir={tmp_path}", "overwrite=true"], capture_output=True, text=True, cwd=ROOT)
     assert run.returncode == 2, run.stderr
     assert "NOT CONVERGED" in run.stderr
-    assert json.loads((tmp_path / "metrics.json").read_text())["converged"] is False
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["converged"] is False and "old" not in metrics
+
+
+def run_in_process(monkeypatch, capsys, *args) -> tuple[int, str]:
+    """scripts/calibrate.py's command line, run in this process as `python scripts/calibrate.py ARGS` runs it
+    (as `__main__`: `cli(main)`, the same code path as train.py's): the exit status and stderr."""
+    path = str(ROOT / "scripts" / "calibrate.py")
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    monkeypatch.setattr(sys, "argv", [path, "tensorboard.enabled=false", *args])
+    with pytest.raises(SystemExit) as stop:
+        runpy.run_path(path, run_name="__main__")
+    return stop.value.code, capsys.readouterr().err
+
+
+def test_script_gives_one_error_line_for_a_key_it_does_not_know(monkeypatch, capsys, tmp_path):
+    status, err = run_in_process(monkeypatch, capsys, "target.path=x.csv", "nope=1", f"hydra.run.dir={tmp_path}")
+    assert status == 1 and err.startswith("error: Could not override 'nope'") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+
+
+def test_script_refuses_a_used_run_directory_unless_told_to_overwrite(monkeypatch, capsys, sag_file, tmp_path):
+    (tmp_path / "metrics.json").write_text('{"old": true}')
+    status, err = run_in_process(monkeypatch, capsys, f"target.path={sag_file}", f"hydra.run.dir={tmp_path}")
+    assert status == 1 and "already holds a run (metrics.json)" in err and "overwrite=true" in err, err
+    assert json.loads((tmp_path / "metrics.json").read_text()) == {"old": True}  # untouched
+    # overwrite=true: the old run's outputs go; a bad value then fails in one line, leaving nothing behind
+    status, err = run_in_process(monkeypatch, capsys, f"target.path={sag_file}", "rod.eta_guess=-3", "overwrite=true",
+                                 f"hydra.run.dir={tmp_path}")
+    assert status == 1 and err == "error: rod.eta_guess must be a number > 0 or null, got -3\n", err
+    assert not tmp_path.exists() or not any(tmp_path.iterdir())

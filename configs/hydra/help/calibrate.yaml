@@ -5,8 +5,9 @@ header: |-
   clamp angle) from points or a photo of a rod of known natural shape hanging under its own weight, by least
   squares through the forward model, with a standard error and a 95 % interval. Each run writes metrics.json,
   calibration.csv, fitted_rod.csv, calibration.png and TensorBoard logs into its own directory
-  (outputs/calibrate/DATE_TIME/). Exit status: 0 converged, 1 bad config, 2 not converged (outputs written),
-  130 interrupted.
+  (outputs/calibrate/DATE_TIME/); a directory that already holds a run is refused unless overwrite=true. Exit
+  status: 0 converged, 1 bad config or a refused run directory (one error line), 2 not converged (outputs
+  written), 130 interrupted.
 footer: |-
   Print the composed config with --cfg job; Hydra's options: --hydra-help. docs/calibration.md has the method.
 template: |-
@@ -17,7 +18,8 @@ template: |-
   Keys (KEY=VALUE): target.path (points file or image), target.kind=auto|file|image, target.units=physical|unit,
     target.scale (m per file unit), target.px_to_m (image), natural.path (CSV s,kappa0; default straight),
     rod.length (null: estimated), rod.theta0 (null: estimated), rod.eta_guess, rod.eta_bounds=[lo,hi],
-    rod.si={density:..,radius:..} (report E), fit.origin, fit.placement=auto|fixed|project, solver.n_nodes.
+    rod.si={density:..,radius:..} (report E), fit.origin, fit.placement=auto|fixed|project, solver.n_nodes,
+    overwrite=true (reuse a run directory that holds a run).
   Groups: target=file | target=image (train.py's loader presets), solver=rk4|dopri5.
 
   Examples:
