@@ -28,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import cli, dtype_of, optional_number, run_job, solver_from_cfg  # noqa: E402
+from common import cli, dtype_of, finish_run, optional_number, run_job, solver_from_cfg  # noqa: E402
 
 import rodnet  # noqa: E402
 from rodnet.calibrate import youngs_modulus_from_eta  # noqa: E402
@@ -201,12 +201,7 @@ def summary_line(m: dict) -> str:
 def _task(cfg: DictConfig, out_dir: Path) -> int:
     """The calibration in out_dir, its summary line printed; the exit status (0 converged, 2 not)."""
     m = calibrate_run(cfg, out_dir)
-    print(summary_line(m))
-    print(f"outputs in {out_dir}")
-    if not m["converged"]:
-        print(f"NOT CONVERGED: {m['message'] or m['stop_reason']}", file=sys.stderr)
-        return 2
-    return 0
+    return finish_run(summary_line(m), out_dir, m["converged"], m["message"] or m["stop_reason"])
 
 
 @hydra.main(config_path="../configs", config_name="calibrate", version_base="1.3")

@@ -183,6 +183,17 @@ def run_job(task: Callable[[DictConfig, Path], int], cfg: DictConfig) -> int:
     return status
 
 
+def finish_run(summary: str, out_dir: Path, converged: bool, why: str) -> int:
+    """Print a run's summary line and where its outputs are; the exit status: 0 converged, 2 not (then stderr
+    says why: the outputs are written, but the answer is not to be trusted)."""
+    print(summary)
+    print(f"outputs in {out_dir}")
+    if not converged:
+        print(f"NOT CONVERGED: {why}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _discard(out_dir: Path, job_name: str) -> None:
     """Remove the outputs of a run that failed on its config, and the directory when nothing else is in it."""
     clear_run(out_dir, job_name)
