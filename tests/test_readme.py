@@ -12,11 +12,11 @@ import re
 import shlex
 from pathlib import Path
 
-import pytest
 from hydra import compose, initialize_config_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+CONFIGS = ROOT / "configs"
 MAX_LINES = 400
 HYDRA_APPS = {"scripts/train.py": "train", "scripts/simulate.py": "simulate", "scripts/calibrate.py": "calibrate",
               "scripts/benchmark.py": "benchmark"}
@@ -90,13 +90,21 @@ def hydra_overrides(words: list[str]) -> list[str]:
     return out
 
 
-HYDRA_COMMANDS = [c for c in COMMANDS if c[0] in HYDRA_APPS]
+# each distinct composition once: `python scripts/train.py` and its `--help` compose the same config
+HYDRA_COMMANDS = list({(c[0], *hydra_overrides(c[1:])): c for c in COMMANDS if c[0] in HYDRA_APPS}.values())
 
 
-@pytest.mark.parametrize("words", HYDRA_COMMANDS, ids=[" ".join(c) for c in HYDRA_COMMANDS])
-def test_every_readme_app_command_composes_against_the_real_configs(words):
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name=HYDRA_APPS[words[0]], overrides=hydra_overrides(words))
-    assert cfg is not None
-    for launcher in (w.split("=", 1)[1] for w in words if w.startswith("hydra/launcher=")):
-        assert launcher in ("basic", "joblib") or (ROOT / "configs/hydra/launcher" / f"{launcher}.yaml").is_file()
+def test_every_readme_app_command_composes_against_the_real_configs():
+    assert len(HYDRA_COMMANDS) > 10
+    failures = []
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        for words in HYDRA_COMMANDS:
+            try:
+                compose(config_name=HYDRA_APPS[words[0]], overrides=hydra_overrides(list(words)))
+            except Exception as err:  # every failing command is listed, not only the first
+                failures.append(f"{' '.join(words)}: {type(err).__name__}: {err}")
+            for launcher in (w.split("=", 1)[1] for w in words if w.startswith("hydra/launcher=")):
+                known = launcher in ("basic", "joblib") or (CONFIGS / "hydra/launcher" / f"{launcher}.yaml").is_file()
+                if not known:
+                    failures.append(f"{' '.join(words)}: no launcher {launcher}")
+    assert not failures, "\n".join(failures)
