@@ -1,12 +1,12 @@
 """Stability of equilibria and the loading-path check, against closed forms and an independent solver.
 
 Independent answers used here: Greenhill's self-weight column (first zero of the Bessel function J_{-1/3}),
-Euler's tip-loaded column (pi^2/4), the collocation oracle of tests/oracles.py, and designs built with the
+Euler's tip-loaded column (pi^2/4), the collocation reference of rodnet/reference.py, and designs built with the
 direct statics inverse by plain quadrature (docs/physics.md §3), not with rodnet.baselines.
 
 The batched checks are also compared, rod by rod, with `reference_stability` and `reference_loading` below: the
 per-rod code path they replaced (scipy's tridiagonal eigensolver and banded Cholesky, one rod at a time), kept
-here as the reference and for scripts/bench_verify.py.
+here as the reference and for benchmarks/bench_verify.py.
 """
 
 import math
@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 from numpy.polynomial import polynomial as P
-from oracles import bvp_oracle
 from scipy.integrate import cumulative_trapezoid
 from scipy.interpolate import CubicSpline
 from scipy.linalg import cho_solve_banded, cholesky_banded, eigh_tridiagonal
@@ -24,17 +23,17 @@ from scipy.special import jv
 
 import rodnet
 from rodnet import Scene
+from rodnet.reference import bvp_reference
 from rodnet.stability import (
     _as_rows,
     _carried,
     _kappa_rows,
     _loads,
-    _lowest,
-    _solve_tridiagonal,
     reached_by_loading,
     stability,
     verify_design,
 )
+from rodnet.tridiagonal import count_below, lowest, solve
 
 UP = math.pi / 2
 
@@ -113,7 +112,7 @@ def test_loading_path_agrees_with_collocation_oracle():
     # the loaded end shape itself (not only the verdict) against scipy's solve_bvp; tolerance 1e-4
     kappa = lambda s: 1.0 + 3.0 * s  # noqa: E731
     report = reached_by_loading(kappa, Scene(eta=12.0), torch.zeros(101))
-    ref = bvp_oracle(lambda s: kappa(np.asarray(s)), 12.0, n_eta=8, tol=1e-8)(report.s.numpy())
+    ref = bvp_reference(lambda s: kappa(np.asarray(s)), 12.0, n_eta=8, tol=1e-8)(report.s.numpy())
     assert np.abs(report.theta[0].numpy() - ref[0]).max() < 1e-4
 
 
@@ -476,7 +475,7 @@ def test_tridiagonal_solve_names_the_indefinite_rods():
     d[1, 3] = -1.0
     d[3, -1] = 0.1
     r = rng.random((4, m))
-    x, pd = _solve_tridiagonal(d, off, r)
+    x, pd = solve(d, off, r)
     assert pd.tolist() == [True, False, True, False]
     for k in (0, 2):
         dense = np.diag(d[k]) + np.diag(off, 1) + np.diag(off, -1)
@@ -487,9 +486,20 @@ def test_lowest_eigenpair_falls_back_to_lapack_and_agrees():
     # with no inverse iteration allowed every rod goes to LAPACK; with it, the same pair (1e-10 relative)
     rng = np.random.default_rng(2)
     diag, off = 2.0 + rng.normal(size=(3, 40)), -np.ones(39)
-    values, vectors = _lowest(diag, off)
-    fallback, fvectors = _lowest(diag, off, max_iter=0)
+    values, vectors = lowest(diag, off)
+    fallback, fvectors = lowest(diag, off, max_iter=0)
     for k in range(3):
         ref = eigh_tridiagonal(diag[k], off, eigvals_only=True, select="i", select_range=(0, 0))[0]
         assert abs(values[k] - ref) < 1e-10 * (1 + abs(ref)) and fallback[k] == pytest.approx(ref, rel=1e-12)
         assert abs(abs(vectors[k] @ fvectors[k]) - 1) < 1e-10
+
+
+def test_sturm_count_matches_the_eigenvalues():
+    # the number of eigenvalues below each rod's shift, against numpy's dense eigenvalues
+    rng = np.random.default_rng(3)
+    diag, off = rng.normal(size=(5, 30)), -np.ones(29)
+    shift = rng.normal(size=5)
+    counts = count_below(diag, off, shift)
+    for k in range(5):
+        eig = np.linalg.eigvalsh(np.diag(diag[k]) + np.diag(off, 1) + np.diag(off, -1))
+        assert counts[k] == int((eig < shift[k]).sum())

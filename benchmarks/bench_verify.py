@@ -1,4 +1,8 @@
-"""verify_design timing, one rod at a time vs batched: python scripts/bench_verify.py [--direct] [--repeats 2]
+"""verify_design timing, one rod at a time vs batched: python benchmarks/bench_verify.py [--direct] [--repeats 2]
+
+The question: How much faster is the batched stability verdict than one rod at a time, and do they agree?
+The answer's page: docs/results/cost.md (the verification's share);
+its tables are what this script prints (rerun it, paste them there).
 
 Times `rodnet.verify_design` (second-variation eigenvalue and loading path, docs/physics.md §3.6) on B = 1, 150
 and 1000 designed rods at N = 201, called once per rod and once for the whole batch, in the same run and on the
@@ -7,7 +11,7 @@ by how much the numbers differ. (tests/test_stability.py checks the batched path
 code it replaced.)
 
 The rods: B = 1 and 150 are the paper's 150-target grid (eta in {5, 10, 15} x 5 noise levels x 10 seeds, as
-scripts/reproduce_paper.py draws it), B = 1000 are random targets (seeds 0..999, eta cycling 5, 10, 15, sigma
+benchmarks/reproduce_paper.py draws it), B = 1000 are random targets (seeds 0..999, eta cycling 5, 10, 15, sigma
 0.002), all designed by `rodnet.design` with verify=False. --direct designs the same targets' clean curves with
 the direct statics inverse instead (no design engine; seconds instead of half a minute of set-up).
 """
@@ -16,18 +20,23 @@ from __future__ import annotations
 
 import os
 
-# one BLAS thread, set before numpy loads (as scripts/reproduce_paper.py does)
+# one BLAS thread, set before numpy loads (as benchmarks/reproduce_paper.py does)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 import rodnet
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_time
 
 ETAS = (5.0, 10.0, 15.0)
 SIGMAS = (0.0005, 0.001, 0.0015, 0.002, 0.003)
@@ -68,15 +77,6 @@ def direct_rods(cases: list[tuple[float, float, int]], n: int) -> tuple[Designed
                          theta0=torch.tensor([float(t.theta0) for t in targets]))
     sol = rodnet.solve(kappa, scene)
     return Designed(kappa, sol.theta, sol.converged, sol.residual), scene
-
-
-def best_time(fn, repeats: int):
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
 
 
 def one_at_a_time(sol: Designed, scene: rodnet.Scene) -> dict:

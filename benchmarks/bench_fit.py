@@ -1,8 +1,12 @@
 """How long one target's theta fit takes, and how good it is: `rodnet.targets.curvefit.fit_target`.
 
-    .venv/bin/python scripts/bench_fit.py              # times and quality of the fit in the working tree
-    .venv/bin/python scripts/bench_fit.py --old REV    # the same, side by side with the fits at git revision REV
-    .venv/bin/python scripts/bench_fit.py --quick      # times only
+The question: How long does one target's theta fit take, and how close to the clean curve does it land?
+The answer's page: docs/results/cost.md (the fit's share of a design's set-up);
+its tables are what this script prints (rerun it, paste them there).
+
+    .venv/bin/python benchmarks/bench_fit.py              # times and quality of the fit in the working tree
+    .venv/bin/python benchmarks/bench_fit.py --old REV    # the same, side by side with the fits at git revision REV
+    .venv/bin/python benchmarks/bench_fit.py --quick      # times only
 
 Times (one thread, best of a few runs, the target's fit cache cleared before each) for exact-s targets (the paper
 protocol) and chord-length targets (a traced photo, the paper's chord protocol), from 101 to 10 000 points, also
@@ -34,7 +38,6 @@ import math
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +49,9 @@ from rodnet.targets import from_points, make_target, measure
 from rodnet.targets.curvefit import fit_curve, fit_target
 from rodnet.targets.geometry import distance_to_polyline
 from rodnet.targets.synthetic import camera_points, chord_protocol
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_time
 
 ROOT = Path(__file__).resolve().parents[1]
 ETAS = (1.0, 5.0, 10.0, 15.0)
@@ -84,13 +90,8 @@ def old_fitter(old):
 
 
 def best_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * min(times)
+    """Best of `repeats` timed calls after one untimed call, in milliseconds."""
+    return 1e3 * best_time(fn, repeats, warmup=True)[0]
 
 
 def timing_targets():
