@@ -15,6 +15,11 @@ The before/after rows put back one cause at a time, through the same CLI:
 - scale: the points divided by their noisy polyline length P (`target.units=physical target.scale=1/P`, the
   given eta then applies to a frame 1 / P the size of the user's), as the loader did before; scored in the
   file's coordinates.
+Since every smooth curve is an equilibrium for some kappa0 at any eta (docs/physics.md §3), a design for the
+wrong eta L^3 still hangs on the target in its own frame; what it gets wrong is the rod the user has. The
+column "hung on the user's rod" takes the natural shape the run wrote, hangs it on the user's rod (eta L^3 as
+given, the clamp and angle the run reports) with rodnet's solver, and measures the mean distance from the clean
+curve to it.
 Writes docs/results/frame.md (the tables) unless --no-write.
 """
 
@@ -31,10 +36,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
+import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from train import train  # noqa: E402
 
-from rodnet.score import score_run  # noqa: E402
+from rodnet import Scene, solve  # noqa: E402
+from rodnet.score import distances, score_run  # noqa: E402
 from rodnet.targets import random_target  # noqa: E402
 
 ETAS = (5.0, 10.0, 15.0)
@@ -64,20 +71,36 @@ def case(seed: int, eta: float, sigma: float, work: Path, variant: str) -> dict:
     t0 = time.perf_counter()
     m, out, path = run(pts, eta, work, f"{variant[:5]}_{seed}_{eta:g}_{sigma:g}".replace(" ", "_"), *overrides)
     sc = score_run(out, path, clean=clean, scale=scale)
+    hung = hang(out, m, eta, scale)
     return dict(variant=variant, seed=seed, eta=eta, sigma=sigma, e=sc["e"] / scale / sigma,
-                truth=sc["truth"] / scale / sigma, converged=bool(m["converged"]),
-                length=m["length"] / scale, time=time.perf_counter() - t0)
+                truth=sc["truth"] / scale / sigma, converged=bool(m["converged"]), length=m["length"] / scale,
+                hung=float(distances(clean, hung).mean()) / sigma, time=time.perf_counter() - t0)
+
+
+def hang(out: Path, m: dict, eta: float, scale: float) -> np.ndarray:
+    """(M, 2) the natural shape the run wrote (natural_shape.csv), in the file's units, hung under gravity on
+    the user's rod: eta per file unit^3 (the generator's rod is 1 long, so eta L^3 = eta), clamped where and at
+    the angle the run says. A design for the wrong eta L^3 deforms away from the target here."""
+    nat = np.genfromtxt(out / "natural_shape.csv", delimiter=",", names=True)
+    s, kappa = nat["s"] / scale, nat["kappa0"] * scale
+    fine = np.linspace(0.0, s[-1], 801)
+    scene = Scene(eta=eta, length=float(s[-1]), theta0=float(m["theta0"]),
+                  origin=tuple(float(v) / scale for v in m["clamp"]))
+    sol = solve(torch.as_tensor(np.interp(fine, s, kappa))[None], scene)
+    if not bool(sol.converged[0]):
+        raise RuntimeError(f"{out}: the natural shape does not hang (no converged solve)")
+    return np.stack((sol.x[0].numpy(), sol.y[0].numpy()), 1)
 
 
 def table(rows: list[dict], by: str) -> list[str]:
     lines = [f"| {by} | targets | converged | median e / sigma | median truth / sigma | worst truth / sigma | "
-             "median length error |", "|---|---|---|---|---|---|---|"]
+             "median hung on the user's rod / sigma | median length error |", "|---|---|---|---|---|---|---|---|"]
     keys = sorted({r[by] for r in rows}, key=lambda v: (isinstance(v, str), v))
     for k in keys:
         sel = [r for r in rows if r[by] == k]
         lines.append(f"| {k} | {len(sel)} | {sum(r['converged'] for r in sel)} | "
                      f"{np.median([r['e'] for r in sel]):.3f} | {np.median([r['truth'] for r in sel]):.3f} | "
-                     f"{max(r['truth'] for r in sel):.3f} | "
+                     f"{max(r['truth'] for r in sel):.3f} | {np.median([r['hung'] for r in sel]):.3f} | "
                      f"{100 * np.median([abs(r['length'] - 1.0) for r in sel]):.2f} % |")
     return lines
 

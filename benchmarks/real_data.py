@@ -4,9 +4,9 @@ The question: How close to the noise floor are designs from data without exact s
 The answer's page: docs/results/real_data.md;
 its tables are what this script prints (rerun it, paste them there).
 
-Every target here is what a measurement hands rodnet: points with chord-length s, scaled to unit polyline
-length, with no sigma, no rod length and no clamp angle given (`rodnet.targets.synthetic`). `rodnet.design`
-(default settings) has to estimate all three and place every point on the rod itself. The truth the points
+Every target here is what a measurement hands rodnet: points with chord-length s and noise on every point,
+with no sigma, no rod length, no clamp and no clamp angle given (`rodnet.targets.synthetic`). `rodnet.design`
+(default settings) has to estimate all four and place every point on the rod itself. The truth the points
 came from (meta["truth"]) is used only for scoring.
 
 Two groups of targets, run side by side:
@@ -15,9 +15,12 @@ Two groups of targets, run side by side:
 2. the paper's chord protocol (Sec. 5.1): `chord_protocol(seed, sigma)`, eta in {5, 10, 15} x sigma in
    {0.0005, 0.001, 0.002, 0.003}, seeds 0..N-1; one row per (eta, sigma) cell, medians over the seeds.
 
-How to read the columns (all distances in the target's units; e is a mean distance divided by the rod length):
-- e: rodnet's metric, the mean distance from the measured points to the designed deformed rod / its length.
-- e/floor = e * length / floor_distance, where floor_distance is the mean distance from the same points to the
+Every figure is scored from what the design wrote (`rodnet.report.write_outputs`: deformed_curve.csv), in the
+user's coordinates (the points as measured), by `rodnet.score`, which shares no code with the design; the truth
+is the clean curve where it was (docs/physics.md §5.5).
+How to read the columns (all distances in the user's units):
+- e: the mean distance from the measured points to the designed deformed curve (each at its nearest point).
+- e/floor = e / floor_distance, where floor_distance is the mean distance from the same points to the
   TRUE curve (each at its nearest point). 1.0: the design fits the points as well as the true curve does;
   below 1 it fits some of the noise; above 1.1 it is visibly worse than the truth (flagged).
 - e/1.2533σ: the paper's normalisation (1.2533 sigma = E|noise| at exact arc length). With nearest-point
@@ -45,6 +48,7 @@ import math
 import os
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -57,8 +61,9 @@ from tqdm import tqdm  # noqa: E402
 
 import rodnet  # noqa: E402
 from rodnet.gradients import hermite_curve  # noqa: E402
-from rodnet.report import natural_shape  # noqa: E402
-from rodnet.targets.geometry import distance_to_polyline  # noqa: E402
+from rodnet.report import natural_shape, write_outputs  # noqa: E402
+from rodnet.score import distances, score_run  # noqa: E402
+from rodnet.targets import frame_of, user_points  # noqa: E402
 from rodnet.targets.synthetic import camera_points, chord_protocol  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -83,25 +88,36 @@ def deformed_dense(res, n: int = 4001) -> np.ndarray:
 
 
 def score(group: str, label: str, target, eta: float, **info) -> tuple[dict, object]:
-    """Design the target and score it against its truth: one raw row."""
+    """Design the target, write its outputs and score what was written, in the user's (the file's)
+    coordinates, with `rodnet.score` against the truth where it was: one raw row."""
     truth = target.meta["truth"]
     res = rodnet.design(target, eta)
-    curve = deformed_dense(res)
-    truth_dist = float(distance_to_polyline(truth["clean_dense"], curve).mean())
-    floor = truth["floor_distance"]
-    sig = truth["sigma"]
+    frame = frame_of(target)
+    measured = user_points(target)
+    clean = frame.to_user(truth["clean_dense"])  # the clean curve where it was (the frame maps it exactly)
+    with tempfile.TemporaryDirectory() as tmp:
+        m = write_outputs(res, target, tmp)
+        written = score_run(tmp, measured, clean=clean)
+    unit = 1.0 / frame.factor  # user units per design unit
+    floor = float(distances(measured, clean).mean())
+    sig = truth["sigma"] * unit
+    truth_dist = written["truth"]
+    e = written["e"]
+    length = m["length"]
+    res_e_theory = None if m["e_theory"] is None else m["e_theory"]
+    res_e_direct = None if m["e_direct"] is None else m["e_direct"]
     row = dict(group=group, label=label, name=target.name, eta=eta, **info,
                n_points=len(target.points), sigma_true=sig, floor_distance=floor,
-               e=res.e, e_over_floor=res.e * res.length / floor, e_over_paper=res.e / (FLOOR * sig),
+               e=e, e_over_floor=e / floor, e_over_paper=e / (FLOOR * sig),
                truth_distance=truth_dist, truth_over_sigma=truth_dist / sig,
-               truth_over_px=truth_dist / truth["px"] if "px" in truth else float("nan"),
-               sigma_estimated=res.sigma_estimated,
-               sigma_ratio=(res.sigma_estimated / sig) if res.sigma_estimated is not None else float("nan"),
-               length=res.length, length_true=truth["length"], length_error=res.length / truth["length"] - 1,
+               truth_over_px=truth_dist / (truth["px"] * unit) if "px" in truth else float("nan"),
+               sigma_estimated=m["sigma_estimated"],
+               sigma_ratio=(m["sigma_estimated"] / sig) if m["sigma_estimated"] is not None else float("nan"),
+               length=length, length_true=truth["length"] * unit, length_error=length / (truth["length"] * unit) - 1,
                length_source=res.length_source, theta0=res.theta0, theta0_true=truth["theta0"],
-               e_theory=res.e_theory, e_direct=res.e_direct,
-               e_theory_over_floor=_ratio(res.e_theory, res.length, floor),
-               e_direct_over_floor=_ratio(res.e_direct, res.length, floor),
+               e_theory=res_e_theory, e_direct=res_e_direct,
+               e_theory_over_floor=_ratio(res_e_theory, 1.0, floor),
+               e_direct_over_floor=_ratio(res_e_direct, 1.0, floor),
                iterations=res.iterations, converged=bool(res.converged), stop_reason=res.stop_reason,
                chosen=res.chosen, stable=res.stable, reached=res.reached, warning=res.warning or "",
                wall_time_s=res.wall_time_s)
