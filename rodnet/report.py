@@ -99,6 +99,9 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
              clamp=[float(v) for v in frame.origin], clamp_source=frame.clamp_source,
              theta0=result.theta0, theta0_source=result.theta0_source,
              chosen=result.chosen, events=list(result.events), frame=frame.as_dict())
+    trace = {} if target is None else target.meta.get("trace") or {}
+    if trace:  # an image: how it was traced (the traced clamp in pixels, clamp_px, among it)
+        m["trace"] = {k: v for k, v in trace.items() if isinstance(v, (int, float, str, bool, list, tuple))}
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}
 

@@ -90,6 +90,8 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     refused (an image alone has no physical size). Other params (theta0, sigma, eta, length, name) are as
     for `from_points`; `scale` is refused (px_to_m is the image's scale).
 
+    The clamp: where the rod leaves the clamp's fixture when one is in view (trace info clamp_source "fixture";
+    `trace_image`), else estimated by the fit like any file's.
     meta["trace"] reports the tracing: traced_length_px (the traced centreline's length in pixels),
     traced_length (the same in the user's units: metres with px_to_m, else pixels), n_points,
     stroke_width_px, threshold (the method used), units and per_px (the user's units per pixel), with the rest
@@ -111,6 +113,8 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
                                min_area_fraction=min_area_fraction, return_info=True)
     params.setdefault("name", f"image:{path}")
     physical = px_to_m is not None
+    if info.get("clamp_source") == "fixture" and "clamp" not in params:
+        params["clamp"] = info["clamp"]  # where the rod leaves the fixture in view: the clamp is seen, not guessed
     target = from_points(points, units="physical" if physical else "unit", scale=1.0, **params)
     per_px = float(px_to_m) if physical else 1.0  # the user's units per pixel: metres, or pixels
     info.update(units="physical" if physical else "unit", per_px=per_px,
