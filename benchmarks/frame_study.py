@@ -92,6 +92,26 @@ def hang(out: Path, m: dict, eta: float, scale: float) -> np.ndarray:
     return np.stack((sol.x[0].numpy(), sol.y[0].numpy()), 1)
 
 
+def exact_rows(work: Path) -> list[str]:
+    """Exact data: a rod kappa0 = 3 sin 4s - 1 at eta = 10 hung by scipy's solve_bvp (`rodnet.reference`),
+    101 points at exact positions from the clamp at (0.2, 0.1), clamp angle 0.3; and the paper's clean random
+    target. The design must call itself converged (exit 0) when its residual is at the model's resolution."""
+    from rodnet.reference import bvp_reference
+
+    s = np.linspace(0.0, 1.0, 101)
+    q = bvp_reference(lambda u: 3.0 * np.sin(4.0 * u) - 1.0, 10.0, theta0=0.3, tol=1e-10)(s)
+    cases = {"solve_bvp rod, eta = 10": (np.stack((q[4], q[5]), 1) + [0.2, 0.1], 10.0),
+             "clean random target (seed 0)": (random_target(seed=0, n_points=101).points, 10.0)}
+    lines = ["| exact data | converged | exit status | stop | RMS residual | e (file units) |",
+             "|---|---|---|---|---|---|"]
+    for label, (pts, eta) in cases.items():
+        m, out, path = run(pts, eta, work, label.split()[0] + "_exact")
+        rms = (m["loss"] / 2.0) ** 0.5  # loss = mean |r_i|^2 in the file's units
+        lines.append(f"| {label} | {m['converged']} | {0 if m['converged'] else 2} | {m['stop_reason']} | "
+                     f"{rms:.2g} | {score_run(out, path)['e']:.2g} |")
+    return lines
+
+
 def table(rows: list[dict], by: str) -> list[str]:
     lines = [f"| {by} | targets | converged | median e / sigma | median truth / sigma | worst truth / sigma | "
              "median hung on the user's rod / sigma | median length error |", "|---|---|---|---|---|---|---|---|"]
@@ -122,13 +142,15 @@ def main(argv=None) -> int:
                         print(f"{variant[:24]:24s} eta={eta:g} sigma={sigma:g} seed={seed}: e/sigma={r['e']:.3f} "
                               f"truth/sigma={r['truth']:.3f} converged={r['converged']} ({r['time']:.1f} s)",
                               flush=True)
+        exact = exact_rows(work)
     ours = [r for r in rows if r["variant"].startswith("rodnet")]
     text = ["# The user's frame: designs scored from what a run wrote", "",
             f"`python benchmarks/frame_study.py --seeds {args.seeds}`: the paper's protocol with noise on every point, "
             "as points files through `scripts/train.py target=file`, scored by `rodnet.score` in the file's "
             "coordinates (benchmarks/frame_study.py says how). Floors: e about 0.80 sigma, truth 0.", "",
             "## rodnet, by noise level (eta 5, 10, 15 pooled)", "", *table(ours, "sigma"), "",
-            "## One cause at a time put back (all cells pooled)", "", *table(rows, "variant"), ""]
+            "## One cause at a time put back (all cells pooled)", "", *table(rows, "variant"), "",
+            "## Exact data", "", *exact, ""]
     print("\n".join(text))
     if not args.no_write:
         out = ROOT / "docs" / "results" / "frame.md"
