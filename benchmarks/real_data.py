@@ -120,7 +120,8 @@ def score(group: str, label: str, target, eta: float, **info) -> tuple[dict, obj
                e_direct_over_floor=_ratio(res_e_direct, 1.0, floor),
                iterations=res.iterations, converged=bool(res.converged), stop_reason=res.stop_reason,
                chosen=res.chosen, stable=res.stable, reached=res.reached, warning=res.warning or "",
-               wall_time_s=res.wall_time_s)
+               wall_time_s=res.wall_time_s,
+               at_direct=res.e_direct is not None and abs(res.e - res.e_direct) <= 1e-9 * res.e)
     row["flags"] = flags(row["e_over_floor"], row["sigma_ratio"], row["converged"], bool(row["warning"]))
     return row, res
 
@@ -332,8 +333,7 @@ def main(argv=None) -> int:
         "flags: F e/floor > 1.1, S σ̂/σ outside 0.7-1.4, C not converged, W verify_design warning.",
     ]
     rows = cam_rows + chord_rows
-    at_init = [r for r in rows if r["iterations"] == 0 and r["e_direct"] is not None
-               and abs(r["e"] - r["e_direct"]) <= 1e-9 * r["e"]]
+    at_init = [r for r in rows if r["iterations"] == 0 and r["at_direct"]]
     design_time = sum(r["wall_time_s"] for r in rows)
     md += ["", "## Notes (computed from this run)", "",
            f"- {len(at_init)} of {len(rows)} designs stopped at iteration 0 with e == e_direct: the initial "
