@@ -81,7 +81,8 @@ def _node_cotangents(saved: _Saved, grad_out: torch.Tensor):
     with torch.enable_grad():
         x, y, th = (v.detach().requires_grad_(True) for v in (sol.x, sol.y, sol.theta))
         curve = hermite_curve(h, x, y, th, saved.s_query)
-        return torch.autograd.grad(curve, (x, y, th), grad_out)
+        # <curve, grad_out> as a scalar: a tensor grad_outputs makes torch import sympy (~0.5 s) on first use.
+        return torch.autograd.grad((curve * grad_out).sum(), (x, y, th))
 
 
 def _flip_cumsum(v: torch.Tensor) -> torch.Tensor:

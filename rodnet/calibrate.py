@@ -48,7 +48,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from scipy.integrate import cumulative_trapezoid
-from scipy.stats import t as student_t
 
 from .gradients import hermite_curve, project_feet
 from .io_kappa import read_natural_curvature
@@ -504,6 +503,8 @@ def _fit_group(group: _Group, x0: np.ndarray, u0: np.ndarray, theta0: np.ndarray
 
 
 def _result(group: _Group, i: int, out: dict, wall: float) -> CalibrationResult:
+    from scipy.stats import t as student_t  # here, not at the top: `import rodnet` must not load scipy.stats
+
     state, jac = out["state"], out["jac"][i]
     free = group.free
     names = tuple(n for n, f in zip(PARAMETERS, free) if f)

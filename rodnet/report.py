@@ -122,15 +122,36 @@ def _write_shapes(result: DesignResult, target: Target, out: Path) -> None:
 
 
 # -- figures -----------------------------------------------------------------------------------------------
-def _figure(size):
+def _figure(size, top: float = 0.15, left: float = 0.8, bottom: float = 0.55, right: float = 0.15,
+            constrained: bool = False):
+    """A Figure of `size` (w, h) inches whose axes area has fixed margins (inches) for tick labels, axis labels
+    and a title of `top`. Why fixed: a layout engine measures every text by drawing it once more, which doubles
+    the cost of a small figure; these figures have known texts, so their margins are known too."""
     from matplotlib.figure import Figure
 
-    return Figure(figsize=size, layout="constrained")
+    if constrained:
+        return Figure(figsize=size, layout="constrained")
+    w, h = size
+    fig = Figure(figsize=size)
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
+    return fig
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    fig.savefig(path, dpi=dpi)
+    """Save `fig` to path; a PNG is compressed fast (zlib level 1: a few more bytes, a third of the time)."""
+    png = str(path).lower().endswith(".png")
+    fig.savefig(path, dpi=dpi, **(dict(pil_kwargs={"compress_level": 1}) if png else {}))
     return Path(path)
+
+
+def _pixels(fig, dpi: int = 80) -> np.ndarray:
+    """The figure drawn to an (H, W, 3) uint8 array, without pyplot (TensorBoard's add_figure needs pyplot)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
 def shape_title(result: DesignResult, name: str) -> str:
@@ -149,7 +170,7 @@ def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray |
     clean: the noise-free points (n, 2) when they are known and differ from the measured ones (a generated
     target, or points before the noise a run added); otherwise no clean curve is drawn.
     """
-    fig = _figure((5.5, 4.8))
+    fig = _figure((5.5, 4.8), top=0.5 if "\n" in title else 0.35 if title else 0.15)
     ax = fig.subplots()
     ax.plot(measured[:, 0], measured[:, 1], ".", color="k", ms=3, label="measured")
     if clean is not None and not (clean.shape == measured.shape and np.array_equal(clean, measured)):
@@ -203,9 +224,9 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
     true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §6.2). A run of few
     iterations (0 included) is drawn with markers, so one point still shows.
     """
-    from matplotlib.ticker import MaxNLocator
+    from matplotlib.ticker import LogFormatter, MaxNLocator
 
-    fig = _figure((5.5, 3.6))
+    fig = _figure((5.5, 3.6), top=0.35 if title else 0.15)
     ax = fig.subplots()
     it = np.asarray(history["iteration"], dtype=float)
     style = dict(marker="o", ms=4) if len(it) <= 30 else {}
@@ -219,18 +240,21 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
     if len(it) <= 1:
         ax.set_xlim(-1.0, 1.0)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    # Plain '1e-06' tick labels: the default (mathtext 10^-6) parses TeX, ~0.2 s more for the first figure.
+    ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+    ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
     ax.set_xlabel("iteration")
     ax.set_ylabel("loss = mean |r|^2,  e = mean |r| / S")
     ax.set_title(title, fontsize=9)
     ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    ax.grid(alpha=0.3)
     return fig
 
 
 def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", measured=None) -> Path:
     """Natural (dashed) and deformed (solid) shape, and kappa0(s), side by side, saved to path."""
     nat = natural_shape(s, kappa0, theta0, (x[0], y[0]))
-    fig = _figure((10, 4.2))
+    fig = _figure((10, 4.2), constrained=True)  # simulate's one figure: its title is the caller's
     ax, bx = fig.subplots(1, 2)
     ax.plot(nat[:, 0], nat[:, 1], "--", color="tab:blue", label="natural shape")
     ax.plot(x, y, "-", color="tab:green", lw=2, label="deformed under its loads")
@@ -261,7 +285,8 @@ class TensorBoardCallback(Callback):
       others (the scheduled learning rate of Adam, the accepted line-search step of L-BFGS), from iteration 1;
     - `solver/newton_iterations` of the warm-started forward solve, and `solver/residual` only where it is
       not zero;
-    - the shape and kappa0 figures every `every` iterations and at the end, and an hparams summary.
+    - the shape and kappa0 figures every `every` iterations (k, 2k, ...; not iteration 0, whose figure would
+      only delay the first step) and at the end, and an hparams summary.
 
     A run with no iterations (a baseline scored alone) gets its final scalars and figures at step 0.
     hparams: the run's settings to record (str/int/float/bool values); optimizer: its name, when the design
@@ -317,14 +342,14 @@ class TensorBoardCallback(Callback):
         for name, value in scalars.items():
             if value is not None and math.isfinite(value):
                 w.add_scalar(name, value, i)
-        if i % self.every == 0:
+        if i and i % self.every == 0:  # not at iteration 0: a run that stops there is drawn once, by on_end
             self._figures(record.iteration, record.curve, record.points, record.s_nodes, record.kappa0, record.e)
         self._last = record
 
     def _figures(self, step: int, curve, points, s_nodes, kappa0, e: float) -> None:
         fig = shape_figure(curve, points, None, f"iteration {step}: e = {e:.3g}")
-        self.writer.add_figure("shape/deformed", fig, step)
-        self.writer.add_figure("shape/kappa0", kappa_figure(s_nodes, kappa0), step)
+        self.writer.add_image("shape/deformed", _pixels(fig), step, dataformats="HWC")
+        self.writer.add_image("shape/kappa0", _pixels(kappa_figure(s_nodes, kappa0)), step, dataformats="HWC")
 
     def on_end(self, result: DesignResult) -> None:
         last = self._last
@@ -334,7 +359,7 @@ class TensorBoardCallback(Callback):
             if self.points is not None:
                 self._figures(0, result.curve.numpy(), self.points, result.s.numpy(), result.kappa0.numpy(),
                               result.e)
-        elif last.iteration % self.every:
+        elif last.iteration == 0 or last.iteration % self.every:
             self._figures(last.iteration, last.curve, last.points, last.s_nodes, last.kappa0, last.e)
         hp = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in self.hparams.items()}
         hp.update(surrogate=result.surrogate, optimizer=result.optimizer, eta=result.eta,

@@ -88,7 +88,9 @@ def parameter_jacobian(kappa0: torch.Tensor, scene: Scene, s: torch.Tensor, solu
         v = torch.zeros_like(pos, requires_grad=True)
         inputs = {"eta": eta, "theta0": theta0, "kappa": t}
         want = [k for k in WRT if k in wrt]
-        grads = torch.autograd.grad(pos, [inputs[k] for k in want], v, create_graph=True, allow_unused=True)
+        # The vector-Jacobian product as the gradient of a scalar: a tensor grad_outputs makes torch import sympy
+        # (about 0.5 s, once per process) to check its shape.
+        grads = torch.autograd.grad((pos * v).sum(), [inputs[k] for k in want], create_graph=True, allow_unused=True)
         cols = dict.fromkeys(WRT)
         for k, g in zip(want, grads):
             if g is not None and g.requires_grad:

@@ -265,4 +265,4 @@ def test_tensorboard_records_a_from_scratch_run(tmp_path):
     np.testing.assert_allclose([v for _, v in scalars["floor/loss_over_floor"]],
                                np.array(r.history["loss"]) / (2 * SIGMA**2), rtol=1e-6)
     assert len(scalars["grad_norm"]) == 8 and all(v > 0 for _, v in scalars["grad_norm"])
-    assert [e.step for e in acc.Images("shape/deformed")] == [0, 3, 6, 7]  # every 3, and the last
+    assert [e.step for e in acc.Images("shape/deformed")] == [3, 6, 7]  # every 3 (not at 0), and the last
