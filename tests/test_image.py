@@ -2,7 +2,9 @@
 
 Every image is made here by `render_stroke`: a known smooth curve drawn as an anti-aliased round-capped pen
 stroke, then blurred, lit unevenly (0.55 to 1 across the page and a vignette, warm tint), noised and JPEG
-compressed, with ink specks and a spur bump on the stroke.
+compressed, with ink specks and a spur bump on the stroke. The photos of a clamped rod draw the rod that
+scipy's `solve_bvp` (tests/oracles.py, independent of rodnet) finds hanging under gravity, with the clamp's
+fixture in view: a dark block whose face the rod leaves at its clamped end.
 """
 
 from __future__ import annotations
@@ -11,11 +13,12 @@ import io
 
 import numpy as np
 import pytest
+from oracles import bvp_oracle
 from PIL import Image
 
 from rodnet.targets import make_target
 from rodnet.targets.geometry import chord_length, distance_to_polyline
-from rodnet.targets.image import render_stroke, trace_image
+from rodnet.targets.image import fixture_corners, inside_polygon, render_stroke, trace_image
 
 SHAPE = (720, 720)
 CURVES = {  # C- and U-shaped, a near-corner, a random smooth curve
@@ -238,3 +241,88 @@ def test_a_jpeg_file_reads_as_well_as_the_array(tmp_path):
     (tmp_path / "r.jpg").write_bytes(buf.getvalue())
     pts = trace_image(tmp_path / "r.jpg", n_points=201)
     assert rms_over_length(pts, truth, length) <= 1e-3
+
+
+# -- large photos: a coarser working image, the centreline at full resolution -----------------------------
+
+@pytest.mark.parametrize("name", sorted(CURVES))
+def test_a_photo_traced_on_a_coarser_working_image_is_as_accurate(name):
+    """The bounds of the full-resolution trace above, with the threshold and skeleton at a third of the size."""
+    img, truth, length = photo(name)
+    pts, info = trace_image(img, n_points=201, work_scale=3, return_info=True)
+    assert info["work_scale"] == 3
+    rms = rms_over_length(pts, truth, length)
+    assert rms <= 1e-3 and abs(info["traced_length_px"] / length - 1) <= 2e-3, (rms, info["traced_length_px"] / length)
+    assert np.linalg.norm(pts[0] - truth[0]) <= 2.0 and np.linalg.norm(pts[-1] - truth[-1]) <= 2.0
+    assert info["stroke_width_px"] == pytest.approx(7.0, abs=2.0)
+
+
+def test_a_thick_marker_on_a_coarser_working_image_is_traced_to_its_centreline():
+    img, truth, length = photo("letter_u", width_px=21.0)
+    pts, info = trace_image(img, n_points=201, work_scale=4, return_info=True)
+    assert info["stroke_width_px"] == pytest.approx(21.0, abs=3.0)
+    assert rms_over_length(pts, truth, length) <= 1e-3
+    assert info["traced_length_px"] == pytest.approx(length, rel=0.005)
+
+
+def test_a_large_photo_chooses_its_working_scale_and_shows_progress(tmp_path, capsys):
+    img, truth = render_stroke(CURVES["random-1"](), shape=(2200, 2200), width_px=25.0, margin_px=150, specks=5,
+                               jpeg_quality=None, seed=3)
+    path = save_jpeg(tmp_path / "big.jpg", img)
+    length = chord_length(truth)[-1]
+    pts, info = trace_image(path, n_points=201, progress=True, return_info=True)
+    assert info["work_scale"] == 2 and info["image_shape"] == [2200, 2200]  # 4.8 MP: about 1.2 MP to work on
+    assert rms_over_length(pts, truth, length) <= 1e-3
+    assert info["traced_length_px"] == pytest.approx(length, rel=2e-3)
+    assert "trace" in capsys.readouterr().err  # the bar, on stderr
+    with pytest.raises(ValueError, match="work_scale must be None or an integer >= 1"):
+        trace_image(img, work_scale=0)
+
+
+# -- the clamp's fixture in view ------------------------------------------------------------------------------
+
+FIXTURE = (70.0, 110.0)  # depth and height of the block, px
+RODS = {"straight": (lambda s: 0.0 * s, 0.0), "curved": (lambda s: 1.5 + 2.0 * s, 0.3)}  # kappa0, theta0
+
+
+def clamped_rod_photo(shape: str, fixture=FIXTURE):
+    """(image, drawn centreline from the clamp, block corners) of a rod of eta = 10 hanging from its clamp."""
+    key = ("rod", shape, fixture)
+    if key not in _CACHE:
+        kappa0, theta0 = RODS[shape]
+        q = bvp_oracle(kappa0, 10.0, theta0=theta0, n_eta=12, tol=1e-8)(np.linspace(0.0, 1.0, 2001))
+        img, truth = render_stroke(np.stack((q[4], q[5]), axis=1), shape=(720, 960), width_px=9.0, margin_px=90,
+                                   fixture=fixture, specks=4, seed=4, jpeg_quality=80)
+        _CACHE[key] = img, truth, None if fixture is None else fixture_corners(truth, *fixture)
+    return _CACHE[key]
+
+
+@pytest.mark.parametrize("work_scale", [None, 2])
+@pytest.mark.parametrize("shape", sorted(RODS))
+def test_the_clamp_is_where_the_rod_leaves_its_fixture(shape, work_scale):
+    img, truth, block = clamped_rod_photo(shape)
+    pts, info = trace_image(img, n_points=201, work_scale=work_scale, return_info=True)
+    assert info["clamp_source"] == "fixture"
+    assert np.linalg.norm(pts[0] - truth[0]) <= 2.0, (pts[0], truth[0])  # the true clamp: the block's face
+    assert inside_polygon(pts, block).max() <= 0.5  # no traced point inside the fixture
+    assert np.allclose(info["clamp"], pts[0]) and np.allclose(info["clamp_px"], (-pts[0, 1], pts[0, 0]))
+    length = chord_length(truth)[-1]
+    assert rms_over_length(pts, truth, length) <= 1e-3
+    assert np.linalg.norm(pts[-1] - truth[-1]) <= 2.0
+    assert info["traced_length_px"] == pytest.approx(length, rel=3e-3)
+
+
+def test_the_fixture_end_is_the_clamp_even_when_the_free_end_is_higher(tmp_path):
+    img, truth, _ = clamped_rod_photo("curved")
+    assert -truth[-1, 1] < -truth[0, 1]  # the free end is the top-most: without the fixture it would be the clamp
+    bare, bare_truth, _ = clamped_rod_photo("curved", fixture=None)
+    _, info = trace_image(bare, return_info=True)
+    assert info["clamp_source"] == "stroke end" and np.linalg.norm(info["clamp_px"] - bare_truth[-1][::-1] *
+                                                                   (-1, 1)) <= 2.0
+    px_to_m = 2.5e-4
+    target = make_target("image", path=str(save_jpeg(tmp_path / "rod.jpg", img, quality=85)), px_to_m=px_to_m,
+                         units="physical")
+    trace = target.meta["trace"]
+    assert trace["clamp_source"] == "fixture"
+    assert np.linalg.norm(np.array(trace["clamp"]) / px_to_m - truth[0]) <= 2.0  # in metres, the points' frame
+    assert np.linalg.norm(np.array(trace["clamp_px"]) - (-truth[0, 1], truth[0, 0])) <= 2.0  # (row, col)

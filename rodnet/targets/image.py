@@ -1,9 +1,13 @@
 """A photo or scan of one dark stroke on light paper -> an ordered polyline from the clamped end.
 
 Pipeline (`trace_image`), built for what a phone camera gives (blur, lighting that varies across the page,
-sensor noise, JPEG):
+sensor noise, JPEG), at any size up to a phone's 36 megapixels:
 
-1. Grey levels, lightly denoised (a Gaussian of `denoise_px`, 1 px: sensor noise and JPEG blocks).
+1. Grey levels. A large image is first averaged down by an integer `work_scale` f to about a megapixel, so that
+   the stroke is a few pixels wide there (f = 1, the image itself, up to about 1.2 megapixels): steps 2-4 run
+   on that working image, which is where the time and memory of a full-size photo went; step 5 goes back to
+   full resolution near the stroke only. A light Gaussian (`denoise_px`, 1 px of the image) removes sensor
+   noise and JPEG blocks.
 2. Threshold, by `method`: "flatten" (default) divides the image by its paper background, a grey closing
    of `background_px` (wider than the stroke, so the stroke is not in it) smoothed, which removes uneven
    lighting, vignetting and colour casts, then takes Otsu's level on the flattened image; "sauvola" is a
@@ -12,34 +16,43 @@ sensor noise, JPEG):
 3. Clean-up of the dark mask: a closing by a 3x3 square, holes inside the stroke filled (a hole would make a
    loop in the skeleton), then connected components: the largest is the stroke, others under
    `min_area_fraction` of its area are specks (ignored), larger ones are a second stroke (refused).
-4. Skeleton (scikit-image) and its pixel graph (skan); the longest geodesic path between two free ends is
-   kept, which prunes the spurs that bumps and noise leave.
-5. The path is resampled at 1 px, smoothed along its length by a Gaussian of `smooth_px` (it removes the
-   pixel staircase; the ends are padded by point reflection so they do not shrink), and each end is
-   rebuilt: its last half-width is dropped (thinning is unreliable in the cap), then it is extended along the
-   end tangent to where the image crosses the threshold (the tip of the stroke) less the local half-width
-   (measured across the stroke near that end), i.e. to the centre of a round pen cap: the traced length is
-   the drawn centreline's.
+4. Skeleton (scikit-image) and its 8-connected pixel graph; the longest geodesic path between two free ends
+   is kept, which prunes the spurs that bumps and noise leave. A clamp's fixture in view (a dark block at
+   one end, much wider than the stroke) is what survives an opening of the mask by a disc of twice the
+   stroke's half-width; its end of the stroke is the clamped one.
+5. At full resolution: the path is resampled at 1 px and, when f > 1, moved onto the centre between the
+   stroke's two edges (threshold crossings along the normal, twice), then smoothed along its length by a
+   Gaussian of `smooth_px` (it removes the pixel staircase; the ends are padded by point reflection so they do
+   not shrink). A free end is rebuilt: its last half-width is dropped (thinning is unreliable in the cap),
+   then it is extended along the end tangent to where the image crosses the threshold (the tip of the
+   stroke) less the local half-width (measured across the stroke near that end), i.e. to the centre of a
+   round pen cap: the traced length is the drawn centreline's. An end in a fixture is cut where the rod
+   leaves it instead: the centreline, extended from outside the fixture, meets the fixture's face, found by
+   two rays that run alongside the stroke, just outside its edges, until they reach the dark block.
 6. Uniform resampling in chord length, x to the right and y up (image rows grow downwards), times `px_to_m`.
 
 Limitations: a stroke that crosses or touches itself (a loop, the cross pattern, letter_a) has no unique
 order at the crossing, and a closed stroke has no free end; both are refused or traced along the longest
-path only. Strokes wider than about a third of `background_px` need a larger `background_px`.
+path only. Strokes wider than about a third of `background_px` need a larger `background_px`. A fixture must
+be at least about four stroke widths across to be told from the stroke.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, map_coordinates
-from scipy.sparse.csgraph import dijkstra
 
 from .geometry import chord_length, resample_uniform
 
 METHODS = ("flatten", "sauvola", "otsu")
 MIN_SIDE_PX = 16  # an image smaller than this on a side cannot hold a stroke with two free ends
+WORK_PIXELS = 1.2e6  # steps 2-4 run on about this many pixels (the image averaged down by an integer factor)
+MIN_WORK_WIDTH_PX = 3.0  # ... unless the stroke is thinner than this there: then on a finer working image
+PROGRESS_PIXELS = 4e6
+  # progress=None shows a bar for images larger than this
 
 
 SIGNATURES = {b"\x89PNG\r\n\x1a\n": "PNG", b"\xff\xd8\xff": "JPEG", b"II*\x00": "TIFF", b"MM\x00*": "TIFF",
@@ -48,8 +61,6 @@ SIGNATURES = {b"\x89PNG\r\n\x1a\n": "PNG", b"\xff\xd8\xff": "JPEG", b"II*\x00": 
 
 def _read(path) -> np.ndarray:
     """The pixels of an image file, or a ValueError that says what is wrong with the file itself."""
-    from skimage import io
-
     name = os.fspath(path)
     if isinstance(name, bytes):
         name = os.fsdecode(name)
@@ -63,6 +74,17 @@ def _read(path) -> np.ndarray:
     with open(name, "rb") as fh:
         head = fh.read(16)
     kind = next((k for sig, k in SIGNATURES.items() if head.startswith(sig)), None)
+    if kind in ("JPEG", "PNG"):  # Pillow decodes these without imageio's copies (a 36 MP photo is 108 MB as RGB)
+        from PIL import Image
+
+        try:
+            with Image.open(name) as im:
+                if im.mode in ("RGB", "L"):
+                    return np.asarray(im)
+        except Exception:  # noqa: S110 - a damaged file gets skimage's try and its message below
+            pass
+    from skimage import io
+
     try:
         with warnings.catch_warnings():  # imageio's legacy plugins warn about themselves while it probes
             warnings.simplefilter("ignore", DeprecationWarning)
@@ -77,23 +99,72 @@ def _read(path) -> np.ndarray:
                          f"decode (truncated or damaged?): {type(exc).__name__}: {reason}") from None
 
 
-def _grey(image) -> np.ndarray:
-    from skimage.color import rgb2gray
-    from skimage.util import img_as_float
+RGB_TO_GREY = (0.2125, 0.7154, 0.0721)  # skimage's rgb2gray (ITU-R BT.709 luma)
 
+
+def _grey(image, dtype=np.float64) -> np.ndarray:
+    """(H, W) grey levels in [0, 1] of `dtype`; 8- and 16-bit colour is converted a channel at a time, so that
+    a 36 MP photo never exists as (H, W, 3) floats."""
     if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__"):
         image = _read(image)
     arr = np.asarray(image)
     if arr.dtype == object or arr.size == 0:
         raise ValueError(f"image must be a non-empty numeric array, got dtype {arr.dtype} shape {arr.shape}")
-    img = img_as_float(arr.astype(np.float64) if arr.dtype == bool else arr)
-    if img.ndim == 3:
-        img = rgb2gray(img[..., :3]) if img.shape[-1] >= 3 else img[..., 0]
+    if arr.ndim == 3 and arr.shape[-1] >= 3 and arr.dtype in (np.uint8, np.uint16):
+        scale = 1.0 / np.iinfo(arr.dtype).max
+        img = arr[..., 0].astype(dtype) * dtype(RGB_TO_GREY[0] * scale)
+        for k in (1, 2):
+            img += arr[..., k].astype(dtype) * dtype(RGB_TO_GREY[k] * scale)
+    else:
+        from skimage.color import rgb2gray
+        from skimage.util import img_as_float
+
+        img = img_as_float(arr.astype(np.float64) if arr.dtype == bool else arr)
+        if img.ndim == 3:
+            img = rgb2gray(img[..., :3]) if img.shape[-1] >= 3 else img[..., 0]
     if img.ndim != 2:
         raise ValueError(f"image must be 2-D grey or RGB(A), got shape {arr.shape}")
+    img = np.asarray(img, dtype=dtype)
     if not np.isfinite(img).all():
         raise ValueError("image has NaN or inf grey levels")
-    return np.asarray(img, dtype=np.float64)
+    return img
+
+
+def _pixels_of(image) -> int:
+    """rows x cols of an image file (from its header) or array, without decoding it; 0 if unknown."""
+    if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__"):
+        try:
+            from PIL import Image
+
+            with Image.open(os.fspath(image)) as im:
+                return int(im.size[0] * im.size[1])
+        except Exception:  # not for Pillow: _read says what is wrong with it
+            return 0
+    shape = np.shape(image)
+    return int(shape[0] * shape[1]) if len(shape) >= 2 else 0
+
+
+def _grey_u8(image) -> np.ndarray | None:
+    """(H, W) uint8 grey (BT.709 luma, as `_grey`) of an 8-bit RGB or grey file or array, converted by Pillow in
+    C (a 36 MP photo: 36 MB, against 144 MB as float32 and 864 MB as float64 RGB); None for anything else."""
+    from PIL import Image
+
+    try:
+        if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__"):
+            with Image.open(os.fspath(image)) as im:
+                if im.mode not in ("RGB", "L"):
+                    return None
+                im.load()
+                return np.asarray(im if im.mode == "L" else im.convert("L", matrix=(*RGB_TO_GREY, 0.0)))
+        arr = np.asarray(image)
+        if arr.dtype != np.uint8 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[-1] in (3, 4))):
+            return None
+        if arr.ndim == 2:
+            return arr
+        im = Image.fromarray(np.ascontiguousarray(arr[..., :3]))
+        return np.asarray(im.convert("L", matrix=(*RGB_TO_GREY, 0.0)))
+    except Exception:  # Pillow cannot: `_grey` reads it or says what is wrong
+        return None
 
 
 def _odd(n: float) -> int:
@@ -101,34 +172,104 @@ def _odd(n: float) -> int:
     return n + 1 - n % 2
 
 
-def _field(g: np.ndarray, method: str, threshold, background_px) -> tuple[np.ndarray, np.ndarray | float, str]:
-    """(field, level, name): the curve is where field < level (level a number or a per-pixel array)."""
-    from scipy.ndimage import gaussian_filter, maximum_filter, minimum_filter
+def _smooth_background(closed: np.ndarray, sigma: float) -> np.ndarray:
+    """A Gaussian of `sigma` px of a smooth image, computed on a grid decimated by ~sigma / 3 and interpolated
+    back: the background varies on the scale of its window, and a full-size Gaussian that wide was most of the
+    tracing time."""
+    from scipy.ndimage import gaussian_filter, map_coordinates
+
+    d = max(1, int(sigma / 3))
+    if d == 1:
+        return gaussian_filter(closed, sigma, mode="reflect")
+    small = gaussian_filter(closed[::d, ::d], sigma / d, mode="reflect")
+    rows, cols = closed.shape
+    out = np.empty_like(closed)
+    cc = np.arange(cols) / d
+    for r0 in range(0, rows, 256):  # in strips: the coordinate arrays stay small
+        rr = np.arange(r0, min(r0 + 256, rows)) / d
+        q = np.meshgrid(rr, cc, indexing="ij")
+        out[r0:r0 + len(rr)] = map_coordinates(small, q, order=1, mode="nearest")
+    return out
+
+
+def _field(g: np.ndarray, method: str, threshold, background_px):
+    """(field, level, name, background): the curve is where field < level (level a number or a per-pixel
+    array); field = g / background for "flatten" (background None otherwise)."""
+    from scipy.ndimage import maximum_filter, minimum_filter
     from skimage.filters import threshold_otsu, threshold_sauvola
 
     if threshold is not None:
-        return g, float(threshold), "fixed"
+        return g, float(threshold), "fixed", None
     if method == "otsu":
-        return g, float(threshold_otsu(g)), "otsu"
+        return g, float(threshold_otsu(g)), "otsu", None
     size = _odd(background_px if background_px is not None else max(31, min(g.shape) / 10))
     if method == "sauvola":
-        return g, threshold_sauvola(g, window_size=min(size, _odd(min(g.shape) - 2)), k=0.2), "sauvola"
+        level = threshold_sauvola(g, window_size=min(size, _odd(min(g.shape) - 2)), k=0.2)
+        return g, level, "sauvola", None
     # Paper background: a grey closing (max then min filter) removes every dark mark narrower than `size`.
     background = minimum_filter(maximum_filter(g, size=size, mode="reflect"), size=size, mode="reflect")
-    background = gaussian_filter(background, size / 4.0, mode="reflect")
-    flat = g / np.maximum(background, 1e-3)
-    return flat, float(threshold_otsu(flat)), "flatten"
+    background = np.maximum(_smooth_background(background, size / 4.0), 1e-3)
+    flat = g / background
+    return flat, float(threshold_otsu(flat)), "flatten", background
 
 
-def _exits(c: np.ndarray, p: np.ndarray, d: np.ndarray, t_max: float, step: float = 0.25) -> np.ndarray:
-    """Distance along each ray p[i] + t d[i] (row, col; unit d) at which c first rises through 0, (k,).
+class _Field:
+    """c(q) < 0 on the curve, at (row, col) positions q (2, k) of the full-resolution image, bilinear; outside
+    the image counts as paper (c > 0).
 
-    Linear between samples; t_max where the ray never leaves (c is bilinear between pixel centres). Outside
-    the image counts as paper, so a ray leaves there at the latest.
-    """
-    t = np.arange(0.0, t_max + step, step)
-    q = p[:, None, :] + t[None, :, None] * d[:, None, :]  # (k, nt, 2)
-    v = map_coordinates(c, q.reshape(-1, 2).T, order=1, mode="constant", cval=1.0).reshape(len(p), len(t))
+    f = 1: c is the working image's own field - level. f > 1: c = grey / background - level at full
+    resolution (grey uint8 or float), the background and a per-pixel level taken from the working image
+    (pixel (i, j) there is the mean of rows i f .. i f + f - 1 and columns j f .. j f + f - 1)."""
+
+    def __init__(self, shape, c=None, grey=None, f: int = 1, background=None, level=0.0):
+        self.shape, self.c, self.grey, self.f = tuple(shape), c, grey, f
+        self.background, self.level = background, level
+        self.unit = 1.0 / 255.0 if grey is not None and grey.dtype == np.uint8 else 1.0
+
+    def _coarse(self, a: np.ndarray, q: np.ndarray) -> np.ndarray:
+        from scipy.ndimage import map_coordinates
+
+        return map_coordinates(a, (q - 0.5 * (self.f - 1)) / self.f, order=1, mode="nearest")
+
+    def _grey(self, q: np.ndarray) -> np.ndarray:
+        from scipy.ndimage import map_coordinates
+
+        v = map_coordinates(self.grey, q, output=np.float64, order=1, mode="constant", cval=np.nan)
+        return v * self.unit
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        from scipy.ndimage import map_coordinates
+
+        if self.c is not None:
+            return map_coordinates(self.c, q, order=1, mode="constant", cval=1.0)
+        return self.along(q.T[:, None, :], np.zeros((q.shape[1], 2)), np.zeros(1))[:, 0]
+
+    def along(self, p: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """c at p[i] + t[j] d[i], (k, nt). The background and level are taken once per ray, at p[i]: they vary
+        on the scale of the background window, far wider than a ray across the stroke."""
+        from scipy.ndimage import map_coordinates
+
+        q = (p.reshape(-1, 1, 2) + t[None, :, None] * d[:, None, :]).reshape(-1, 2).T
+        if self.c is not None:
+            return map_coordinates(self.c, q, order=1, mode="constant", cval=1.0).reshape(len(d), len(t))
+        v = self._grey(q).reshape(len(d), len(t))
+        at = p.reshape(-1, 2).T
+        if self.background is not None:
+            v /= self._coarse(self.background, at)[:, None]
+        v -= self._coarse(self.level, at)[:, None] if isinstance(self.level, np.ndarray) else self.level
+        return np.where(np.isnan(v), 1.0, v)
+
+
+def _exits(c, p: np.ndarray, d: np.ndarray, t_max: float, step: float = 0.25, t_min: float = 0.0) -> np.ndarray:
+    """Distance along each ray p[i] + t d[i] (row, col; unit d), t from t_min, at which c (a `_Field`, or a
+    function of q (2, k)) first rises through 0, (k,). Linear between samples; t_max where the ray never
+    leaves. Outside the image counts as paper, so a ray leaves there at the latest."""
+    t = np.arange(t_min, t_max + step, step)
+    if isinstance(c, _Field):
+        v = c.along(p, d, t)
+    else:
+        q = p[:, None, :] + t[None, :, None] * d[:, None, :]  # (k, nt, 2)
+        v = c(q.reshape(-1, 2).T).reshape(len(p), len(t))
     out = v >= 0
     first = np.where(out.any(axis=1), out.argmax(axis=1), len(t) - 1)
     i0 = np.maximum(first - 1, 0)
@@ -142,17 +283,23 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
-def _half_widths(c: np.ndarray, path: np.ndarray, idx: np.ndarray, t_max: float) -> np.ndarray:
-    """Half the width across the stroke at path[idx] (path at 1 px spacing), from the two edge crossings."""
-    lo, hi = np.clip(idx - 2, 0, len(path) - 1), np.clip(idx + 2, 0, len(path) - 1)
+def _normals(path: np.ndarray, idx: np.ndarray, k: int = 2) -> np.ndarray:
+    lo, hi = np.clip(idx - k, 0, len(path) - 1), np.clip(idx + k, 0, len(path) - 1)
     tangent = _unit(path[hi] - path[lo])
-    normal = np.stack((-tangent[:, 1], tangent[:, 0]), axis=1)
+    return np.stack((-tangent[:, 1], tangent[:, 0]), axis=1)
+
+
+def _half_widths(c, path: np.ndarray, idx: np.ndarray, t_max: float) -> np.ndarray:
+    """Half the width across the stroke at path[idx] (path at 1 px spacing), from the two edge crossings."""
+    normal = _normals(path, idx)
     p = path[idx]
     return 0.5 * (_exits(c, p, normal, t_max) + _exits(c, p, -normal, t_max))
 
 
 def _smooth(path: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing along a polyline, the ends padded by point reflection so they stay put."""
+    from scipy.ndimage import gaussian_filter1d
+
     if sigma <= 0 or len(path) < 3:
         return path
     k = min(len(path) - 1, int(4 * sigma) + 1)
@@ -162,7 +309,36 @@ def _smooth(path: np.ndarray, sigma: float) -> np.ndarray:
     return out[k:k + len(path)]
 
 
-def _rebuild_end(c: np.ndarray, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarray, float, float]:
+def _at_1px(path: np.ndarray) -> np.ndarray:
+    return resample_uniform(path, max(int(np.ceil(chord_length(path)[-1])) + 1, 5))
+
+
+def _centre(c, path: np.ndarray, hw: float, f: int, passes: int = 2) -> np.ndarray:
+    """Move a path (1 px spacing) found on a working image f times coarser onto the midpoint between the
+    stroke's two edges along the normal, at full resolution; each move is bounded by f + 1 px, the skeleton's
+    own uncertainty, so that a ray that runs along the stroke (a bend, a fixture) cannot drag it off."""
+    from scipy.ndimage import gaussian_filter1d
+
+    t_max = 2.0 * hw + 2.0 * f + 4.0
+    t_min = max(0.0, hw - 1.5 * f - 3.0)  # a solid stroke: no edge this close to its centre
+    path = _smooth(path, 2.0 * f)  # the working image's pixel staircase first: its steps are f px
+    stride = 2 if hw > 4 else 1  # rays at every other point: the shifts are smoothed over 4 px below
+    for _ in range(passes):
+        idx = np.arange(0, len(path), stride)
+        if idx[-1] != len(path) - 1:
+            idx = np.append(idx, len(path) - 1)
+        normal = _normals(path, idx, k=max(2, f))
+        right = _exits(c, path[idx], normal, t_max, step=0.5, t_min=t_min)
+        shift = np.clip(0.5 * (right - _exits(c, path[idx], -normal, t_max, step=0.5, t_min=t_min)), -f - 1.0,
+                        f + 1.0)
+        # The edges' noise varies from pixel to pixel along the path, the centre on the stroke's own scale:
+        # a 4 px Gaussian on the shifts drops the first (measured on the existing photos at work_scale 2-4).
+        shift = np.interp(np.arange(len(path)), idx, gaussian_filter1d(shift, 4.0 / stride, mode="nearest"))
+        path = _at_1px(path + shift[:, None] * _normals(path, np.arange(len(path)), k=max(2, f)))
+    return path
+
+
+def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarray, float, float]:
     """Rebuild the end at path[-1] (1 px spacing): drop the last half-width, go along the end tangent to the
     stroke's tip, back off by the local half-width. Returns (path, extension beyond the skeleton end, local
     half-width)."""
@@ -192,16 +368,96 @@ def _rebuild_end(c: np.ndarray, path: np.ndarray, hw: float, t_max: float) -> tu
     return new, float(chord_length(new)[-1] - old_end), local
 
 
+def _pixel_graph(skel: np.ndarray):
+    """(graph, coords): the skeleton's pixels (n, 2) row, col and their 8-neighbour graph (n, n) weighted by
+    the distance between pixel centres (1 or sqrt 2)."""
+    from scipy.sparse import coo_matrix
+
+    coords = np.argwhere(skel)
+    index = np.full((skel.shape[0] + 2, skel.shape[1] + 2), -1, dtype=np.int64)
+    index[coords[:, 0] + 1, coords[:, 1] + 1] = np.arange(len(coords))
+    i, j, w = [], [], []
+    for dr, dc in ((0, 1), (1, -1), (1, 0), (1, 1)):  # each pair once; the transpose adds the other way
+        nb = index[coords[:, 0] + 1 + dr, coords[:, 1] + 1 + dc]
+        ok = nb >= 0
+        i.append(np.flatnonzero(ok))
+        j.append(nb[ok])
+        w.append(np.full(int(ok.sum()), math.hypot(dr, dc)))
+    i, j, w = np.concatenate(i), np.concatenate(j), np.concatenate(w)
+    graph = coo_matrix((w, (i, j)), shape=(len(coords), len(coords))).tocsr()
+    return (graph + graph.T).tocsr(), coords.astype(np.float64)
+
+
+def _block_mean(g: np.ndarray, f: int) -> np.ndarray:
+    """The image averaged over f x f blocks (a last partial row or column of blocks is dropped)."""
+    rows, cols = (g.shape[0] // f) * f, (g.shape[1] // f) * f
+    out = np.empty((rows // f, cols // f))
+    for r0 in range(0, rows, 64 * f):  # in strips: no full-size float64 copy
+        part = g[r0:min(r0 + 64 * f, rows), :cols].astype(np.float64)
+        out[r0 // f:r0 // f + part.shape[0] // f] = part.reshape(part.shape[0] // f, f, cols // f, f).mean(axis=(1, 3))
+    return out
+
+
+def _fixture(stroke: np.ndarray, path_rc: np.ndarray, hw: float):
+    """Which end of path_rc (working pixels, ordered) lies in a fixture: (start, end) flags and the number of
+    path pixels from each end to where the path leaves it. The fixture is what an opening by a disc of radius
+    max(2 hw, hw + 2) leaves of the stroke (the stroke itself is removed), at least 4 hw across both ways."""
+    from scipy.ndimage import distance_transform_edt
+
+    radius = max(2.0 * hw, hw + 2.0)
+    half = int(max(40.0 * hw, 0.2 * max(stroke.shape)))  # a window around each end holds its fixture
+    ii = np.round(path_rc).astype(int)
+    counts = []
+    for seq in (ii, ii[::-1]):
+        r0, c0 = np.maximum(seq[0] - half, 0)
+        r1, c1 = np.minimum(seq[0] + half + 1, stroke.shape)
+        inside = distance_transform_edt(np.pad(stroke[r0:r1, c0:c1], 1)) > radius
+        if not inside.any():
+            counts.append(0)
+            continue
+        opened = (distance_transform_edt(~inside) <= radius)[1:-1, 1:-1]  # the dilation completing the opening
+        within = (seq[:, 0] >= r0) & (seq[:, 0] < r1) & (seq[:, 1] >= c0) & (seq[:, 1] < c1)
+        on = np.zeros(len(seq), dtype=bool)
+        on[within] = opened[seq[within, 0] - r0, seq[within, 1] - c0]
+        # The skeleton's branch into a corner of the block ends within ~radius of the corner, which the opening
+        # rounds off: the end is in the fixture when the path enters the opened block within 2 radius + 2.
+        start = int(np.argmax(on))
+        if not on[start] or start > 2 * radius + 2 or on[start:].all():
+            counts.append(0)
+            continue
+        counts.append(start + int(np.argmin(on[start:])))
+    return (counts[0] > 0, counts[1] > 0), tuple(counts)
+
+
+def _clamp_at_fixture(c, path: np.ndarray, k_out: int, hw: float, reach: float):
+    """The point where the rod leaves a fixture: path (1 px, from the fixture end) is outside it from index
+    k_out on. Two rays parallel to the end tangent, at hw + margin either side of the centreline, run from
+    path[k_out] towards the fixture until they reach ink (its face); the centreline line meets the line
+    through those two face points midway, there. Returns (clamp (2,), distance from path[k_out]) or None."""
+    span = int(min(max(round(2 * hw), 3), len(path) - 1 - k_out))
+    u = _unit(path[k_out] - path[k_out + span])
+    n = np.array((-u[1], u[0]))
+    off = hw + max(2.0, 0.5 * hw)
+    starts = np.stack((path[k_out] + off * n, path[k_out] - off * n))
+    dark = _exits(lambda q: -c(q), starts, np.stack((u, u)), reach)  # first crossing into ink
+    if not (dark < reach).all():
+        return None
+    t = float(dark.mean())
+    return path[k_out] + t * u, t
+
+
 def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
                 smooth_px: float = 2.5, min_area_fraction: float = 0.05, method: str = "flatten",
-                denoise_px: float = 1.0, background_px: float | None = None, return_info: bool = False):
+                denoise_px: float = 1.0, background_px: float | None = None, work_scale: int | None = None,
+                progress: bool | None = None, return_info: bool = False):
     """Trace the single dark stroke in `image`; returns (n_points, 2) float64 points from the clamped end.
 
     Args:
         image: a file path, or an array (H, W) grey or (H, W, 3|4) colour.
         px_to_m: metres (or any unit) per pixel; the points are pixels times px_to_m.
-        clamp: which end of the stroke is clamped: None for the top-most end (ties: the left-most), or a
-            pixel (row, col): the end nearest to it.
+        clamp: which end of the stroke is clamped: None for the end in a fixture when one is in view (a dark
+            block at one end), else the top-most end (ties: the left-most); or a pixel (row, col): the end
+            nearest to it.
         n_points: points in the returned polyline, uniform in chord length.
         threshold: grey level in [0, 1] below which a pixel is curve (on the denoised grey image); None for
             `method`'s.
@@ -213,11 +469,18 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         denoise_px: Gaussian denoising before the threshold, in pixels (0: none).
         background_px: window of the paper background ("flatten") or of the local threshold ("sauvola"), in
             pixels; it must exceed about three stroke widths. None: a tenth of the shorter side, >= 31.
+        work_scale: threshold and skeletonise on the image averaged over work_scale x work_scale blocks (an
+            integer >= 1), then centre the path at full resolution; None: about WORK_PIXELS pixels, finer
+            where the stroke would be under MIN_WORK_WIDTH_PX wide.
+        progress: show a progress bar on stderr while tracing; None: for images over PROGRESS_PIXELS.
         return_info: also return a dict: traced_length_px (the traced centreline's length in pixels),
             traced_length (times px_to_m), n_points, stroke_width_px (median width across the stroke),
             threshold (the method used: flatten, sauvola, otsu or fixed), threshold_level (the level; for
             flatten relative to the paper, for sauvola its median), specks_ignored, end_extension_px
-            (how far each end was moved beyond the skeleton's, clamp end first), px_to_m and image_shape.
+            (how far each end was moved beyond the skeleton's, clamp end first), clamp_px (the clamp, the
+            first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m, the frame of the
+            points), clamp_source ("fixture": where the rod leaves the fixture in view; "stroke end": the
+            centre of the stroke's round end), work_scale, px_to_m and image_shape.
 
     Raises ValueError for an unreadable file, an image too small to hold a stroke, an image with no curve
     (uniform, or no dark minority), several disconnected strokes, a closed stroke without free ends, or a
@@ -225,9 +488,10 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     """
     from scipy.ndimage import binary_closing, gaussian_filter
     from scipy.ndimage import label as label_holes
-    from skan.csr import skeleton_to_csgraph
+    from scipy.sparse.csgraph import dijkstra
     from skimage.measure import label
     from skimage.morphology import skeletonize
+    from tqdm import tqdm
 
     if not (np.isfinite(px_to_m) and px_to_m > 0):
         raise ValueError(f"px_to_m must be a finite number > 0, got {px_to_m!r}")
@@ -237,85 +501,158 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if threshold is not None and not (np.isfinite(threshold) and 0 < threshold < 1):
         raise ValueError(f"threshold must be a grey level in (0, 1), got {threshold!r}")
-    img = _grey(image)
-    rows, cols = img.shape
-    if min(rows, cols) < MIN_SIDE_PX:
-        raise ValueError(f"image too small to hold a stroke: {rows} x {cols} px (each side needs at least "
-                         f"{MIN_SIDE_PX} px, and the stroke a light margin around it)")
-    if float(img.max() - img.min()) < 0.05:
-        raise ValueError("image has no curve: its grey levels are uniform")
-    g = gaussian_filter(img, denoise_px, mode="reflect") if denoise_px > 0 else img
-    field, level, used = _field(g, method, threshold, background_px)
-    c = field - level  # < 0 on the curve
-    mask = c < 0
-    dark = float(mask.mean())
-    if dark > 0.5:
-        raise ValueError(f"image has no dark curve on light paper: {dark:.0%} of it is below the threshold "
-                         f"({used}); is it light ink on dark paper, or is `threshold` too high?")
-    mask = binary_closing(mask, structure=np.ones((3, 3), bool), border_value=0)
-    labels = label(mask, connectivity=2)
-    areas = np.bincount(labels.ravel())[1:]
-    if areas.size == 0 or areas.max() < 5:
-        raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
-                         f"the {used} threshold)")
-    strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
-    if strokes.size > 1:
-        raise ValueError(f"image has {strokes.size} disconnected strokes; expected one (areas "
-                         f"{sorted(areas[strokes - 1].tolist(), reverse=True)[:5]} px): crop the image to one "
-                         f"stroke, join a broken stroke, or raise min_area_fraction ({min_area_fraction})")
-    stroke = labels == strokes[0]
-    paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
-    if not ink < 0.85 * paper:
-        raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
-                         f"{1 - ink / paper:.0%} darker than the paper")
-    hole = max(32, rows * cols // 1000)
-    holes, _ = label_holes(~stroke)  # 4-connected background pieces; noise holes would make skeleton loops
-    hole_areas = np.bincount(holes.ravel())
-    edge = np.unique(np.concatenate((holes[0], holes[-1], holes[:, 0], holes[:, -1])))
-    small = hole_areas <= hole
-    small[0], small[edge] = False, False
-    stroke = stroke | small[holes]
-    skel = skeletonize(stroke)
-    graph, coords = skeleton_to_csgraph(skel)
-    rc = np.stack(coords, axis=1).astype(np.float64)  # (nodes, 2) row, col
-    degree = np.diff(graph.indptr)
-    ends = np.flatnonzero(degree == 1)
-    if ends.size < 2:
-        if rc.shape[0] <= 2:
-            raise ValueError(f"the dark mark is a dot ({int(stroke.sum())} px), not a stroke")
-        raise ValueError("the stroke has no free ends (a closed loop); cannot tell where the clamp is")
-    far = dijkstra(graph, indices=ends[0])
-    a = ends[np.argmax(np.where(np.isfinite(far[ends]), far[ends], -1))]
-    dist, pred = dijkstra(graph, indices=a, return_predecessors=True)
-    b = ends[np.argmax(np.where(np.isfinite(dist[ends]), dist[ends], -1))]
-    path = [b]
-    while path[-1] != a:
-        path.append(pred[path[-1]])
-    path = rc[np.array(path[::-1])]
-    if clamp is None:
-        start_first = (path[0, 0], path[0, 1]) <= (path[-1, 0], path[-1, 1])
-    else:
+    if work_scale is not None and (isinstance(work_scale, bool) or not isinstance(work_scale, (int, np.integer))
+                                   or work_scale < 1):
+        raise ValueError(f"work_scale must be None or an integer >= 1, got {work_scale!r}")
+    if clamp is not None:
         cl = np.asarray(clamp, dtype=np.float64)
         if cl.shape != (2,) or not np.isfinite(cl).all():
             raise ValueError(f"clamp must be None or a pixel (row, col), got {clamp!r}")
-        start_first = np.linalg.norm(path[0] - cl) <= np.linalg.norm(path[-1] - cl)
+    pixels = _pixels_of(image)
+    shown = pixels > PROGRESS_PIXELS if progress is None else bool(progress)
+    bar = tqdm(total=6, desc="trace: read", unit="step", disable=not shown, leave=False)
+    img = _grey_u8(image) if pixels > WORK_PIXELS else None
+    if img is None:
+        img = _grey(image, np.float32 if pixels > WORK_PIXELS else np.float64)
+    unit = 1.0 / 255.0 if img.dtype == np.uint8 else 1.0
+    del image
+    rows, cols = img.shape
+    bar.update(1)
+    if min(rows, cols) < MIN_SIDE_PX:
+        raise ValueError(f"image too small to hold a stroke: {rows} x {cols} px (each side needs at least "
+                         f"{MIN_SIDE_PX} px, and the stroke a light margin around it)")
+    if float(img.max() - img.min()) * unit < 0.05:
+        raise ValueError("image has no curve: its grey levels are uniform")
+    f = int(work_scale) if work_scale is not None else max(1, int(math.sqrt(rows * cols / WORK_PIXELS)))
+    f = max(1, min(f, min(rows, cols) // MIN_SIDE_PX))
+    while True:
+        bar.set_description(f"trace: threshold at 1/{f}" if f > 1 else "trace: threshold")
+        if f == 1:
+            g = img * unit if unit != 1.0 else img
+        elif img.dtype == np.uint8:  # Pillow's box reduction, in C; the same blocks as _block_mean
+            from PIL import Image
+
+            g = np.asarray(Image.fromarray(img).reduce(f), dtype=np.float64)[:rows // f, :cols // f] * unit
+        else:
+            g = _block_mean(img, f)
+        blur = denoise_px / f
+        g = gaussian_filter(g, blur, mode="reflect") if blur >= 0.25 else g
+        field, level, used, background = _field(g, method, threshold, None if background_px is None
+                                                else background_px / f)
+        c = field - level  # < 0 on the curve
+        mask = c < 0
+        dark = float(mask.mean())
+        if dark > 0.5:
+            raise ValueError(f"image has no dark curve on light paper: {dark:.0%} of it is below the threshold "
+                             f"({used}); is it light ink on dark paper, or is `threshold` too high?")
+        mask = binary_closing(mask, structure=np.ones((3, 3), bool), border_value=0)
+        labels = label(mask, connectivity=2)
+        areas = np.bincount(labels.ravel())[1:]
+        if areas.size == 0 or areas.max() < 5:
+            raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
+                             f"the {used} threshold)")
+        strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
+        if strokes.size > 1:
+            raise ValueError(f"image has {strokes.size} disconnected strokes; expected one (areas "
+                             f"{sorted((f * f * areas[strokes - 1]).tolist(), reverse=True)[:5]} px): crop the "
+                             f"image to one stroke, join a broken stroke, or raise min_area_fraction "
+                             f"({min_area_fraction})")
+        stroke = labels == strokes[0]
+        paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
+        if not ink < 0.85 * paper:
+            raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
+                             f"{1 - ink / paper:.0%} darker than the paper")
+        hole = max(32, stroke.size // 1000)
+        holes, _ = label_holes(~stroke)  # 4-connected background pieces; noise holes would make skeleton loops
+        hole_areas = np.bincount(holes.ravel())
+        edge = np.unique(np.concatenate((holes[0], holes[-1], holes[:, 0], holes[:, -1])))
+        small = hole_areas <= hole
+        small[0], small[edge] = False, False
+        stroke = stroke | small[holes]
+        bar.update(1)
+        bar.set_description("trace: skeleton")
+        skel = skeletonize(stroke)
+        graph, rc = _pixel_graph(skel)
+        degree = np.diff(graph.indptr)
+        ends = np.flatnonzero(degree == 1)
+        if ends.size < 2:
+            if rc.shape[0] <= 2:
+                raise ValueError(f"the dark mark is a dot ({int(stroke.sum()) * f * f} px), not a stroke")
+            raise ValueError("the stroke has no free ends (a closed loop); cannot tell where the clamp is")
+        far = dijkstra(graph, indices=ends[0])
+        a = ends[np.argmax(np.where(np.isfinite(far[ends]), far[ends], -1))]
+        dist, pred = dijkstra(graph, indices=a, return_predecessors=True)
+        b = ends[np.argmax(np.where(np.isfinite(dist[ends]), dist[ends], -1))]
+        order = [b]
+        while order[-1] != a:
+            order.append(pred[order[-1]])
+        path_rc = rc[np.array(order[::-1])]
+        work = _Field(c.shape, c=c)
+        at_1px = _at_1px(path_rc)
+        at = np.unique(np.linspace(0, len(at_1px) - 1, min(len(at_1px), 41)).round().astype(int))
+        hw_work = float(np.median(_half_widths(work, at_1px, at, 0.5 * min(c.shape))))
+        if f == 1 or work_scale is not None or 2 * hw_work >= MIN_WORK_WIDTH_PX:
+            break
+        f = max(1, int(f * 2 * hw_work / (MIN_WORK_WIDTH_PX + 1)))  # too thin here: a finer working image
+    bar.update(1)
+    fixture, inside = _fixture(stroke, path_rc, hw_work)
+    if clamp is None:
+        if fixture[0] != fixture[1]:
+            start_first = fixture[0]
+        else:
+            start_first = (path_rc[0, 0], path_rc[0, 1]) <= (path_rc[-1, 0], path_rc[-1, 1])
+    else:
+        ends_full = path_rc[[0, -1]] * f + 0.5 * (f - 1)
+        start_first = np.linalg.norm(ends_full[0] - cl) <= np.linalg.norm(ends_full[1] - cl)
     if not start_first:
-        path = path[::-1]
+        path_rc, fixture, inside = path_rc[::-1], fixture[::-1], inside[::-1]
+    in_fixture = fixture[0]
+    k_work = inside[0] + int(np.ceil(2 * hw_work + 2)) if in_fixture else 0  # outside the junction from here
+    if in_fixture and k_work >= len(path_rc) - 4:
+        in_fixture, k_work = False, 0
+    out_px = path_rc[k_work] * f + 0.5 * (f - 1)
+    path = path_rc * f + 0.5 * (f - 1)  # working pixel centres in full-resolution pixels
     skeleton_px = float(chord_length(path)[-1])
-    t_max = 0.5 * min(rows, cols)
-    path = resample_uniform(path, max(int(np.ceil(skeleton_px)) + 1, 5))
+    if f == 1:
+        full = work
+        t_max = 0.5 * min(rows, cols)
+    else:
+        full = _Field((rows, cols), grey=img, f=f, background=background,
+                      level=level if isinstance(level, np.ndarray) else float(level))
+        t_max = min(0.5 * min(rows, cols), 8.0 * hw_work * f + 4.0 * f + 16.0)
+    bar.set_description("trace: centreline")
+    path = _at_1px(path)
+    if f > 1:
+        path = _centre(full, path, hw_work * f, f)
     path = _smooth(path, smooth_px)
+    bar.update(1)
     stations = np.unique(np.linspace(0, len(path) - 1, min(len(path), 41)).round().astype(int))
-    hw = float(np.median(_half_widths(c, path, stations, t_max)))
+    hw = float(np.median(_half_widths(full, path, stations, t_max)))
     if skeleton_px < max(4.0, 2.0 * hw):
         r, cc = np.nonzero(stroke)
-        raise ValueError(f"the dark mark is too short to trace: it covers {int(stroke.sum())} px in a "
-                         f"{np.ptp(r) + 1} x {np.ptp(cc) + 1} px box, so its centreline ({skeleton_px:.1f} px) is "
-                         f"no longer than the stroke is wide ({2 * hw:.1f} px); a stroke must be several widths "
-                         f"long")
-    path, ext_end, _ = _rebuild_end(c, path, hw, t_max)
-    path, ext_start, _ = _rebuild_end(c, path[::-1], hw, t_max)
-    path = path[::-1]
+        raise ValueError(f"the dark mark is too short to trace: it covers {int(stroke.sum()) * f * f} px in a "
+                         f"{(np.ptp(r) + 1) * f} x {(np.ptp(cc) + 1) * f} px box, so its centreline "
+                         f"({skeleton_px:.1f} px) is no longer than the stroke is wide ({2 * hw:.1f} px); a stroke "
+                         f"must be several widths long")
+    bar.set_description("trace: ends")
+    path, ext_end, _ = _rebuild_end(full, path, hw, t_max)
+    source = "stroke end"
+    if in_fixture:
+        k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
+        found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
+        if found is not None:
+            point, t = found
+            steps = np.arange(1.0, t, 1.0)
+            u = _unit(path[k_out] - point)
+            head = np.concatenate((point[None], point + steps[:, None] * u))
+            ext_start = float(t - chord_length(path[:k_out + 1])[-1])
+            path = np.concatenate((head, path[k_out:]))
+            source = "fixture"
+    if source != "fixture":
+        path, ext_start, _ = _rebuild_end(full, path[::-1], hw, t_max)
+        path = path[::-1]
+    bar.update(1)
+    bar.close()
     length_px = float(chord_length(path)[-1])
     xy = np.column_stack((path[:, 1], -path[:, 0])) * px_to_m
     points = resample_uniform(xy, n_points)
@@ -330,6 +667,10 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "threshold_level": float(np.median(level)),
         "specks_ignored": int(areas.size - 1),
         "end_extension_px": [ext_start, ext_end],
+        "clamp_px": [float(path[0, 0]), float(path[0, 1])],
+        "clamp": [float(points[0, 0]), float(points[0, 1])],
+        "clamp_source": source,
+        "work_scale": int(f),
         "px_to_m": float(px_to_m),
         "image_shape": [int(rows), int(cols)],
     }
@@ -338,7 +679,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
 
 def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: float = 60.0, camera: bool = True,
                   blur_px: float = 1.0, light=(0.55, 1.0), vignette: float = 0.3, noise: float = 0.04,
-                  jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, seed: int = 0):
+                  jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, fixture=None, seed: int = 0):
     """Draw a curve as a dark pen stroke on paper, optionally as a phone camera would see it (tests, demos).
 
     Args:
@@ -355,7 +696,12 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
         jpeg_quality: JPEG compression quality (1-95), or None for none.
         specks: small ink specks (1-2 px discs) scattered away from the stroke.
         spur_px: length of a small bump sticking out of the stroke at mid-length (0: none).
+        fixture: None, or (depth_px, height_px) of the clamp's fixture drawn in ink at the clamped end: a
+            rectangle whose face, height_px across, passes through the curve's first point perpendicular to its
+            first tangent, and which reaches depth_px behind it (`fixture_corners`); margin_px must leave room.
         seed: seed of the random direction, noise and specks.
+
+    A page of many megapixels is drawn in strips of rows, so its memory stays near that of the uint8 image.
 
     Returns (image, curve): the image, uint8 (H, W, 3) colour with `camera` or (H, W) grey without, and the
     drawn centreline as (m', 2) points in pixels in `trace_image`'s frame (x = column, y = -row), so that
@@ -396,31 +742,47 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
         ink.append(p + r * np.stack((np.cos(a := np.linspace(0, 2 * np.pi, 12)), np.sin(a)), axis=1) * 0.5)
     samples = np.concatenate(ink)
     half = 0.5 * width_px
-    # The exact distance to the samples only near the stroke: a coarse distance transform picks the band.
-    grid = np.ones((rows, cols), dtype=bool)
-    idx = np.round(samples).astype(int)
-    ok = (idx[:, 0] >= 0) & (idx[:, 0] < rows) & (idx[:, 1] >= 0) & (idx[:, 1] < cols)
-    grid[idx[ok, 0], idx[ok, 1]] = False
-    band = np.argwhere(distance_transform_edt(grid) < half + 2.5)
-    dist, _ = cKDTree(samples).query(band.astype(np.float64))
-    coverage = np.zeros((rows, cols))
-    coverage[band[:, 0], band[:, 1]] = np.clip(half + 0.5 - dist, 0.0, 1.0)
+    grey = np.empty((rows, cols), dtype=np.float64 if rows * cols <= WORK_PIXELS else np.float32)
     paper, pen = 0.92, 0.12
-    grey = paper - (paper - pen) * coverage
+    reach = int(np.ceil(half + 2.5)) + 1
+    block = None if fixture is None else fixture_corners(np.stack((col, -row), axis=1), *fixture)
+    for r0 in range(0, rows, 1024):  # the exact distance to the samples only near the stroke, a strip at a time
+        r1 = min(r0 + 1024, rows)
+        lo_r, hi_r = max(r0 - reach, 0), min(r1 + reach, rows)
+        grid = np.ones((hi_r - lo_r, cols), dtype=bool)
+        idx = np.round(samples).astype(int)
+        ok = (idx[:, 0] >= lo_r) & (idx[:, 0] < hi_r) & (idx[:, 1] >= 0) & (idx[:, 1] < cols)
+        grid[idx[ok, 0] - lo_r, idx[ok, 1]] = False
+        coverage = np.zeros((r1 - r0, cols))
+        if ok.any():
+            band = np.argwhere(distance_transform_edt(grid)[r0 - lo_r:r1 - lo_r] < half + 2.5)
+            if len(band):
+                near = samples[(samples[:, 0] > r0 - reach - 1) & (samples[:, 0] < r1 + reach + 1)]
+                dist, _ = cKDTree(near).query(band.astype(np.float64) + (r0, 0))
+                coverage[band[:, 0], band[:, 1]] = np.clip(half + 0.5 - dist, 0.0, 1.0)
+        if block is not None:
+            coverage = np.maximum(coverage, _polygon_coverage(block, r0, r1, cols))
+        grey[r0:r1] = paper - (paper - pen) * coverage
     truth = np.stack((dense[:, 1], -dense[:, 0]), axis=1)
     if not camera:
         return np.round(255 * grey).astype(np.uint8), truth
     if blur_px > 0:
         grey = gaussian_filter(grey, blur_px)
-    rr, cc = np.mgrid[0:rows, 0:cols].astype(np.float64)
-    u, v = (rr - 0.5 * rows) / rows, (cc - 0.5 * cols) / cols
     angle = rng.uniform(0.0, 2 * np.pi)
-    ramp = np.cos(angle) * u + np.sin(angle) * v
-    ramp = (ramp - ramp.min()) / max(np.ptp(ramp), 1e-12)
-    illum = (light[0] + (light[1] - light[0]) * ramp) * (1.0 - vignette * 2.0 * (u**2 + v**2))
+    cu = (np.array((0.0, rows - 1.0)) - 0.5 * rows) / rows
+    cv = (np.array((0.0, cols - 1.0)) - 0.5 * cols) / cols
+    ends = np.cos(angle) * cu[:, None] + np.sin(angle) * cv[None, :]  # a linear ramp's extremes: the corners
     tint = np.array((1.0, 0.96, 0.88))  # warm indoor light
-    rgb = grey[..., None] * illum[..., None] * tint + rng.normal(0.0, noise, (rows, cols, 3))
-    img = np.round(255 * np.clip(rgb, 0.0, 1.0)).astype(np.uint8)
+    img = np.empty((rows, cols, 3), dtype=np.uint8)
+    for r0 in range(0, rows, 1024):
+        r1 = min(r0 + 1024, rows)
+        rr, cc = np.mgrid[r0:r1, 0:cols].astype(np.float64)
+        u, v = (rr - 0.5 * rows) / rows, (cc - 0.5 * cols) / cols
+        ramp = np.cos(angle) * u + np.sin(angle) * v
+        ramp = (ramp - ends.min()) / max(np.ptp(ends), 1e-12)
+        illum = (light[0] + (light[1] - light[0]) * ramp) * (1.0 - vignette * 2.0 * (u**2 + v**2))
+        rgb = grey[r0:r1, :, None] * illum[..., None] * tint + rng.normal(0.0, noise, (r1 - r0, cols, 3))
+        img[r0:r1] = np.round(255 * np.clip(rgb, 0.0, 1.0))
     if jpeg_quality is not None:
         import io as _io
 
@@ -430,4 +792,40 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
         Image.fromarray(img).save(buf, format="JPEG", quality=int(jpeg_quality))
         img = np.asarray(Image.open(_io.BytesIO(buf.getvalue())).convert("RGB"))
     return img, truth
+
+
+def fixture_corners(curve, depth_px: float, height_px: float) -> np.ndarray:
+    """(4, 2) corners, x = column, y = -row, of the fixture `render_stroke` draws for `curve` (m, 2) in that
+    frame: the face (its first two corners) through curve[0], perpendicular to the first tangent, and the
+    block depth_px behind it."""
+    curve = np.asarray(curve, dtype=np.float64)
+    k = int(np.searchsorted(chord_length(curve), 2.0))
+    t = _unit(curve[min(max(k, 1), len(curve) - 1)] - curve[0])
+    n = np.array((-t[1], t[0]))
+    face = (curve[0] + 0.5 * height_px * n, curve[0] - 0.5 * height_px * n)
+    return np.array((face[0], face[1], face[1] - depth_px * t, face[0] - depth_px * t))
+
+
+def inside_polygon(points, corners) -> np.ndarray:
+    """Signed distance (k,) of points (k, 2) inside a convex polygon (corners (m, 2) in order), < 0 outside."""
+    p, c = np.asarray(points, dtype=np.float64), np.asarray(corners, dtype=np.float64)
+    edges = np.roll(c, -1, axis=0) - c
+    normals = np.stack((-edges[:, 1], edges[:, 0]), axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    if np.sum(normals * (c.mean(axis=0) - c), axis=1).min() < 0:
+        normals = -normals  # clockwise corners: inward normals the other way
+    return np.einsum("kmd,md->km", p[:, None, :] - c[None], normals).min(axis=1)
+
+
+def _polygon_coverage(corners, r0: int, r1: int, cols: int) -> np.ndarray:
+    """Anti-aliased ink coverage (r1 - r0, cols) of the convex polygon `corners` (x = column, y = -row)."""
+    out = np.zeros((r1 - r0, cols))
+    rows_of = -corners[:, 1]
+    lo, hi = max(int(np.floor(rows_of.min())) - 1, r0), min(int(np.ceil(rows_of.max())) + 2, r1)
+    c_lo, c_hi = max(int(np.floor(corners[:, 0].min())) - 1, 0), min(int(np.ceil(corners[:, 0].max())) + 2, cols)
+    if lo >= hi or c_lo >= c_hi:
+        return out
+    rr, cc = np.mgrid[lo:hi, c_lo:c_hi]
+    d = inside_polygon(np.stack((cc.ravel(), -rr.ravel()), axis=1).astype(np.float64), corners)
+    out[lo - r0:hi - r0, c_lo:c_hi] = np.clip(d + 0.5, 0.0, 1.0).reshape(rr.shape)
+    return out
 
