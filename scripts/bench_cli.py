@@ -3,8 +3,10 @@
 Two measurements, side by side in one run (issue 20, "Seconds end to end"):
 
 1. `python scripts/train.py` with its defaults, into a fresh run directory, against `python -c "import torch"`:
-   the two commands alternate, --runs times each, and the medians and their ratio are printed. The ratio is
-   what to compare across machines; on a machine shared with other work both times grow.
+   the two commands alternate, --runs times each (after one uncounted round that warms the file cache), and
+   the medians of their wall and CPU (user + system) times and the ratios are printed. The wall-time ratio on
+   an idle machine is the figure of merit; on a machine shared with other work the CPU ratio is the steadier
+   one. --compare DIR times another checkout's train.py (e.g. an older commit) in the same rounds.
 2. A 36-megapixel photo (6000 x 6000 px, one dark stroke 25 px wide, camera effects, JPEG at quality 90) is
    rendered to a file, then traced (`trace_image` on the file) in a fresh interpreter --photo-runs times: the
    trace's wall time (reading and decoding the JPEG included), the process's peak resident memory (its
@@ -45,25 +47,46 @@ print(json.dumps(dict(wall_s=wall, peak_mb=peak, imports_mb=before, work_scale=i
 """
 
 
-def timed(cmd: list[str], cwd: Path) -> float:
+def timed(cmd: list[str], cwd: Path) -> tuple[float, float]:
+    """(wall, CPU) seconds of one command run in cwd, with cwd's rodnet first on the path. CPU is user + system
+    time of the process and its threads: on a machine shared with other work it grows far less than wall."""
+    import os
+    import resource
+
+    env = {**os.environ, "PYTHONPATH": f"{cwd}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {out.returncode}: {out.stderr[-2000:]}")
-    return wall
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def cli_times(runs: int, tmp: Path) -> dict:
-    torch_s, train_s = [], []
-    timed([sys.executable, "-c", "import torch"], ROOT)  # warm the file cache for both commands
-    timed([sys.executable, "scripts/train.py", f"hydra.run.dir={tmp / 'warm'}"], ROOT)
-    for i in range(runs):
-        torch_s.append(timed([sys.executable, "-c", "import torch"], ROOT))
-        train_s.append(timed([sys.executable, "scripts/train.py", f"hydra.run.dir={tmp / f'run{i}'}"], ROOT))
-    t, r = statistics.median(torch_s), statistics.median(train_s)
-    return dict(runs=runs, import_torch_s=t, train_defaults_s=r, ratio=r / t, import_torch_all=torch_s,
-                train_all=train_s)
+def cli_times(runs: int, tmp: Path, compare: Path | None = None) -> dict:
+    """Medians (wall and CPU) of the two commands, alternating; with compare (another checkout of rodnet), its
+    train.py too."""
+    cmds = {"import_torch": ([sys.executable, "-c", "import torch"], ROOT),
+            "train": ([sys.executable, "scripts/train.py"], ROOT)}
+    if compare:
+        cmds["compare"] = ([sys.executable, "scripts/train.py"], compare)
+    times = {k: [] for k in cmds}
+    for i in range(runs + 1):  # the first round warms the file cache and is not counted
+        for name, (cmd, cwd) in cmds.items():
+            extra = [] if name == "import_torch" else [f"hydra.run.dir={tmp / f'{name}{i}'}"]
+            t = timed(cmd + extra, cwd)
+            if i:
+                times[name].append(t)
+    out = dict(runs=runs, compare=str(compare) if compare else None)
+    for name, ts in times.items():
+        out[f"{name}_s"] = statistics.median(w for w, _ in ts)
+        out[f"{name}_cpu_s"] = statistics.median(c for _, c in ts)
+        out[f"{name}_all"] = ts
+    for name in [k for k in cmds if k != "import_torch"]:
+        out[f"{name}_ratio"] = out[f"{name}_s"] / out["import_torch_s"]
+        out[f"{name}_cpu_ratio"] = out[f"{name}_cpu_s"] / out["import_torch_cpu_s"]
+    return out
 
 
 def photo_times(runs: int, tmp: Path, size: int = 6000, width_px: float = 25.0) -> dict:
@@ -106,17 +129,25 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-cli", action="store_true", help="only the photo")
     ap.add_argument("--skip-photo", action="store_true", help="only the command line")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--compare", type=Path, default=None,
+                    help="another checkout of rodnet (e.g. an older commit) whose train.py is timed alongside")
     args = ap.parse_args(argv)
     if args.runs < 1 or args.photo_runs < 1:
         raise SystemExit("error: --runs and --photo-runs must be >= 1")
     result = {}
     with tempfile.TemporaryDirectory() as tmp:
         if not args.skip_cli:
-            result["cli"] = c = cli_times(args.runs, Path(tmp))
-            print("| command | median wall time (s) | runs |\n|---|---|---|")
-            print(f"| python -c \"import torch\" | {c['import_torch_s']:.2f} | {c['runs']} |")
-            print(f"| python scripts/train.py (defaults) | {c['train_defaults_s']:.2f} | {c['runs']} |")
-            print(f"\ntrain.py / import torch = {c['ratio']:.2f}x\n")
+            result["cli"] = c = cli_times(args.runs, Path(tmp), args.compare)
+            print("| command | median wall time (s) | x import torch | median CPU time (s) | x import torch |\n"
+                  "|---|---|---|---|---|")
+            print(f"| python -c \"import torch\" | {c['import_torch_s']:.2f} | 1 | {c['import_torch_cpu_s']:.2f} | 1 |")
+            rows = [("train", "python scripts/train.py (defaults)")]
+            if args.compare:
+                rows.append(("compare", f"{args.compare}/scripts/train.py (defaults)"))
+            for key, label in rows:
+                print(f"| {label} | {c[f'{key}_s']:.2f} | {c[f'{key}_ratio']:.2f} | {c[f'{key}_cpu_s']:.2f} | "
+                      f"{c[f'{key}_cpu_ratio']:.2f} |")
+            print(f"\n(medians of {c['runs']} alternating runs)\n")
         if not args.skip_photo:
             result["photo"] = p = photo_times(args.photo_runs, Path(tmp))
             print("| photo | trace (s) | peak memory (MB) | of which imports (MB) | work scale | length error "

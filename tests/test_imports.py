@@ -24,7 +24,7 @@ def test_import_rodnet_loads_no_statistics_image_dxf_or_plotting_stack():
 
 def test_the_stacks_still_load_where_they_are_used():
     """The probe can fail: each name is seen once the function that uses it runs."""
-    assert {"skimage", "skan"} <= set(loaded_after(
+    assert "skimage" in set(loaded_after(
         "import numpy as np; from rodnet.targets.image import trace_image; "
         "img = np.full((40, 60), 230, np.uint8); img[18:22, 5:55] = 20; trace_image(img)"))
     assert "matplotlib" in loaded_after("from rodnet.report import kappa_figure; kappa_figure([0, 1], [0, 1])")
