@@ -326,3 +326,22 @@ def test_the_fixture_end_is_the_clamp_even_when_the_free_end_is_higher(tmp_path)
     assert trace["clamp_source"] == "fixture"
     assert np.linalg.norm(np.array(trace["clamp"]) / px_to_m - truth[0]) <= 2.0  # in metres, the points' frame
     assert np.linalg.norm(np.array(trace["clamp_px"]) - (-truth[0, 1], truth[0, 0])) <= 2.0  # (row, col)
+
+
+def test_a_sag_photo_with_its_fixture_calibrates_eta(tmp_path):
+    """Issue 18's photo: a 0.5 m straight rod, eta = 40 1/m^3, 2600 x 1400 px at 4 px/mm, the clamp's block in
+    view. Traced into the block, the first point was 2.6 mm off and eta 42.07 [41.81, 42.32] with theta0 fitted."""
+    import rodnet
+
+    length, eta = 0.5, 40.0
+    q = bvp_oracle(lambda s: 0.0 * s, eta * length**3, n_eta=12, tol=1e-8)(np.linspace(0.0, 1.0, 2001))
+    img, truth = render_stroke(np.stack((q[4], q[5]), axis=1) * length, shape=(1400, 2600), width_px=12.0,
+                               margin_px=200, fixture=(120.0, 200.0), specks=6, seed=2, jpeg_quality=85)
+    px_to_m = length / chord_length(truth)[-1]  # 4 px per mm
+    target = make_target("image", path=str(save_jpeg(tmp_path / "sag.jpg", img)), px_to_m=px_to_m)
+    trace = target.meta["trace"]
+    assert trace["clamp_source"] == "fixture"
+    assert np.linalg.norm(np.array(trace["clamp"]) / px_to_m - truth[0]) <= 2.0
+    res = rodnet.calibrate(target, theta0=None)  # theta0 estimated
+    assert res.converged, res.message
+    assert abs(res.eta / eta - 1) <= 0.01 or res.eta_ci95[0] <= eta <= res.eta_ci95[1], (res.eta, res.eta_ci95)

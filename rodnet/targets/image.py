@@ -622,7 +622,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         t_max = min(0.5 * min(rows, cols), 8.0 * hw_work * f + 4.0 * f + 16.0)
     bar.set_description("trace: centreline")
     path = _at_1px(path)
-    if f > 1:
+    if f > 1 or in_fixture:  # a skeleton bends towards a fixture's medial axis: centred, it runs straight on
         path = _centre(full, path, hw_work * f, f)
     path = _smooth(path, smooth_px)
     bar.update(1)
