@@ -18,7 +18,8 @@ from PIL import Image
 
 from rodnet.targets import make_target
 from rodnet.targets.geometry import chord_length, distance_to_polyline
-from rodnet.targets.image import fixture_corners, inside_polygon, render_stroke, trace_image
+from rodnet.targets.image import trace_image
+from rodnet.targets.render import fixture_corners, inside_polygon, render_stroke
 
 SHAPE = (720, 720)
 CURVES = {  # C- and U-shaped, a near-corner, a random smooth curve

@@ -1,0 +1,167 @@
+"""Rendered photos of a known curve, for tests and demos: a pen stroke on paper as a phone camera sees it,
+optionally with the clamp's fixture in view (`render_stroke`), and the fixture's geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import chord_length, resample_uniform
+
+FLOAT32_PIXELS = 1.2e6  # a larger page is drawn in float32 grey (a 36 MP page: 144 MB, not 288 MB)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: float = 60.0, camera: bool = True,
+                  blur_px: float = 1.0, light=(0.55, 1.0), vignette: float = 0.3, noise: float = 0.04,
+                  jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, fixture=None, seed: int = 0):
+    """Draw a curve as a dark pen stroke on paper, optionally as a phone camera would see it (tests, demos).
+
+    Args:
+        points: (m, 2) x, y (y up) of the curve's centreline, ordered from the clamped end, in any units; it
+            is scaled to fit `shape` less `margin_px` on each side (aspect kept). Give it densely sampled: the
+            stroke follows the polyline through these points.
+        shape: (rows, cols) of the page.
+        width_px: stroke width; the ends are round, as a pen leaves them. Edges are anti-aliased.
+        camera: add the camera effects below; False gives the clean grey drawing (uint8 (H, W)).
+        blur_px: Gaussian blur (focus, motion), in pixels.
+        light: brightness (min, max) of a linear illumination gradient across the page, in a random direction.
+        vignette: relative darkening of the corners.
+        noise: standard deviation of Gaussian sensor noise, in [0, 1] grey.
+        jpeg_quality: JPEG compression quality (1-95), or None for none.
+        specks: small ink specks (1-2 px discs) scattered away from the stroke.
+        spur_px: length of a small bump sticking out of the stroke at mid-length (0: none).
+        fixture: None, or (depth_px, height_px) of the clamp's fixture drawn in ink at the clamped end: a
+            rectangle whose face, height_px across, passes through the curve's first point perpendicular to its
+            first tangent, and which reaches depth_px behind it (`fixture_corners`); margin_px must leave room.
+        seed: seed of the random direction, noise and specks.
+
+    A page of many megapixels is drawn in strips of rows, so its memory stays near that of the uint8 image.
+
+    Returns (image, curve): the image, uint8 (H, W, 3) colour with `camera` or (H, W) grey without, and the
+    drawn centreline as (m', 2) points in pixels in `trace_image`'s frame (x = column, y = -row), so that
+    ``trace_image(image)`` should match ``curve`` with px_to_m = 1.
+    """
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
+        raise ValueError(f"points must be a finite (m >= 2, 2) array, got shape {pts.shape}")
+    rows, cols = int(shape[0]), int(shape[1])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = np.maximum(hi - lo, 1e-12)
+    scale = min((cols - 2 * margin_px) / span[0], (rows - 2 * margin_px) / span[1])
+    if not scale > 0:
+        raise ValueError(f"margin_px {margin_px} leaves no room on a {rows} x {cols} page")
+    centre = 0.5 * (lo + hi)
+    col = (pts[:, 0] - centre[0]) * scale + 0.5 * (cols - 1)
+    row = 0.5 * (rows - 1) - (pts[:, 1] - centre[1]) * scale
+    curve_rc = np.stack((row, col), axis=1)
+    n_dense = max(int(np.ceil(chord_length(curve_rc)[-1] / 0.2)), 2)
+    dense = resample_uniform(curve_rc, n_dense)
+    ink = [dense]
+    if spur_px > 0:  # a bump at mid-length, perpendicular to the stroke
+        i = n_dense // 2
+        tangent = dense[min(i + 5, n_dense - 1)] - dense[max(i - 5, 0)]
+        normal = np.array((-tangent[1], tangent[0])) / np.linalg.norm(tangent)
+        t = np.linspace(0.0, 0.5 * width_px + spur_px, max(int(4 * (0.5 * width_px + spur_px)), 2))
+        ink.append(dense[i] + t[:, None] * normal)
+    for _ in range(int(specks)):
+        while True:
+            p = rng.uniform((margin_px / 2, margin_px / 2), (rows - margin_px / 2, cols - margin_px / 2))
+            if np.min(np.linalg.norm(dense - p, axis=1)) > 3 * width_px:
+                break
+        r = rng.uniform(1.0, 2.0)
+        ink.append(p + r * np.stack((np.cos(a := np.linspace(0, 2 * np.pi, 12)), np.sin(a)), axis=1) * 0.5)
+    samples = np.concatenate(ink)
+    half = 0.5 * width_px
+    grey = np.empty((rows, cols), dtype=np.float64 if rows * cols <= FLOAT32_PIXELS else np.float32)
+    paper, pen = 0.92, 0.12
+    reach = int(np.ceil(half + 2.5)) + 1
+    block = None if fixture is None else fixture_corners(np.stack((col, -row), axis=1), *fixture)
+    for r0 in range(0, rows, 1024):  # the exact distance to the samples only near the stroke, a strip at a time
+        r1 = min(r0 + 1024, rows)
+        lo_r, hi_r = max(r0 - reach, 0), min(r1 + reach, rows)
+        grid = np.ones((hi_r - lo_r, cols), dtype=bool)
+        idx = np.round(samples).astype(int)
+        ok = (idx[:, 0] >= lo_r) & (idx[:, 0] < hi_r) & (idx[:, 1] >= 0) & (idx[:, 1] < cols)
+        grid[idx[ok, 0] - lo_r, idx[ok, 1]] = False
+        coverage = np.zeros((r1 - r0, cols))
+        if ok.any():
+            band = np.argwhere(distance_transform_edt(grid)[r0 - lo_r:r1 - lo_r] < half + 2.5)
+            if len(band):
+                near = samples[(samples[:, 0] > r0 - reach - 1) & (samples[:, 0] < r1 + reach + 1)]
+                dist, _ = cKDTree(near).query(band.astype(np.float64) + (r0, 0))
+                coverage[band[:, 0], band[:, 1]] = np.clip(half + 0.5 - dist, 0.0, 1.0)
+        if block is not None:
+            coverage = np.maximum(coverage, _polygon_coverage(block, r0, r1, cols))
+        grey[r0:r1] = paper - (paper - pen) * coverage
+    truth = np.stack((dense[:, 1], -dense[:, 0]), axis=1)
+    if not camera:
+        return np.round(255 * grey).astype(np.uint8), truth
+    if blur_px > 0:
+        grey = gaussian_filter(grey, blur_px)
+    angle = rng.uniform(0.0, 2 * np.pi)
+    cu = (np.array((0.0, rows - 1.0)) - 0.5 * rows) / rows
+    cv = (np.array((0.0, cols - 1.0)) - 0.5 * cols) / cols
+    ends = np.cos(angle) * cu[:, None] + np.sin(angle) * cv[None, :]  # a linear ramp's extremes: the corners
+    tint = np.array((1.0, 0.96, 0.88))  # warm indoor light
+    img = np.empty((rows, cols, 3), dtype=np.uint8)
+    for r0 in range(0, rows, 1024):
+        r1 = min(r0 + 1024, rows)
+        rr, cc = np.mgrid[r0:r1, 0:cols].astype(np.float64)
+        u, v = (rr - 0.5 * rows) / rows, (cc - 0.5 * cols) / cols
+        ramp = np.cos(angle) * u + np.sin(angle) * v
+        ramp = (ramp - ends.min()) / max(np.ptp(ends), 1e-12)
+        illum = (light[0] + (light[1] - light[0]) * ramp) * (1.0 - vignette * 2.0 * (u**2 + v**2))
+        rgb = grey[r0:r1, :, None] * illum[..., None] * tint + rng.normal(0.0, noise, (r1 - r0, cols, 3))
+        img[r0:r1] = np.round(255 * np.clip(rgb, 0.0, 1.0))
+    if jpeg_quality is not None:
+        import io as _io
+
+        from PIL import Image
+
+        buf = _io.BytesIO()
+        Image.fromarray(img).save(buf, format="JPEG", quality=int(jpeg_quality))
+        img = np.asarray(Image.open(_io.BytesIO(buf.getvalue())).convert("RGB"))
+    return img, truth
+
+
+def fixture_corners(curve, depth_px: float, height_px: float) -> np.ndarray:
+    """(4, 2) corners, x = column, y = -row, of the fixture `render_stroke` draws for `curve` (m, 2) in that
+    frame: the face (its first two corners) through curve[0], perpendicular to the first tangent, and the
+    block depth_px behind it."""
+    curve = np.asarray(curve, dtype=np.float64)
+    k = int(np.searchsorted(chord_length(curve), 2.0))
+    t = _unit(curve[min(max(k, 1), len(curve) - 1)] - curve[0])
+    n = np.array((-t[1], t[0]))
+    face = (curve[0] + 0.5 * height_px * n, curve[0] - 0.5 * height_px * n)
+    return np.array((face[0], face[1], face[1] - depth_px * t, face[0] - depth_px * t))
+
+
+def inside_polygon(points, corners) -> np.ndarray:
+    """Signed distance (k,) of points (k, 2) inside a convex polygon (corners (m, 2) in order), < 0 outside."""
+    p, c = np.asarray(points, dtype=np.float64), np.asarray(corners, dtype=np.float64)
+    edges = np.roll(c, -1, axis=0) - c
+    normals = np.stack((-edges[:, 1], edges[:, 0]), axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    if np.sum(normals * (c.mean(axis=0) - c), axis=1).min() < 0:
+        normals = -normals  # clockwise corners: inward normals the other way
+    return np.einsum("kmd,md->km", p[:, None, :] - c[None], normals).min(axis=1)
+
+
+def _polygon_coverage(corners, r0: int, r1: int, cols: int) -> np.ndarray:
+    """Anti-aliased ink coverage (r1 - r0, cols) of the convex polygon `corners` (x = column, y = -row)."""
+    out = np.zeros((r1 - r0, cols))
+    rows_of = -corners[:, 1]
+    lo, hi = max(int(np.floor(rows_of.min())) - 1, r0), min(int(np.ceil(rows_of.max())) + 2, r1)
+    c_lo, c_hi = max(int(np.floor(corners[:, 0].min())) - 1, 0), min(int(np.ceil(corners[:, 0].max())) + 2, cols)
+    if lo >= hi or c_lo >= c_hi:
+        return out
+    rr, cc = np.mgrid[lo:hi, c_lo:c_hi]
+    d = inside_polygon(np.stack((cc.ravel(), -rr.ravel()), axis=1).astype(np.float64), corners)
+    out[lo - r0:hi - r0, c_lo:c_hi] = np.clip(d + 0.5, 0.0, 1.0).reshape(rr.shape)
+    return out
