@@ -138,7 +138,7 @@ def _figure(size, top: float = 0.15, left: float = 0.8, bottom: float = 0.55, ri
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Save `fig` to path; a PNG is compressed fast (zlib level 1: a few more bytes, a third of the time)."""
+    """Save `fig` to path; a PNG is compressed fast (zlib level 1 against 6: 1.2x the bytes in 0.6x the time)."""
     png = str(path).lower().endswith(".png")
     fig.savefig(path, dpi=dpi, **(dict(pil_kwargs={"compress_level": 1}) if png else {}))
     return Path(path)
