@@ -200,6 +200,8 @@ def test_fit_target_picks_the_placement_from_what_the_target_knows():
     chord = fit_target(chord_target)
     assert chord.placement == "project" and chord.length_estimated
     assert chord_target.length > 1.02 and abs(chord.length - 1.0) < 0.01  # the polyline is inflated, the fit not
-    assert chord.n_obs == chord_target.n and np.all(np.diff(chord.stations) > -1e-3)
+    # every point's normal residual (the first's too: the clamp is known, the first point is a measurement)
+    # and the tip's tangential one
+    assert chord.n_obs == chord_target.n + 1 and np.all(np.diff(chord.stations) > -1e-3)
     camera = camera_points("letter_l", n_points=190, sigma_px=1.0, seed=3)  # from_points fitted it for theta0
     assert fit_target(camera) is camera.meta["curve_fit"][1]
