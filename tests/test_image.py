@@ -3,8 +3,8 @@
 Every image is made here by `render_stroke`: a known smooth curve drawn as an anti-aliased round-capped pen
 stroke, then blurred, lit unevenly (0.55 to 1 across the page and a vignette, warm tint), noised and JPEG
 compressed, with ink specks and a spur bump on the stroke. The photos of a clamped rod draw the rod that
-scipy's `solve_bvp` (`rodnet.reference`, independent of the solver under test) finds hanging under gravity, with the clamp's
-fixture in view: a dark block whose face the rod leaves at its clamped end.
+scipy's `solve_bvp` (`rodnet.reference`, independent of the solver under test) finds hanging under gravity,
+with the clamp's fixture in view: a dark block whose face the rod leaves at its clamped end.
 """
 
 from __future__ import annotations
