@@ -33,6 +33,8 @@ overwrite: false   # true: reuse a run directory that holds a previous run's out
 export: []         # [dxf, svg, pyelastica]: natural_shape.dxf / .svg (mm), rod_pyelastica.npz + build_rod.py
                    # (SI, docs/pyelastica.md) and tolerance.md / .json in the run dir; []: none
 
+figures: true      # false: no PNG figures (metrics.json and the CSV tables only: many targets cost less)
+
 tensorboard:
   enabled: true
   every: 10        # shape figures every k iterations

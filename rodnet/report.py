@@ -103,20 +103,20 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
     return {k: _clean(v) for k, v in m.items()}
 
 
-def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, **extra) -> dict:
+def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, figures: bool = True, **extra) -> dict:
     """Write metrics.json, natural_shape.csv (s, kappa0, x, y), deformed_shape.csv (s, x, y, x_measured,
     y_measured; s the points' placed arc lengths, x, y the designed positions there, x_measured, y_measured
     the measured points exactly as given), deformed_curve.csv (s, x, y, theta: the designed rod's deformed
-    curve, densely, for scoring it: `rodnet.score`) and the FIGURES into out_dir, all in the user's frame.
-    Returns the metrics dict."""
+    curve, densely, for scoring it: `rodnet.score`) and the FIGURES (figures=False: none) into out_dir, all in
+    the user's frame. Returns the metrics dict."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = metrics(result, target, **extra)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     try:
-        _write_shapes(result, target, out)
+        _write_shapes(result, target, out, figures)
     except KeyboardInterrupt:  # the metrics must not claim a complete, converged run
-        m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*FIGURES, *TABLES)
+        m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*(FIGURES if figures else ()), *TABLES)
                                                                       if not (out / f).exists()])
         (out / "metrics.json").write_text(json.dumps(m, indent=2))
         raise
@@ -139,7 +139,7 @@ def dense_curve(result: DesignResult, per_interval: int = 8) -> np.ndarray:
     return np.column_stack((s.cpu().numpy(), xy.cpu().numpy(), theta))
 
 
-def _write_shapes(result: DesignResult, target: Target, out: Path) -> None:
+def _write_shapes(result: DesignResult, target: Target, out: Path, figures: bool = True) -> None:
     frame = frame_of(target)
     s = result.s.numpy()
     kappa = result.kappa0.numpy()
@@ -157,6 +157,8 @@ def _write_shapes(result: DesignResult, target: Target, out: Path) -> None:
     xy = frame.to_user(dense[:, 1:3])
     write_csv(out / "deformed_curve.csv", {"s": dense[:, 0] / frame.factor, "x": xy[:, 0], "y": xy[:, 1],
                                            "theta": dense[:, 3]})
+    if not figures:
+        return
     clean = None if target.clean is None else frame.to_user(target.clean)
     save_figure(shape_figure(deformed, measured, clean, shape_title(result, target.name, frame)),
                 out / "deformed_shape.png")

@@ -31,13 +31,15 @@ from rodnet.scene import make_effect
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 CONFIG_ERRORS = (ValueError, TypeError, FileNotFoundError, OmegaConfBaseException, HydraException)
-# What a run of these scripts leaves in its directory; a directory holding any of the first five holds a run.
-RUN_MARKERS = (".hydra", "metrics.json", "simulate.json", "tensorboard", "multirun.yaml")
+# What a run of these scripts leaves in its directory; a directory holding any of the first six holds a run.
+RUN_MARKERS = (".hydra", "metrics.json", "simulate.json", "tensorboard", "multirun.yaml", "results.csv")
 RUN_OUTPUTS = (*RUN_MARKERS, "config.yaml", "natural_shape.csv", "deformed_shape.csv", "deformed_curve.csv",
                "deformed_shape.png",
                "natural_shape.png", "kappa0.png", "loss.png", "rod.csv", "rod.png", "error.txt", "summary.csv",
                "summary.md", "natural_shape.dxf", "natural_shape.svg", "rod_pyelastica.npz", "build_rod.py",
-               "tolerance.md", "tolerance.json", "calibration.csv", "fitted_rod.csv", "calibration.png")
+               "tolerance.md", "tolerance.json", "calibration.csv", "fitted_rod.csv", "calibration.png",
+               "results.md")
+MANY_TARGETS = "targets"  # a many-target run's per-target folders: removed only beside its results.csv
 
 
 # -- config -> rodnet ----------------------------------------------------------------------------------------
@@ -194,8 +196,10 @@ def holds_a_run(path: Path) -> list[str]:
 
 
 def clear_run(path: Path, job_name: str) -> None:
-    """Delete what a run of these scripts wrote into path (RUN_OUTPUTS and its log), and nothing else."""
-    for name in (*RUN_OUTPUTS, f"{job_name}.log"):
+    """Delete what a run of these scripts wrote into path (RUN_OUTPUTS and its log), and nothing else: the
+    targets/ folder only where a many-target run's results.csv says it is ours."""
+    ours = (MANY_TARGETS,) if (path / "results.csv").is_file() else ()
+    for name in (*RUN_OUTPUTS, *ours, f"{job_name}.log"):
         p = path / name
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p)
@@ -246,7 +250,12 @@ def _sweep_rows(sweep: Path) -> list[dict]:
                       key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name)):
         overrides = " ".join(OmegaConf.load(job / ".hydra" / "overrides.yaml"))
         row = dict(job=job.name, overrides=overrides)
-        if (job / "metrics.json").is_file():
+        if (job / "results.csv").is_file():  # a many-target job (a shard): its verdict over its targets
+            with (job / "results.csv").open(newline="") as fh:
+                statuses = [r["status"] for r in csv.DictReader(fh)]
+            bad = sum(st != "converged" for st in statuses)
+            row["status"] = "converged" if not bad else f"not converged ({bad} of {len(statuses)} targets)"
+        elif (job / "metrics.json").is_file():
             m = json.loads((job / "metrics.json").read_text())
             row.update({k: m.get(k) for k in SUMMARY_COLUMNS if k in m})
             row["status"] = ("interrupted" if m.get("interrupted") else "converged" if m.get("converged")
@@ -265,10 +274,43 @@ def _cell(v) -> str:
     return "" if v is None else str(v)
 
 
+def gather_results(sweep: Path, jobs: list[str]) -> int:
+    """The many-target jobs' (shards') results.csv, in job order, as one results.csv and results.md in the
+    sweep directory (a job column first). Returns the number of rows (0: no job had a results.csv)."""
+    rows, columns = [], None
+    for job in jobs:
+        path = sweep / job / "results.csv"
+        if not path.is_file():
+            continue
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            columns = columns or ["job", *reader.fieldnames]
+            rows += [{"job": job, **r} for r in reader]
+    if columns is None:
+        return 0
+    with (sweep / "results.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(_short(r.get(k)) for k in columns) + " |" for r in rows]
+    (sweep / "results.md").write_text("\n".join(lines) + "\n")
+    return len(rows)
+
+
+def _short(v: str | None) -> str:
+    """A results.csv cell for the markdown table: numbers to 4 significant digits."""
+    try:
+        return f"{float(v):.4g}" if v not in (None, "", "True", "False") else (v or "")
+    except ValueError:
+        return v.replace("|", "\\|")
+
+
 class SweepSummary(Callback):
     """After a multirun, write summary.csv and summary.md (one row per job: its overrides, status, stop,
     iterations, e, e/floor, e_clean, stability verdict, wall time) into the sweep directory, print the table,
-    and exit with the worst status of the jobs (0 all converged, 1 a bad config, 2 not converged)."""
+    and exit with the worst status of the jobs (0 all converged, 1 a bad config, 2 not converged). Jobs over
+    many targets (shards: target.shard=i/N) also gather, row by row, into one results.csv and results.md."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         sweep = Path(config.hydra.sweep.dir)
@@ -285,6 +327,9 @@ class SweepSummary(Callback):
         (sweep / "summary.md").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
         print(f"summary of {len(rows)} jobs in {sweep / 'summary.csv'} and {sweep / 'summary.md'}")
+        gathered = gather_results(sweep, [r["job"] for r in rows])
+        if gathered:
+            print(f"{gathered} targets of every job in {sweep / 'results.csv'} and {sweep / 'results.md'}")
         statuses = [r["status"] for r in rows]
         if any(s.startswith(("error", "no outputs")) for s in statuses):
             sys.exit(1)

@@ -7,13 +7,27 @@
     python scripts/train.py method=direct                      # the direct baseline alone, scored alike
     python scripts/train.py +experiment=paper_preset           # the paper's Algorithm 1 settings
     python scripts/train.py -m hydra/launcher=joblib seed=0,1,2 rod.eta=5,10,15   # summary.csv in the sweep dir
+    python scripts/train.py target=file "target.path=scans/*.txt"   # many targets: one batched design
+    python scripts/train.py -m hydra/launcher=joblib target=file "target.path=scans/*.txt" \
+        target.shard=0/4,1/4,2/4,3/4                                # four jobs, one results.csv in the sweep dir
 
 `train(cfg, out_dir)` is plain code (tests call it); `main` is the thin Hydra shell. Outputs land in Hydra's run
 directory: config.yaml, metrics.json, natural_shape.csv, deformed_shape.csv, PNG figures, tensorboard/.
+With several files (target.path a glob, a directory or a list: scripts/many_targets.py), `train_many` designs
+them in one batched call: targets/<stem>/ holds each one's outputs, results.csv and results.md a row a target.
 """
 
+# ruff: noqa: E402 (the BLAS thread setting below must precede the numpy and torch imports)
 from __future__ import annotations
 
+import os
+
+# one BLAS thread, set before numpy loads (as scripts/benchmark.py does): numpy's lstsq and triangular solves in
+# the fits and baselines are small, and on a busy machine contending BLAS threads made a 6-file run 5x slower
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import json
 import logging
 import re
 import sys
@@ -24,11 +38,21 @@ from pathlib import Path
 import hydra
 import numpy as np
 import torch
+import yaml
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import cli, device_of, dtype_of, rod_length, run_job, scene_from_cfg, solver_from_cfg  # noqa: E402
+from many_targets import (  # noqa: E402
+    PerTarget,
+    TargetsBar,
+    folder_names,
+    result_row,
+    shard_range,
+    target_files,
+    write_table,
+)
 
 from rodnet import Callback, Scene, assess, design, verify_design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
@@ -36,6 +60,7 @@ from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
 from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
+from rodnet.surrogates import SURROGATES  # noqa: E402
 from rodnet.targets import frame_of, make_target, measure  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -64,10 +89,14 @@ class ProgressBar(Callback):
             self.bar.close()
 
 
-def build_target(cfg: DictConfig):
-    """The measured target from cfg.target (make_target) and cfg.noise (measure, seeded by cfg.seed)."""
+def build_target(cfg: DictConfig, path: str | None = None):
+    """The measured target from cfg.target (make_target) and cfg.noise (measure, seeded by cfg.seed); path: one
+    of the files of a many-target run in place of target.path."""
     params = OmegaConf.to_container(cfg.target, resolve=True)
     kind = params.pop("kind")
+    params.pop("shard", None)
+    if path is not None:
+        params["path"] = path
     length = rod_length(cfg)
     measured = kind in ("file", "image")
     if measured and length is not None:  # the user knows the rod's length (in the user's units): no estimate
@@ -154,6 +183,9 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     if out_dir is None:
         out_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     out_dir = Path(out_dir)
+    files = many_files(cfg)
+    if files is not None:
+        return train_many(cfg, out_dir, files, progress=progress, name=name)
     if cfg.method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
     torch.set_num_threads(int(cfg.get("threads", 1)))
@@ -182,15 +214,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     try:
         if learn:
             callbacks = [ProgressBar(int(cfg.max_iter), enabled=progress), *([tb] if tb else [])]
-            st = cfg.stopping
-            result = design(target, eta, surrogate=surrogate, optimizer=optimizer, init=cfg.init,
-                            gradient=cfg.gradient, max_iter=int(cfg.max_iter),
-                            loss_threshold=float(st.loss_threshold), rel_tol=float(st.rel_tol),
-                            discrepancy=None if st.discrepancy is None else float(st.discrepancy),
-                            placement=cfg.placement, callbacks=callbacks, device=device, dtype=dtype,
-                            n_nodes=n_nodes, solver_options=options, effects=effects, seed=int(cfg.seed),
-                            branch=cfg.branch, robust=bool(cfg.get("robust", False)),
-                            eta_uncertainty=float(cfg.rod.get("eta_uncertainty") or 0.0))
+            result = design(target, eta, surrogate=surrogate, optimizer=optimizer, callbacks=callbacks,
+                            **design_options(cfg, device, dtype, n_nodes, options, effects))
         else:
             result = _baseline(cfg, target, eta, effects, options, n_nodes, device, dtype)
             if tb is not None:
@@ -201,8 +226,166 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
             tb.close()
     material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
     fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options, material)
-    return write_outputs(result, target, out_dir, method=cfg.method, seed=int(cfg.seed), scene=target.name,
-                         init=cfg.init if learn else cfg.method, **fabrication)
+    return write_outputs(result, target, out_dir, figures=bool(cfg.get("figures", True)), method=cfg.method,
+                         seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method, **fabrication)
+
+
+def design_options(cfg: DictConfig, device, dtype, n_nodes: int, options, effects) -> dict:
+    """rodnet.design's keywords from cfg, the same for one target or many (all but the targets, eta, the
+    surrogate, the optimiser and the callbacks)."""
+    st = cfg.stopping
+    return dict(init=cfg.init, gradient=cfg.gradient, max_iter=int(cfg.max_iter),
+                loss_threshold=float(st.loss_threshold), rel_tol=float(st.rel_tol),
+                discrepancy=None if st.discrepancy is None else float(st.discrepancy), placement=cfg.placement,
+                device=device, dtype=dtype, n_nodes=n_nodes, solver_options=options, effects=effects,
+                seed=int(cfg.seed), branch=cfg.branch, robust=bool(cfg.get("robust", False)),
+                eta_uncertainty=float(cfg.rod.get("eta_uncertainty") or 0.0))
+
+
+# -- many targets: one batched design over the files target.path names (scripts/many_targets.py) --------------
+def many_files(cfg: DictConfig) -> list[str] | None:
+    """The files of a many-target run (every file, before sharding), or None for a run on one target."""
+    path = cfg.target.get("path")
+    path = OmegaConf.to_container(path, resolve=True) if OmegaConf.is_config(path) else path
+    return target_files(cfg.target.kind, path, cfg.target.get("shard"))
+
+
+def _surrogate_by_name(cfg: DictConfig) -> tuple[str, dict]:
+    """cfg.surrogate as rodnet.design's name and options: the engine then builds every rod's start as one
+    target's run builds it (the same seeded draw, each regressed alone), so a rod's design does not depend on
+    its batch. The single instance validates the config before any file is read."""
+    single = hydra.utils.instantiate(cfg.surrogate, length=1.0)
+    name = next((k for k, cls in SURROGATES.items() if type(single) is cls), None)
+    if name is None:
+        raise ValueError(f"many targets take surrogate=poly or surrogate=mlp, got {cfg.surrogate._target_!r}")
+    params = {k: v for k, v in OmegaConf.to_container(cfg.surrogate, resolve=True).items()
+              if k not in ("_target_", "batch", "length")}
+    return name, params
+
+
+def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress: bool = True,
+               name: str = "defaults") -> dict:
+    """Design the files (target.shard's slice of them) in one batched rodnet.design call.
+
+    Each target's outputs go to out_dir/targets/<stem>/ (write_outputs, in its file's frame; the sensitivity
+    over eta only where rod.eta_uncertainty is set: it costs about a design per target, done target by target);
+    results.csv and results.md in out_dir hold a row per target. A file that cannot be read is reported in its
+    row and the others are designed. Returns dict(results=rows, converged=all rows converged, failed=[paths not
+    converged or unreadable], interrupted=...). Bad config values raise ValueError before any file is read.
+    """
+    out_dir = Path(out_dir)
+    if cfg.method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
+    torch.set_num_threads(int(cfg.get("threads", 1)))
+    dtype, device = dtype_of(cfg), device_of(cfg)
+    options, n_nodes = solver_from_cfg(cfg)
+    scene = scene_from_cfg(cfg)
+    eta, effects = float(scene.eta), scene.effects
+    uncertainty, exports = fabrication_settings(cfg)
+    learn = cfg.method == "learn"
+    if learn:
+        torch.manual_seed(int(cfg.seed))
+        sur_name, sur_options = _surrogate_by_name(cfg)
+        optimizer = hydra.utils.instantiate(cfg.optimizer)
+    chosen = shard_range(len(files), cfg.target.get("shard"))
+    folders = folder_names(files)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+
+    bar = TargetsBar(len(chosen), enabled=progress)
+    t_read = time.perf_counter()
+    targets, errors, seconds = {}, {}, {}
+    for k in chosen:
+        t0 = time.perf_counter()
+        try:
+            targets[k] = build_target(cfg, files[k])
+        except (ValueError, OSError) as err:  # this file alone: report it, design the others
+            errors[k] = str(err)
+            log.warning(f"{files[k]}: {err}")
+        seconds[k] = time.perf_counter() - t0
+        bar.update(1)
+    if chosen and not targets:
+        bar.close()
+        first = next(iter(errors))
+        raise ValueError(f"none of the {len(chosen)} files of target.path could be read; {files[first]}: "
+                         f"{errors[first]}")
+    read_s = time.perf_counter() - t_read
+    order = list(targets)
+    results, interrupted, design_s = {}, False, 0.0
+    tbs = {}
+    quiet = logging.getLogger("rodnet.inverse")  # every target's notes are in its metrics.json (events), not
+    level = quiet.level                           # a screenful per target on the console
+    quiet.setLevel(logging.WARNING)
+    try:
+        if order:
+            bar.phase("design", len(order))
+            t0 = time.perf_counter()
+            if learn:
+                callbacks = [bar]
+                if cfg.tensorboard.enabled:
+                    tbs = {i: TensorBoardCallback(out_dir / "targets" / folders[k] / "tensorboard" / name,
+                                                  every=int(cfg.tensorboard.every), frame=frame_of(targets[k]),
+                                                  hparams=dict(method="learn", target=targets[k].name,
+                                                               seed=int(cfg.seed)))
+                           for i, k in enumerate(order)}
+                    callbacks.append(PerTarget([tbs[i] for i in range(len(order))], bar))
+                out = design([targets[k] for k in order], eta, surrogate=sur_name, surrogate_options=sur_options,
+                             optimizer=optimizer, callbacks=callbacks,
+                             **design_options(cfg, device, dtype, n_nodes, options, effects))
+            else:
+                out = []
+                for k in order:
+                    out.append(_baseline(cfg, targets[k], eta, effects, options, n_nodes, device, dtype))
+                    bar.update(1)
+            design_s = time.perf_counter() - t0
+            results = dict(zip(order, out))
+            interrupted = any(r.interrupted for r in out)
+    finally:
+        quiet.setLevel(level)
+        for tb in tbs.values():
+            tb.close()
+    bar.phase("write", len(chosen))
+    t_write = time.perf_counter()
+    material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
+    config_text = _one_target_cfg(OmegaConf.to_container(cfg, resolve=True))
+    rows = []
+    for k in chosen:
+        m = None
+        if k in results:
+            t0 = time.perf_counter()
+            result, target, where = results[k], targets[k], out_dir / "targets" / folders[k]
+            where.mkdir(parents=True, exist_ok=True)
+            (where / "config.yaml").write_text(config_text.replace(PATH_SLOT, json.dumps(files[k])))
+            fabrication = dict(sensitivity=None)  # rod.eta_uncertainty=null skips its solves (~ a design's each)
+            if uncertainty > 0 or exports:
+                fabrication = sensitivity_and_export(result, target, where, uncertainty, exports, effects, options,
+                                                     material)
+            m = write_outputs(result, target, where, figures=bool(cfg.get("figures", True)), method=cfg.method,
+                              seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
+                              **fabrication)
+            seconds[k] += time.perf_counter() - t0 + design_s / len(order)
+        rows.append(result_row(files[k], folders[k], m, errors.get(k), seconds[k]))
+        bar.update(1)
+    bar.close()
+    write_table(out_dir, rows)
+    failed = [r["path"] for r in rows if r["status"] != "converged"]
+    return dict(results=rows, converged=not failed, failed=failed, interrupted=interrupted, n_targets=len(rows),
+                shard=cfg.target.get("shard"), read_s=read_s, design_s=design_s,
+                write_s=time.perf_counter() - t_write)
+
+
+PATH_SLOT = "'@target.path@'"  # where _one_target_cfg's text takes a file's path (a JSON string is YAML)
+
+
+def _one_target_cfg(resolved: dict) -> str:
+    """config.yaml of one target's folder: the run's (resolved) config without the shard, target.path at
+    PATH_SLOT. Dumped once for the run: a dump per target costs 20-100 ms."""
+    one = {**resolved, "target": {k: v for k, v in resolved["target"].items() if k != "shard"}}
+    one["target"]["path"] = PATH_SLOT.strip("'")
+    text = yaml.safe_dump(one, sort_keys=False)
+    if text.count(PATH_SLOT) != 1:
+        raise ValueError(f"cannot write the per-target config.yaml: {PATH_SLOT} is not one slot in it")
+    return text
 
 
 def _sensitivity_in_user_frame(sens: dict | None, frame) -> dict | None:
@@ -251,6 +434,8 @@ def _task(cfg: DictConfig, out_dir: Path) -> int:
         log.warning(f"scene={old} is the old name of target={old} (the scene group was split into target, loads "
                     f"and noise)")
     m = train(cfg, out_dir, name=run_name(list(hc.overrides.task)))
+    if "results" in m:
+        return _many_status(m, out_dir)
     print(summary_line(m))
     print(f"outputs in {out_dir}")
     if m.get("interrupted"):
@@ -258,6 +443,26 @@ def _task(cfg: DictConfig, out_dir: Path) -> int:
     if not m["converged"]:  # the outputs are written; the exit status says the design is not trustworthy
         why = next((e for e in reversed(m.get("events") or []) if e.startswith("not converged")), m["message"])
         print(f"NOT CONVERGED: {why}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _many_status(m: dict, out_dir: Path) -> int:
+    """A many-target run's summary and exit status: 0 all converged, 2 naming the targets that did not (an
+    unreadable file with its reason), 130 interrupted."""
+    rows = m["results"]
+    done = sum(r["status"] == "converged" for r in rows)
+    shard = f" (shard {m['shard']})" if m.get("shard") is not None else ""
+    print(f"{len(rows)} targets{shard}: {done} converged, {len(rows) - done} not; read and fitted in "
+          f"{m['read_s']:.2f} s, one batched design in {m['design_s']:.2f} s, outputs in {m['write_s']:.2f} s")
+    print(f"outputs in {out_dir}: results.csv, results.md, targets/<name>/")
+    if m.get("interrupted"):
+        return 130
+    if m["failed"]:
+        print(f"NOT CONVERGED: {len(m['failed'])} of {len(rows)} targets:", file=sys.stderr)
+        for r in rows:
+            if r["status"] != "converged":
+                print(f"  {r['path']}: {r['status']}", file=sys.stderr)
         return 2
     return 0
 

@@ -10,11 +10,13 @@
 #   px; it must exceed ~3 stroke widths). denoise_px, smooth_px: Gaussians before the threshold and along
 #   the path. min_area_fraction: dark blobs under this fraction of the stroke's area are specks, ignored.
 # The tracing is reported in the target's meta["trace"] (traced length, stroke width, threshold used).
+# path: one image, or a glob, a directory or a list of them, designed in one batch as for target=file.
 defaults:
   - override /noise: none  # real data carries its own noise
 target:
   kind: image
   path: ???
+  shard: null  # i/N: job i (0 <= i < N) takes the i-th of N slices of the sorted files (a multirun)
   px_to_m: null
   clamp: null
   n_points: 101
