@@ -39,6 +39,8 @@ def target_files(kind: str, path, shard=None) -> list[str] | None:
             raise ValueError(f"target.shard needs target=file or target=image with several files, got target "
                              f"kind {kind!r}")
         return None
+    if path is None or path == "???":  # no path: make_target says so
+        return None
     entries = list(path) if isinstance(path, (list, tuple)) else [path]
     if not entries or any(not isinstance(p, str) for p in entries):
         raise ValueError(f"target.path must be a file, a glob, a directory or a list of them, got {path!r}")

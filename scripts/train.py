@@ -245,7 +245,7 @@ def design_options(cfg: DictConfig, device, dtype, n_nodes: int, options, effect
 # -- many targets: one batched design over the files target.path names (scripts/many_targets.py) --------------
 def many_files(cfg: DictConfig) -> list[str] | None:
     """The files of a many-target run (every file, before sharding), or None for a run on one target."""
-    path = cfg.target.get("path")
+    path = None if OmegaConf.is_missing(cfg.target, "path") else cfg.target.get("path")
     path = OmegaConf.to_container(path, resolve=True) if OmegaConf.is_config(path) else path
     return target_files(cfg.target.kind, path, cfg.target.get("shard"))
 

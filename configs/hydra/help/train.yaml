@@ -15,7 +15,8 @@ template: |-
   Groups (GROUP=OPTION; the default first):
     target          what to design for: random (the paper's; target.seed follows seed unless set), circle,
                     spiral, cross (the paper's patterns, with their eta), letter_u, letter_c, letter_l, letter_a,
-                    file (target.path=points.csv), image (target.path=photo.png)
+                    file (target.path=points.csv), image (target.path=photo.png); a glob, a folder or a
+                    list of files ("target.path=scans/*.txt") designs them all in one batch: results.csv
     loads           what acts on the rod: gravity, tip_force (a dead tip load too), tip_follower (a tendon too)
     noise           noise added to the target: gaussian (sigma 0.001), pattern (0.002), none,
                     unknown_sigma (0.001, not told to the design: it estimates sigma)
@@ -27,6 +28,7 @@ template: |-
     hydra/launcher  where -m sweeps run: basic (one after another), joblib (in parallel here), slurm
 
   Keys (KEY=VALUE): seed, method=learn|theory|direct, init=direct|theory|zero, max_iter, rod.eta, rod.length,
+    target.shard=i/N (job i of N takes a slice of the files), figures=false,
     noise.sigma, effects.1.fy (with loads=tip_force), stopping.discrepancy, device=cpu|cuda,
     dtype=float64|float32, tensorboard.enabled, overwrite=true (reuse a run directory).
 
