@@ -1,6 +1,6 @@
 """The device and dtype paths that a GPU run takes, guarded on the CPU: a batched design in float32 against the
 same batch in float64, a torch.device object against its name, train.py's refusal of cuda where there is none
-(one target or many), and scripts/bench_gpu.py on a CPU-only machine."""
+(one target or many), and benchmarks/bench_gpu.py on a CPU-only machine."""
 
 import os
 import subprocess
@@ -69,7 +69,7 @@ def test_cuda_without_cuda_is_a_config_error_before_any_file_is_read(tmp_path, m
 
 def test_the_gpu_benchmark_runs_on_a_cpu_only_machine():
     env = {k: v for k, v in os.environ.items()}
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_gpu.py"), "--n", "8", "--max-iter", "1"],
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_gpu.py"), "--n", "8", "--max-iter", "1"],
                          capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     rows = {ln.split()[0]: ln.split() for ln in out.stdout.splitlines() if ln.startswith(("cpu ", "cuda "))}

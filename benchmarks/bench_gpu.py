@@ -1,8 +1,8 @@
 """Many random targets in one batched `rodnet.design` call, on the GPU and on the CPU: the two times.
 
-    python scripts/bench_gpu.py                       # 10 000 targets on cuda, and on cpu
-    python scripts/bench_gpu.py --n 1000 --cpu-n 200  # fewer; the CPU on a subset (its time per target scales)
-    python scripts/bench_gpu.py --dtype float32       # single precision on both
+    python benchmarks/bench_gpu.py                       # 10 000 targets on cuda, and on cpu
+    python benchmarks/bench_gpu.py --n 1000 --cpu-n 200  # fewer; the CPU on a subset (its time per target scales)
+    python benchmarks/bench_gpu.py --dtype float32       # single precision on both
 
 The targets are the paper's random ones (seeds 0 .. n-1, sigma = 0.001 known), at eta = 10 with train.py's
 defaults (poly surrogate, Levenberg-Marquardt, N = 201, baselines and verification on). Each device designs the

@@ -1,4 +1,4 @@
-"""End-to-end seconds of the command line and of a phone-sized photo: python scripts/bench_cli.py [--runs 5]
+"""End-to-end seconds of the command line and of a phone-sized photo: python benchmarks/bench_cli.py [--runs 5]
 
 Two measurements, side by side in one run (issue 20, "Seconds end to end"):
 

@@ -1,7 +1,7 @@
 """What a many-target command costs end to end: one batched run over n files against 4 joblib shards of them.
 
-    python scripts/bench_many.py              # 40 files; then 160 (40 a shard)
-    python scripts/bench_many.py --n 400      # one size
+    python benchmarks/bench_many.py              # 40 files; then 160 (40 a shard)
+    python benchmarks/bench_many.py --n 400      # one size
 
 Writes n noisy files of the paper's random generator (41 points, coefficients in [-3, 3], sigma = 0.004 in file
 units of a rod 2 long), then times, in the same run: `python -c "import torch"` (the floor of any command),
