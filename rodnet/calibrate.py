@@ -638,7 +638,10 @@ def calibrate(target, natural=None, *, length: float | None = None, theta0: floa
         wall = time.perf_counter() - start
         for j, i in enumerate(idx):
             res = _result(group, j, out, wall)
-            lack = lack_of_fit(res, fit_target(specs[i].target).sigma)
+            trace = specs[i].target.meta.get("trace") or {}
+            floor = PHOTO_RESOLUTION_PX * float(trace["per_px"]) * frame_of(specs[i].target).factor \
+                if "per_px" in trace else 0.0
+            lack = lack_of_fit(res, fit_target(specs[i].target).sigma, floor)
             if lack and res.converged:
                 res = replace(res, converged=False, message=lack)
             results[i] = _in_user_frame(res, frame_of(specs[i].target))
@@ -648,16 +651,19 @@ def calibrate(target, natural=None, *, length: float | None = None, theta0: floa
 LACK_OF_FIT_RATIO = 1.5  # residual sigma over the smooth fit's beyond which the model does not fit the data
 TREND_SIGMAS = 4.0  # a window's mean normal residual beyond this many standard errors is a trend, not noise
 RESOLUTION = 1e-7  # residual sigma / L below which the misfit is the forward model's discretisation
+PHOTO_RESOLUTION_PX = 0.1  # a traced photo's centreline is no truer than this (JPEG, antialiasing), in pixels
 
 
-def lack_of_fit(result: CalibrationResult, sigma_data: float) -> str | None:
+def lack_of_fit(result: CalibrationResult, sigma_data: float, floor: float = 0.0) -> str | None:
     """Why the fitted rod does not describe the data, or None.
 
-    sigma_data: the data's own noise, the smooth fit's estimate (`fit_target`). Two tests (docs/calibration.md
-    §2.6), both above the model's resolution (RESOLUTION L): the residual sigma exceeds LACK_OF_FIT_RATIO x
-    sigma_data, or the mean normal residual over a window of w = max(5, n / 10) consecutive points exceeds
-    TREND_SIGMAS sigma_data / sqrt(w) (a trend, e.g. near the clamp, that the whole-rod RMS dilutes)."""
-    floor = RESOLUTION * result.length
+    sigma_data: the data's own noise, the smooth fit's estimate (`fit_target`); floor: the measurement's own
+    resolution when known (a traced photo's: PHOTO_RESOLUTION_PX pixels). Two tests (docs/calibration.md
+    §2.6), both above the model's resolution (RESOLUTION L) and the floor: the residual sigma exceeds
+    LACK_OF_FIT_RATIO x sigma_data, or the mean normal residual over a window of w = max(5, n / 10)
+    consecutive points exceeds TREND_SIGMAS sigma_data / sqrt(w) (a trend, e.g. near the clamp, that the
+    whole-rod RMS dilutes)."""
+    floor = max(RESOLUTION * result.length, float(floor))
     sigma_data = max(float(sigma_data), floor)
     if result.sigma_estimated <= floor:
         return None

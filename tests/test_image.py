@@ -131,7 +131,9 @@ def test_px_to_m_is_honoured_whatever_units_says(tmp_path):
     # Without px_to_m: unit length as before, and physical units are refused, naming px_to_m.
     unit = make_target("image", path=str(path))
     assert unit.length == pytest.approx(1.0) and unit.meta["trace"]["units"] == "unit"
-    assert unit.meta["trace"]["traced_length"] == pytest.approx(1.0, rel=1e-3)
+    # the user's frame of an image without px_to_m is its pixels; the design's divides by the rod length
+    assert unit.meta["trace"]["traced_length"] == pytest.approx(unit.meta["trace"]["traced_length_px"])
+    assert 1.0 / unit.meta["frame"].factor == pytest.approx(length, rel=0.01)
     assert np.allclose(unit.points * length, physical.points / px_to_m, atol=0.02 * length)
     with pytest.raises(ValueError, match="px_to_m"):
         make_target("image", path=str(path), units="physical")
@@ -159,7 +161,7 @@ def test_the_clamp_end_is_the_right_end(tmp_path):
     assert np.linalg.norm(flipped[0] - truth[-1]) <= 2.0 and np.linalg.norm(flipped[-1] - truth[0]) <= 2.0
     assert np.allclose(flipped[::-1], top, atol=0.5)
     t = make_target("image", path=str(save_jpeg(tmp_path / "l.jpg", img)), clamp=list(far_end))
-    assert np.array_equal(t.points[0], [0.0, 0.0])
+    assert np.linalg.norm(np.asarray(t.meta["frame"].origin) - flipped[0]) <= 1.0  # the clamp, in pixels
     direction = (truth[-2] - truth[-1]) / np.linalg.norm(truth[-2] - truth[-1])  # leaving the base's end
     assert np.dot(t.points[5] / np.linalg.norm(t.points[5]), direction) > 0.95
 
