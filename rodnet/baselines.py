@@ -8,6 +8,12 @@
   theta (`rodnet.targets.curvefit.fit_target`, fitted once per target and cached).
 - `evaluate_e`: solve the forward rod for a designed kappa0 and score it as the paper does.
 
+Both inverses take the scene's `effects` (default gravity alone): every load the solver simulates is known in
+closed form along a *given* shape (docs/physics.md §2.2). The force on the hanging part [s, S] is
+N(s) = q (S - s) + P, with q the distributed dead load (gravity: (0, -weight)) and P the tip force: a dead
+`TipForce` as it is, a `TipFollowerForce` along the target's own tip tangent (theta(S) of the fit). Then
+V = Nx sin(theta) - Ny cos(theta), Mbar(s) = -int_s^S V dt, and kappa0 = theta' - eta Mbar.
+
 A note on the two: for gravity alone the internal force is V = (S - s) cos(theta), T = (s - S) sin(theta)
 for *any* curve theta (docs/physics.md §2), and kappa0' = theta'' - eta V then solves `eq:inverse_theory` with its
 boundary conditions exactly. So on the same theta fit the two agree wherever the theory's boundary value
@@ -25,7 +31,7 @@ import torch
 from numpy.polynomial import legendre as L
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
-from .scene import Scene
+from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, solve
 from .targets.base import Target
 from .targets.curvefit import CurveFit, fit_curve, fit_target
@@ -44,24 +50,37 @@ def _check_common(target: Target, eta: float, n_nodes: int) -> None:
         raise ValueError(f"n_nodes must be an integer >= 2, got {n_nodes!r}")
 
 
-def _hanging_moment(fit: ThetaFit | CurveFit, s: np.ndarray) -> np.ndarray:
-    """Mbar(s) = -int_s^S (S - t) cos(theta(t)) dt at sorted s (N,) (moment of the hanging part, fact 2)."""
+def hanging_loads(effects, tip_angle: float) -> tuple[np.ndarray, np.ndarray]:
+    """(q, P): the distributed dead load q (2,) and the tip force P (2,) of `effects` on a shape whose tip angle
+    is tip_angle (a follower force points along (cos, sin) of it), both in units of rho*A*g."""
+    loads = Scene(effects=tuple(effects)).load_tensors(1, torch.float64, "cpu")
+    q, tip = loads["q"].numpy(), loads["tip"].numpy()
+    follower = float(loads["follower"])
+    return q, tip + follower * np.array([math.cos(tip_angle), math.sin(tip_angle)])
+
+
+def _hanging_moment(fit: ThetaFit | CurveFit, s: np.ndarray, effects=(Gravity(),)) -> np.ndarray:
+    """Mbar(s) = -int_s^S V(t) dt at sorted s (N,), V = Nx sin(theta) - Ny cos(theta), N(t) = q (S - t) + P: the
+    moment of the hanging part and its loads (docs/physics.md §2.2, §3.1). Gravity alone: -int (S - t) cos."""
     length = fit.length
+    q, tip = hanging_loads(effects, float(fit.theta(np.array([length]))[0]))
     quad = Quadrature(np.append(s, length), length)
     t = quad.nodes
-    cum = quad.cumulative((length - t) * np.cos(fit.theta(t)))
+    theta = fit.theta(t)
+    nx, ny = q[0] * (length - t) + tip[0], q[1] * (length - t) + tip[1]
+    cum = quad.cumulative(nx * np.sin(theta) - ny * np.cos(theta))
     return -(cum[-1] - cum[:-1])
 
 
-def direct_kappa0(fit: ThetaFit | CurveFit, eta: float, n_nodes: int) -> torch.Tensor:
+def direct_kappa0(fit: ThetaFit | CurveFit, eta: float, n_nodes: int, effects=(Gravity(),)) -> torch.Tensor:
     """kappa0 = theta' - eta * Mbar on N uniform nodes over [0, S], S = fit.length, from a theta fit (anything
-    with .theta(s, derivative) and .length); (N,) float64."""
+    with .theta(s, derivative) and .length) under `effects` (`_hanging_moment`); (N,) float64."""
     s = np.linspace(0.0, fit.length, n_nodes)
-    return torch.from_numpy(fit.theta(s, 1) - eta * _hanging_moment(fit, s))
+    return torch.from_numpy(fit.theta(s, 1) - eta * _hanging_moment(fit, s, effects))
 
 
 def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int | None = None,
-                   fit: ThetaFit | CurveFit | None = None, degrees=None) -> torch.Tensor:
+                   fit: ThetaFit | CurveFit | None = None, degrees=None, effects=(Gravity(),)) -> torch.Tensor:
     """The direct statics inverse (docs/physics.md §3): kappa0 (N,) float64 on N uniform nodes over [0, S],
     S = target.length.
 
@@ -71,7 +90,7 @@ def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int |
     with S = target.length and theta0 = target.theta0 taken as known, since that is the rod the kappa0 is
     for (the design estimates them with `fit_target` first). degree: a fixed-degree `fit_theta_positions`
     instead; degrees: the largest is the Legendre degree of the fit (`fit_theta_auto`). A ready `fit` can be
-    passed instead.
+    passed instead. effects: the scene's loads (module note; a follower force along the fit's tip tangent).
     """
     _check_common(target, eta, n_nodes)
     if fit is None:
@@ -87,12 +106,12 @@ def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int |
         else:
             fit = fit_curve(target.points, target.s, target.length, target.theta0, target.sigma,
                             placement="project")
-    return direct_kappa0(fit, eta, n_nodes)
+    return direct_kappa0(fit, eta, n_nodes, effects)
 
 
 def theory_inverse(target: Target, eta: float, degree: int = 11, n_nodes: int = 101,
                    theta_from: str = "tangent", modes: int | None = None,
-                   regularization: float = 1e-9) -> torch.Tensor:
+                   regularization: float = 1e-9, effects=(Gravity(),)) -> torch.Tensor:
     """The paper's theoretical framework: kappa0 (N,) float64 on N uniform nodes over [0, S].
 
     1. theta(s): Legendre polynomial regression of degree `degree` on target.s, with theta(0) = target.theta0,
@@ -106,6 +125,12 @@ def theory_inverse(target: Target, eta: float, degree: int = 11, n_nodes: int = 
        The sign of the last term is +2 eta theta'^2 sin(theta) once moved to the left, not the paper's -2:
        re-deriving it from `eq:ODE` (T' = sin(theta) - V theta') gives +, and only + is solved by the exact
        kappa0 of a known rod (tests/test_baselines.py checks this against the forward solver).
+    3. Under other loads (`effects`) the same elimination with a distributed load q = (qx, qy) gives
+           theta' u'' - theta'' u' + theta'^3 u = theta' theta'''' - theta'' theta''' + theta'^3 theta''
+                - eta (2 g_t theta'^2 - g_n theta''),
+       g_n = qy cos(theta) - qx sin(theta), g_t = -qx cos(theta) - qy sin(theta) (gravity: g_n = -cos, g_t = sin,
+       the equation above); a tip force P only moves the boundary conditions, u = theta'' - eta V at both ends
+       with V = Nx sin(theta) - Ny cos(theta), N(s) = q (S - s) + P (a follower's P along the fit's tip tangent).
 
     How it stays finite where theta' ~ 0: the printed equation comes from dividing by theta' (to eliminate T);
     we never divide. u is a Legendre series with `modes` terms, and the equation is imposed in its
@@ -125,11 +150,11 @@ def theory_inverse(target: Target, eta: float, degree: int = 11, n_nodes: int = 
         fit = fit_theta_tangent(target.points, target.s, target.length, degree, target.theta0)
     else:
         fit = fit_theta_positions(target.points, target.s, target.length, degree, target.theta0)
-    return theory_kappa0(fit, eta, n_nodes, modes, regularization)
+    return theory_kappa0(fit, eta, n_nodes, modes, regularization, effects)
 
 
 def theory_kappa0(fit: ThetaFit, eta: float, n_nodes: int, modes: int | None = None,
-                  regularization: float = 1e-9) -> torch.Tensor:
+                  regularization: float = 1e-9, effects=(Gravity(),)) -> torch.Tensor:
     """Solve `eq:inverse_theory` + `eq:inverse_BC` + `eq:inverse_IC` for a theta fit; see `theory_inverse`."""
     length = fit.length
     probe = np.linspace(0.0, length, 2001)
@@ -140,14 +165,19 @@ def theory_kappa0(fit: ThetaFit, eta: float, n_nodes: int, modes: int | None = N
     th = [fit.theta(sc, k) for k in range(5)]
     b0, b1, b2 = (legendre_basis(sc, length, p - 1, k) for k in range(3))
     op = th[1][:, None] * b2 - th[2][:, None] * b1 + (th[1] ** 3)[:, None] * b0
-    rhs = (th[1] * th[4] - th[2] * th[3] - th[2] * (eta * np.cos(th[0]) - th[1] ** 3)
-           - 2.0 * eta * th[1] ** 2 * np.sin(th[0]))
+    ends = np.array([0.0, length])
+    (qx, qy), tip = hanging_loads(effects, float(fit.theta(ends[1:])[0]))
+    g_n = qy * np.cos(th[0]) - qx * np.sin(th[0])
+    g_t = -qx * np.cos(th[0]) - qy * np.sin(th[0])
+    rhs = (th[1] * th[4] - th[2] * th[3] + th[2] * th[1] ** 3
+           - eta * (2.0 * g_t * th[1] ** 2 - g_n * th[2]))
     row = np.abs(op).max(axis=1)
     row = np.maximum(row, 1e-12 * row.max())
     op, rhs = op / row[:, None], rhs / row
-    ends = np.array([0.0, length])
     bc_op = legendre_basis(ends, length, p - 1)
-    bc_rhs = fit.theta(ends, 2) - np.array([eta * length * math.cos(fit.theta(ends[:1])[0]), 0.0])
+    th_ends = fit.theta(ends)
+    nx, ny = qx * (length - ends) + tip[0], qy * (length - ends) + tip[1]
+    bc_rhs = fit.theta(ends, 2) - eta * (nx * np.sin(th_ends) - ny * np.cos(th_ends))
     bc_w = 1e3 * np.abs(bc_op).max()
     a = np.vstack((op, bc_w * bc_op, regularization * np.eye(p)))
     b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros(p)))
@@ -175,10 +205,11 @@ class Evaluation:
 
 
 def evaluate_e(kappa0: torch.Tensor, target: Target, eta: float, n_nodes: int | None = None,
-               options: SolverOptions | None = None) -> Evaluation:
+               options: SolverOptions | None = None, effects=(Gravity(),)) -> Evaluation:
     """Solve the rod with natural curvature kappa0 (N,) on uniform nodes over [0, S] and score it.
 
-    The scene is gravity alone with eta, S = target.length and clamp angle target.theta0 at the origin.
+    The scene is `effects` (default gravity alone) with eta, S = target.length and clamp angle target.theta0 at
+    the origin.
     n_nodes: the forward grid; kappa0 is interpolated onto it (cubic) when it differs from N.
     Gamma(s_i) is read off the solution by cubic Hermite interpolation (x' = cos theta, y' = sin theta),
     at s_i clipped to [0, S]. e_clean uses the deformed curve refined 16x by the same interpolant.
@@ -191,7 +222,8 @@ def evaluate_e(kappa0: torch.Tensor, target: Target, eta: float, n_nodes: int | 
     if n_nodes is not None and n_nodes != kappa0.numel():
         grid = np.linspace(0.0, length, kappa0.numel())
         kappa0 = torch.from_numpy(CubicSpline(grid, kappa0.numpy())(np.linspace(0.0, length, n_nodes)))
-    sol = solve(kappa0[None], Scene(eta=float(eta), length=length, theta0=target.theta0), options=options)
+    sol = solve(kappa0[None], Scene(eta=float(eta), length=length, theta0=target.theta0, effects=tuple(effects)),
+                options=options)
     s = sol.s.numpy()
     th, x, y = sol.theta[0].numpy(), sol.x[0].numpy(), sol.y[0].numpy()
     cx, cy = CubicHermiteSpline(s, x, np.cos(th)), CubicHermiteSpline(s, y, np.sin(th))

@@ -114,7 +114,7 @@ def _baseline(cfg: DictConfig, target, eta: float, effects, options, n_nodes: in
     includes the baseline's own cost."""
     t0 = time.perf_counter()
     inverse = theory_inverse if cfg.method == "theory" else direct_inverse
-    kappa0 = inverse(target, eta, n_nodes=n_nodes)
+    kappa0 = inverse(target, eta, n_nodes=n_nodes, effects=tuple(effects))
     result = assess(kappa0, target, eta, label=cfg.method, solver_options=options, effects=effects, device=device,
                     dtype=dtype)
     scene = Scene(eta=eta, length=float(target.length), theta0=float(target.theta0), effects=tuple(effects))

@@ -169,3 +169,67 @@ def test_bad_arguments_are_named():
         theory_inverse(target, ETA, n_nodes=1)
     with pytest.raises(ValueError, match="kappa0"):
         evaluate_e(torch.zeros(3, 4), target, ETA)
+
+
+class _ExactTheta:
+    """theta(s) a known polynomial (anything with .theta(s, derivative), .length and .degree is a fit)."""
+
+    def __init__(self, coefficients):
+        self.c = np.asarray(coefficients, dtype=float)
+        self.length, self.degree = 1.0, len(coefficients) - 1
+
+    def theta(self, s, derivative=0):
+        from numpy.polynomial import polynomial as P
+
+        return P.polyval(np.asarray(s, dtype=float), P.polyder(self.c, derivative) if derivative else self.c)
+
+
+LOADS = {
+    "gravity": (rodnet.Gravity(),),
+    "half_gravity": (rodnet.Gravity(0.5),),
+    "tip_force": (rodnet.Gravity(), rodnet.TipForce(0.2, -0.3)),
+    "tip_follower": (rodnet.Gravity(), rodnet.TipFollowerForce(-0.4)),
+    "both": (rodnet.Gravity(), rodnet.TipForce(-0.1, 0.2), rodnet.TipFollowerForce(0.3)),
+}
+
+
+@pytest.mark.parametrize("loads", list(LOADS))
+@pytest.mark.parametrize("inverse", [direct_kappa0, theory_kappa0])
+def test_loaded_inverses_reproduce_a_known_shape(loads, inverse):
+    """Under every load the solver simulates, the kappa0 of the inverse, re-solved forward (another code path:
+    shooting on the ODE), gives back the shape it was computed from, and the moment it implies satisfies
+    M' = V = Nx sin(theta) - Ny cos(theta) by central differences (N(s) = q (S - s) + P, a follower along the
+    shape's tip tangent)."""
+    effects = LOADS[loads]
+    fit = _ExactTheta([-0.3, 1.5, -4.0, 6.0, -2.0])
+    n, eta = 201, 8.0
+    s = np.linspace(0.0, 1.0, n)
+    kappa0 = inverse(fit, eta, n, effects=effects)
+    sol = rodnet.solve(kappa0[None], rodnet.Scene(eta=eta, theta0=float(fit.theta(0.0)), effects=effects),
+                       options=rodnet.SolverOptions(tol=1e-12), init=torch.from_numpy(fit.theta(s))[None])
+    assert bool(sol.converged[0])
+    assert np.abs(sol.theta[0].numpy() - fit.theta(s)).max() <= 1e-8
+    # the moment from the constitutive law, differentiated by central differences, is the closed-form shear
+    moment = (fit.theta(s, 1) - kappa0.numpy()) / eta
+    q, tip = rodnet.baselines.hanging_loads(effects, float(fit.theta(1.0)))
+    theta = fit.theta(s)
+    shear = (q[0] * (1 - s) + tip[0]) * np.sin(theta) - (q[1] * (1 - s) + tip[1]) * np.cos(theta)
+    fd = (moment[2:] - moment[:-2]) / (s[2] - s[0])
+    assert np.abs(fd - shear[1:-1]).max() <= 5e-4 * np.abs(shear).max()  # O(h^2) of the differences
+    assert abs(moment[-1]) <= 1e-12  # no end torque
+
+
+@pytest.mark.parametrize("loads", ["tip_force", "tip_follower"])
+def test_loaded_direct_inverse_reproduces_a_clean_target(loads):
+    """Through the target's own fit: a clean target solved under the load, its direct kappa0 re-solved."""
+    effects = LOADS[loads]
+    s = torch.linspace(0.0, 1.0, N_FINE, dtype=torch.float64)
+    scene = rodnet.Scene(eta=ETA, theta0=THETA0, effects=effects)
+    sol = rodnet.solve(_kappa0(s)[None], scene)
+    idx = np.arange(0, N_FINE, 20)
+    pts = np.stack((sol.x[0].numpy()[idx], sol.y[0].numpy()[idx]), axis=1)
+    target = Target(points=pts, s=sol.s.numpy()[idx], length=1.0, theta0=THETA0, clean=pts.copy(), sigma=0.0)
+    got = direct_inverse(target, ETA, n_nodes=N_FINE, effects=effects)
+    again = rodnet.solve(got[None], scene, init=sol)
+    gap = np.abs(np.stack((again.x[0].numpy()[idx], again.y[0].numpy()[idx]), axis=1) - pts).max()
+    assert gap <= 1e-8, gap

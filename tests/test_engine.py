@@ -177,3 +177,14 @@ def test_robust_design_is_batched_and_matches_alone():
         rodnet.design(targets[0], etas[0], robust=True, robust_points=4)
     with pytest.raises(ValueError, match="eta_uncertainty"):
         rodnet.design(targets[0], etas[0], robust=True, eta_uncertainty=0.0)
+
+
+@pytest.mark.parametrize("effects", [(rodnet.Gravity(), rodnet.TipForce(0.0, -0.3)),
+                                     (rodnet.Gravity(), rodnet.TipFollowerForce(-0.2))], ids=["tip_force", "follower"])
+def test_loaded_designs_start_at_the_floor(effects):
+    """The baselines carry the loads (docs/physics.md §2.2): on paper-protocol targets the direct baseline alone
+    is within 1.05 of the noise floor 1.2533 sigma, and the design converges."""
+    sigma = 0.001
+    targets = [measure(make_target("random", seed=k), sigma=sigma, seed=k) for k in range(5)]
+    for k, r in enumerate(rodnet.design(targets, 10.0, effects=effects, verify=False)):
+        assert r.e_direct <= 1.05 * 1.2533 * sigma and r.converged, (k, r.e_direct / sigma, r.stop_reason)

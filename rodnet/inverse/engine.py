@@ -98,7 +98,7 @@ def design(
             per rod (info["rod"], record.rod, result.rod say which).
         device, dtype: where and in which precision to compute.
         n_nodes: N, the solver grid; solver_options: `SolverOptions` of the forward solves.
-        effects: the loads (default gravity alone). The baselines assume gravity alone.
+        effects: the loads (default gravity alone); the theory and direct baselines carry them too.
         theory_degree: polynomial degree of the paper's theory baseline.
         seed: seeds the surrogate's initial parameters (every rod starts from the same ones).
         baselines: also score the theory and direct baselines (e_theory, e_direct).
@@ -154,7 +154,7 @@ def design(
     notes = [noter(i) for i in range(b)]
     fits: dict = {}  # one fit per distinct measurement (a grid reuses its points over eta)
     prepared = [prepare(t, float(etas[i]), init, placements[i], sigmas[i], baselines, theory_degree, n_nodes,
-                        discrepancy, branch, notes[i], optimizers[i], fits) for i, t in enumerate(tlist)]
+                        discrepancy, branch, notes[i], optimizers[i], fits, effects) for i, t in enumerate(tlist)]
     if single and prepared[0].error:
         raise RuntimeError(prepared[0].error)
 

@@ -16,6 +16,7 @@ from torch import nn
 
 from ..baselines import direct_kappa0, theory_kappa0
 from ..gradients import GRADIENTS
+from ..scene import Gravity
 from ..surrogates import SURROGATES
 from ..targets.base import Target
 from ..targets.curvefit import fit_target
@@ -115,10 +116,11 @@ def _measurement(target: Target) -> tuple:
 
 def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, baselines: bool,
             theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton",
-            cache: dict | None = None) -> Prepared:
+            cache: dict | None = None, effects=(Gravity(),)) -> Prepared:
     """Fit the target once, fill in what it leaves open, compute the baselines and the first shape.
 
-    cache: fits by measurement, shared over the targets of one design call."""
+    cache: fits by measurement, shared over the targets of one design call. effects: the scene's loads, in the
+    target's units; both baselines carry them (`rodnet.baselines`, a follower along the fit's tip tangent)."""
     cache = {} if cache is None else cache
     check_target(target, optimizer, placement, point_sigma)
     if placement == "auto":
@@ -161,9 +163,9 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                 if tk not in cache:
                     t = _strictly_increasing(target)
                     cache[tk] = fit_theta_tangent(t.points, t.s, t.length, theory_degree, t.theta0)
-                base[kind] = theory_kappa0(cache[tk], eta, n_nodes)
+                base[kind] = theory_kappa0(cache[tk], eta, n_nodes, effects=effects)
             elif kind == "direct":
-                base[kind] = direct_kappa0(theta_fit, eta, n_nodes)
+                base[kind] = direct_kappa0(theta_fit, eta, n_nodes, effects)
             else:
                 base[kind] = torch.zeros(n_nodes, dtype=torch.float64)
         except (ValueError, np.linalg.LinAlgError) as err:
