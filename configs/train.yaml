@@ -16,7 +16,11 @@ seed: 0            # seeds the measurement noise, the MLP's initial weights and 
 method: learn      # learn: the design loop | theory | direct: that baseline alone, scored and written alike
 init: direct       # theory | direct | zero: the baseline kappa0 the surrogate is first regressed onto
 gradient: adjoint  # adjoint | autograd | odeint_adjoint | finite_difference: d positions / d kappa0
-max_iter: 100      # optimiser iterations
+max_iter: 100      # optimiser iterations (every continuation level's included)
+strict_method: false  # true: return the optimiser's own design or fail (exit 2), never a baseline that scores better
+continuation:      # walk from a problem the optimiser can solve to the one asked (docs/design.md §8)
+  stages: 0        # 0: off (docs/design.md §8 has why) | N: N levels below the full problem | auto: 4 from init=zero|random
+  stage_iter: null # iterations per level below the full problem; null: max_iter // (stages + 1)
 branch: target     # target: follow the equilibrium nearest the target | loading: the one loading reaches
 placement: auto    # auto | fixed | project: measured points at the target's s, or each at its foot on the rod
 robust: false      # true: minimise the expected loss over eta (1 +- rod.eta_uncertainty) (docs/design.md §7)

@@ -79,7 +79,9 @@ def metrics(result: DesignResult, **extra) -> dict:
              sigma_estimated=result.sigma_estimated, sigma_source="estimated" if result.sigma_estimated is not None
              else ("given" if result.sigma is not None else None), length=result.length,
              length_source=result.length_source, theta0=result.theta0, theta0_source=result.theta0_source,
-             chosen=result.chosen, events=list(result.events))
+             chosen=result.chosen, learned_converged=getattr(result, "learned_converged", result.converged),
+             strict_method=getattr(result, "strict_method", False),
+             continuation_stages=getattr(result, "continuation_stages", 0), events=list(result.events))
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}
 
@@ -261,6 +263,8 @@ class TensorBoardCallback(Callback):
       others (the scheduled learning rate of Adam, the accepted line-search step of L-BFGS), from iteration 1;
     - `solver/newton_iterations` of the warm-started forward solve, and `solver/residual` only where it is
       not zero;
+    - `continuation/level`: the continuation's level t of each iteration (load and shape factor; 1: the problem
+      asked), from the first level below 1 on;
     - the shape and kappa0 figures every `every` iterations and at the end, and an hparams summary.
 
     A run with no iterations (a baseline scored alone) gets its final scalars and figures at step 0.
@@ -280,6 +284,7 @@ class TensorBoardCallback(Callback):
         self.points: np.ndarray | None = None
         self._last: IterationRecord | None = None
         self._sigma: tuple[float, float] | None = None  # (sigma, S) of the run, for the floor scalars
+        self._continued = False  # whether the run walks continuation levels (docs/design.md §8)
 
     @property
     def writer(self):
@@ -313,6 +318,9 @@ class TensorBoardCallback(Callback):
             scalars["optimizer/step_size"] = record.lr
         if record.residual:
             scalars["solver/residual"] = record.residual
+        if self._continued or getattr(record, "load", 1.0) < 1.0:  # the continuation's level, 1: the problem asked
+            self._continued = True
+            scalars["continuation/level"] = record.load
         scalars["solver/newton_iterations"] = record.newton_iterations
         for name, value in scalars.items():
             if value is not None and math.isfinite(value):

@@ -33,6 +33,7 @@ from rodnet import Callback, Scene, assess, design, verify_design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
 from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
+from rodnet.inverse.settings import CONTINUATION_AUTO_INITS, Continuation  # noqa: E402
 from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
@@ -102,6 +103,21 @@ def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, ex
     return dict(sensitivity=sens, eta_uncertainty=uncertainty, export=list(exports))
 
 
+def continuation_from_cfg(cfg: DictConfig) -> Continuation | None:
+    """cfg.continuation as the design's settings: stages "auto" is on (Continuation's levels) from init=zero or
+    random and off from a baseline; a number N: N levels below the problem asked (0: off)."""
+    c = cfg.get("continuation") or {}
+    stages, stage_iter = c.get("stages", "auto"), c.get("stage_iter")
+    if stages == "auto":
+        if cfg.init not in CONTINUATION_AUTO_INITS:
+            return None
+        stages = Continuation().stages
+    if isinstance(stages, bool) or not isinstance(stages, int):
+        raise ValueError(f"continuation.stages must be 'auto' or an integer >= 0, got {stages!r}")
+    cont = Continuation(stages=stages, stage_iter=stage_iter)
+    return cont if cont.stages else None
+
+
 def run_name(overrides: list[str]) -> str:
     """A TensorBoard run name from the command line's overrides ('target=circle,rod.eta=15'), 'defaults' if none."""
     kept = [o for o in overrides if not o.lstrip("+~").startswith(NOT_IN_RUN_NAME)]
@@ -150,6 +166,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     uncertainty, exports = fabrication_settings(cfg)
     learn = cfg.method == "learn"
     if learn:
+        continuation = continuation_from_cfg(cfg)
         torch.manual_seed(int(cfg.seed))  # the MLP's initial weights
         surrogate = hydra.utils.instantiate(cfg.surrogate, length=float(target.length))
         optimizer = hydra.utils.instantiate(cfg.optimizer)
@@ -158,7 +175,9 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
 
     hparams = dict(method=cfg.method, target=target.name, effects="+".join(e.name for e in effects),
                    seed=int(cfg.seed), init=cfg.init if learn else cfg.method, gradient=cfg.gradient,
-                   max_iter=int(cfg.max_iter), dtype=cfg.dtype, n_nodes=n_nodes)
+                   max_iter=int(cfg.max_iter), dtype=cfg.dtype, n_nodes=n_nodes,
+                   continuation_stages=(continuation.stages if continuation else 0) if learn else 0,
+                   strict_method=bool(cfg.get("strict_method", False)))
     tb = None
     if cfg.tensorboard.enabled:
         tb = TensorBoardCallback(out_dir / "tensorboard" / name, every=int(cfg.tensorboard.every), hparams=hparams,
@@ -174,7 +193,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
                             placement=cfg.placement, callbacks=callbacks, device=device, dtype=dtype,
                             n_nodes=n_nodes, solver_options=options, effects=effects, seed=int(cfg.seed),
                             branch=cfg.branch, robust=bool(cfg.get("robust", False)),
-                            eta_uncertainty=float(cfg.rod.get("eta_uncertainty") or 0.0))
+                            eta_uncertainty=float(cfg.rod.get("eta_uncertainty") or 0.0),
+                            continuation=continuation, strict_method=bool(cfg.get("strict_method", False)))
         else:
             result = _baseline(cfg, target, eta, effects, options, n_nodes, device, dtype)
             if tb is not None:
@@ -195,7 +215,9 @@ def summary_line(m: dict) -> str:
     sigma = "unknown" if sig is None else f"{sig:.3g}" + (" (estimated)" if m.get("sigma_source") == "estimated"
                                                          else "")
     rod = f", length {m['length']:.4g} ({m['length_source']})" if m.get("length") is not None else ""
-    chosen = f"; returned the {m['chosen']} design" if m.get("chosen") not in (None, "iterate") else ""
+    baseline = m.get("chosen") not in (None, "iterate")
+    chosen = (f"; chosen: {m['chosen']} (the optimiser's own design scored worse), learned_converged: "
+              f"{str(bool(m.get('learned_converged'))).lower()}" if baseline else "")
     clean = f", e_clean = {m['e_clean']:.3g}" if m.get("e_clean") is not None else ""
     state = "converged" if m["converged"] else "NOT converged"
     took = f"in {m['wall_time_s']:.2f} s"
@@ -204,6 +226,10 @@ def summary_line(m: dict) -> str:
     elif m["iterations"] == 0 and m["converged"] and m["stop_reason"] in STOPS_AT_START:
         how = (f"{m['surrogate']}/{m['optimizer']}: the initial ({m.get('init')}) design already meets the "
                f"{STOPS_AT_START[m['stop_reason']]} stop; no iterations needed {took}")
+    elif baseline:
+        learned = "converged" if m.get("learned_converged") else "NOT converged"
+        how = (f"learn {m['surrogate']}/{m['optimizer']} {learned} ({m['stop_reason']}) after {m['iterations']} "
+               f"iterations {took}; returned the {m['chosen']} design instead ({state})")
     else:
         how = (f"learn {m['surrogate']}/{m['optimizer']} {state} ({m['stop_reason']}) after {m['iterations']} "
                f"iterations {took}")

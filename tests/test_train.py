@@ -215,3 +215,24 @@ def test_bad_config_errors_before_solving(tmp_path, overrides, error, match, mon
     with pytest.raises(error, match=match) as err:
         train(cfg_for(*overrides), tmp_path, progress=False)
     assert err.type is not AssertionError
+
+
+def test_exact_data_from_an_independent_solver_converge(tmp_path):
+    """Issue 18's exact data: a noise-free target from scipy's solve_bvp (tests/oracles.py) is designed to the
+    model's resolution (docs/design.md §5), which is converged: no noise level to meet, no first-order test
+    above round-off, and yet an exact fit."""
+    import numpy as np
+    from oracles import bvp_oracle
+
+    shape = bvp_oracle(lambda s: 3.0 + 2.0 * np.cos(4.0 * s), 8.0, theta0=-0.3, tol=1e-10)
+    s = np.linspace(0.0, 1.0, 101)
+    q = shape(s)
+    path = tmp_path / "exact.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["x", "y"])
+        w.writerows([[f"{x:.17g}", f"{y:.17g}"] for x, y in zip(q[4], q[5])])
+    m = train(cfg_for("target=file", f"target.path={path}", "rod.eta=8", "max_iter=50", "tensorboard.enabled=false"),
+              tmp_path / "run", progress=False)
+    assert m["converged"] and m["e"] < 1e-6, (m["e"], m["stop_reason"], m["events"][-3:])
+    assert "NOT" not in summary_line(m)

@@ -6,8 +6,11 @@ once:
    where they are unknown, where the points sit), the baselines (theory, direct) and the initial design;
 2. one batched surrogate regressed onto the initial designs; every iteration is one batched forward solve
    and one batched Jacobian or gradient over the rods still running (`rodnet.inverse.optimizers`);
-3. per rod: its own stop rule, its best iterate, and the best of {best iterate, initial design, theory,
-   direct} returned (`DesignResult.chosen`), with its verdicts: converged, stable, reached by loading.
+3. from a far start (init="zero" or "random"), load continuation (`Continuation`): the load ramps from 0,
+   where the answer is the target's own curvature, to the full load, each level from the design of the last;
+4. per rod: its own stop rule, its best iterate, and the best of {best iterate, initial design, theory,
+   direct} returned (`DesignResult.chosen`; the best iterate alone with strict_method), with its verdicts
+   (`rodnet.inverse.result.finish`): converged, learned_converged, stable, reached by loading.
 
 Rods are solved in their unit frames (`rodnet.inverse.problem`), so rods of different lengths, eta and point
 counts share a batch. Rods group into separate batches only where the physics or the optimiser differs:
@@ -21,23 +24,22 @@ import math
 import signal
 import threading
 import time
-import warnings
 from dataclasses import replace
 
 import numpy as np
 import torch
 from torch import nn
 
-from ..scene import Gravity, Scene, TipFollowerForce, TipForce
-from ..shooting import Solution, SolverOptions, check_resolution, default_segments
-from ..stability import verify_design
+from ..curve import hermite_curve
+from ..scene import Gravity, TipFollowerForce, TipForce
+from ..shooting import SolverOptions, default_segments
 from ..surrogates import MLPCurvature, make_surrogate
 from ..targets.base import Target
 from .optimizers import optimise
-from .problem import Problem, solve_rows, take
-from .result import DesignResult, DesignResults, clean_distance
+from .problem import Problem
+from .result import DesignResult, DesignResults, finish
 from .run import Run
-from .settings import CONVERGED_STOPS, OPTIMIZERS, GaussNewton
+from .settings import OPTIMIZERS, AdamLBFGS, Continuation, GaussNewton, continuation_of
 from .setup import Prepared, check_common, check_optimizer, prepare
 
 log = logging.getLogger("rodnet.inverse")
@@ -72,6 +74,8 @@ def design(
     robust: bool = False,
     eta_uncertainty: float = 0.1,
     robust_points: int = 3,
+    continuation=None,
+    strict_method: bool = False,
 ):
     """Design kappa0 so that each rod hangs in its target's shape.
 
@@ -111,6 +115,13 @@ def design(
         robust: minimise the expected loss over eta in [eta (1 - u), eta (1 + u)], u = `eta_uncertainty`, by
             Gauss-Legendre quadrature on `robust_points` (odd) nodes, all solved in the batch (docs/design.md
             §7). The result's e, curve and verdicts are at the nominal eta; its loss is the expected loss.
+        continuation: None (the default: off), a number of levels below the problem asked, a `Continuation`,
+            or "auto" (`Continuation()` from init="zero" or "random", off from a baseline): walk the load and the
+            shape from the initial design's own, unloaded, to the problem asked, each level from the design of
+            the last (docs/design.md §8; measured there: it does not yet reach the floor where a plain
+            from-scratch run fails, hence off). max_iter counts every level's iterations.
+        strict_method: return the optimiser's own best iterate, never a baseline or the initial design, even
+            when one scores better; converged then says whether the optimiser converged.
 
     Returns:
         One target: its `DesignResult`; a sequence: `DesignResults` (a list, one per target, in order).
@@ -131,6 +142,7 @@ def design(
     if len(sigmas) != b:
         raise ValueError(f"point_sigma must give one entry per target ({b}), got {len(sigmas)}")
     check_common(surrogate, init, gradient, max_iter, n_nodes, discrepancy, branch)
+    levels = continuation_of(continuation, init)
     quadrature = robust_quadrature(eta_uncertainty, robust_points) if robust else (None, None)
     for o in optimizers:
         check_optimizer(o)
@@ -171,7 +183,7 @@ def design(
         out = _design_group([prepared[i] for i in idx], idx, st, sur, surrogate_options, seed, gradient,
                             max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes,
                             solver_options, effects, verify, keep_remainder, baselines, init, notes, state,
-                            quadrature)
+                            quadrature, levels, bool(strict_method))
         for i, r in zip(idx, out):
             r.events = events[i]
             results[i] = r
@@ -282,7 +294,8 @@ def _scaled_effects(effects, length: float) -> tuple:
 
 def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, surrogate_options, seed, gradient,
                   max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes, solver_options, effects,
-                  verify, keep_remainder, baselines, init, notes, flags, quadrature=(None, None)) -> list[DesignResult]:
+                  verify, keep_remainder, baselines, init, notes, flags, quadrature=(None, None),
+                  continuation: Continuation | None = None, strict_method: bool = False) -> list[DesignResult]:
     t_start = time.perf_counter()
     b = len(prep)
     notes = [notes[r] for r in rods]
@@ -359,193 +372,110 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
             raise KeyboardInterrupt("SIGTERM")
 
         old_handler = signal.signal(signal.SIGTERM, on_sigterm)
+    walk = _Walk(prob, run, state0, continuation, max_iter, first_order, notes)
+    it = 0
     try:
         if flags["interrupted"]:
             run.stop(run.active_idx().tolist(), "interrupted", "interrupted before this batch started")
-        optimise(settings, prob, run)
+        for k, t in enumerate(walk.levels):
+            if t < 1.0 and max_iter - it <= 1:
+                continue
+            walk.enter(t, it)
+            run.max_iter = max_iter if t == 1.0 else min(max_iter - 1, it + continuation.budget(max_iter))
+            it = max(it, optimise(level_settings(settings, k), prob, run, start=it))
     except KeyboardInterrupt as err:
         flags["interrupted"] = True
         run.stop(run.active_idx().tolist(), "interrupted", f"interrupted ({err or 'KeyboardInterrupt'})")
+        if run.load < 1.0:  # the best iterates are designs for a level below the problem asked
+            run.best.s.ok[walk.rods] = False
     finally:
         if old_handler is not None:
             signal.signal(signal.SIGTERM, old_handler)
-    return _finish(prep, rods, prob, run, settings, sur_name, n_params, kappa_init, guess, baselines, init,
-                   keep_remainder, verify, effects, t_start, flags["interrupted"])
+        walk.restore()
+        run.max_iter = max_iter
+    return finish(prep, rods, prob, run, settings, sur_name, n_params, guess, baselines, init, keep_remainder,
+                  verify, t_start, flags["interrupted"], strict_method, len(walk.levels) - 1)
 
 
-def _finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, kappa_init, guess, baselines, init,
-            keep_remainder, verify, effects, t_start, interrupted) -> list[DesignResult]:
-    """Per rod: the best of {best iterate, initial, theory, direct}, its verdicts, in the target's units."""
-    b = len(prep)
-    everyone = torch.arange(b)
-    best = run.best.state(everyone)
-    initial = run.initial.state(everyone)
-    candidates = {"initial": initial}
-    if baselines:
-        start = guess  # the baselines are scored alike: solved from the shape guess (or cold), same placement
-        for kind in ("theory", "direct"):
-            have = torch.tensor([p.base.get(kind) is not None for p in prep])
-            if kind == init and keep_remainder:
-                candidates[kind] = initial  # the initial design is this baseline itself
-                continue
-            kap = torch.stack([(p.base[kind] if p.base.get(kind) is not None else torch.zeros(prob.s_nodes.numel(),
-                                                                                                dtype=torch.float64))
-                               .to(prob.points) * p.length for p in prep])
-            sel = have.nonzero().flatten()
-            if sel.numel() == 0:
-                continue
-            st = prob.score(sel, kappa=kap[sel], init="cold" if start is None else start[sel])
-            full = run.initial.state(everyone)  # a template (a copy); rows without a score are marked not ok
-            full.ok = torch.zeros(b, dtype=torch.bool)
-            for row, rod in enumerate(sel.tolist()):
-                if bool(st.ok[row]):
-                    _assign(full, rod, st, row)
-            candidates[kind] = full
-    chosen = ["iterate"] * b
-    pick = best.rows(everyone)
-    key = "loss" if prob.q > 1 else "e"  # robust designs compare their expected loss, others e
-    for name, cand in candidates.items():
-        for i in range(b):
-            if bool(cand.ok[i]) and float(getattr(cand, key)[i]) < float(getattr(pick, key)[i]) * (1.0 - 1e-12):
-                _assign(pick, i, cand, i)
-                chosen[i] = name
-    for i in range(b):
-        if chosen[i] != "iterate":
-            run.notes[i](f"the {chosen[i]} design scores better (e = {float(pick.e[i]):.4g}) than the optimiser's "
-                         f"best iterate (e = {float(best.e[i]):.4g}); returning it")
-    rms = run.rms(pick)
-    verdict = None
-    live = pick.ok.nonzero().flatten()
-    nominal = _nominal_solution(pick.solution, prob)  # (B rows) the solve at the nominal eta
-    if verify and not prob.scene(everyone).needs_general_shooting and live.numel():
-        scene = Scene(eta=prob.eta[live], length=1.0, theta0=prob.theta0[live], effects=prob.effects)
-        verdict = verify_design(pick.kappa[live], scene, take(nominal, live))
-    clean_e = _clean_errors(prep, nominal, prob)
-    results = []
-    for i, p in enumerate(prep):
-        length = p.length
-        failed = p.error is not None or run.reason[i] == "init_failed"
-        ok = bool(pick.ok[i]) and not failed
-        meets = float(run.target_rms[i]) > 0 and float(rms[i]) <= float(run.target_rms[i])
-        loop_converged = run.reason[i] in CONVERGED_STOPS
-        converged = ok and (meets or loop_converged)
-        sigma_unit = (p.sigma or 0.0) / length
-        if not converged and run.reason[i] != "interrupted" and not failed:
-            run.notes[i](f"not converged: the stop ({run.reason[i]}) is neither a first-order optimum nor the "
-                         "discrepancy level" + (f" (RMS residual {float(rms[i]) * length:.3g} > "
-                                                f"{float(run.target_rms[i]) * length:.3g})"
-                                                if float(run.target_rms[i]) > 0 else ""))
-        if converged and sigma_unit and float(rms[i]) > 3.0 * sigma_unit:
-            converged = False
-            run.notes[i](f"not converged: the optimiser stalled ({run.reason[i]}) with RMS residual "
-                         f"{float(rms[i]) * length:.3g} > 3 sigma")
-        v = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
-        if verdict is not None and ok:
-            row = int((live == i).nonzero()[0, 0])
-            v = {k: (val[row] if isinstance(val, list) else val) for k, val in verdict.items()
-                 if k != "warning"}
-            v["warning"] = _warning_of(verdict["warning"], row, live.numel())
-            if v["warning"]:
-                run.notes[i](f"warning: {v['warning']}")
-        coarse = check_resolution(float(pick.kappa[i].abs().max()) / length, length, prob.s_nodes.numel(),
-                                  prob.options.method)
-        if coarse and ok:
-            v["warning"] = coarse if not v["warning"] else f"{v['warning']}; {coarse}"
-            run.notes[i](f"warning: {coarse}")
-            warnings.warn(coarse, UserWarning, stacklevel=3)
-        n = p.target.n
-        sol = _physical(take(nominal, torch.tensor([i])), length)
-        s_points = prob.nominal(pick.stations[i:i + 1])[0, :n] * length
-        e_clean = float(clean_e[i]) if ok and p.target.clean is not None else None
-        h = run.history[i]
-        e_theory = (float(candidates["theory"].e[i]) if "theory" in candidates and bool(candidates["theory"].ok[i])
-                    else None)
-        e_direct = (float(candidates["direct"].e[i]) if "direct" in candidates and bool(candidates["direct"].ok[i])
-                    else None)
-        reach = v["loading_distance"]
-        results.append(DesignResult(
-            kappa0=(pick.kappa[i] / length).cpu(), s=(prob.s_nodes * length).cpu(),
-            curve=(prob.nominal(pick.curve[i:i + 1])[0, :n] * length).cpu(), s_points=s_points.cpu(), solution=sol,
-            history=h,
-            e=float(pick.e[i]) if ok else math.nan, e_clean=e_clean,
-            e_init=float(initial.e[i]) if bool(initial.ok[i]) else math.nan, e_theory=e_theory, e_direct=e_direct,
-            loss=float(pick.loss[i]) * length**2, iterations=h["iteration"][-1] if h["iteration"] else 0,
-            best_iteration=run.best_iteration[i], converged=converged, stop_reason=run.reason[i],
-            message=run.message[i], wall_time_s=time.perf_counter() - t_start, interrupted=interrupted,
-            placement=p.placement, reached=v["reached_by_loading"],
-            reach_distance=None if reach is None else reach * length, stable=v["stable"],
-            min_eigenvalue=v["min_eigenvalue"], warning=v["warning"], surrogate=sur_name, optimizer=settings.name,
-            eta=p.eta, sigma=p.sigma, n_points=n, n_parameters=n_params, sigma_estimated=p.sigma_estimated,
-            length=length, length_source=p.length_source, theta0=float(p.target.theta0),
-            theta0_source=p.theta0_source, chosen=chosen[i], failed=failed, rod=rods[i]))
-    for r in results:
-        for cb in run.all_callbacks:
-            if hasattr(cb, "on_end"):
-                cb.on_end(r)
-    return results
+def level_settings(settings, level: int):
+    """The optimiser of a continuation level: Adam -> L-BFGS hands over at once above the first level, whose
+    design already sits in the basin (Adam's large first steps would throw the warm start away)."""
+    if level and isinstance(settings, AdamLBFGS):
+        return replace(settings, adam_iter=0)
+    return settings
 
 
-def _assign(dst, i: int, src, j: int) -> None:
-    """Row i of State dst becomes row j of State src (its solves included)."""
-    for f in ("kappa", "stations", "curve", "residual", "rss", "loss", "e", "ok"):
-        getattr(dst, f)[i] = getattr(src, f)[j]
-    di, sj = solve_rows(torch.tensor([i]), dst.q), solve_rows(torch.tensor([j]), src.q)
-    for f in vars(dst.solution):
-        if f != "s":
-            getattr(dst.solution, f)[di] = getattr(src.solution, f)[sj]
+class _Walk:
+    """The continuation of a batch (docs/design.md §8): the problem at level t in (0, 1) carries the load eta t
+    and asks for the shape theta_t = (1 - t) theta_start + t theta_fit, theta_start the initial design's natural
+    shape (the answer at t = 0) and theta_fit the target's smooth fit (the shape the first solve starts from).
+    Every level is a clean, reachable shape (an equilibrium for the direct inverse's kappa0), each close to the
+    last, so the design tracks one equilibrium family; at t = 1 the problem is the one asked: the measured
+    points at the full load. Without a shape guess (branch="loading") only the load ramps."""
 
+    def __init__(self, prob: Problem, run: Run, state0, continuation, max_iter: int, first_order: bool, notes):
+        self.prob, self.run, self.first_order = prob, run, first_order
+        self.eta, self.points = prob.eta.clone(), prob.points.clone()
+        factors = continuation.factors() if continuation is not None and max_iter > 0 else []
+        self.levels = factors + [1.0]
+        # the rods that walk: those still running after the initial design's level test
+        self.rods = run.active.nonzero().flatten()
+        self.theta_start = None
+        if factors and self.rods.numel():
+            s = prob.s_nodes
+            h = s[1:] - s[:-1]
+            kap = state0.kappa
+            self.theta_start = prob.theta0[:, None] + torch.cat(
+                (torch.zeros_like(kap[:, :1]), torch.cumsum(0.5 * h * (kap[:, 1:] + kap[:, :-1]), 1)), 1)
+            for i in self.rods.tolist():
+                notes[i](f"continuation: {len(factors)} levels below the full problem (load and shape factors "
+                         f"{', '.join(f'{t:.3g}' for t in factors)}), each from the design of the one below, at "
+                         f"most {continuation.budget(max_iter)} iterations each")
 
-def _nominal_solution(sol: Solution, prob: Problem) -> Solution:
-    """The solve of every design at its nominal eta (robust designs hold q solves per design)."""
-    if prob.q == 1:
-        return sol
-    return take(sol, torch.arange(sol.theta.shape[0] // prob.q) * prob.q + prob.nominal_q)
+    def level_points(self, t: float) -> torch.Tensor:
+        """(B, n, 2) the points of level t: the shape theta_t at the points' stations (unit frame)."""
+        prob = self.prob
+        if prob.guess is None or self.theta_start is None:
+            return self.points
+        theta = (1.0 - t) * self.theta_start + t * prob.guess
+        s = prob.s_nodes
+        h = (s[1:] - s[:-1])[None]
+        xy = [torch.cat((torch.zeros_like(theta[:, :1]), torch.cumsum(0.5 * h * (f(theta[:, 1:]) + f(theta[:, :-1])),
+                                                                      1)), 1) for f in (torch.cos, torch.sin)]
+        stations = prob.stations[:, :prob.n]
+        return hermite_curve(1.0 / (s.numel() - 1), xy[0], xy[1], theta, stations)
 
+    def enter(self, t: float, it: int) -> None:
+        """Level t from iteration it: its load and points, and the walking rods restarted there from their
+        design rescored (warm-started from their last solves, else from the target's shape); a rod with no
+        converged solve at this level stops there."""
+        prob, run = self.prob, self.run
+        if len(self.levels) == 1:
+            return
+        prob.eta, run.load = self.eta * t, t
+        prob.points = self.points if t == 1.0 else self.level_points(t)
+        rods = torch.tensor([i for i in self.rods.tolist() if run.reason[i] not in ("init_failed", "interrupted")],
+                            dtype=torch.long)
+        if rods.numel() == 0:
+            return
+        st = prob.score(rods, with_grad=self.first_order)
+        lost = rods[~st.ok]
+        if st.ok.any():
+            run.restart(st.rows(st.ok.nonzero().flatten()), it)
+        if lost.numel() and prob.guess is not None:
+            again = prob.score(lost, with_grad=self.first_order, init=prob.guess[lost])
+            if again.ok.any():
+                run.restart(again.rows(again.ok.nonzero().flatten()), it)
+            lost = lost[~again.ok]
+        for rod in lost.tolist():
+            run.best.s.ok[rod] = False  # its best is a design for a level below
+            run.stop([rod], "forward_failed", f"no converged forward solve at continuation level {t:.3g}")
+        live = rods[run.active[rods]]
+        if live.numel():
+            run.check(it, run.cur.state(live), rules="level")
 
-def _clean_errors(prep, nominal: Solution, prob: Problem) -> torch.Tensor:
-    """e_clean of every rod (unit frame: the distance / S), batched `clean_distance`; nan without clean points."""
-    b = len(prep)
-    have = [i for i, p in enumerate(prep) if p.target.clean is not None]
-    out = torch.full((b,), math.nan, dtype=prob.points.dtype)
-    if not have:
-        return out
-    idx = torch.tensor(have)
-    n_max = max(prep[i].target.n for i in have)
-    clean = torch.zeros(len(have), n_max, 2, dtype=prob.points.dtype)
-    mask = torch.zeros(len(have), n_max, dtype=torch.bool)
-    for row, i in enumerate(have):
-        n = prep[i].target.n
-        clean[row, :n] = torch.as_tensor(prep[i].target.clean, dtype=clean.dtype) / prep[i].length
-        mask[row, :n] = True
-    out[idx] = clean_distance(take(nominal, idx), prob.eta[idx], clean, mask)
-    return out
-
-
-def _warning_of(text: str | None, row: int, n: int) -> str | None:
-    """Rod row's part of verify_design's joined warning ("rod r: ..." per rod when n > 1)."""
-    if not text:
-        return None
-    if n == 1:
-        return text
-    prefix = f"rod {row}: "
-    for part in text.split(" | "):
-        if part.startswith(prefix):
-            return part[len(prefix):]
-    return None
-
-
-def _physical(sol: Solution, length: float) -> Solution:
-    """A unit-frame solution in the target's units (s, x, y times S; M times S^2; V, T times S; kappa0 / S)."""
-    if length == 1.0:
-        return sol
-    starts = sol.starts.clone()
-    starts[..., 1] *= length**2
-    if starts.shape[-1] == 4:
-        starts[..., 2:] *= length
-    return Solution(s=sol.s * length, theta=sol.theta, M=sol.M * length**2, V=sol.V * length, T=sol.T * length,
-                    x=sol.x * length, y=sol.y * length, residual=sol.residual, iterations=sol.iterations,
-                    converged=sol.converged, load_steps=sol.load_steps, kappa0=sol.kappa0 / length, starts=starts,
-                    newton_matrix=sol.newton_matrix)
+    def restore(self) -> None:
+        self.prob.eta, self.prob.points, self.run.load = self.eta, self.points, 1.0
 
 
 __all__ = ["design", "robust_quadrature"]

@@ -19,32 +19,36 @@ from .schedules import Schedule
 from .settings import LBFGS, AdamLBFGS, GaussNewton, PaperAdam
 
 
-def optimise(settings, prob: Problem, run: Run) -> None:
-    """Iterate until every rod has stopped. Iteration 0 (the initial design) is recorded by the caller."""
+def optimise(settings, prob: Problem, run: Run, start: int = 0) -> int:
+    """Iterate from iteration `start` + 1 until every rod has stopped (run.max_iter is the last iteration).
+    Iteration `start` (the initial design, or a continuation level's start) is recorded by the caller. Returns
+    the last iteration run."""
     if isinstance(settings, GaussNewton):
-        gauss_newton(settings, prob, run)
-    elif isinstance(settings, LBFGS):
-        lbfgs(settings, prob, run)
-    elif isinstance(settings, AdamLBFGS):
-        adam_lbfgs(settings, prob, run)
-    else:
-        adam(settings, prob, run)
+        return gauss_newton(settings, prob, run, start=start)
+    if isinstance(settings, LBFGS):
+        return lbfgs(settings, prob, run, start=start)
+    if isinstance(settings, AdamLBFGS):
+        return adam_lbfgs(settings, prob, run, start=start)
+    return adam(settings, prob, run, start=start)
 
 
-def adam_lbfgs(settings: AdamLBFGS, prob: Problem, run: Run) -> None:
+def adam_lbfgs(settings: AdamLBFGS, prob: Problem, run: Run, start: int = 0) -> int:
     """Adam for settings.adam_iter iterations, then L-BFGS on the rods still running. Each phase stops its rods
     by its own rules (rel_tol over its own patience)."""
+    it = start
     try:
-        run.settings = settings.adam
-        it = adam(settings.adam, prob, run, stop=min(settings.adam_iter, run.max_iter))
+        if settings.adam_iter:
+            run.settings = settings.adam
+            it = adam(settings.adam, prob, run, start=start, stop=min(start + settings.adam_iter, run.max_iter))
         run.settings = settings.lbfgs
         if run.active.any():
-            lbfgs(settings.lbfgs, prob, run, start=it)
+            it = lbfgs(settings.lbfgs, prob, run, start=it)
     finally:
         run.settings = settings
+    return it
 
 
-def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
+def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0) -> int:
     """Levenberg-Marquardt per rod. The caller has checked the initial design against the level stops; each
     accepted step is checked against them before its Jacobian is computed, then tested for a first-order
     optimum, then for a stall."""
@@ -78,8 +82,8 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
         if still.numel():
             run.check(it, run.cur.state(still), rules="stall")
 
-    linearise(0, run.active_idx())
-    it = 0
+    linearise(start, run.active_idx())
+    it = start
     while run.active.any():
         it += 1
         idx = run.active_idx()
@@ -127,6 +131,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run) -> None:
             run.check(it, run.cur.state(done), rules="level")
             run.emit(done[~run.active[done]])
             linearise(it, done[run.active[done]])
+    return it
 
 
 def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 0, stop: int | None = None) -> int:
@@ -214,7 +219,7 @@ def _two_loop(g, s_hist, y_hist, valid):
     return -r
 
 
-def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> None:
+def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> int:
     """L-BFGS per rod from iteration `start` + 1, each rod on its loss over its loss at `start`."""
     p_all, hsize = prob.n_parameters, settings.history_size
     dtype = prob.points.dtype
@@ -278,6 +283,7 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> None:
         done = idx[~pending]
         if done.numel():
             run.check(it, run.cur.state(done))
+    return it
 
 
 __all__ = ["adam", "adam_lbfgs", "gauss_newton", "lbfgs", "optimise"]

@@ -2,22 +2,30 @@
 
 `DesignResult` is one rod's outcome; `design` on a sequence of targets returns `DesignResults`, a list of them
 (indexable per target) with batch helpers. `curve_errors` computes e and e_clean for every caller: the
-design, `assess` and the scripts.
+design, `assess` and the scripts. `finish` turns a finished batch into its results: the best of the optimiser's
+iterate and the starts it computed, the verdicts (docs/design.md §5) and the result in the target's units.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
+from ..curvature import GridCurvature
 from ..curve import hermite_curve
 from ..gradients import project_feet
 from ..scene import Gravity, Scene
-from ..shooting import Solution, SolverOptions, solve
+from ..shooting import Solution, SolverOptions, check_resolution, solve
+from ..stability import verify_design
 from ..targets.base import Target
+from .problem import Problem, State, quiet_grid, solve_rows, take
+from .run import Run
+from .settings import CONVERGED_STOPS
 
 
 def clean_distance(sol: Solution, eta, clean: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -61,9 +69,11 @@ class DesignResult:
     the measured points; e_clean the mean distance from the clean points to the deformed curve / S (None
     without clean points); e_init the initial design's e; e_theory, e_direct the baselines' own scores
     (`evaluate_e`, None when their forward solve fails). history: one list per quantity, one entry per
-    iteration (0 = initial). stable, reached: `rodnet.verify_design`'s verdicts, whether the designed
-    shape is a stable equilibrium and whether quasi-static loading from eta = 0 ends on it, i.e. whether the
-    rod actually hangs in it (docs/physics.md §3); warning says what fails (None when both hold).
+    iteration (0 = initial). converged describes the returned design, `chosen` says whose it is, and
+    learned_converged whether the optimiser's own best iterate converged. stable, reached:
+    `rodnet.verify_design`'s verdicts, whether the designed shape is a stable equilibrium and whether
+    quasi-static loading from eta = 0 ends on it, i.e. whether the rod actually hangs in it (docs/physics.md
+    §3); warning says what fails (None when both hold).
     """
 
     kappa0: torch.Tensor
@@ -98,6 +108,9 @@ class DesignResult:
     theta0: float = 0.0  # the clamp angle designed for
     theta0_source: str = "given"
     chosen: str = "iterate"  # what was returned: the best "iterate", the "initial" design, "theory" or "direct"
+    learned_converged: bool = False  # whether the optimiser's own best iterate converged (= converged for "iterate")
+    strict_method: bool = False  # the optimiser's own result was returned, never a baseline
+    continuation_stages: int = 0  # load levels below the full load the design walked through (0: none)
     surrogate: str = ""
     optimizer: str = ""
     eta: float = 0.0
@@ -166,4 +179,244 @@ def assess(kappa0: torch.Tensor, target: Target, eta: float, label: str = "given
         sigma=target.sigma, n_points=target.n, n_parameters=n)
 
 
-__all__ = ["DesignResult", "DesignResults", "assess", "clean_distance", "curve_errors"]
+# -- a batch's results ---------------------------------------------------------------------------------------------
+EXACT_RMS = 1e-9  # an RMS residual per coordinate at or below this fraction of S meets exact data (docs/design.md §5)
+
+
+def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, guess, baselines, init, keep_remainder,
+           verify, t_start, interrupted, strict: bool = False, stages: int = 0) -> list[DesignResult]:
+    """Per rod: the best of {best iterate, initial, theory, direct} (the best iterate alone when `strict`), its
+    verdicts, in the target's units. `converged` describes the returned design; `learned_converged` the
+    optimiser's own best iterate."""
+    b = len(prep)
+    everyone = torch.arange(b)
+    best = run.best.state(everyone)
+    initial = run.initial.state(everyone)
+    candidates = _candidates(prep, prob, run, guess, baselines, init, keep_remainder, initial)
+    chosen = ["iterate"] * b
+    pick = best.rows(everyone)
+    key = "loss" if prob.q > 1 else "e"  # robust designs compare their expected loss, others e
+    for name, cand in ({} if strict else candidates).items():
+        for i in range(b):
+            if bool(cand.ok[i]) and (not bool(pick.ok[i]) or float(getattr(cand, key)[i])
+                                     < float(getattr(pick, key)[i]) * (1.0 - 1e-12)):
+                _assign(pick, i, cand, i)
+                chosen[i] = name
+    learned = _verdicts(prep, prob, run, best, [True] * b)
+    converged = _verdicts(prep, prob, run, pick, [c == "iterate" for c in chosen])
+    for i in range(b):
+        if chosen[i] != "iterate":
+            run.notes[i](f"the {chosen[i]} design scores better (e = {float(pick.e[i]):.4g}) than the optimiser's "
+                         f"best iterate (e = {float(best.e[i]):.4g}); returning it (chosen: {chosen[i]}, "
+                         f"learned_converged: {str(learned[i][0]).lower()})")
+        if not converged[i][0] and converged[i][1]:
+            run.notes[i](converged[i][1])
+        elif chosen[i] != "iterate" and not learned[i][0] and learned[i][1]:
+            run.notes[i](f"the optimiser's own design is {learned[i][1]}")
+    verdict = None
+    live = pick.ok.nonzero().flatten()
+    nominal = _nominal_solution(pick.solution, prob)  # (B rows) the solve at the nominal eta
+    if verify and not prob.scene(everyone).needs_general_shooting and live.numel():
+        scene = Scene(eta=prob.eta[live], length=1.0, theta0=prob.theta0[live], effects=prob.effects)
+        verdict = verify_design(pick.kappa[live], scene, take(nominal, live))
+    clean_e = _clean_errors(prep, nominal, prob)
+    results = []
+    for i, p in enumerate(prep):
+        length = p.length
+        failed = p.error is not None or run.reason[i] == "init_failed"
+        ok = bool(pick.ok[i]) and not failed
+        v = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
+        if verdict is not None and ok:
+            row = int((live == i).nonzero()[0, 0])
+            v = {k: (val[row] if isinstance(val, list) else val) for k, val in verdict.items()
+                 if k != "warning"}
+            v["warning"] = _warning_of(verdict["warning"], row, live.numel())
+            if v["warning"]:
+                run.notes[i](f"warning: {v['warning']}")
+        coarse = check_resolution(float(pick.kappa[i].abs().max()) / length, length, prob.s_nodes.numel(),
+                                  prob.options.method)
+        if coarse and ok:
+            v["warning"] = coarse if not v["warning"] else f"{v['warning']}; {coarse}"
+            run.notes[i](f"warning: {coarse}")
+            warnings.warn(coarse, UserWarning, stacklevel=4)
+        n = p.target.n
+        sol = _physical(take(nominal, torch.tensor([i])), length)
+        s_points = prob.nominal(pick.stations[i:i + 1])[0, :n] * length
+        e_clean = float(clean_e[i]) if ok and p.target.clean is not None else None
+        h = run.history[i]
+        e_theory, e_direct = (float(candidates[k].e[i]) if k in candidates and bool(candidates[k].ok[i]) else None
+                              for k in ("theory", "direct"))
+        reach = v["loading_distance"]
+        results.append(DesignResult(
+            kappa0=(pick.kappa[i] / length).cpu(), s=(prob.s_nodes * length).cpu(),
+            curve=(prob.nominal(pick.curve[i:i + 1])[0, :n] * length).cpu(), s_points=s_points.cpu(), solution=sol,
+            history=h,
+            e=float(pick.e[i]) if ok else math.nan, e_clean=e_clean,
+            e_init=float(initial.e[i]) if bool(initial.ok[i]) else math.nan, e_theory=e_theory, e_direct=e_direct,
+            loss=float(pick.loss[i]) * length**2, iterations=h["iteration"][-1] if h["iteration"] else 0,
+            best_iteration=run.best_iteration[i], converged=converged[i][0] and not failed,
+            learned_converged=learned[i][0] and not failed, stop_reason=run.reason[i],
+            message=run.message[i], wall_time_s=time.perf_counter() - t_start, interrupted=interrupted,
+            placement=p.placement, reached=v["reached_by_loading"],
+            reach_distance=None if reach is None else reach * length, stable=v["stable"],
+            min_eigenvalue=v["min_eigenvalue"], warning=v["warning"], surrogate=sur_name, optimizer=settings.name,
+            eta=p.eta, sigma=p.sigma, n_points=n, n_parameters=n_params, sigma_estimated=p.sigma_estimated,
+            length=length, length_source=p.length_source, theta0=float(p.target.theta0),
+            theta0_source=p.theta0_source, chosen=chosen[i], failed=failed, rod=rods[i], strict_method=strict,
+            continuation_stages=stages))
+    for r in results:
+        for cb in run.all_callbacks:
+            if hasattr(cb, "on_end"):
+                cb.on_end(r)
+    return results
+
+
+def _candidates(prep, prob: Problem, run: Run, guess, baselines, init, keep_remainder, initial) -> dict:
+    """The starts a design compares with its best iterate, scored alike: the initial design and, with
+    `baselines`, the theory and direct ones (solved from the shape guess, or cold, with the same placement)."""
+    b = len(prep)
+    everyone = torch.arange(b)
+    candidates = {"initial": initial}
+    if not baselines:
+        return candidates
+    for kind in ("theory", "direct"):
+        have = torch.tensor([p.base.get(kind) is not None for p in prep])
+        if kind == init and keep_remainder:
+            candidates[kind] = initial  # the initial design is this baseline itself
+            continue
+        kap = torch.stack([(p.base[kind] if p.base.get(kind) is not None
+                            else torch.zeros(prob.s_nodes.numel(), dtype=torch.float64)).to(prob.points) * p.length
+                           for p in prep])
+        sel = have.nonzero().flatten()
+        if sel.numel() == 0:
+            continue
+        st = prob.score(sel, kappa=kap[sel], init="cold" if guess is None else guess[sel])
+        full = run.initial.state(everyone)  # a template (a copy); rows without a score are marked not ok
+        full.ok = torch.zeros(b, dtype=torch.bool)
+        for row, rod in enumerate(sel.tolist()):
+            if bool(st.ok[row]):
+                _assign(full, rod, st, row)
+        candidates[kind] = full
+    return candidates
+
+
+def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool]) -> list[tuple[bool, str | None]]:
+    """(converged, why not) of each rod's design st. Converged: a converged solve that meets the discrepancy
+    level, or the model's resolution (`resolution`: exact data met), or, for the optimiser's own iterate (own),
+    a converged stop; never with an RMS residual over 3 sigma, unless at the resolution."""
+    rms = run.rms(st)
+    out = []
+    for i, p in enumerate(prep):
+        ok = bool(st.ok[i]) and p.error is None and run.reason[i] != "init_failed"
+        level, r = float(run.target_rms[i]), float(rms[i])
+        meets = level > 0 and r <= level
+        loop = own[i] and run.reason[i] in CONVERGED_STOPS
+        exact = ok and not meets and r <= EXACT_RMS
+        if ok and not (meets or loop or exact):
+            exact = r <= float(resolution(prob, st, torch.tensor([i]))[0])
+        sigma = (p.sigma or 0.0) / p.length
+        length = p.length
+        if not ok:
+            out.append((False, None))
+        elif not (meets or loop or exact):
+            stop = run.reason[i] if own[i] else f"a baseline, and the optimiser's stop was {run.reason[i]}"
+            out.append((False, None if run.reason[i] == "interrupted" else
+                        f"not converged: the stop ({stop}) is neither a first-order optimum nor the discrepancy "
+                        "level" + (f" (RMS residual {r * length:.3g} > {level * length:.3g})" if level > 0 else "")))
+        elif sigma and r > 3.0 * sigma and not exact:
+            out.append((False, f"not converged: the optimiser stalled ({run.reason[i]}) with RMS residual "
+                               f"{r * length:.3g} > 3 sigma"))
+        else:
+            out.append((True, None))
+    return out
+
+
+def resolution(prob: Problem, st: State, rows: torch.Tensor) -> torch.Tensor:
+    """(r,) the model's own resolution for the designs of rows (unit frame): EXACT_RMS, or twice the RMS
+    difference at the points between the design's solve on N nodes and a re-solve of the same kappa0 on 2N - 1
+    (the forward discretisation error; RK4's error on 2N - 1 nodes is a sixteenth of it), whichever is larger."""
+    n = prob.s_nodes.numel()
+    fine = 2 * n - 1
+    kappa = st.kappa[rows]
+    sol = take(st.solution, solve_rows(rows, st.q))
+    u = torch.linspace(0.0, 1.0, fine, dtype=kappa.dtype)
+    guess = torch.stack([torch.from_numpy(np.interp(u.numpy(), prob.s_nodes.cpu().numpy(), th.cpu().numpy()))
+                         for th in sol.theta]).to(kappa)
+    scene = prob.scene(rows)
+    with quiet_grid():
+        again = solve(GridCurvature(prob.expand(kappa), 1.0), scene, n_nodes=fine,
+                      options=replace(prob.options, segments=None), init=guess)
+    stations = st.stations[rows].reshape(rows.numel() * st.q, -1)
+    curve = hermite_curve(1.0 / (fine - 1), again.x, again.y, again.theta, stations).reshape(rows.numel(), -1, 2)
+    w = prob.residual_weights(rows) > 0
+    diff = ((curve - st.curve[rows]).square().sum(-1) * w).sum(1) / (2.0 * w.sum(1))
+    res = 2.0 * diff.sqrt()
+    return torch.where(again.converged.view(rows.numel(), -1).all(1), res.clamp(min=EXACT_RMS),
+                       torch.full_like(res, EXACT_RMS))
+
+
+def _assign(dst, i: int, src, j: int) -> None:
+    """Row i of State dst becomes row j of State src (its solves included)."""
+    for f in ("kappa", "stations", "curve", "residual", "rss", "loss", "e", "ok"):
+        getattr(dst, f)[i] = getattr(src, f)[j]
+    di, sj = solve_rows(torch.tensor([i]), dst.q), solve_rows(torch.tensor([j]), src.q)
+    for f in vars(dst.solution):
+        if f != "s":
+            getattr(dst.solution, f)[di] = getattr(src.solution, f)[sj]
+
+
+def _nominal_solution(sol: Solution, prob: Problem) -> Solution:
+    """The solve of every design at its nominal eta (robust designs hold q solves per design)."""
+    if prob.q == 1:
+        return sol
+    return take(sol, torch.arange(sol.theta.shape[0] // prob.q) * prob.q + prob.nominal_q)
+
+
+def _clean_errors(prep, nominal: Solution, prob: Problem) -> torch.Tensor:
+    """e_clean of every rod (unit frame: the distance / S), batched `clean_distance`; nan without clean points."""
+    b = len(prep)
+    have = [i for i, p in enumerate(prep) if p.target.clean is not None]
+    out = torch.full((b,), math.nan, dtype=prob.points.dtype)
+    if not have:
+        return out
+    idx = torch.tensor(have)
+    n_max = max(prep[i].target.n for i in have)
+    clean = torch.zeros(len(have), n_max, 2, dtype=prob.points.dtype)
+    mask = torch.zeros(len(have), n_max, dtype=torch.bool)
+    for row, i in enumerate(have):
+        n = prep[i].target.n
+        clean[row, :n] = torch.as_tensor(prep[i].target.clean, dtype=clean.dtype) / prep[i].length
+        mask[row, :n] = True
+    out[idx] = clean_distance(take(nominal, idx), prob.eta[idx], clean, mask)
+    return out
+
+
+def _warning_of(text: str | None, row: int, n: int) -> str | None:
+    """Rod row's part of verify_design's joined warning ("rod r: ..." per rod when n > 1)."""
+    if not text:
+        return None
+    if n == 1:
+        return text
+    prefix = f"rod {row}: "
+    for part in text.split(" | "):
+        if part.startswith(prefix):
+            return part[len(prefix):]
+    return None
+
+
+def _physical(sol: Solution, length: float) -> Solution:
+    """A unit-frame solution in the target's units (s, x, y times S; M times S^2; V, T times S; kappa0 / S)."""
+    if length == 1.0:
+        return sol
+    starts = sol.starts.clone()
+    starts[..., 1] *= length**2
+    if starts.shape[-1] == 4:
+        starts[..., 2:] *= length
+    return Solution(s=sol.s * length, theta=sol.theta, M=sol.M * length**2, V=sol.V * length, T=sol.T * length,
+                    x=sol.x * length, y=sol.y * length, residual=sol.residual, iterations=sol.iterations,
+                    converged=sol.converged, load_steps=sol.load_steps, kappa0=sol.kappa0 / length, starts=starts,
+                    newton_matrix=sol.newton_matrix)
+
+
+__all__ = ["DesignResult", "DesignResults", "EXACT_RMS", "assess", "clean_distance", "curve_errors", "finish",
+           "resolution"]

@@ -38,6 +38,7 @@ class IterationRecord:
     is_best: bool
     trials: int = 1  # trial points evaluated in this iteration (1 / trials: the accepted-step ratio)
     rod: int = 0  # the rod's index in the batch
+    load: float = 1.0  # the continuation's load factor t (eta x t) the iteration ran at; 1: the full load
 
 
 class Callback:
@@ -78,6 +79,9 @@ class Run:
         self.last_best = [True] * self.b  # whether each rod's latest entry is its best so far
         self.cur = self.best = self.initial = None
         self.best_vectors = None
+        self.load = 1.0  # the continuation's load factor of the level running
+        self.stage_start = [0] * self.b  # history index where each rod's level began (stalls count from there)
+        self.stage_loss = [math.inf] * self.b  # each rod's loss at the start of its level
 
     # -- states ---------------------------------------------------------------------------------
     def begin(self, state: State) -> None:
@@ -89,6 +93,20 @@ class Run:
         for i in (~state.ok).nonzero().flatten().tolist():
             self.stop([i], "init_failed", "the initial design has no converged forward solve (residual "
                                           f"{float(state.solution.residual[i]):.3g})")
+
+    def restart(self, st: State, it: int) -> None:
+        """Rods st.idx begin a new continuation level at iteration it, from their design rescored at the new load
+        (st): running again, their best is this start, and their stalls count from here."""
+        self.cur.put(st)
+        self.best.put(st)
+        self.best_vectors[st.idx] = self.prob.vectors(st.idx)
+        self.prob.stations[st.idx] = st.stations
+        for row, rod in enumerate(st.idx.tolist()):
+            self.reason[rod], self.message[rod] = "running", ""
+            self.active[rod] = True
+            self.best_iteration[rod] = it
+            self.stage_start[rod] = len(self.history[rod]["loss"])
+            self.stage_loss[rod] = float(st.loss[row]) * float(self.lengths[rod]) ** 2
 
     def accept(self, st: State) -> None:
         """Rods st.idx move to st (their solve is the next warm start, their stations the next start)."""
@@ -148,7 +166,7 @@ class Run:
                 lr=h["lr"][-1], residual=h["residual"][-1], newton_iterations=h["newton_iterations"][-1],
                 kappa0=cur.kappa[rod].cpu().numpy() / length, s_nodes=s_unit * length,
                 curve=self.prob.nominal(cur.curve[rod:rod + 1])[0, :n].cpu().numpy() * length, points=self.points[rod],
-                is_best=self.last_best[rod], trials=h["trials"][-1], rod=rod)
+                is_best=self.last_best[rod], trials=h["trials"][-1], rod=rod, load=self.load)
             for cb in self.callbacks:
                 cb.on_iteration(rec)
 
@@ -159,7 +177,8 @@ class Run:
             if self.reason[rod] == "running":
                 self.reason[rod], self.message[rod] = reason, message
                 self.active[rod] = False
-                self.notes[rod](f"stop: {reason}: {message}")
+                level = f"load {self.load:.3g}: " if self.load < 1.0 else ""
+                self.notes[rod](f"{level}stop: {reason}: {message}")
 
     def check(self, it: int, st: State, rules: str = "all") -> None:
         """The stop rules of rods st.idx after iteration it, in order: the levels (the discrepancy level, the
@@ -194,7 +213,9 @@ class Run:
 
     def _stalled(self, rod: int) -> bool:
         window = self.settings.patience
-        losses = self.history[rod]["loss"]
+        losses = [self.stage_loss[rod], *self.history[rod]["loss"][self.stage_start[rod]:]]
+        if self.stage_start[rod] == 0:
+            losses = losses[1:]
         if self.rel_tol <= 0 or len(losses) <= window:
             return False
         old, new = min(losses[:-window]), min(losses)

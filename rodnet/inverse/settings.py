@@ -149,5 +149,58 @@ class AdamLBFGS:
 
 OPTIMIZERS = {cls.name: cls for cls in (Adam, PaperAdam, LBFGS, GaussNewton, AdamLBFGS)}
 
-__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "GaussNewton", "INITS", "LBFGS", "LOSS_SCALES", "OPTIMIZERS",
-           "PLACEMENTS", "PaperAdam", "SCHEDULES"]
+
+@dataclass(frozen=True)
+class Continuation:
+    """Continuation (docs/design.md §8): the design walks from a problem it can solve to the one asked.
+
+    Level t in (0, 1) carries the load eta t and asks for the shape theta_t = (1 - t) theta_start + t theta_fit,
+    between the initial design's natural shape (the answer at t = 0, with no load) and the target's smooth fit;
+    the levels are t = 1/(stages + 1), ..., stages/(stages + 1), then the problem asked (the measured points at the
+    full load). Each level starts from the design of the level below, so the design follows the equilibrium
+    family that holds the target instead of crossing a fold of the branch that starts at the initial shape. Each
+    level below 1 runs until its own stop rules (the discrepancy level included) or `stage_iter` iterations; the
+    problem asked gets the rest of max_iter. Adam -> L-BFGS runs its whole preset on the first level and hands
+    over at once on the later ones, which start in the basin.
+    """
+
+    stages: int = 4  # levels below the problem asked (0: off)
+    stage_iter: int | None = None  # iterations per level below the problem asked; None: max_iter // (stages + 1)
+
+    def __post_init__(self):
+        if isinstance(self.stages, bool) or not isinstance(self.stages, int) or self.stages < 0:
+            raise ValueError(f"continuation.stages must be an integer >= 0, got {self.stages!r}")
+        if self.stage_iter is not None and (isinstance(self.stage_iter, bool) or not isinstance(self.stage_iter, int)
+                                            or self.stage_iter < 1):
+            raise ValueError(f"continuation.stage_iter must be None or an integer >= 1, got {self.stage_iter!r}")
+
+    def factors(self) -> list[float]:
+        """The levels below the problem asked, in order."""
+        return [k / (self.stages + 1) for k in range(1, self.stages + 1)]
+
+    def budget(self, max_iter: int) -> int:
+        """Iterations per level below the problem asked."""
+        return self.stage_iter if self.stage_iter is not None else max(1, max_iter // (self.stages + 1))
+
+
+CONTINUATION_AUTO_INITS = ("zero", "random")  # where "auto" turns continuation on: a start far from the target
+
+
+def continuation_of(value, init: str) -> Continuation | None:
+    """design's `continuation` argument as settings, or None (off). "auto": `Continuation()` from init="zero" or
+    "random", off from a baseline (the direct inverse starts at the floor, where continuation only costs);
+    an integer: that many stages; None, False or 0: off."""
+    if value is None or value is False:
+        return None
+    if isinstance(value, str):
+        if value != "auto":
+            raise ValueError(f"continuation must be 'auto', None, a number of stages or a Continuation, got {value!r}")
+        return Continuation() if init in CONTINUATION_AUTO_INITS else None
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = Continuation(stages=value)
+    if not isinstance(value, Continuation):
+        raise ValueError(f"continuation must be 'auto', None, a number of stages or a Continuation, got {value!r}")
+    return value if value.stages > 0 else None
+
+__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "Continuation", "GaussNewton", "INITS", "LBFGS", "LOSS_SCALES",
+           "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "SCHEDULES", "continuation_of"]
