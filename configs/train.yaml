@@ -19,8 +19,9 @@ gradient: adjoint  # adjoint | autograd | odeint_adjoint | finite_difference: d 
 max_iter: 100      # optimiser iterations (every continuation level's included)
 strict_method: false  # true: return the optimiser's own design or fail (exit 2), never a baseline that scores better
 continuation:      # walk from a problem the optimiser can solve to the one asked (docs/design.md §8)
-  stages: 0        # 0: off (docs/design.md §8 has why) | N: N levels below the full problem | auto: 4 from init=zero|random
-  stage_iter: null # iterations per level below the full problem; null: max_iter // (stages + 1)
+  stages: auto     # auto: 9 levels from init=zero|random, none from a baseline | N: N levels below the full problem | 0: off
+  stage_iter: null # iterations per level below the full problem; null: max_iter // (2 (stages + 1))
+  shape: true      # walk the shape with the load; false: ramp the load alone
 branch: target     # target: follow the equilibrium nearest the target | loading: the one loading reaches
 placement: auto    # auto | fixed | project: measured points at the target's s, or each at its foot on the rod
 robust: false      # true: minimise the expected loss over eta (1 +- rod.eta_uncertainty) (docs/design.md §7)

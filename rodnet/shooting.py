@@ -286,10 +286,14 @@ class Shooter:
     def guess_starts(self, theta: torch.Tensor) -> torch.Tensor:
         """Segment start states of a guessed shape theta (B, N) on the grid: M, V, T from its statics.
 
-        M(s) = int_s^S (Gamma(t) - Gamma(s)) x q dt + (Gamma(S) - Gamma(s)) x P (dead loads), by trapezoids;
-        a guess for Newton, so follower loads are left out.
+        M(s) = int_s^S (Gamma(t) - Gamma(s)) x q dt + (Gamma(S) - Gamma(s)) x P, by trapezoids, with P the dead
+        tip force plus a follower's along the guess's own tip tangent (the closed form along a given shape,
+        docs/physics.md §2.2): a guess for Newton that starts it on the guessed shape's branch.
         """
-        q, tip, h = self.model.q, self.model.tip, self.h
+        q, h = self.model.q, self.h
+        follower = getattr(self.model, "follower", None)
+        tip = [self.model.tip[0] + (0.0 if follower is None else follower * torch.cos(theta[:, -1:])),
+               self.model.tip[1] + (0.0 if follower is None else follower * torch.sin(theta[:, -1:]))]
         cum = lambda v: torch.cat((v.new_zeros(v.shape[0], 1), torch.cumulative_trapezoid(v, dx=h, dim=-1)), -1)  # noqa: E731
         x, y = cum(torch.cos(theta)), cum(torch.sin(theta))
         rest = self.length - torch.arange(self.n, dtype=self.dtype, device=self.device) * h

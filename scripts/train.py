@@ -114,7 +114,7 @@ def continuation_from_cfg(cfg: DictConfig) -> Continuation | None:
         stages = Continuation().stages
     if isinstance(stages, bool) or not isinstance(stages, int):
         raise ValueError(f"continuation.stages must be 'auto' or an integer >= 0, got {stages!r}")
-    cont = Continuation(stages=stages, stage_iter=stage_iter)
+    cont = Continuation(stages=stages, stage_iter=stage_iter, shape=bool(c.get("shape", True)))
     return cont if cont.stages else None
 
 
@@ -220,6 +220,7 @@ def summary_line(m: dict) -> str:
               f"{str(bool(m.get('learned_converged'))).lower()}" if baseline else "")
     clean = f", e_clean = {m['e_clean']:.3g}" if m.get("e_clean") is not None else ""
     state = "converged" if m["converged"] else "NOT converged"
+    walked = f" ({m['continuation_stages']} continuation levels)" if m.get("continuation_stages") else ""
     took = f"in {m['wall_time_s']:.2f} s"
     if m["method"] != "learn":
         how = f"{m['method']} baseline scored as is ({state}, no iterations) {took}"
@@ -229,10 +230,10 @@ def summary_line(m: dict) -> str:
     elif baseline:
         learned = "converged" if m.get("learned_converged") else "NOT converged"
         how = (f"learn {m['surrogate']}/{m['optimizer']} {learned} ({m['stop_reason']}) after {m['iterations']} "
-               f"iterations {took}; returned the {m['chosen']} design instead ({state})")
+               f"iterations{walked} {took}; returned the {m['chosen']} design instead ({state})")
     else:
         how = (f"learn {m['surrogate']}/{m['optimizer']} {state} ({m['stop_reason']}) after {m['iterations']} "
-               f"iterations {took}")
+               f"iterations{walked} {took}")
     return (f"{m['scene']} eta={m['eta']:g} sigma={sigma}{rod}: {how}: "
             f"e = {m['e']:.4g}{floor}{clean}; e_init = {m['e_init']:.4g}{chosen}"
             + (" [INTERRUPTED]" if m["interrupted"] else "")

@@ -78,7 +78,7 @@ def test_interruption_keeps_best_iterate():
 
     target = known_rod_target()
     res = design(target, 10.0, init="zero", optimizer="adam", gradient=GRAD, max_iter=50, callbacks=[Interrupt()],
-                 baselines=False, discrepancy=None)
+                 baselines=False, discrepancy=None, continuation=None)  # (interrupted on a level: the initial design)
     assert res.interrupted and res.stop_reason == "interrupted"
     assert res.iterations == 3 and res.loss == min(res.history["loss"])
     assert res.best_iteration == int(np.argmin(res.history["loss"]))

@@ -236,3 +236,19 @@ def test_exact_data_from_an_independent_solver_converge(tmp_path):
               tmp_path / "run", progress=False)
     assert m["converged"] and m["e"] < 1e-6, (m["e"], m["stop_reason"], m["events"][-3:])
     assert "NOT" not in summary_line(m)
+
+
+def test_the_result_says_whose_it_is_and_strict_method_never_returns_a_baseline(tmp_path):
+    """From zero with 3 iterations the optimiser cannot converge: without strict_method the direct baseline is
+    returned and said so (chosen: direct, learned_converged: false; converged describes the direct design);
+    with it the run returns the optimiser's own design, not converged, so scripts/train.py exits 2."""
+    args = ("init=zero", "noise.sigma=0.002", "seed=0", "tensorboard.enabled=false")
+    m = train(cfg_for(*args), tmp_path / "plain", progress=False)
+    assert m["chosen"] == "direct" and m["learned_converged"] is False and m["converged"] is True
+    line = summary_line(m)
+    assert "chosen: direct" in line and "learned_converged: false" in line and "NOT converged (" in line
+    saved = json.loads((tmp_path / "plain" / "metrics.json").read_text())
+    assert saved["chosen"] == "direct" and saved["learned_converged"] is False
+    m = train(cfg_for(*args, "strict_method=true"), tmp_path / "strict", progress=False)
+    assert m["chosen"] == "iterate" and m["converged"] is False and m["learned_converged"] is False
+    assert m["strict_method"] is True and m["e"] > 2 * m["e_direct"]

@@ -1,5 +1,7 @@
 """Training a neural surrogate from scratch: schedules, the Adam -> L-BFGS preset, MLPs as people use them, and
-the from-scratch runs reaching the noise floor (docs/physics.md §6) on paper-protocol targets.
+the from-scratch runs reaching the noise floor (docs/physics.md §6) on paper-protocol targets, with continuation
+(docs/design.md §8; the default from zero and random starts) on the seeds that defeat every plain run. The tests of
+the optimisers' own machinery (schedules, records) run them plain (continuation=None).
 
 The targets are `measure(make_target("random", seed=k), sigma=0.002, seed=k)` at eta = 10 with known s, for
 seeds whose from-zero path is not cut by a fold of the equilibrium branch (README, "Training a neural
@@ -16,7 +18,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 import rodnet
-from rodnet.inverse import OPTIMIZERS, Adam, AdamLBFGS
+from rodnet.inverse import OPTIMIZERS, Adam, AdamLBFGS, Continuation
 from rodnet.inverse.schedules import Schedule
 from rodnet.surrogates import MLPCurvature, fourier_features
 from rodnet.targets import make_target, measure
@@ -184,7 +186,7 @@ def test_random_init_is_seeded_and_starts_off_zero(surrogate):
 def test_recorded_lr_is_the_scheduled_one():
     st = Adam(lr=0.1, warmup=5, schedule="cosine", lr_min=1e-3)
     r = rodnet.design(paper_target(4), ETA, surrogate="poly", optimizer=st, init="zero", max_iter=12,
-                      baselines=False, verify=False, discrepancy=None)
+                      baselines=False, verify=False, discrepancy=None, continuation=None)
     sched = Schedule(st, 1, horizon=12)
     expect = [float(sched.step(torch.tensor([0]))[0]) for _ in range(12)]
     np.testing.assert_allclose(r.history["lr"][1:], expect, rtol=1e-12)
@@ -208,7 +210,7 @@ def test_adam_lbfgs_from_zero_reaches_the_floor(surrogate):
 @pytest.mark.parametrize("optimizer", ["adam", AdamLBFGS(adam_iter=3)])
 def test_training_from_scratch_is_deterministic(optimizer):
     kw = dict(surrogate="mlp", optimizer=optimizer, init="zero", max_iter=6, baselines=False, verify=False,
-              discrepancy=None)
+              discrepancy=None, continuation=None)
     a, b = rodnet.design(paper_target(4), ETA, **kw), rodnet.design(paper_target(4), ETA, **kw)
     assert a.history["loss"] == b.history["loss"] and torch.equal(a.kappa0, b.kappa0)
     assert a.history["lr"][1:4] != a.history["lr"][4:7]  # Adam's warm-up, then L-BFGS's step
@@ -251,7 +253,7 @@ def test_tensorboard_records_a_from_scratch_run(tmp_path):
 
     tb = TensorBoardCallback(tmp_path, every=3)
     r = rodnet.design(paper_target(4), ETA, surrogate="mlp", optimizer="adam", init="zero", max_iter=7,
-                      baselines=False, verify=False, discrepancy=None, callbacks=[tb])
+                      baselines=False, verify=False, discrepancy=None, callbacks=[tb], continuation=None)
     tb.close()
     acc = EventAccumulator(str(tmp_path), size_guidance={"images": 0})
     acc.Reload()
@@ -266,3 +268,82 @@ def test_tensorboard_records_a_from_scratch_run(tmp_path):
                                np.array(r.history["loss"]) / (2 * SIGMA**2), rtol=1e-6)
     assert len(scalars["grad_norm"]) == 8 and all(v > 0 for _, v in scalars["grad_norm"])
     assert [e.step for e in acc.Images("shape/deformed")] == [0, 3, 6, 7]  # every 3, and the last
+
+
+# -- continuation: from zero on the seeds that defeat every plain from-scratch row -----------------------------------
+HARD = (0, 1, 5)  # their from-zero path crosses a fold of the equilibrium branch (docs/design.md §8)
+
+
+def learned_at_the_floor(r) -> bool:
+    return r.chosen == "iterate" and r.learned_converged and r.e / FLOOR <= 1.05
+
+
+def walk(init="zero", **kw):
+    return dict(init=init, baselines=False, verify=False, continuation=Continuation(**kw))
+
+
+def test_continuation_takes_levenberg_marquardt_from_zero_to_the_floor():
+    """Seed 0: plain Levenberg-Marquardt from zero stalls far above the floor; walked, the learned design is
+    at the floor."""
+    r = rodnet.design(paper_target(0), ETA, surrogate="poly", optimizer="gauss_newton", max_iter=500, **walk())
+    assert learned_at_the_floor(r) and r.converged, (r.e / FLOOR, r.stop_reason, r.chosen)
+    assert r.continuation_stages == Continuation().stages and r.iterations <= 500
+
+
+@pytest.mark.slow
+def test_continuation_from_zero_on_the_hard_seeds_levenberg_marquardt():
+    rs = rodnet.design([paper_target(k) for k in HARD], ETA, surrogate="poly", optimizer="gauss_newton",
+                       max_iter=500, **walk())
+    for k, r in zip(HARD, rs):
+        assert learned_at_the_floor(r), (k, r.e / FLOOR, r.stop_reason)
+
+
+@pytest.mark.slow
+def test_continuation_from_zero_on_the_hard_seeds_mlp_adam_lbfgs():
+    rs = rodnet.design([paper_target(k) for k in HARD], ETA, surrogate="mlp", optimizer="adam_lbfgs", max_iter=500,
+                       **walk())
+    for k, r in zip(HARD, rs):
+        assert learned_at_the_floor(r) and r.iterations <= 500, (k, r.e / FLOOR, r.stop_reason)
+
+
+@pytest.mark.slow
+def test_continuation_from_zero_on_the_hard_seeds_mlp_adam():
+    rs = rodnet.design([paper_target(k) for k in HARD], ETA, surrogate="mlp", optimizer="adam", max_iter=3000,
+                       **walk())
+    for k, r in zip(HARD, rs):
+        assert learned_at_the_floor(r), (k, r.e / FLOOR, r.stop_reason)
+
+
+@pytest.mark.slow
+def test_continuation_from_a_random_start():
+    r = rodnet.design(paper_target(1), ETA, surrogate="mlp", optimizer="adam_lbfgs", max_iter=500,
+                      **walk(init="random"))
+    assert learned_at_the_floor(r), (r.e / FLOOR, r.stop_reason)
+
+
+def test_continuation_levels_are_recorded(tmp_path):
+    """The level of each iteration in the history's records and in TensorBoard; each level stops by its own rules
+    and the problem asked gets the rest of max_iter."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from rodnet.report import TensorBoardCallback
+
+    tb = TensorBoardCallback(tmp_path, every=100)
+    seen = []
+
+    class Levels(rodnet.Callback):
+        def on_iteration(self, record):
+            seen.append((record.iteration, record.load))
+
+    r = rodnet.design(paper_target(4), ETA, max_iter=9, discrepancy=None, callbacks=[tb, Levels()],
+                      **walk(stages=2, stage_iter=3))
+    tb.close()
+    assert r.iterations == 9 and r.continuation_stages == 2
+    assert [t for _, t in seen] == [1.0] + [pytest.approx(1 / 3)] * 3 + [pytest.approx(2 / 3)] * 3 + [1.0] * 3
+    acc = EventAccumulator(str(tmp_path))
+    acc.Reload()
+    levels = [(e.step, e.value) for e in acc.Scalars("continuation/level")]
+    assert [s for s, _ in levels] == list(range(1, 10))
+    np.testing.assert_allclose([v for _, v in levels], [t for _, t in seen[1:]], rtol=1e-6)
+    with pytest.raises(ValueError, match="continuation.stages"):
+        Continuation(stages=-1)

@@ -13,8 +13,19 @@ The rooms (docs/design.md):
 from .engine import design
 from .result import DesignResult, DesignResults, assess, clean_distance, curve_errors
 from .run import Callback, IterationRecord
-from .settings import CONVERGED_STOPS, INITS, LBFGS, OPTIMIZERS, PLACEMENTS, Adam, AdamLBFGS, GaussNewton, PaperAdam
+from .settings import (
+    CONVERGED_STOPS,
+    INITS,
+    LBFGS,
+    OPTIMIZERS,
+    PLACEMENTS,
+    Adam,
+    AdamLBFGS,
+    Continuation,
+    GaussNewton,
+    PaperAdam,
+)
 
-__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "Callback", "DesignResult", "DesignResults", "GaussNewton", "INITS",
-           "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess", "clean_distance",
-           "curve_errors", "design"]
+__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "Callback", "Continuation", "DesignResult", "DesignResults",
+           "GaussNewton", "INITS", "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess",
+           "clean_distance", "curve_errors", "design"]

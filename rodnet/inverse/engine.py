@@ -74,7 +74,7 @@ def design(
     robust: bool = False,
     eta_uncertainty: float = 0.1,
     robust_points: int = 3,
-    continuation=None,
+    continuation="auto",
     strict_method: bool = False,
 ):
     """Design kappa0 so that each rod hangs in its target's shape.
@@ -115,11 +115,11 @@ def design(
         robust: minimise the expected loss over eta in [eta (1 - u), eta (1 + u)], u = `eta_uncertainty`, by
             Gauss-Legendre quadrature on `robust_points` (odd) nodes, all solved in the batch (docs/design.md
             §7). The result's e, curve and verdicts are at the nominal eta; its loss is the expected loss.
-        continuation: None (the default: off), a number of levels below the problem asked, a `Continuation`,
-            or "auto" (`Continuation()` from init="zero" or "random", off from a baseline): walk the load and the
-            shape from the initial design's own, unloaded, to the problem asked, each level from the design of
-            the last (docs/design.md §8; measured there: it does not yet reach the floor where a plain
-            from-scratch run fails, hence off). max_iter counts every level's iterations.
+        continuation: "auto" (the default: `Continuation()` from init="zero" or "random", off from a baseline,
+            which starts at the floor), a number of levels below the problem asked, a `Continuation`, or None
+            (off): walk the load and the shape from the initial design's own, unloaded, to the problem asked,
+            each level from the design of the last (docs/design.md §8). max_iter counts every level's
+            iterations.
         strict_method: return the optimiser's own best iterate, never a baseline or the initial design, even
             when one scores better; converged then says whether the optimiser converged.
 
@@ -415,6 +415,7 @@ class _Walk:
 
     def __init__(self, prob: Problem, run: Run, state0, continuation, max_iter: int, first_order: bool, notes):
         self.prob, self.run, self.first_order = prob, run, first_order
+        self.shape = continuation is None or continuation.shape
         self.eta, self.points = prob.eta.clone(), prob.points.clone()
         factors = continuation.factors() if continuation is not None and max_iter > 0 else []
         self.levels = factors + [1.0]
@@ -435,7 +436,7 @@ class _Walk:
     def level_points(self, t: float) -> torch.Tensor:
         """(B, n, 2) the points of level t: the shape theta_t at the points' stations (unit frame)."""
         prob = self.prob
-        if prob.guess is None or self.theta_start is None:
+        if prob.guess is None or self.theta_start is None or not self.shape:
             return self.points
         theta = (1.0 - t) * self.theta_start + t * prob.guess
         s = prob.s_nodes

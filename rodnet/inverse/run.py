@@ -16,7 +16,9 @@ import torch
 from .problem import Problem, State, Store
 from .settings import PaperAdam
 
-HISTORY_KEYS = ("iteration", "loss", "e", "grad_norm", "lr", "residual", "newton_iterations", "trials")
+# level: the continuation level of the entry (docs/design.md §8; 1: the problem asked), whose points and load
+# the entry's loss and e are scored against
+HISTORY_KEYS = ("iteration", "loss", "e", "grad_norm", "lr", "residual", "newton_iterations", "trials", "level")
 
 
 @dataclass
@@ -82,6 +84,7 @@ class Run:
         self.load = 1.0  # the continuation's load factor of the level running
         self.stage_start = [0] * self.b  # history index where each rod's level began (stalls count from there)
         self.stage_loss = [math.inf] * self.b  # each rod's loss at the start of its level
+        self.emitted = [0] * self.b  # history entries the callbacks have seen
 
     # -- states ---------------------------------------------------------------------------------
     def begin(self, state: State) -> None:
@@ -137,7 +140,7 @@ class Run:
         for row, rod in enumerate(st.idx.tolist()):
             h = self.history[rod]
             vals = (it, loss[row], float(st.e[row]), gn[row], lr[row], float(st.solution.residual[row]),
-                    int(st.solution.iterations[row]), tr[row])
+                    int(st.solution.iterations[row]), tr[row], self.load)
             for k, v in zip(HISTORY_KEYS, vals):
                 h[k].append(v)
             self.last_best[rod] = bool(better[row])
@@ -158,6 +161,9 @@ class Run:
         s_unit = self.prob.s_nodes.cpu().numpy()
         for rod in idx.tolist():
             h = self.history[rod]
+            if self.emitted[rod] >= len(h["iteration"]):  # a level's start re-linearises an entry already seen
+                continue
+            self.emitted[rod] = len(h["iteration"])
             length = float(self.lengths[rod])
             n = len(self.points[rod])
             cur = self.cur.s
@@ -166,7 +172,7 @@ class Run:
                 lr=h["lr"][-1], residual=h["residual"][-1], newton_iterations=h["newton_iterations"][-1],
                 kappa0=cur.kappa[rod].cpu().numpy() / length, s_nodes=s_unit * length,
                 curve=self.prob.nominal(cur.curve[rod:rod + 1])[0, :n].cpu().numpy() * length, points=self.points[rod],
-                is_best=self.last_best[rod], trials=h["trials"][-1], rod=rod, load=self.load)
+                is_best=self.last_best[rod], trials=h["trials"][-1], rod=rod, load=h["level"][-1])
             for cb in self.callbacks:
                 cb.on_iteration(rec)
 

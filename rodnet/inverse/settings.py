@@ -158,14 +158,16 @@ class Continuation:
     between the initial design's natural shape (the answer at t = 0, with no load) and the target's smooth fit;
     the levels are t = 1/(stages + 1), ..., stages/(stages + 1), then the problem asked (the measured points at the
     full load). Each level starts from the design of the level below, so the design follows the equilibrium
-    family that holds the target instead of crossing a fold of the branch that starts at the initial shape. Each
-    level below 1 runs until its own stop rules (the discrepancy level included) or `stage_iter` iterations; the
-    problem asked gets the rest of max_iter. Adam -> L-BFGS runs its whole preset on the first level and hands
-    over at once on the later ones, which start in the basin.
+    family that holds the target instead of crossing a fold of the branch that starts at the initial shape.
+    Each level below 1 runs until its own stop rules (the discrepancy level included) or `stage_iter`
+    iterations (by default at most half of max_iter over all levels); the problem asked gets the rest of
+    max_iter. Adam -> L-BFGS runs its whole preset on the first level and hands over at once on the later
+    ones, which start in the basin.
     """
 
-    stages: int = 4  # levels below the problem asked (0: off)
-    stage_iter: int | None = None  # iterations per level below the problem asked; None: max_iter // (stages + 1)
+    stages: int = 9  # levels below the problem asked (0: off)
+    stage_iter: int | None = None  # iterations per level below the problem asked; None: max_iter // (2 (stages + 1))
+    shape: bool = True  # walk the shape with the load; False: the load alone, the target's points at every level
 
     def __post_init__(self):
         if isinstance(self.stages, bool) or not isinstance(self.stages, int) or self.stages < 0:
@@ -180,7 +182,7 @@ class Continuation:
 
     def budget(self, max_iter: int) -> int:
         """Iterations per level below the problem asked."""
-        return self.stage_iter if self.stage_iter is not None else max(1, max_iter // (self.stages + 1))
+        return self.stage_iter if self.stage_iter is not None else max(1, max_iter // (2 * (self.stages + 1)))
 
 
 CONTINUATION_AUTO_INITS = ("zero", "random")  # where "auto" turns continuation on: a start far from the target
