@@ -1,5 +1,5 @@
 """From-scratch training, measured: python scripts/train_sweep.py [--seeds 0,1,...] [--only NAME ...] [--ablation]
-[--continuation N]
+[--continuation N [--load-only]]
 
 Each row of the sweep is one surrogate x optimiser x init, run as one batched `rodnet.design` call over the
 paper-protocol targets `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (known s, eta = 10) with
@@ -15,7 +15,8 @@ surrogate" table is this script's output.
 no loss scaling; for the MLP tanh, SIREN's sine, Fourier features, a larger output scale).
 
 --continuation N walks every row through N continuation levels (`rodnet.inverse.Continuation`, docs/design.md §8)
-and names it in the row; docs/training.md puts its rows beside the plain ones.
+and names it in the row (--load-only: the load ramps alone, the measured points at every level); docs/training.md
+puts its rows beside the plain ones.
 
 Writes the Markdown table and a per-target JSON to outputs/train_sweep/ (--out to change).
 """
@@ -108,12 +109,12 @@ def first_at_floor(result) -> int | None:
     return None
 
 
-def run_row(row: Row, seeds: list[int], max_iter: int | None = None, stages: int = 0) -> dict:
+def run_row(row: Row, seeds: list[int], max_iter: int | None = None, stages: int = 0, shape: bool = True) -> dict:
     targets = [measure(make_target("random", seed=k), sigma=SIGMA, seed=k) for k in seeds]
     t0 = time.perf_counter()
     results = design(targets, ETA, surrogate=row.surrogate, optimizer=row.optimizer, init=row.init,
                      max_iter=max_iter or row.max_iter, surrogate_options=row.options or None, baselines=False,
-                     verify=False, continuation=Continuation(stages=stages) if stages else None)
+                     verify=False, continuation=Continuation(stages=stages, shape=shape) if stages else None)
     wall = time.perf_counter() - t0
     per = []
     for k, r in zip(seeds, results):
@@ -122,7 +123,7 @@ def run_row(row: Row, seeds: list[int], max_iter: int | None = None, stages: int
                         first_at_floor=first_at_floor(r), stop_reason=r.stop_reason,
                         at_floor=bool(ratio <= 1.05 and clean <= 0.5)))
     firsts = [p["first_at_floor"] for p in per if p["at_floor"] and p["first_at_floor"] is not None]
-    name = f"{row.name}, {stages} continuation levels" if stages else row.name
+    name = f"{row.name}, {stages} continuation levels{'' if shape else ' of the load alone'}" if stages else row.name
     return dict(name=name, default=row.default, max_iter=max_iter or row.max_iter, n=len(seeds),
                 at_floor=sum(p["at_floor"] for p in per), first_at_floor=float(np.median(firsts)) if firsts else None,
                 iterations=float(np.median([p["iterations"] for p in per])), wall_per_rod_s=wall / len(seeds),
@@ -153,6 +154,7 @@ def main(argv=None) -> None:
     parser.add_argument("--only", nargs="*", help="rows whose name contains any of these")
     parser.add_argument("--quick", action="store_true", help="max_iter 50 for every row (a smoke run)")
     parser.add_argument("--continuation", type=int, default=0, help="continuation levels per row (0: none)")
+    parser.add_argument("--load-only", action="store_true", help="continuation ramps the load alone")
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "train_sweep")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -160,12 +162,14 @@ def main(argv=None) -> None:
     rows = [r for r in (ABLATION if args.ablation else ROWS) if not args.only or any(o in r.name for o in args.only)]
     done = []
     for row in rows:
-        done.append(run_row(row, seeds, max_iter=50 if args.quick else None, stages=args.continuation))
+        done.append(run_row(row, seeds, max_iter=50 if args.quick else None, stages=args.continuation,
+                            shape=not args.load_only))
         print(table(done[-1:]).splitlines()[-1], flush=True)
     md = table(done)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = ("ablation" if args.ablation else "train_sweep") + (f"_continuation{args.continuation}"
                                                                if args.continuation else "")
+    stem += "_load_only" if args.continuation and args.load_only else ""
     (args.out / f"{stem}.md").write_text(md + "\n")
     (args.out / f"{stem}.json").write_text(json.dumps(done, indent=1))
     print(md)

@@ -6,7 +6,8 @@ The rooms (docs/design.md):
 - `problem`: residuals, loss, gradient and Jacobian for B rods in their unit frames;
 - `optimizers`: Levenberg-Marquardt, Adam (and the paper's preset) and L-BFGS, batched, per-rod state;
 - `run`: per-rod history, best iterate, stop rules and callbacks;
-- `result`: what a design returns, and the scoring of e and e_clean;
+- `result`: what a design returns, the scoring of e and e_clean, and the verdicts (`finish`);
+- `continuation`: the levels a design walks from a far start;
 - `engine`: `design`, which ties them together.
 """
 

@@ -161,8 +161,8 @@ class Continuation:
     family that holds the target instead of crossing a fold of the branch that starts at the initial shape.
     Each level below 1 runs until its own stop rules (the discrepancy level included) or `stage_iter`
     iterations (by default at most half of max_iter over all levels); the problem asked gets the rest of
-    max_iter. Adam -> L-BFGS runs its whole preset on the first level and hands over at once on the later
-    ones, which start in the basin.
+    max_iter. Adam -> L-BFGS runs its preset on the first level (Adam within the level's iterations) and
+    hands over at once on the later ones, which start in the basin.
     """
 
     stages: int = 9  # levels below the problem asked (0: off)
