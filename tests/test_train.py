@@ -224,7 +224,7 @@ def test_exact_data_from_an_independent_solver_converge(tmp_path):
     import numpy as np
     from oracles import bvp_oracle
 
-    shape = bvp_oracle(lambda s: 3.0 + 2.0 * np.cos(4.0 * s), 8.0, theta0=-0.3, tol=1e-10)
+    shape = bvp_oracle(lambda s: 3.0 + 2.0 * np.cos(4.0 * s), 8.0, theta0=-0.3, n_eta=6, tol=1e-10)
     s = np.linspace(0.0, 1.0, 101)
     q = shape(s)
     path = tmp_path / "exact.csv"
@@ -252,3 +252,19 @@ def test_the_result_says_whose_it_is_and_strict_method_never_returns_a_baseline(
     m = train(cfg_for(*args, "strict_method=true"), tmp_path / "strict", progress=False)
     assert m["chosen"] == "iterate" and m["converged"] is False and m["learned_converged"] is False
     assert m["strict_method"] is True and m["e"] > 2 * m["e_direct"]
+
+
+def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch):
+    """A clean generated target (noise=none, seed 3): Levenberg-Marquardt stalls (no_decrease) at an RMS residual
+    of about 2e-10, with no noise level to meet and its first-order test at round-off. That is the model's own
+    resolution, so the design is converged: by the documented floor EXACT_RMS, and by the re-solve at 2N - 1
+    alone (docs/design.md §5); without either it would not be."""
+    import rodnet.inverse.result as result
+
+    cfg = cfg_for("noise=none", "seed=3", "solver.n_nodes=201", "max_iter=100", "tensorboard.enabled=false")
+    m = train(cfg, tmp_path / "a", progress=False)
+    assert m["converged"] and m["stop_reason"] == "no_decrease" and m["e"] < 1e-9, (m["stop_reason"], m["e"])
+    monkeypatch.setattr(result, "EXACT_RMS", 1e-16)  # the re-solve at 2N - 1 alone
+    assert train(cfg, tmp_path / "b", progress=False)["converged"]
+    monkeypatch.setattr(result, "resolution", lambda prob, st, rows: torch.zeros(rows.numel(), dtype=st.rss.dtype))
+    assert not train(cfg, tmp_path / "c", progress=False)["converged"]
