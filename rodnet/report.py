@@ -98,7 +98,10 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
              length=to_user(result.length), length_source=result.length_source,
              clamp=[float(v) for v in frame.origin], clamp_source=frame.clamp_source,
              theta0=result.theta0, theta0_source=result.theta0_source,
-             chosen=result.chosen, events=list(result.events), frame=frame.as_dict())
+             chosen=result.chosen, learned_converged=getattr(result, "learned_converged", result.converged),
+             strict_method=getattr(result, "strict_method", False),
+             continuation_stages=getattr(result, "continuation_stages", 0), events=list(result.events),
+             frame=frame.as_dict())
     trace = {} if target is None else target.meta.get("trace") or {}
     if trace:  # an image: how it was traced (the traced clamp in pixels, clamp_px, among it)
         m["trace"] = {k: v for k, v in trace.items() if isinstance(v, (int, float, str, bool, list, tuple))}
@@ -336,6 +339,8 @@ class TensorBoardCallback(Callback):
       others (the scheduled learning rate of Adam, the accepted line-search step of L-BFGS), from iteration 1;
     - `solver/newton_iterations` of the warm-started forward solve, and `solver/residual` only where it is
       not zero;
+    - `continuation/level`: the continuation's level t of each iteration (load and shape factor; 1: the problem
+      asked), from the first level below 1 on;
     - the shape and kappa0 figures every `every` iterations (k, 2k, ...; not iteration 0, whose figure would
       only delay the first step) and at the end, in the user's frame (`frame`), and an hparams summary.
 
@@ -357,6 +362,7 @@ class TensorBoardCallback(Callback):
         self.points: np.ndarray | None = None
         self._last: IterationRecord | None = None
         self._sigma: tuple[float, float] | None = None  # (sigma, S) of the run, for the floor scalars
+        self._continued = False  # whether the run walks continuation levels (docs/design.md §8)
 
     @property
     def writer(self):
@@ -390,6 +396,9 @@ class TensorBoardCallback(Callback):
             scalars["optimizer/step_size"] = record.lr
         if record.residual:
             scalars["solver/residual"] = record.residual
+        if self._continued or getattr(record, "load", 1.0) < 1.0:  # the continuation's level, 1: the problem asked
+            self._continued = True
+            scalars["continuation/level"] = record.load
         scalars["solver/newton_iterations"] = record.newton_iterations
         for name, value in scalars.items():
             if value is not None and math.isfinite(value):

@@ -215,3 +215,56 @@ def test_bad_config_errors_before_solving(tmp_path, overrides, error, match, mon
     with pytest.raises(error, match=match) as err:
         train(cfg_for(*overrides), tmp_path, progress=False)
     assert err.type is not AssertionError
+
+
+def test_exact_data_from_an_independent_solver_converge(tmp_path):
+    """Issue 18's exact data: a noise-free target from scipy's solve_bvp (tests/oracles.py) is designed to the
+    model's resolution (docs/design.md §5), which is converged: no noise level to meet, no first-order test
+    above round-off, and yet an exact fit."""
+    import numpy as np
+    from oracles import bvp_oracle
+
+    shape = bvp_oracle(lambda s: 3.0 + 2.0 * np.cos(4.0 * s), 8.0, theta0=-0.3, n_eta=6, tol=1e-10)
+    s = np.linspace(0.0, 1.0, 101)
+    q = shape(s)
+    path = tmp_path / "exact.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["x", "y"])
+        w.writerows([[f"{x:.17g}", f"{y:.17g}"] for x, y in zip(q[4], q[5])])
+    m = train(cfg_for("target=file", f"target.path={path}", "rod.eta=8", "max_iter=50", "tensorboard.enabled=false"),
+              tmp_path / "run", progress=False)
+    assert m["converged"] and m["e"] < 1e-6, (m["e"], m["stop_reason"], m["events"][-3:])
+    assert "NOT" not in summary_line(m)
+
+
+def test_the_result_says_whose_it_is_and_strict_method_never_returns_a_baseline(tmp_path):
+    """From zero with 3 iterations the optimiser cannot converge: without strict_method the direct baseline is
+    returned and said so (chosen: direct, learned_converged: false; converged describes the direct design);
+    with it the run returns the optimiser's own design, not converged, so scripts/train.py exits 2."""
+    args = ("init=zero", "noise.sigma=0.002", "seed=0", "tensorboard.enabled=false")
+    m = train(cfg_for(*args), tmp_path / "plain", progress=False)
+    assert m["chosen"] == "direct" and m["learned_converged"] is False and m["converged"] is True
+    line = summary_line(m)
+    assert "chosen: direct" in line and "learned_converged: false" in line and "NOT converged (" in line
+    saved = json.loads((tmp_path / "plain" / "metrics.json").read_text())
+    assert saved["chosen"] == "direct" and saved["learned_converged"] is False
+    m = train(cfg_for(*args, "strict_method=true"), tmp_path / "strict", progress=False)
+    assert m["chosen"] == "iterate" and m["converged"] is False and m["learned_converged"] is False
+    assert m["strict_method"] is True and m["e"] > 2 * m["e_direct"]
+
+
+def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch):
+    """A clean generated target (noise=none, seed 3): Levenberg-Marquardt stalls (no_decrease) at an RMS residual
+    of about 2e-10, with no noise level to meet and its first-order test at round-off. That is the model's own
+    resolution, so the design is converged: by the documented floor EXACT_RMS, and by the re-solve at 2N - 1
+    alone (docs/design.md §5); without either it would not be."""
+    import rodnet.inverse.result as result
+
+    cfg = cfg_for("noise=none", "seed=3", "solver.n_nodes=201", "max_iter=100", "tensorboard.enabled=false")
+    m = train(cfg, tmp_path / "a", progress=False)
+    assert m["converged"] and m["stop_reason"] == "no_decrease" and m["e"] < 1e-9, (m["stop_reason"], m["e"])
+    monkeypatch.setattr(result, "EXACT_RMS", 1e-16)  # the re-solve at 2N - 1 alone
+    assert train(cfg, tmp_path / "b", progress=False)["converged"]
+    monkeypatch.setattr(result, "resolution", lambda prob, st, rows: torch.zeros(rows.numel(), dtype=st.rss.dtype))
+    assert not train(cfg, tmp_path / "c", progress=False)["converged"]

@@ -6,15 +6,27 @@ The rooms (docs/design.md):
 - `problem`: residuals, loss, gradient and Jacobian for B rods in their unit frames;
 - `optimizers`: Levenberg-Marquardt, Adam (and the paper's preset) and L-BFGS, batched, per-rod state;
 - `run`: per-rod history, best iterate, stop rules and callbacks;
-- `result`: what a design returns, and the scoring of e and e_clean;
+- `result`: what a design returns, the scoring of e and e_clean, and the verdicts (`finish`);
+- `continuation`: the levels a design walks from a far start;
 - `engine`: `design`, which ties them together.
 """
 
 from .engine import design
 from .result import DesignResult, DesignResults, assess, clean_distance, curve_errors
 from .run import Callback, IterationRecord
-from .settings import CONVERGED_STOPS, INITS, LBFGS, OPTIMIZERS, PLACEMENTS, Adam, AdamLBFGS, GaussNewton, PaperAdam
+from .settings import (
+    CONVERGED_STOPS,
+    INITS,
+    LBFGS,
+    OPTIMIZERS,
+    PLACEMENTS,
+    Adam,
+    AdamLBFGS,
+    Continuation,
+    GaussNewton,
+    PaperAdam,
+)
 
-__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "Callback", "DesignResult", "DesignResults", "GaussNewton", "INITS",
-           "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess", "clean_distance",
-           "curve_errors", "design"]
+__all__ = ["Adam", "AdamLBFGS", "CONVERGED_STOPS", "Callback", "Continuation", "DesignResult", "DesignResults",
+           "GaussNewton", "INITS", "IterationRecord", "LBFGS", "OPTIMIZERS", "PLACEMENTS", "PaperAdam", "assess",
+           "clean_distance", "curve_errors", "design"]
