@@ -1,4 +1,4 @@
-"""Designs under tip loads, measured: python scripts/loads_sweep.py [--seeds 0,1,...] [--etas 5,10,15] [--sigma S]
+"""Designs under tip loads, measured: python benchmarks/loads_sweep.py [--seeds 0,1,...] [--etas 5,10,15] [--sigma S]
 
 Each row is one load of configs/loads/ (tip_force: a dead (0, -0.3) at the tip; tip_follower: a tension of -0.2
 along the tip tangent) at one eta, designed with the defaults (Levenberg-Marquardt from the direct inverse, which
@@ -6,7 +6,7 @@ carries the load: docs/physics.md §2.2) as one batched `rodnet.design` call ove
 `measure(make_target("random", seed=k), sigma, seed=k)`. Per row: how many designs converge at e / (1.2533
 sigma) <= 1.05, the direct baseline's e / floor alone, the iterations and the wall time per rod, and for every
 design that does not, why (its stop and the verdicts: an unstable equilibrium, or one loading does not reach).
-docs/training.md's "Designs under loads" table is this script's output.
+docs/results/continuation.md's "Designs under loads" table is this script's output.
 """
 
 from __future__ import annotations
