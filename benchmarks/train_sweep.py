@@ -19,8 +19,8 @@ are this script's output.
 no loss scaling; for the MLP tanh, SIREN's sine, Fourier features, a larger output scale).
 
 --continuation N walks every row through N continuation levels (`rodnet.inverse.Continuation`, docs/design.md §8)
-and names it in the row (--load-only: the load ramps alone, the measured points at every level); docs/results/continuation.md
-puts its rows beside the plain ones.
+and names it in the row (--load-only: the load ramps alone, the measured points at every level);
+docs/results/continuation.md puts its rows beside the plain ones.
 
 Writes the Markdown table and a per-target JSON to outputs/train_sweep/ (--out to change).
 """
