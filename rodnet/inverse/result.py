@@ -181,6 +181,7 @@ def assess(kappa0: torch.Tensor, target: Target, eta: float, label: str = "given
 
 # -- a batch's results ---------------------------------------------------------------------------------------------
 EXACT_RMS = 1e-9  # an RMS residual per coordinate at or below this fraction of S meets exact data (docs/design.md §5)
+LACK_OF_FIT = 1.5  # an RMS residual over this many sigma is a model that does not fit the data
 
 
 def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, guess, baselines, init, keep_remainder,
@@ -303,7 +304,8 @@ def _candidates(prep, prob: Problem, run: Run, guess, baselines, init, keep_rema
 def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool]) -> list[tuple[bool, str | None]]:
     """(converged, why not) of each rod's design st. Converged: a converged solve that meets the discrepancy
     level, or the model's resolution (`resolution`: exact data met), or, for the optimiser's own iterate (own),
-    a converged stop; never with an RMS residual over 3 sigma, unless at the resolution."""
+    a converged stop; never with an RMS residual over LACK_OF_FIT sigma (the given sigma, or the smooth fit's
+    estimate: the data's own noise), unless at the resolution (docs/design.md §5)."""
     rms = run.rms(st)
     out = []
     for i, p in enumerate(prep):
@@ -323,9 +325,13 @@ def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool]) -> list
             out.append((False, None if run.reason[i] == "interrupted" else
                         f"not converged: the stop ({stop}) is neither a first-order optimum nor the discrepancy "
                         "level" + (f" (RMS residual {r * length:.3g} > {level * length:.3g})" if level > 0 else "")))
-        elif sigma and r > 3.0 * sigma and not exact:
-            out.append((False, f"not converged: the optimiser stalled ({run.reason[i]}) with RMS residual "
-                               f"{r * length:.3g} > 3 sigma"))
+        elif sigma and r > LACK_OF_FIT * sigma and not exact:
+            source = "estimated from the smooth fit" if p.sigma_estimated is not None else "given"
+            out.append((False, f"not converged: lack of fit: the RMS residual {r * length:.3g} is "
+                               f"{r / sigma:.1f} x the data's noise {sigma * length:.3g} ({source}) at the stop "
+                               f"({run.reason[i]}); likely causes: loads or a clamp angle other than the data's, "
+                               "a surrogate too coarse for the shape (surrogate.degree, solver.n_nodes), or "
+                               "points that are not on the rod"))
         else:
             out.append((True, None))
     return out
