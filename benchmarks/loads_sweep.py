@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import markdown_table
 
 from rodnet import Gravity, TipFollowerForce, TipForce, design
 from rodnet.targets import make_target, measure
@@ -49,14 +50,12 @@ def run_row(name: str, eta: float, seeds: list[int], sigma: float) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| load | η | converged at e/floor ≤ 1.05 | median e/floor | direct alone: median (worst) e/floor | "
-           "median iterations | wall time per rod | verdict warnings (seeds) |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        warned = ",".join(str(s) for s in r["warned"]) or "none"
-        out.append(f"| {r['load']} | {r['eta']:g} | {r['ok']}/{r['n']} | {r['e_over_floor']:.3f} | "
-                   f"{r['e_direct_over_floor']:.3f} ({r['worst_direct']:.3f}) | {r['iterations']:.0f} | "
-                   f"{r['wall_per_rod_s']:.2f} s | {warned} |")
-    return "\n".join(out)
+    header = ("load", "η", "converged at e/floor ≤ 1.05", "median e/floor", "direct alone: median (worst) e/floor",
+              "median iterations", "wall time per rod", "verdict warnings (seeds)")
+    return markdown_table(header, [
+        (r["load"], f"{r['eta']:g}", f"{r['ok']}/{r['n']}", f"{r['e_over_floor']:.3f}",
+         f"{r['e_direct_over_floor']:.3f} ({r['worst_direct']:.3f})", f"{r['iterations']:.0f}",
+         f"{r['wall_per_rod_s']:.2f} s", ",".join(str(s) for s in r["warned"]) or "none") for r in rows])
 
 
 def main(argv=None) -> None:

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import markdown_table
 
 from rodnet import Adam, design
 from rodnet.inverse import Continuation
@@ -137,17 +138,14 @@ def run_row(row: Row, seeds: list[int], max_iter: int | None = None, stages: int
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| surrogate / optimiser / init | at the floor | iterations to the floor | iterations run | "
-           "wall time per rod | e / (1.2533σ) | e_clean / σ |",
-           "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        name = f"**{r['name']}**" if r["default"] else r["name"]
-        first = "—" if r["first_at_floor"] is None else f"{r['first_at_floor']:.0f}"
-        seeds = ",".join(str(s) for s in r["at_floor_seeds"]) or "none"
-        out.append(f"| {name} | {r['at_floor']}/{r['n']} (seeds {seeds}) | {first} | {r['iterations']:.0f} "
-                   f"(max {r['max_iter']}) | {r['wall_per_rod_s']:.2f} s | {r['e_over_floor']:.2f} | "
-                   f"{r['e_clean_over_sigma']:.2f} |")
-    return "\n".join(out)
+    header = ("surrogate / optimiser / init", "at the floor", "iterations to the floor", "iterations run",
+              "wall time per rod", "e / (1.2533σ)", "e_clean / σ")
+    return markdown_table(header, [
+        (f"**{r['name']}**" if r["default"] else r["name"],
+         f"{r['at_floor']}/{r['n']} (seeds {','.join(str(s) for s in r['at_floor_seeds']) or 'none'})",
+         "—" if r["first_at_floor"] is None else f"{r['first_at_floor']:.0f}",
+         f"{r['iterations']:.0f} (max {r['max_iter']})", f"{r['wall_per_rod_s']:.2f} s", f"{r['e_over_floor']:.2f}",
+         f"{r['e_clean_over_sigma']:.2f}") for r in rows])
 
 
 def main(argv=None) -> None:

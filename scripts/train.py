@@ -202,15 +202,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     files = many_files(cfg)
     if files is not None:
         return train_many(cfg, out_dir, files, progress=progress, name=name)
-    if cfg.method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
-    torch.set_num_threads(int(cfg.get("threads", 1)))
-    dtype, device = dtype_of(cfg), device_of(cfg)
-    options, n_nodes = solver_from_cfg(cfg)
-    scene = scene_from_cfg(cfg)
-    eta, effects = float(scene.eta), scene.effects
+    dtype, device, options, n_nodes, eta, effects, uncertainty, exports = run_settings(cfg)
     target = build_target(cfg)
-    uncertainty, exports = fabrication_settings(cfg)
     learn = cfg.method == "learn"
     if learn:
         continuation = continuation_from_cfg(cfg)
@@ -247,6 +240,18 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options, material)
     return write_outputs(result, target, out_dir, figures=bool(cfg.get("figures", True)), method=cfg.method,
                          seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method, **fabrication)
+
+
+def run_settings(cfg: DictConfig) -> tuple:
+    """What every run checks and builds from cfg before it reads a target (one target or many): dtype, device,
+    solver options, n_nodes, eta, effects, eta_uncertainty and exports. Bad values raise ValueError."""
+    if cfg.method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
+    torch.set_num_threads(int(cfg.get("threads", 1)))
+    dtype, device = dtype_of(cfg), device_of(cfg)
+    options, n_nodes = solver_from_cfg(cfg)
+    scene = scene_from_cfg(cfg)
+    return (dtype, device, options, n_nodes, float(scene.eta), scene.effects, *fabrication_settings(cfg))
 
 
 def design_options(cfg: DictConfig, device, dtype, n_nodes: int, options, effects) -> dict:
@@ -294,14 +299,7 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
     converged or unreadable], interrupted=...). Bad config values raise ValueError before any file is read.
     """
     out_dir = Path(out_dir)
-    if cfg.method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {cfg.method!r}")
-    torch.set_num_threads(int(cfg.get("threads", 1)))
-    dtype, device = dtype_of(cfg), device_of(cfg)
-    options, n_nodes = solver_from_cfg(cfg)
-    scene = scene_from_cfg(cfg)
-    eta, effects = float(scene.eta), scene.effects
-    uncertainty, exports = fabrication_settings(cfg)
+    dtype, device, options, n_nodes, eta, effects, uncertainty, exports = run_settings(cfg)
     learn = cfg.method == "learn"
     if learn:
         torch.manual_seed(int(cfg.seed))
