@@ -197,13 +197,18 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
     chosen = ["iterate"] * b
     pick = best.rows(everyone)
     key = "loss" if prob.q > 1 else "e"  # robust designs compare their expected loss, others e
-    for name, cand in ({} if strict else candidates).items():
-        for i in range(b):
-            if bool(cand.ok[i]) and (not bool(pick.ok[i]) or float(getattr(cand, key)[i])
-                                     < float(getattr(pick, key)[i]) * (1.0 - 1e-12)):
-                _assign(pick, i, cand, i)
-                chosen[i] = name
     learned = _verdicts(prep, prob, run, best, [True] * b)
+    meets = [v[0] for v in learned]  # does the design picked so far meet its verdict?
+    for name, cand in ({} if strict else candidates).items():
+        cand_meets = [v[0] for v in _verdicts(prep, prob, run, cand, [False] * b, resolve=False)]
+        for i in range(b):
+            # a start replaces the pick where it scores better, but never a converged pick by one that is not
+            # (a baseline a hair lower in e whose RMS residual misses the discrepancy level the iterate met)
+            if bool(cand.ok[i]) and (not bool(pick.ok[i]) or float(getattr(cand, key)[i])
+                                     < float(getattr(pick, key)[i]) * (1.0 - 1e-12)) and (cand_meets[i]
+                                                                                          or not meets[i]):
+                _assign(pick, i, cand, i)
+                chosen[i], meets[i] = name, cand_meets[i]
     converged = _verdicts(prep, prob, run, pick, [c == "iterate" for c in chosen])
     for i in range(b):
         if chosen[i] != "iterate":
@@ -301,7 +306,8 @@ def _candidates(prep, prob: Problem, run: Run, guess, baselines, init, keep_rema
     return candidates
 
 
-def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool]) -> list[tuple[bool, str | None]]:
+def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool],
+              resolve: bool = True) -> list[tuple[bool, str | None]]:
     """(converged, why not) of each rod's design st. Converged: a converged solve that meets the discrepancy
     level, or the model's resolution (`resolution`: exact data met), or, for the optimiser's own iterate (own),
     a converged stop; never with an RMS residual over LACK_OF_FIT sigma (the given sigma, or the smooth fit's
@@ -314,7 +320,7 @@ def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool]) -> list
         meets = level > 0 and r <= level
         loop = own[i] and run.reason[i] in CONVERGED_STOPS
         exact = ok and not meets and r <= EXACT_RMS
-        if ok and not (meets or loop or exact):
+        if ok and resolve and not (meets or loop or exact):  # resolve=False: no re-solve (EXACT_RMS alone)
             exact = r <= float(resolution(prob, st, torch.tensor([i]))[0])
         sigma = (p.sigma or 0.0) / p.length
         length = p.length
