@@ -37,8 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
 import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from train import train  # noqa: E402
+from train import design_points  # noqa: E402
 
 from rodnet import Scene, solve  # noqa: E402
 from rodnet.score import distances, score_run  # noqa: E402
@@ -49,13 +48,7 @@ SIGMAS = (0.001, 0.002, 0.003)
 
 
 def run(points: np.ndarray, eta: float, work: Path, name: str, *overrides: str) -> tuple[dict, Path, Path]:
-    path = work / f"{name}.txt"
-    np.savetxt(path, points)
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["target=file", f"target.path={path}", f"rod.eta={eta}",
-                                                      "tensorboard.enabled=false", *overrides])
-    out = work / name
-    return train(cfg, out, progress=False), out, path
+    return design_points(points, eta, work, *overrides, name=name)
 
 
 def case(seed: int, eta: float, sigma: float, work: Path, variant: str) -> dict:

@@ -417,6 +417,23 @@ def _sensitivity_in_user_frame(sens: dict | None, frame) -> dict | None:
     return out
 
 
+def design_points(points, eta: float, work_dir: str | Path, *overrides: str, name: str = "run") -> tuple:
+    """Write points (n, 2) to work_dir/<name>.txt and design them in-process as `python scripts/train.py
+    target=file target.path=... rod.eta=eta [overrides]` would (TensorBoard off), into work_dir/<name>.
+    Returns (metrics, run dir, points file): for studies and tests that drive the CLI's own path."""
+    import numpy as np
+    from hydra import compose, initialize_config_dir
+
+    work_dir = Path(work_dir)
+    path = work_dir / f"{name}.txt"
+    np.savetxt(path, np.asarray(points, dtype=float))
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "configs"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["target=file", f"target.path={path}", f"rod.eta={eta}",
+                                                      "tensorboard.enabled=false", *overrides])
+    out = work_dir / name
+    return train(cfg, out, progress=False), out, path
+
+
 def summary_line(m: dict) -> str:
     """The run at a glance: target, eta, sigma, what ran, how it stopped, e against the noise floor, verdict."""
     floor = f", e/(1.2533 sigma) = {m['e_over_floor']:.2f}" if m.get("e_over_floor") else ""

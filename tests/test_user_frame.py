@@ -14,25 +14,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 
 from rodnet.score import distances, read_points, score_run
 from rodnet.targets import from_points, random_target
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
-from train import train  # noqa: E402
+from train import design_points  # noqa: E402
 
 
 def design_file(tmp_path: Path, points: np.ndarray, eta: float, *overrides: str, name: str = "run") -> tuple:
-    """Write the points, design them with train.py's defaults (target=file) and return (metrics, run dir)."""
-    path = tmp_path / f"{name}.txt"
-    np.savetxt(path, points)
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["target=file", f"target.path={path}", f"rod.eta={eta}",
-                                                      "tensorboard.enabled=false", *overrides])
-    run = tmp_path / name
-    return train(cfg, run, progress=False), run, path
+    """Design the points with train.py's defaults (target=file): (metrics, run dir, points file)."""
+    return design_points(points, eta, tmp_path, *overrides, name=name)
 
 
 def noisy(points: np.ndarray, sigma: float, seed: int) -> np.ndarray:
