@@ -218,11 +218,11 @@ def test_bad_config_errors_before_solving(tmp_path, overrides, error, match, mon
 
 
 def test_exact_data_from_an_independent_solver_converge(tmp_path):
-    """Issue 18's exact data: a noise-free target from scipy's solve_bvp (tests/oracles.py) is designed to the
+    """Issue 18's exact data: a noise-free target from scipy's solve_bvp (rodnet.reference) is designed to the
     model's resolution (docs/design.md §5), which is converged: no noise level to meet, no first-order test
     above round-off, and yet an exact fit."""
     import numpy as np
-    from oracles import bvp_oracle
+    from rodnet.reference import bvp_reference as bvp_oracle
 
     shape = bvp_oracle(lambda s: 3.0 + 2.0 * np.cos(4.0 * s), 8.0, theta0=-0.3, n_eta=6, tol=1e-10)
     s = np.linspace(0.0, 1.0, 101)
