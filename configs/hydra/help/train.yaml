@@ -28,7 +28,8 @@ template: |-
     hydra/launcher  where -m sweeps run: basic (one after another), joblib (in parallel here), slurm
 
   Keys (KEY=VALUE): seed, method=learn|theory|direct, init=direct|theory|zero, max_iter, rod.eta, rod.length,
-    target.shard=i/N (job i of N takes a slice of the files), figures=false,
+    target.shard=i/N (job i of N takes a slice of the files), figures=false, target.clamp=[x,y] (the fixture,
+    in the file's units; null: estimated), continuation.stages=N|0, strict_method=true (no baseline returned),
     noise.sigma, effects.1.fy (with loads=tip_force), stopping.discrepancy, device=cpu|cuda,
     dtype=float64|float32, tensorboard.enabled, overwrite=true (reuse a run directory).
 
