@@ -222,6 +222,7 @@ def test_exact_data_from_an_independent_solver_converge(tmp_path):
     model's resolution (docs/design.md §5), which is converged: no noise level to meet, no first-order test
     above round-off, and yet an exact fit."""
     import numpy as np
+
     from rodnet.reference import bvp_reference as bvp_oracle
 
     shape = bvp_oracle(lambda s: 3.0 + 2.0 * np.cos(4.0 * s), 8.0, theta0=-0.3, n_eta=6, tol=1e-10)
