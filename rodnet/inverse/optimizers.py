@@ -19,6 +19,26 @@ from .schedules import Schedule
 from .settings import LBFGS, AdamLBFGS, GaussNewton, PaperAdam
 
 
+class _Trials:
+    """The trial steps of one iteration, per rod: which of the rods idx (k,) are still pending (no step accepted
+    yet; the caller clears pending[row] on acceptance) and how many trials each has taken."""
+
+    def __init__(self, idx: torch.Tensor):
+        self.idx = idx
+        self.pending = torch.ones(idx.numel(), dtype=torch.bool)
+        self.trials = torch.zeros(idx.numel(), dtype=torch.long)
+
+    def rounds(self, limit: int):
+        """Up to `limit` rounds of (rows pj into idx, their rods idx[pj]) over the rods still pending; each round
+        counts one trial for each of them."""
+        for _ in range(limit):
+            pj = self.pending.nonzero().flatten()
+            if pj.numel() == 0:
+                return
+            self.trials[pj] += 1
+            yield pj, self.idx[pj]
+
+
 def optimise(settings, prob: Problem, run: Run, start: int = 0) -> int:
     """Iterate from iteration `start` + 1 until every rod has stopped (run.max_iter is the last iteration).
     Iteration `start` (the initial design, or a continuation level's start) is recorded by the caller. Returns
@@ -95,18 +115,13 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
         diag = torch.maximum(diag, 1e-12 * diag.amax(1, keepdim=True))
         prev = prob.vectors(idx)
         old_loss = run.cur.s.loss[idx].clone()
-        pending = torch.ones(idx.numel(), dtype=torch.bool)
-        trials = torch.zeros(idx.numel(), dtype=torch.long)
-        for _ in range(settings.max_tries):
-            pj = pending.nonzero().flatten()
-            if pj.numel() == 0:
-                break
-            rods = idx[pj]
+        tries = _Trials(idx)
+        pending, trials = tries.pending, tries.trials
+        for pj, rods in tries.rounds(settings.max_tries):
             a = hess[pj] + lam[rods, None, None] * torch.diag_embed(diag[pj])
             delta = torch.linalg.solve(a, -g[pj])
             prob.set_vectors(rods, prev[pj] + delta)
             trial = prob.score(rods)
-            trials[pj] += 1
             good = trial.ok & (trial.loss < old_loss[pj])
             for row in (~trial.ok).nonzero().flatten().tolist():
                 run.notes[int(rods[row])](f"iteration {it}: forward solve did not converge; damping -> "
@@ -245,16 +260,11 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> int:
         gtd = gtd * settings.lr
         x0 = prob.vectors(idx)
         a = torch.ones(idx.numel(), dtype=dtype)
-        pending = torch.ones(idx.numel(), dtype=torch.bool)
-        trials = torch.zeros(idx.numel(), dtype=torch.long)
-        for _ in range(settings.max_eval):
-            pj = pending.nonzero().flatten()
-            if pj.numel() == 0:
-                break
-            rods = idx[pj]
+        tries = _Trials(idx)
+        pending, trials = tries.pending, tries.trials
+        for pj, rods in tries.rounds(settings.max_eval):
             prob.set_vectors(rods, x0[pj] + a[pj, None] * d[pj])
             st = prob.score(rods, with_grad=True)
-            trials[pj] += 1
             f = st.loss / scale[rods]
             good = st.ok & (f <= f0[pj] + settings.armijo * a[pj] * gtd[pj])
             if good.any():
