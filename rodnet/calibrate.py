@@ -700,12 +700,12 @@ def _in_user_frame(result: CalibrationResult, frame: Frame) -> CalibrationResult
     def opt(v):
         return None if v is None else v / k
 
+    rod = frame.to_user(np.column_stack((result.x, result.y)))
     return replace(result, eta=result.eta * k**3, eta_stderr=result.eta_stderr * k**3,
                    eta_ci95=tuple(v * k**3 for v in result.eta_ci95), sigma_estimated=result.sigma_estimated / k,
                    length=result.length / k, length_stderr=opt(result.length_stderr),
                    origin=tuple(float(v) for v in frame.to_user(np.asarray(result.origin))),
-                   rss=result.rss / k**2, s=result.s / k, x=frame.to_user(np.column_stack((result.x, result.y)))[:, 0],
-                   y=frame.to_user(np.column_stack((result.x, result.y)))[:, 1], kappa0=result.kappa0 * k,
+                   rss=result.rss / k**2, s=result.s / k, x=rod[:, 0], y=rod[:, 1], kappa0=result.kappa0 * k,
                    s_points=result.s_points / k, fitted_points=frame.to_user(result.fitted_points),
                    residuals=result.residuals / k, points=frame.to_user(result.points))
 
