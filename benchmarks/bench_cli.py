@@ -47,6 +47,18 @@ print(json.dumps(dict(wall_s=wall, peak_mb=peak, imports_mb=before, work_scale=i
 """
 
 
+# What the default run's time is made of: the libraries it needs, imported and nothing else; train.py's start
+# (its imports and Hydra's composition of the config, then exit: --cfg job); the run without figures and TensorBoard
+PARTS = {"stack": ["-c", "import torch, hydra, scipy.linalg, scipy.interpolate, matplotlib.figure, "
+                         "torch.utils.tensorboard"],
+         "start": ["scripts/train.py", "--cfg", "job"],
+         "lean": ["scripts/train.py", "figures=false", "tensorboard.enabled=false"]}
+PART_LABELS = {"stack": 'python -c "import torch, hydra, scipy.linalg, scipy.interpolate, matplotlib.figure, '
+                        'torch.utils.tensorboard" (the libraries a default run needs)',
+               "start": "python scripts/train.py --cfg job (imports and Hydra's config, no run)",
+               "lean": "python scripts/train.py figures=false tensorboard.enabled=false"}
+
+
 def timed(cmd: list[str], cwd: Path) -> tuple[float, float]:
     """(wall, CPU) seconds of one command run in cwd, with cwd's rodnet first on the path. CPU is user + system
     time of the process and its threads: on a machine shared with other work it grows far less than wall."""
@@ -69,12 +81,14 @@ def cli_times(runs: int, tmp: Path, compare: Path | None = None) -> dict:
     train.py too."""
     cmds = {"import_torch": ([sys.executable, "-c", "import torch"], ROOT),
             "train": ([sys.executable, "scripts/train.py"], ROOT)}
+    for name, cmd in PARTS.items():
+        cmds[name] = ([sys.executable, *cmd], ROOT)
     if compare:
         cmds["compare"] = ([sys.executable, "scripts/train.py"], compare)
     times = {k: [] for k in cmds}
     for i in range(runs + 1):  # the first round warms the file cache and is not counted
         for name, (cmd, cwd) in cmds.items():
-            extra = [] if name == "import_torch" else [f"hydra.run.dir={tmp / f'{name}{i}'}"]
+            extra = [f"hydra.run.dir={tmp / f'{name}{i}'}"] if "scripts/train.py" in cmd else []
             t = timed(cmd + extra, cwd)
             if i:
                 times[name].append(t)
@@ -141,7 +155,7 @@ def main(argv=None) -> int:
             print("| command | median wall time (s) | x import torch | median CPU time (s) | x import torch |\n"
                   "|---|---|---|---|---|")
             print(f"| python -c \"import torch\" | {c['import_torch_s']:.2f} | 1 | {c['import_torch_cpu_s']:.2f} | 1 |")
-            rows = [("train", "python scripts/train.py (defaults)")]
+            rows = [("train", "python scripts/train.py (defaults)"), *PART_LABELS.items()]
             if args.compare:
                 rows.append(("compare", f"{args.compare}/scripts/train.py (defaults)"))
             for key, label in rows:

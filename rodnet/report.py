@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import Callback, DesignResult, IterationRecord
+from .figures import FLOOR, _figure, kappa_figure, loss_figure, natural_figure, save_figure, shape_figure, submit
 from .targets.base import Target
 from .targets.frame import Frame, frame_of, user_points
 
@@ -25,7 +26,6 @@ METRIC_KEYS = ("e", "e_clean", "e_init", "e_theory", "e_direct", "iterations", "
                "sigma", "n_points", "surrogate", "optimizer", "stop_reason", "interrupted")
 FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")
 TABLES = ("natural_shape.csv", "deformed_shape.csv", "deformed_curve.csv")
-FLOOR = math.sqrt(math.pi / 2)  # E|r| / sigma for 2-D Gaussian noise of sigma per axis (docs/physics.md §6.2)
 
 
 # -- tables ------------------------------------------------------------------------------------------------
@@ -166,47 +166,19 @@ def _write_shapes(result: DesignResult, target: Target, out: Path, figures: bool
     if not figures:
         return
     clean = None if target.clean is None else frame.to_user(target.clean)
-    save_figure(shape_figure(deformed, measured, clean, shape_title(result, target.name, frame)),
-                out / "deformed_shape.png")
-    save_figure(natural_figure(natural, deformed), out / "natural_shape.png")
-    save_figure(kappa_figure(s / frame.factor, kappa * frame.factor), out / "kappa0.png")
-    save_figure(loss_figure(result.history, sigma=_sigma(result), length=result.length,
-                            title=_loss_title(result)), out / "loss.png")
+    history = {k: np.asarray(result.history[k], dtype=float) for k in ("iteration", "loss", "e")}
+    drawings = [  # drawn in the figure worker when one runs (rodnet.figures), all four at once
+        submit("shape", out / "deformed_shape.png", deformed=deformed, measured=measured, clean=clean,
+               title=shape_title(result, target.name, frame)),
+        submit("natural", out / "natural_shape.png", natural=natural, deformed=deformed),
+        submit("kappa", out / "kappa0.png", s=s / frame.factor, kappa=kappa * frame.factor),
+        submit("loss", out / "loss.png", history=history, sigma=_sigma(result), length=result.length,
+               title=_loss_title(result))]
+    for d in drawings:
+        d.result()
 
 
 # -- figures -----------------------------------------------------------------------------------------------
-def _figure(size, top: float = 0.15, left: float = 0.8, bottom: float = 0.55, right: float = 0.15,
-            constrained: bool = False):
-    """A Figure of `size` (w, h) inches whose axes area has fixed margins (inches) for tick labels, axis labels
-    and a title of `top`. Why fixed: a layout engine measures every text by drawing it once more, which doubles
-    the cost of a small figure; these figures have known texts, so their margins are known too."""
-    from matplotlib.figure import Figure
-
-    if constrained:
-        return Figure(figsize=size, layout="constrained")
-    w, h = size
-    fig = Figure(figsize=size)
-    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
-    return fig
-
-
-def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Save `fig` to path; a PNG is compressed fast (zlib level 1 against 6: 1.2x the bytes in 0.6x the time)."""
-    png = str(path).lower().endswith(".png")
-    fig.savefig(path, dpi=dpi, **(dict(pil_kwargs={"compress_level": 1}) if png else {}))
-    return Path(path)
-
-
-def _pixels(fig, dpi: int = 80) -> np.ndarray:
-    """The figure drawn to an (H, W, 3) uint8 array, without pyplot (TensorBoard's add_figure needs pyplot)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fig.set_dpi(dpi)
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
-
-
 def shape_title(result: DesignResult, name: str, frame: Frame | None = None) -> str:
     """'name: eta = 10, sigma = 0.001 (given); e = ..., e/floor = ...' for the shape figure (user's units)."""
     frame = frame or Frame()
@@ -218,91 +190,12 @@ def shape_title(result: DesignResult, name: str, frame: Frame | None = None) -> 
             + (" (interrupted)" if result.interrupted else ""))
 
 
-def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray | None = None, title: str = ""):
-    """Measured points against the designed rod's deformed shape (both (m, 2)).
-
-    clean: the noise-free points (n, 2) when they are known and differ from the measured ones (a generated
-    target, or points before the noise a run added); otherwise no clean curve is drawn.
-    """
-    fig = _figure((5.5, 4.8), top=0.5 if "\n" in title else 0.35 if title else 0.15)
-    ax = fig.subplots()
-    ax.plot(measured[:, 0], measured[:, 1], ".", color="k", ms=3, label="measured")
-    if clean is not None and not (clean.shape == measured.shape and np.array_equal(clean, measured)):
-        ax.plot(clean[:, 0], clean[:, 1], "-", color="0.6", lw=1, label="clean target (before noise)")
-    ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", lw=1.5, label="designed, deformed")
-    _shape_axes(ax, deformed[0])
-    ax.set_title(title, fontsize=9)
-    return fig
-
-
-def natural_figure(natural: np.ndarray, deformed: np.ndarray):
-    fig = _figure((5.5, 4.5))
-    ax = fig.subplots()
-    ax.plot(natural[:, 0], natural[:, 1], "--", color="tab:blue", label="natural shape (unloaded)")
-    ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", alpha=0.6, label="deformed under its loads")
-    _shape_axes(ax, natural[0])
-    return fig
-
-
-def _shape_axes(ax, clamp) -> None:
-    """Clamp marker, equal axes in metres, legend."""
-    ax.plot([clamp[0]], [clamp[1]], "ks", ms=6)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.legend(loc="best", fontsize=8)
-
-
-def kappa_figure(s: np.ndarray, kappa: np.ndarray):
-    fig = _figure((5.5, 3.5))
-    ax = fig.subplots()
-    ax.plot(s, kappa, color="tab:red")
-    ax.set_xlabel("s (m)")
-    ax.set_ylabel("natural curvature kappa0 (1/m)")
-    ax.grid(alpha=0.3)
-    return fig
-
-
 def _loss_title(result: DesignResult) -> str:
     if result.iterations == 0 and result.optimizer in ("", "none"):
         return f"{result.stop_reason}: scored as is, no iterations"
     if result.iterations == 0 and result.converged:
         return f"0 iterations: the initial design already meets the {result.stop_reason} stop"
     return f"{result.iterations} iterations, stop: {result.stop_reason}"
-
-
-def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, title: str = ""):
-    """loss (mean |r_i|^2) and e (mean |r_i| / S) per iteration on a log axis, with their noise floors.
-
-    The floors are what the true curve scores on points with Gaussian noise of sigma per axis at their
-    true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §6.2). A run of few
-    iterations (0 included) is drawn with markers, so one point still shows.
-    """
-    from matplotlib.ticker import LogFormatter, MaxNLocator
-
-    fig = _figure((5.5, 3.6), top=0.35 if title else 0.15)
-    ax = fig.subplots()
-    it = np.asarray(history["iteration"], dtype=float)
-    style = dict(marker="o", ms=4) if len(it) <= 30 else {}
-    if len(it):
-        ax.semilogy(it, np.maximum(history["loss"], 1e-300), color="tab:purple", label="loss", **style)
-        ax.semilogy(it, np.maximum(history["e"], 1e-300), color="tab:orange", label="e", **style)
-    if sigma:
-        ax.axhline(2 * sigma**2, color="tab:purple", ls=":", lw=1, label=f"loss floor 2 sigma^2 = {2 * sigma**2:.2g}")
-        e_floor = FLOOR * sigma / length
-        ax.axhline(e_floor, color="tab:orange", ls="--", lw=1, label=f"e floor 1.2533 sigma / S = {e_floor:.2g}")
-    if len(it) <= 1:
-        ax.set_xlim(-1.0, 1.0)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    # Plain '1e-06' tick labels: the default (mathtext 10^-6) parses TeX, ~0.2 s more for the first figure.
-    ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
-    ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("loss = mean |r|^2,  e = mean |r| / S")
-    ax.set_title(title, fontsize=9)
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    return fig
 
 
 def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", measured=None) -> Path:
@@ -363,6 +256,7 @@ class TensorBoardCallback(Callback):
         self._last: IterationRecord | None = None
         self._sigma: tuple[float, float] | None = None  # (sigma, S) of the run, for the floor scalars
         self._continued = False  # whether the run walks continuation levels (docs/design.md §8)
+        self._drawings: list = []  # (tag, step, rodnet.figures.Drawing) submitted and not yet written
 
     @property
     def writer(self):
@@ -408,12 +302,22 @@ class TensorBoardCallback(Callback):
         self._last = record
 
     def _figures(self, step: int, curve, points, s_nodes, kappa0, e: float) -> None:
+        """Submit the step's two figures (rodnet.figures: drawn in the figure worker when one runs); each is
+        written once drawn, and close() waits for the last."""
         f = self.frame
-        fig = shape_figure(f.to_user(curve), f.to_user(points), None, f"iteration {step}: e = {e:.3g}")
-        self.writer.add_image("shape/deformed", _pixels(fig), step, dataformats="HWC")
-        self.writer.add_image("shape/kappa0", _pixels(kappa_figure(np.asarray(s_nodes) / f.factor,
-                                                                   np.asarray(kappa0) * f.factor)), step,
-                              dataformats="HWC")
+        self._drawings += [
+            ("shape/deformed", step, submit("shape", deformed=f.to_user(np.asarray(curve)),
+                                            measured=f.to_user(np.asarray(points)), clean=None,
+                                            title=f"iteration {step}: e = {e:.3g}")),
+            ("shape/kappa0", step, submit("kappa", s=np.asarray(s_nodes) / f.factor,
+                                          kappa=np.asarray(kappa0) * f.factor))]
+        self._write_images(wait=False)
+
+    def _write_images(self, wait: bool) -> None:
+        """Add the drawn figures to the event file, in order; wait: every one (else those drawn so far)."""
+        while self._drawings and (wait or self._drawings[0][2].done):
+            tag, step, drawing = self._drawings.pop(0)
+            self.writer.add_image(tag, drawing.result(), step, dataformats="HWC")
 
     def on_end(self, result: DesignResult) -> None:
         last = self._last
@@ -437,9 +341,13 @@ class TensorBoardCallback(Callback):
         self.writer.flush()
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
+        """Write the figures still being drawn, then close the event file."""
+        try:
+            self._write_images(wait=True)
+        finally:
+            if self._writer is not None:
+                self._writer.close()
 
 
-__all__ = ["FIGURES", "METRIC_KEYS", "TensorBoardCallback", "loss_figure", "metrics", "natural_shape", "plot_rod",
-           "save_figure", "shape_figure", "write_csv", "write_outputs"]
+__all__ = ["FIGURES", "FLOOR", "METRIC_KEYS", "TensorBoardCallback", "kappa_figure", "loss_figure", "metrics",
+           "natural_figure", "natural_shape", "plot_rod", "save_figure", "shape_figure", "write_csv", "write_outputs"]

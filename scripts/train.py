@@ -27,10 +27,27 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import sys
+
+
+def _draws(argv: list[str]) -> bool:
+    """Whether this command will draw figures: a run (not --help, --cfg, ...) without both figures=false and
+    tensorboard.enabled=false among its overrides."""
+    if any(a.startswith(("--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "--shell-completion"))
+           for a in argv):
+        return False
+    return not {"figures=false", "tensorboard.enabled=false"} <= {a.lower() for a in argv}
+
+
+if __name__ == "__main__" and _draws(sys.argv[1:]):  # the figure worker (rodnet.figures) imports matplotlib
+    # while this process imports torch; imported as a module (tests, a launcher's jobs), train draws here
+    from rodnet.figures import start_worker
+
+    start_worker()
+
 import json
 import logging
 import re
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -223,7 +240,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
         tb = TensorBoardCallback(out_dir / "tensorboard" / name, every=int(cfg.tensorboard.every), hparams=hparams,
                                  optimizer=getattr(optimizer, "name", None) if learn else cfg.method,
                                  frame=frame_of(target))
-    try:
+    try:  # the event file is closed last: its final figures are drawn while the run writes the rest
         if learn:
             callbacks = [ProgressBar(int(cfg.max_iter), enabled=progress), *([tb] if tb else [])]
             result = design(target, eta, surrogate=surrogate, optimizer=optimizer, callbacks=callbacks,
@@ -233,13 +250,15 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
             if tb is not None:
                 tb.on_start(dict(optimizer=cfg.method, points=target.points))
                 tb.on_end(result)
+        material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
+        fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options,
+                                             material)
+        return write_outputs(result, target, out_dir, figures=bool(cfg.get("figures", True)), method=cfg.method,
+                             seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
+                             **fabrication)
     finally:
         if tb is not None:
             tb.close()
-    material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
-    fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options, material)
-    return write_outputs(result, target, out_dir, figures=bool(cfg.get("figures", True)), method=cfg.method,
-                         seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method, **fabrication)
 
 
 def run_settings(cfg: DictConfig) -> tuple:

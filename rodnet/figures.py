@@ -1,0 +1,294 @@
+"""The run's figures (matplotlib's Figure, never pyplot), drawn in this process or in a second one.
+
+What is drawn: `shape_figure` (measured points against the deformed design), `natural_figure`, `kappa_figure` and
+`loss_figure`, each a function of plain arrays and numbers, so that any process can draw it.
+
+Why a second process (docs/architecture.md, "Figures"): a default run's figures cost about as much as its design,
+importing matplotlib (about 0.5 s) and drawing six small figures (about 0.4 s), and Python threads would not
+overlap that work with the design (the interpreter lock). `start_worker()`, called by scripts/train.py before it
+imports torch, starts `python -m rodnet.figures`: it imports matplotlib while the parent imports torch, then
+draws whatever the run `submit`s while the run goes on. Without a worker (a library user, or the environment
+variable RODNET_FIGURE_WORKER=0) `submit` draws at once, here; a worker that dies is replaced by drawing here,
+with a warning. Either way the same function draws the same figure.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import math
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("rodnet.figures")
+FLOOR = math.sqrt(math.pi / 2)  # E|r| / sigma for 2-D Gaussian noise of sigma per axis (docs/physics.md §6.2)
+
+
+# -- the figures -------------------------------------------------------------------------------------------
+def _figure(size, top: float = 0.15, left: float = 0.8, bottom: float = 0.55, right: float = 0.15,
+            constrained: bool = False):
+    """A Figure of `size` (w, h) inches whose axes area has fixed margins (inches) for tick labels, axis labels
+    and a title of `top`. Why fixed: a layout engine measures every text by drawing it once more, which doubles
+    the cost of a small figure; these figures have known texts, so their margins are known too."""
+    from matplotlib.figure import Figure
+
+    if constrained:
+        return Figure(figsize=size, layout="constrained")
+    w, h = size
+    fig = Figure(figsize=size)
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
+    return fig
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Save `fig` to path; a PNG is compressed fast (zlib level 1 against 6: 1.2x the bytes in 0.6x the time)."""
+    png = str(path).lower().endswith(".png")
+    fig.savefig(path, dpi=dpi, **(dict(pil_kwargs={"compress_level": 1}) if png else {}))
+    return Path(path)
+
+
+def pixels(fig, dpi: int = 80) -> np.ndarray:
+    """The figure drawn to an (H, W, 3) uint8 array, without pyplot (TensorBoard's add_figure needs pyplot)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray | None = None, title: str = ""):
+    """Measured points against the designed rod's deformed shape (both (m, 2)).
+
+    clean: the noise-free points (n, 2) when they are known and differ from the measured ones (a generated
+    target, or points before the noise a run added); otherwise no clean curve is drawn.
+    """
+    fig = _figure((5.5, 4.8), top=0.5 if "\n" in title else 0.35 if title else 0.15)
+    ax = fig.subplots()
+    ax.plot(measured[:, 0], measured[:, 1], ".", color="k", ms=3, label="measured")
+    if clean is not None and not (clean.shape == measured.shape and np.array_equal(clean, measured)):
+        ax.plot(clean[:, 0], clean[:, 1], "-", color="0.6", lw=1, label="clean target (before noise)")
+    ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", lw=1.5, label="designed, deformed")
+    _shape_axes(ax, deformed[0])
+    ax.set_title(title, fontsize=9)
+    return fig
+
+
+def natural_figure(natural: np.ndarray, deformed: np.ndarray):
+    fig = _figure((5.5, 4.5))
+    ax = fig.subplots()
+    ax.plot(natural[:, 0], natural[:, 1], "--", color="tab:blue", label="natural shape (unloaded)")
+    ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", alpha=0.6, label="deformed under its loads")
+    _shape_axes(ax, natural[0])
+    return fig
+
+
+def _shape_axes(ax, clamp) -> None:
+    """Clamp marker, equal axes in metres, legend."""
+    ax.plot([clamp[0]], [clamp[1]], "ks", ms=6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="best", fontsize=8)
+
+
+def kappa_figure(s: np.ndarray, kappa: np.ndarray):
+    fig = _figure((5.5, 3.5))
+    ax = fig.subplots()
+    ax.plot(s, kappa, color="tab:red")
+    ax.set_xlabel("s (m)")
+    ax.set_ylabel("natural curvature kappa0 (1/m)")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, title: str = ""):
+    """loss (mean |r_i|^2) and e (mean |r_i| / S) per iteration on a log axis, with their noise floors.
+
+    The floors are what the true curve scores on points with Gaussian noise of sigma per axis at their
+    true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §6.2). A run of few
+    iterations (0 included) is drawn with markers, so one point still shows.
+    """
+    from matplotlib.ticker import LogFormatter, MaxNLocator
+
+    fig = _figure((5.5, 3.6), top=0.35 if title else 0.15)
+    ax = fig.subplots()
+    it = np.asarray(history["iteration"], dtype=float)
+    style = dict(marker="o", ms=4) if len(it) <= 30 else {}
+    if len(it):
+        ax.semilogy(it, np.maximum(history["loss"], 1e-300), color="tab:purple", label="loss", **style)
+        ax.semilogy(it, np.maximum(history["e"], 1e-300), color="tab:orange", label="e", **style)
+    if sigma:
+        ax.axhline(2 * sigma**2, color="tab:purple", ls=":", lw=1, label=f"loss floor 2 sigma^2 = {2 * sigma**2:.2g}")
+        e_floor = FLOOR * sigma / length
+        ax.axhline(e_floor, color="tab:orange", ls="--", lw=1, label=f"e floor 1.2533 sigma / S = {e_floor:.2g}")
+    if len(it) <= 1:
+        ax.set_xlim(-1.0, 1.0)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    # Plain '1e-06' tick labels: the default (mathtext 10^-6) parses TeX, ~0.2 s more for the first figure.
+    ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+    ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("loss = mean |r|^2,  e = mean |r| / S")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+
+# -- drawing here or in the worker -------------------------------------------------------------------------
+KINDS = {"shape": shape_figure, "natural": natural_figure, "kappa": kappa_figure, "loss": loss_figure}
+
+
+def draw(kind: str, kwargs: dict, path: str | None = None, dpi: int | None = None):
+    """Draw figure `kind` (a key of KINDS) with kwargs: saved to path (returns None), or, without a path, its
+    pixels (H, W, 3) uint8 at dpi (default 80; saved figures default to 110)."""
+    fig = KINDS[kind](**kwargs)
+    if path is None:
+        return pixels(fig, dpi or 80)
+    save_figure(fig, path, dpi or 110)
+    return None
+
+
+class Drawing:
+    """One submitted figure; result() waits for it and returns draw's value (the pixels, or None once saved)."""
+
+    def __init__(self, job: tuple, worker: FigureWorker | None = None):
+        self.job, self._worker, self.done, self._value = job, worker, worker is None, None
+        if worker is None:
+            self._value = draw(*job)
+
+    def result(self):
+        if not self.done:
+            self._worker.wait(self)
+        if isinstance(self._value, BaseException):
+            raise self._value
+        return self._value
+
+    def _set(self, value) -> None:
+        self._value, self.done = value, True
+
+
+class FigureWorker:
+    """`python -m rodnet.figures` behind a pipe: jobs go in as pickles, and the answers come back in order."""
+
+    def __init__(self):
+        root = str(Path(__file__).resolve().parents[1])  # the child imports this rodnet, not another one
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        self._proc = subprocess.Popen([sys.executable, "-m", "rodnet.figures"], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, env=env)
+        self._pending: list[Drawing] = []
+        self.alive = True
+
+    def submit(self, job: tuple) -> Drawing:
+        d = Drawing(job, self)
+        try:
+            pickle.dump(job, self._proc.stdin)
+            self._proc.stdin.flush()
+            self._pending.append(d)
+        except (OSError, pickle.PicklingError) as err:
+            self._fail(err)
+            d._set(_here(job))
+        return d
+
+    def wait(self, drawing: Drawing) -> None:
+        """Read answers until drawing's has come (every earlier one is set on the way)."""
+        while not drawing.done:
+            try:
+                status, value = pickle.load(self._proc.stdout)
+            except (OSError, EOFError, pickle.UnpicklingError) as err:
+                self._fail(err)
+                for d in self._pending:
+                    d._set(_here(d.job))
+                self._pending = []
+                return
+            d = self._pending.pop(0)
+            d._set(value if status == "ok" else RuntimeError(f"drawing the {d.job[0]} figure failed in the "
+                                                             f"figure worker:\n{value}"))
+
+    def _fail(self, err: BaseException) -> None:
+        global _WORKER
+        if self.alive:
+            log.warning(f"the figure worker stopped ({type(err).__name__}: {err}); drawing in this process")
+        self.alive = False
+        if _WORKER is self:
+            _WORKER = None
+
+    def close(self) -> None:
+        """Wait for every submitted figure, then end the worker."""
+        if self._pending:
+            self.wait(self._pending[-1])
+        try:
+            self._proc.stdin.close()
+            self._proc.wait(timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            self._proc.kill()
+
+
+def _here(job: tuple):
+    """draw(*job) in this process; its exception is the drawing's value, raised by result()."""
+    try:
+        return draw(*job)
+    except Exception as err:  # noqa: BLE001 (re-raised by Drawing.result)
+        return err
+
+
+_WORKER: FigureWorker | None = None
+
+
+def start_worker() -> FigureWorker | None:
+    """Start the figure worker of this process (once); None when RODNET_FIGURE_WORKER=0 or it cannot start."""
+    global _WORKER
+    if _WORKER is None and os.environ.get("RODNET_FIGURE_WORKER", "1") != "0":
+        try:
+            _WORKER = FigureWorker()
+            atexit.register(stop_worker)
+        except OSError as err:
+            log.warning(f"no figure worker ({err}); figures are drawn in this process")
+    return _WORKER
+
+
+def stop_worker() -> None:
+    """Wait for the worker's figures and end it (a no-op without one)."""
+    global _WORKER
+    if _WORKER is not None:
+        worker, _WORKER = _WORKER, None
+        worker.close()
+
+
+def submit(kind: str, path: str | Path | None = None, dpi: int | None = None, **kwargs) -> Drawing:
+    """Draw figure `kind` (see `draw`) in the worker when one runs, else here and now; returns its `Drawing`."""
+    job = (kind, kwargs, None if path is None else str(path), dpi)
+    return _WORKER.submit(job) if _WORKER is not None else Drawing(job)
+
+
+def serve() -> None:
+    """The worker's loop: import matplotlib and draw one small figure (fonts) at once, then answer each job
+    from stdin on stdout until stdin closes. Ctrl-C is the parent's to handle: the worker ignores it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    inp, out = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr  # a stray print must not corrupt the answers
+    draw("kappa", dict(s=[0.0, 1.0], kappa=[0.0, 1.0]), dpi=10)
+    while True:
+        try:
+            job = pickle.load(inp)
+        except EOFError:
+            return
+        try:
+            answer = ("ok", draw(*job))
+        except Exception:  # noqa: BLE001 (sent to the parent, which raises it)
+            answer = ("error", traceback.format_exc())
+        pickle.dump(answer, out)
+        out.flush()
+
+
+if __name__ == "__main__":
+    serve()
