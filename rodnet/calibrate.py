@@ -62,6 +62,7 @@ from .shooting import Solution, SolverOptions, default_segments, solve
 from .targets import Target, check_order, check_points, fit_curve, from_points
 from .targets.curvefit import default_knots, fit_target
 from .targets.frame import Frame, frame_of
+from .threads import one_blas_thread
 
 PARAMETERS = ("log_eta", "theta0", "log_length", "x0", "y0")
 PLACEMENTS = ("auto", "fixed", "project")
@@ -567,6 +568,7 @@ def _result(group: _Group, i: int, out: dict, wall: float) -> CalibrationResult:
         message=message)
 
 
+@one_blas_thread()
 def calibrate(target, natural=None, *, length: float | None = None, theta0: float | None = None,
               fit_theta0: bool | None = None, fit_origin: bool = True, eta_guess: float | None = None,
               eta_bounds: tuple[float, float] | None = None, placement: str = "auto", n_nodes: int = 201,

@@ -188,3 +188,22 @@ def test_loaded_designs_start_at_the_floor(effects):
     targets = [measure(make_target("random", seed=k), sigma=sigma, seed=k) for k in range(5)]
     for k, r in enumerate(rodnet.design(targets, 10.0, effects=effects, verify=False)):
         assert r.e_direct <= 1.05 * 1.2533 * sigma and r.converged, (k, r.e_direct / sigma, r.stop_reason)
+
+
+def test_design_runs_numpy_on_one_blas_thread_and_restores_it():
+    """rodnet.threads: inside design the BLAS libraries have one thread (their many small solves would otherwise
+    wait on thread wake-ups); outside, the caller's setting is back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    seen = []
+
+    class Probe(rodnet.Callback):
+        def on_start(self, info):
+            seen.append({lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"})
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        rodnet.design(measure(make_target("random", seed=3), sigma=0.001, seed=3), 10.0, max_iter=0,
+                      callbacks=[Probe()])
+        after = {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+    assert seen == [{1}]
+    assert after == {2}

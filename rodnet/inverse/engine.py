@@ -34,6 +34,7 @@ from ..scene import Gravity, TipFollowerForce, TipForce
 from ..shooting import SolverOptions, default_segments
 from ..surrogates import MLPCurvature, make_surrogate
 from ..targets.base import Target
+from ..threads import one_blas_thread
 from .continuation import Walk, level_settings
 from .optimizers import optimise
 from .problem import Problem
@@ -45,6 +46,7 @@ from .setup import Prepared, check_common, check_optimizer, prepare
 log = logging.getLogger("rodnet.inverse")
 
 
+@one_blas_thread()
 def design(
     targets,
     eta,
