@@ -3,10 +3,13 @@
 Two measurements, side by side in one run (issue 20, "Seconds end to end"):
 
 1. `python scripts/train.py` with its defaults, into a fresh run directory, against `python -c "import torch"`:
-   the two commands alternate, --runs times each (after one uncounted round that warms the file cache), and
-   the medians of their wall and CPU (user + system) times and the ratios are printed. The wall-time ratio on
-   an idle machine is the figure of merit; on a machine shared with other work the CPU ratio is the steadier
-   one. --compare DIR times another checkout's train.py (e.g. an older commit) in the same rounds.
+   the commands alternate, --runs times each (after one uncounted round that warms the file cache), and the
+   medians of their wall and CPU (user + system, the figure worker's included) times and the ratios are
+   printed. The wall-time ratio on an idle machine is the figure of merit; on a machine shared with other work
+   the CPU ratio is the steadier one. Three more commands in the same rounds show what the time is made of
+   (PARTS): the libraries a default run needs, imported and nothing else; train.py's start (imports and
+   Hydra's config, --cfg job); the run without figures and TensorBoard. --compare DIR times another
+   checkout's train.py (e.g. an older commit) in the same rounds.
 2. A 36-megapixel photo (6000 x 6000 px, one dark stroke 25 px wide, camera effects, JPEG at quality 90) is
    rendered to a file, then traced (`trace_image` on the file) in a fresh interpreter --photo-runs times: the
    trace's wall time (reading and decoding the JPEG included), the process's peak resident memory (its
