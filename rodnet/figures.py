@@ -266,7 +266,7 @@ def stop_worker() -> None:
 
 def submit(kind: str, path: str | Path | None = None, dpi: int | None = None, **kwargs) -> Drawing:
     """Draw figure `kind` (see `draw`) in the worker when one runs, else here and now; returns its `Drawing`."""
-    job = (kind, kwargs, None if path is None else str(path), dpi)
+    job = (kind, kwargs, None if path is None else str(Path(path).absolute()), dpi)  # the worker's cwd may differ
     return _WORKER.submit(job) if _WORKER is not None else Drawing(job)
 
 
