@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -53,10 +54,22 @@ def _check_common(target: Target, eta: float, n_nodes: int) -> None:
 def hanging_loads(effects, tip_angle: float) -> tuple[np.ndarray, np.ndarray]:
     """(q, P): the distributed dead load q (2,) and the tip force P (2,) of `effects` on a shape whose tip angle
     is tip_angle (a follower force points along (cos, sin) of it), both in units of rho*A*g."""
-    loads = Scene(effects=tuple(effects)).load_tensors(1, torch.float64, "cpu")
-    q, tip = loads["q"].numpy(), loads["tip"].numpy()
-    follower = float(loads["follower"])
-    return q, tip + follower * np.array([math.cos(tip_angle), math.sin(tip_angle)])
+    q, tip, follower = _load_vectors(tuple(effects))
+    return q.copy(), tip + follower * np.array([math.cos(tip_angle), math.sin(tip_angle)])
+
+
+@lru_cache(maxsize=64)
+def _load_vectors(effects: tuple) -> tuple[np.ndarray, np.ndarray, float]:
+    """q (2,), the dead tip force (2,) and the follower tension of `effects` (frozen dataclasses, hashable),
+    once per scene: building a Scene and its tensors cost more than the baseline's arithmetic."""
+    loads = Scene(effects=effects).load_tensors(1, torch.float64, "cpu")
+    return loads["q"].numpy(), loads["tip"].numpy(), float(loads["follower"])
+
+
+@lru_cache(maxsize=64)
+def _moment_quadrature(s_bytes: bytes, length: float) -> Quadrature:
+    """The quadrature of `_hanging_moment` on stations s (N,) + [S]; the same for every rod of a length."""
+    return Quadrature(np.append(np.frombuffer(s_bytes), length), length)
 
 
 def _hanging_moment(fit: ThetaFit | CurveFit, s: np.ndarray, effects=(Gravity(),)) -> np.ndarray:
@@ -64,7 +77,7 @@ def _hanging_moment(fit: ThetaFit | CurveFit, s: np.ndarray, effects=(Gravity(),
     moment of the hanging part and its loads (docs/physics.md §2.2, §3.1). Gravity alone: -int (S - t) cos."""
     length = fit.length
     q, tip = hanging_loads(effects, float(fit.theta(np.array([length]))[0]))
-    quad = Quadrature(np.append(s, length), length)
+    quad = _moment_quadrature(np.ascontiguousarray(s, dtype=np.float64).tobytes(), float(length))
     t = quad.nodes
     theta = fit.theta(t)
     nx, ny = q[0] * (length - t) + tip[0], q[1] * (length - t) + tip[1]

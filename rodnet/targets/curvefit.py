@@ -45,6 +45,7 @@ from scipy.interpolate import BSpline
 from scipy.linalg import qr
 from scipy.sparse import csr_matrix
 
+from .legendre import legder, legendre_matrix
 from .smoothing import Smoother
 
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
@@ -99,26 +100,29 @@ class LegendreBasis:
         self.constant = np.eye(self.size)[0]
 
     def matrix(self, u: np.ndarray, nu: int = 0) -> np.ndarray:
+        """d^nu P_j(2 u - 1) / du^nu at u (m,): (m, size), read-only (memoised, `legendre_matrix`)."""
         x = 2.0 * np.asarray(u, dtype=np.float64) - 1.0
-        if nu == 0:
-            return L.legvander(x, self.degree)
-        if nu > self.degree:
-            return np.zeros((x.size, self.size))
-        lower = L.legder(np.eye(self.size), nu, axis=0)  # (size - nu, size)
-        return L.legvander(x, self.degree - nu) @ lower * 2.0**nu
+        return legendre_matrix(x, self.degree, nu) * 2.0**nu if nu else legendre_matrix(x, self.degree)
 
     def value(self, coef: np.ndarray, u: np.ndarray, nu: int = 0) -> np.ndarray:
         x = 2.0 * np.asarray(u, dtype=np.float64) - 1.0
-        return L.legval(x, L.legder(coef, nu) * 2.0**nu) if nu else L.legval(x, coef)
+        return L.legval(x, legder(coef, nu) * 2.0**nu) if nu else L.legval(x, coef)
 
     def penalty(self, order: int | None = None) -> np.ndarray:
-        """int_0^1 (d^order theta / du^order)^2 du as c^T P c, exact (Gauss with degree + 1 nodes)."""
-        x, w = np.polynomial.legendre.leggauss(self.size)
-        b = self.matrix(0.5 * (x + 1.0), order or self.penalty_order)
-        return (b * (0.5 * w)[:, None]).T @ b
+        """int_0^1 (d^order theta / du^order)^2 du as c^T P c, exact (Gauss with degree + 1 nodes); read-only."""
+        return _legendre_penalty(self.degree, order or self.penalty_order)
 
     def panels(self, at_least: int) -> int:
         return int(at_least)
+
+
+@lru_cache(maxsize=64)
+def _legendre_penalty(degree: int, order: int) -> np.ndarray:
+    x, w = np.polynomial.legendre.leggauss(degree + 1)
+    b = LegendreBasis(degree).matrix(0.5 * (x + 1.0), order)
+    pen = (b * (0.5 * w)[:, None]).T @ b
+    pen.setflags(write=False)
+    return pen
 
 
 def _clamp_map(basis, theta0: float | None):
@@ -147,6 +151,18 @@ def _setup(key: tuple, panels: int, clamped: bool):
         if isinstance(arr, np.ndarray):
             arr.setflags(write=False)
     return basis, grid, unit, t_map, pen
+
+
+@lru_cache(maxsize=32)
+def _fixed_grid(key: tuple, panels: int, clamped: bool, u_bytes: bytes) -> _Grid:
+    """`_setup`'s grid split at the fixed stations u (bytes of (n,) float64), read-only: targets measured at
+    the same arc lengths (every random target of a design) share it."""
+    basis, _, _, t_map, _ = _setup(key, panels, clamped)
+    grid = _Grid(basis, panels, t_map, breaks=np.frombuffer(u_bytes))
+    for arr in vars(grid).values():
+        if isinstance(arr, np.ndarray):
+            arr.setflags(write=False)
+    return grid
 
 
 class _Grid:
@@ -458,7 +474,8 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
     u = np.clip(s / big_l, 0.0, 1.0)
     basis, _, unit, t_map, pen = _setup(key, panels, theta0 is not None)
     offset = unit * (0.0 if theta0 is None else float(theta0))
-    grid = _Grid(basis, panels, t_map, breaks=u)  # G exact at the stations: clean points fit to round-off
+    # G exact at the stations: clean points fit to round-off
+    grid = _fixed_grid(key, panels, theta0 is not None, np.ascontiguousarray(u).tobytes())
     at = grid.edge_index(u)
 
     # start: the tangent angles of a smooth curve through the points, projected onto the basis

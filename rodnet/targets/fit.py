@@ -25,17 +25,15 @@ from scipy.optimize import least_squares
 
 from .curvefit import CurveFit, fit_curve, smooth_tangent_angles
 from .geometry import Quadrature, positions_from_theta
+from .legendre import legder, legendre_matrix
 
 
 def legendre_basis(s: np.ndarray, length: float, degree: int, derivative: int = 0) -> np.ndarray:
-    """d^k/ds^k of P_j(2 s / S - 1) for j = 0..degree at s (m,); returns (m, degree + 1)."""
+    """d^k/ds^k of P_j(2 s / S - 1) for j = 0..degree at s (m,); returns (m, degree + 1), read-only."""
     u = 2.0 * np.asarray(s, dtype=np.float64) / length - 1.0
     if derivative == 0:
-        return L.legvander(u, degree)
-    if derivative > degree:
-        return np.zeros((u.size, degree + 1))
-    lower = L.legder(np.eye(degree + 1), derivative, axis=0)  # (degree+1-k, degree+1)
-    return L.legvander(u, degree - derivative) @ lower * (2.0 / length) ** derivative
+        return legendre_matrix(u, degree)
+    return legendre_matrix(u, degree, derivative) * (2.0 / length) ** derivative
 
 
 @dataclass(frozen=True)
@@ -62,7 +60,7 @@ class ThetaFit:
 
     def theta(self, s, derivative: int = 0) -> np.ndarray:
         """theta or its derivative of order `derivative` at s (m,); returns (m,)."""
-        c = L.legder(self.coef, derivative) * (2.0 / self.length) ** derivative if derivative else self.coef
+        c = legder(self.coef, derivative) * (2.0 / self.length) ** derivative if derivative else self.coef
         return L.legval(2.0 * np.asarray(s, dtype=np.float64) / self.length - 1.0, c)
 
     def positions(self, s) -> np.ndarray:
