@@ -1,0 +1,97 @@
+"""What a batched design costs per target, in cold solves: python benchmarks/bench_many_targets.py [--n 1 150 1000]
+
+The question: How many cold forward solves does one `rodnet.design` call cost per target, at 1, 150 and 1000
+targets (and 10 000 with --n 10000), with the defaults and lean, and how much of it is the per-target set-up?
+The answer's page: docs/results/cost.md ("Many targets in one call"); its table is what this script prints.
+
+The unit: one cold forward solve (B = 1, eta = 10, N = 201, kappa0 = 0, `rodnet.solve`), best of 5, timed in the
+same run. The targets: n = 150 is the paper's grid (eta in {5, 10, 15} x sigma in {0.0005 ... 0.003} x seeds
+0..9; its 50 measurements are fitted once each, across eta); every other n is the random targets
+`measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k)`, k = 0..n-1, at eta = 10, each fitted
+afresh (new targets for every timed call, so no fit is reused from an earlier call). "defaults" is
+`rodnet.design(targets, eta)`; "lean" adds baselines=False, verify=False. "set-up" is the per-target set-up
+alone (`rodnet.inverse.setup.prepare`: the fit, the theory and direct baselines, the first shape, as the
+default design runs it), timed on fresh targets too; its share is of the defaults' time.
+One thread (torch and BLAS); one timed call per cell (best of 3 for n = 1).
+"""
+
+# ruff: noqa: E402 (the BLAS thread setting below must precede the numpy and torch imports)
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import rodnet
+from rodnet.inverse.setup import prepare
+from rodnet.targets import make_target, measure
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import best_time  # noqa: E402
+
+GRID = 150  # the paper's grid
+
+
+def targets(n: int) -> tuple[list, list[float]]:
+    """(targets, etas): the paper grid for n = 150, else n random targets at eta = 10; new objects each call."""
+    if n == GRID:
+        ts, etas = [], []
+        for eta in (5.0, 10.0, 15.0):
+            for sig in (0.0005, 0.001, 0.0015, 0.002, 0.003):
+                for seed in range(10):
+                    ts.append(measure(make_target("random", seed=seed), sigma=sig, seed=seed))
+                    etas.append(eta)
+        return ts, etas
+    return [measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k) for k in range(n)], [10.0] * n
+
+
+def timed(fn, n: int) -> float:
+    return best_time(fn, 3 if n == 1 else 1)[0]
+
+
+def setup_time(n: int) -> float:
+    """The per-target set-up of the default design, alone: `prepare` with design()'s defaults and its shared
+    fit cache."""
+    def run():
+        ts, etas = targets(n)
+        cache = {}
+        for t, eta in zip(ts, etas):
+            prepare(t, eta, "direct", "auto", None, True, 11, 201, 1.0, "target", lambda m: None, cache=cache)
+    return timed(run, n)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[1, GRID, 1000], help="target counts (150: the paper grid)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    unit, _ = best_time(lambda: rodnet.solve(torch.zeros(1, 201), rodnet.Scene(eta=10.0)), 5, warmup=True)
+    rodnet.design(targets(1)[0], 10.0)  # warm-up: first-call costs of torch and the caches
+    print(f"bench_many_targets: torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
+          f"{platform.processor() or platform.machine()}")
+    print(f"one cold solve (B = 1, eta = 10, N = 201): {1e3 * unit:.1f} ms\n")
+    print("| targets | defaults: s | cold solves per target | lean: s | cold solves per target | "
+          "set-up alone: ms per target | set-up share of defaults |")
+    print("|---|---|---|---|---|---|---|")
+    for n in args.n:
+        t_def = timed(lambda: rodnet.design(*targets(n)), n)
+        t_lean = timed(lambda: rodnet.design(*targets(n), baselines=False, verify=False), n)
+        t_set = setup_time(n)
+        label = f"{n} (paper grid)" if n == GRID else str(n)
+        print(f"| {label} | {t_def:.2f} | {t_def / n / unit:.3f} | {t_lean:.2f} | {t_lean / n / unit:.3f} | "
+              f"{1e3 * t_set / n:.1f} | {t_set / t_def:.0%} |", flush=True)
+
+
+if __name__ == "__main__":
+    t0 = time.perf_counter()
+    main()
+    print(f"\n({time.perf_counter() - t0:.0f} s in all)")
