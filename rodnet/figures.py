@@ -6,7 +6,8 @@ What is drawn: `shape_figure` (measured points against the deformed design), `na
 Why a second process (docs/architecture.md, "Figures"): a default run's figures cost about as much as its design,
 importing matplotlib (about 0.5 s) and drawing six small figures (about 0.4 s), and Python threads would not
 overlap that work with the design (the interpreter lock). `start_worker()`, called by scripts/train.py before it
-imports torch, starts `python -m rodnet.figures`: it imports matplotlib while the parent imports torch, then
+imports torch, starts a second Python process that runs this file alone (not the package, which imports
+torch): it imports matplotlib while the parent imports torch, then
 draws whatever the run `submit`s while the run goes on. Without a worker (a library user, or the environment
 variable RODNET_FIGURE_WORKER=0) `submit` draws at once, here; a worker that dies is replaced by drawing here,
 with a warning. Either way the same function draws the same figure.
@@ -177,14 +178,20 @@ class Drawing:
         self._value, self.done = value, True
 
 
+# The worker runs this file, loaded by its path: importing the package `rodnet` would import torch, the very
+# import the worker is there to run beside; this file needs only numpy and matplotlib.
+BOOT = ("import importlib.util, sys; spec = importlib.util.spec_from_file_location('rodnet_figure_worker', "
+        "sys.argv[1]); module = importlib.util.module_from_spec(spec); spec.loader.exec_module(module); "
+        "module.serve()")
+
+
 class FigureWorker:
-    """`python -m rodnet.figures` behind a pipe: jobs go in as pickles, and the answers come back in order."""
+    """This file's `serve` in a second Python process, behind a pipe: jobs go in as pickles, and the answers come
+    back in order."""
 
     def __init__(self):
-        root = str(Path(__file__).resolve().parents[1])  # the child imports this rodnet, not another one
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
-        self._proc = subprocess.Popen([sys.executable, "-m", "rodnet.figures"], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, env=env)
+        self._proc = subprocess.Popen([sys.executable, "-c", BOOT, str(Path(__file__).resolve())],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._pending: list[Drawing] = []
         self.alive = True
 
@@ -290,5 +297,3 @@ def serve() -> None:
         out.flush()
 
 
-if __name__ == "__main__":
-    serve()

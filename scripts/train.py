@@ -41,9 +41,10 @@ def _draws(argv: list[str]) -> bool:
 
 if __name__ == "__main__" and _draws(sys.argv[1:]):  # the figure worker (rodnet.figures) imports matplotlib
     # while this process imports torch; imported as a module (tests, a launcher's jobs), train draws here
-    from rodnet.figures import start_worker
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import figure_worker
 
-    start_worker()
+    figure_worker.start()
 
 import json
 import logging

@@ -30,11 +30,11 @@ def test_the_stacks_still_load_where_they_are_used():
     assert "matplotlib" in loaded_after("from rodnet.report import kappa_figure; kappa_figure([0, 1], [0, 1])")
 
 
-def test_import_rodnet_is_lazy_and_the_figure_worker_needs_no_torch():
-    """`import rodnet` loads its parts on first use; the figure worker's module loads neither torch nor scipy,
-    so that it is ready while the run still imports torch (rodnet.figures)."""
-    probe = ("import sys, rodnet, rodnet.figures; print('torch' in sys.modules, 'scipy' in sys.modules); "
-             "from rodnet import design; print('torch' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+def test_the_figure_worker_loads_neither_torch_nor_scipy():
+    """The figure worker runs rodnet/figures.py alone, so it is ready while the run still imports torch."""
+    from rodnet import figures
+
+    probe = f"{figures.BOOT.replace('module.serve()', 'pass')}; print('torch' in sys.modules, 'scipy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", probe, figures.__file__], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["False", "False", "True"]
+    assert out.stdout.split() == ["False", "False"]
