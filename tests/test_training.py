@@ -308,11 +308,13 @@ def test_continuation_from_zero_on_the_hard_seeds_mlp_adam_lbfgs():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("k", [
-    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.19 x the floor "
-                                            "after 3000 iterations (docs/results/continuation.md §1)")),
+    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.07 x the floor at "
+                                            "max_iter, short of the discrepancy stop (docs/results/continuation.md "
+                                            "§1)")),
     1,
-    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone stalls (rel_tol) at 2.0 x "
-                                            "the floor after 1916 iterations (docs/results/continuation.md §1)"))])
+    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.07 x the floor at "
+                                            "max_iter, short of the discrepancy stop (docs/results/continuation.md "
+                                            "§1)"))])
 def test_continuation_from_zero_on_the_hard_seeds_mlp_adam(k):
     r = rodnet.design(paper_target(k), ETA, surrogate="mlp", optimizer="adam", max_iter=3000, **walk())
     assert learned_at_the_floor(r), (k, r.e / FLOOR, r.stop_reason)

@@ -2,7 +2,8 @@
 # lr = 0.1, then a cosine decay to 1e-4 over the rest of max_iter (decay_iter: null). betas (0.9, 0.9), not
 # torch's 0.999: the loss falls by three to four decades in a few hundred iterations, and a second moment that
 # remembers 1000 iterations keeps the early, large gradients and shrinks every later step (measured in
-# docs/results/training.md). Adam sees each rod's loss over its initial loss (loss_scale: initial).
+# docs/results/training.md). Adam sees each rod's loss over its initial loss (loss_scale: initial). Under
+# continuation one schedule and one pair of moments span every level (docs/design.md §8).
 _target_: rodnet.inverse.Adam
 lr: 0.1
 betas: [0.9, 0.9]

@@ -12,9 +12,10 @@ from dataclasses import replace
 import torch
 
 from ..curve import hermite_curve
+from .optimizers import AdamMemory
 from .problem import Problem
 from .run import Run
-from .settings import AdamLBFGS
+from .settings import LBFGS, AdamLBFGS, GaussNewton
 
 
 def level_settings(settings, level: int):
@@ -42,6 +43,11 @@ class Walk:
         # the rods that walk: those still running after the initial design's level test
         self.rods = run.active.nonzero().flatten()
         self.theta_start = None
+        # Adam's state spans the walk: one schedule (one warm-up) over max_iter and moments carried from level
+        # to level, as in a run without levels (each level's restart threw the warm start away)
+        self.memory = None
+        if len(self.levels) > 1 and not isinstance(run.settings, (GaussNewton, LBFGS, AdamLBFGS)):
+            self.memory = AdamMemory(run.settings, prob, run, max_iter)
         if factors and self.rods.numel():
             s = prob.s_nodes
             h = s[1:] - s[:-1]
@@ -79,6 +85,8 @@ class Walk:
                             dtype=torch.long)
         if rods.numel() == 0:
             return
+        if self.memory is not None:
+            self.memory.new_level()
         st = prob.score(rods, with_grad=self.first_order)
         lost = rods[~st.ok]
         if st.ok.any():

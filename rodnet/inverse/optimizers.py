@@ -39,17 +39,17 @@ class _Trials:
             yield pj, self.idx[pj]
 
 
-def optimise(settings, prob: Problem, run: Run, start: int = 0) -> int:
+def optimise(settings, prob: Problem, run: Run, start: int = 0, memory: AdamMemory | None = None) -> int:
     """Iterate from iteration `start` + 1 until every rod has stopped (run.max_iter is the last iteration).
     Iteration `start` (the initial design, or a continuation level's start) is recorded by the caller. Returns
-    the last iteration run."""
+    the last iteration run. memory: Adam's state to go on from (a continuation walk's, docs/design.md §8)."""
     if isinstance(settings, GaussNewton):
         return gauss_newton(settings, prob, run, start=start)
     if isinstance(settings, LBFGS):
         return lbfgs(settings, prob, run, start=start)
     if isinstance(settings, AdamLBFGS):
         return adam_lbfgs(settings, prob, run, start=start)
-    return adam(settings, prob, run, start=start)
+    return adam(settings, prob, run, start=start, memory=memory)
 
 
 def adam_lbfgs(settings: AdamLBFGS, prob: Problem, run: Run, start: int = 0) -> int:
@@ -149,20 +149,38 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
     return it
 
 
-def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 0, stop: int | None = None) -> int:
+class AdamMemory:
+    """Adam's per-rod state: the moments m, v (B, P), the learning-rate `Schedule` (its step counts) and the
+    loss scale, taken at the rods' current designs over a schedule of `horizon` iterations."""
+
+    def __init__(self, settings, prob: Problem, run: Run, horizon: int):
+        dtype = prob.points.dtype
+        self.m = torch.zeros(run.b, prob.n_parameters, dtype=dtype)
+        self.v = torch.zeros_like(self.m)
+        self.sched = Schedule(settings, run.b, horizon, dtype)
+        self.scale = torch.ones(run.b, dtype=dtype)
+        if getattr(settings, "loss_scale", "none") == "initial":
+            self.scale = run.cur.s.loss.clamp(min=1e-300).clone()
+
+    def new_level(self) -> None:
+        """A continuation level begins: a new problem, whose loss the plateau rule watches afresh."""
+        self.sched.best[:] = float("inf")
+        self.sched.waited[:] = 0
+
+
+def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 0, stop: int | None = None,
+         memory: AdamMemory | None = None) -> int:
     """Adam (or the paper's preset) per rod, from iteration `start` + 1 until every rod has stopped or, with
     `stop`, until iteration `stop` (the rods still running are left running). Returns the last iteration.
 
     Each rod's learning rate follows its own `Schedule`; with loss_scale "initial" each rod's gradient is that
-    of its loss over its loss at `start` (Adam's step does not depend on the scale; its eps does)."""
+    of its loss over its loss at `start` (Adam's step does not depend on the scale; its eps does). memory: the
+    state to go on from (and update); None: a fresh one here, its schedule over the iterations up to `stop`
+    or run.max_iter."""
     b1, b2 = settings.betas
-    p_all = prob.n_parameters
-    m = torch.zeros(run.b, p_all, dtype=prob.points.dtype)
-    v = torch.zeros_like(m)
-    sched = Schedule(settings, run.b, (run.max_iter if stop is None else stop) - start, prob.points.dtype)
-    scale = torch.ones(run.b, dtype=prob.points.dtype)
-    if getattr(settings, "loss_scale", "none") == "initial":
-        scale = run.cur.s.loss.clamp(min=1e-300).clone()
+    if memory is None:
+        memory = AdamMemory(settings, prob, run, (run.max_iter if stop is None else stop) - start)
+    m, v, sched, scale = memory.m, memory.v, memory.sched, memory.scale
     it = start
     while run.active.any() and (stop is None or it < stop):
         it += 1
@@ -296,4 +314,4 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> int:
     return it
 
 
-__all__ = ["adam", "adam_lbfgs", "gauss_newton", "lbfgs", "optimise"]
+__all__ = ["AdamMemory", "adam", "adam_lbfgs", "gauss_newton", "lbfgs", "optimise"]

@@ -162,7 +162,8 @@ class Continuation:
     Each level below 1 runs until its own stop rules (the discrepancy level included) or `stage_iter`
     iterations (by default at most half of max_iter over all levels); the problem asked gets the rest of
     max_iter. Adam -> L-BFGS runs its preset on the first level (Adam within the level's iterations) and
-    hands over at once on the later ones, which start in the basin.
+    hands over at once on the later ones, which start in the basin. Adam keeps one state over the walk: one
+    warm-up, one schedule over max_iter, its moments carried from level to level.
     """
 
     stages: int = 9  # levels below the problem asked (0: off)
