@@ -207,3 +207,19 @@ def test_design_runs_numpy_on_one_blas_thread_and_restores_it():
         after = {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
     assert seen == [{1}]
     assert after == {2}
+
+
+def test_an_mlp_design_does_not_depend_on_torchs_default_dtype():
+    """The seeded start is drawn in the design's dtype, so float32 as torch's default (a script's) and float64
+    (this suite's) give the same float64 design."""
+    target = measure(make_target("random", seed=2), sigma=0.002, seed=2)
+    kw = dict(surrogate="mlp", optimizer="adam", init="zero", max_iter=5, baselines=False, verify=False,
+              continuation=None)
+    ref = rodnet.design(target, 10.0, **kw)
+    torch.set_default_dtype(torch.float32)
+    try:
+        other = rodnet.design(target, 10.0, **kw)
+    finally:
+        torch.set_default_dtype(torch.float64)
+    assert other.kappa0.dtype == torch.float64
+    torch.testing.assert_close(other.kappa0, ref.kappa0, rtol=0, atol=0)

@@ -261,7 +261,8 @@ def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: t
         # depend on the batch
         singles = []
         for i in range(b):
-            one = MLPCurvature(batch=1, generator=torch.Generator().manual_seed(seed), **params).to(**kw)
+            one = MLPCurvature(batch=1, generator=torch.Generator(), **params).to(**kw)
+            one.reset_parameters(torch.Generator().manual_seed(seed))  # drawn in kw's dtype, not torch's default
             if regress:
                 one.fit(kappa[i:i + 1], s_nodes)
             singles.append(one)
