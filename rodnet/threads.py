@@ -1,9 +1,8 @@
 """One BLAS thread while rodnet works on its small matrices.
 
 The fits and baselines solve many small least-squares problems (tens to a few hundred unknowns) with numpy and
-scipy. A multi-threaded BLAS spends longer waking its threads than computing them: 1000 targets in one
-`rodnet.design` call took 2.3x as long with OpenBLAS's default threads on this project's 2-core machine as with
-one (docs/results/cost.md). The scripts set OPENBLAS_NUM_THREADS=1 before numpy loads; a library user's numpy
+scipy. A multi-threaded BLAS spends longer waking its threads than computing them, and on a machine busy with
+other work many times longer (docs/results/cost.md, "Many targets in one call"). The scripts set OPENBLAS_NUM_THREADS=1 before numpy loads; a library user's numpy
 has long been loaded, so `one_blas_thread` limits it at run time (threadpoolctl) and restores it on the way out.
 """
 
