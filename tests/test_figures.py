@@ -28,7 +28,12 @@ def test_the_worker_draws_the_pixels_this_process_draws(worker, tmp_path):
                            measured=np.c_[KAPPA["s"], KAPPA["kappa"] + 0.01], clean=None, title="a\nb")
     assert not there.done  # asked of the other process, not drawn here
     assert np.array_equal(there.result(), here) and here.shape[2] == 3 and here.std() > 0
-    assert saved.result() is None and (tmp_path / "shape.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert saved.result() is None
+    figures.draw("shape", dict(deformed=np.c_[KAPPA["s"], KAPPA["kappa"]],
+                               measured=np.c_[KAPPA["s"], KAPPA["kappa"] + 0.01], clean=None, title="a\nb"),
+                 tmp_path / "here.png")
+    png = (tmp_path / "shape.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and png == (tmp_path / "here.png").read_bytes()  # the same file
 
 
 def test_a_figure_that_fails_in_the_worker_raises_here_with_its_traceback(worker):
