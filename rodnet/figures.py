@@ -5,12 +5,12 @@ What is drawn: `shape_figure` (measured points against the deformed design), `na
 
 Why a second process (docs/architecture.md, "Figures"): a default run's figures cost about as much as its design,
 importing matplotlib (about 0.5 s) and drawing six small figures (about 0.4 s), and Python threads would not
-overlap that work with the design (the interpreter lock). `start_worker()`, called (through scripts/figure_worker.py)
-by scripts/train.py before it imports torch, starts a second Python process that runs this file alone (not the package, which imports
-torch): it imports matplotlib while the parent imports torch, then
-draws whatever the run `submit`s while the run goes on. Without a worker (a library user, or the environment
-variable RODNET_FIGURE_WORKER=0) `submit` draws at once, here; a worker that dies is replaced by drawing here,
-with a warning. Either way the same function draws the same figure.
+overlap that work with the design (the interpreter lock). `start_worker()`, called (through
+scripts/figure_worker.py) by scripts/train.py before it imports torch, starts a second Python process that runs
+this file alone (not the package, which imports torch): it imports matplotlib while the parent imports torch,
+then draws whatever the run `submit`s while the run goes on. Without a worker (a library user, or the
+environment variable RODNET_FIGURE_WORKER=0) `submit` draws at once, here; a worker that dies is replaced by
+drawing here, with a warning. Either way the same function draws the same figure.
 """
 
 from __future__ import annotations
