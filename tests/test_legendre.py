@@ -26,7 +26,7 @@ def test_legendre_matrix_is_numpys_construction_to_the_bit(degree, nu):
 
 def test_legendre_memo_stays_within_its_budget(monkeypatch):
     monkeypatch.setattr(legendre, "CACHE_BYTES", 100_000)
-    monkeypatch.setattr(legendre, "_MATRICES", legendre.OrderedDict())
+    monkeypatch.setattr(legendre, "_MATRICES", legendre.Store())
     for k in range(20):
         legendre.legendre_matrix(np.linspace(-1.0, 1.0, 500) * (1 - 1e-3 * k), 10)  # 44 kB each
     assert sum(a.nbytes for a in legendre._MATRICES.values()) <= 100_000 and len(legendre._MATRICES) == 2
@@ -50,7 +50,7 @@ def test_fit_is_the_same_with_the_memo_warm_or_cold(kind, monkeypatch):
                          t.sigma if kind == "fixed" else None, placement="fixed" if kind == "fixed" else "project")
 
     warm = [fit(), fit()]  # the second with every basis from the memo
-    monkeypatch.setattr(legendre, "_MATRICES", legendre.OrderedDict())
+    monkeypatch.setattr(legendre, "_MATRICES", legendre.Store())
     _fixed_grid.cache_clear()
     cold = fit()
     for f in warm:

@@ -20,7 +20,18 @@ import numpy as np
 from numpy.polynomial import legendre as L
 
 CACHE_BYTES = 64 * 2**20  # the memoised matrices' total size; the least recently used go first
-_MATRICES: OrderedDict = OrderedDict()  # (points' bytes, degree, nu) -> read-only (m, degree + 1)
+
+
+class Store(OrderedDict):
+    """(points' bytes, degree, nu) -> read-only (m, degree + 1), least recently used first, with its total
+    size kept as matrices come and go."""
+
+    def __init__(self):
+        super().__init__()
+        self.nbytes = 0
+
+
+_MATRICES = Store()
 
 
 def legendre_matrix(x: np.ndarray, degree: int, nu: int = 0) -> np.ndarray:
@@ -42,9 +53,9 @@ def legendre_matrix(x: np.ndarray, degree: int, nu: int = 0) -> np.ndarray:
         out = L.legvander(x, degree - nu) @ L.legder(np.eye(degree + 1), nu, axis=0)
     out.setflags(write=False)
     _MATRICES[key] = out
-    total = sum(a.nbytes for a in _MATRICES.values())
-    while total > CACHE_BYTES and len(_MATRICES) > 1:
-        total -= _MATRICES.popitem(last=False)[1].nbytes
+    _MATRICES.nbytes += out.nbytes
+    while _MATRICES.nbytes > CACHE_BYTES and len(_MATRICES) > 1:
+        _MATRICES.nbytes -= _MATRICES.popitem(last=False)[1].nbytes
     return out
 
 
