@@ -15,7 +15,7 @@ from ..curve import hermite_curve
 from .optimizers import AdamMemory
 from .problem import Problem
 from .run import Run
-from .settings import LBFGS, AdamLBFGS, GaussNewton
+from .settings import Adam, AdamLBFGS, PaperAdam
 
 
 def level_settings(settings, level: int):
@@ -46,7 +46,7 @@ class Walk:
         # Adam's state spans the walk: one schedule (one warm-up) over max_iter and moments carried from level
         # to level, as in a run without levels (each level's restart threw the warm start away)
         self.memory = None
-        if len(self.levels) > 1 and not isinstance(run.settings, (GaussNewton, LBFGS, AdamLBFGS)):
+        if len(self.levels) > 1 and isinstance(run.settings, (Adam, PaperAdam)):
             self.memory = AdamMemory(run.settings, prob, run, max_iter)
         if factors and self.rods.numel():
             s = prob.s_nodes
