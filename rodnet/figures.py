@@ -149,14 +149,21 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
 KINDS = {"shape": shape_figure, "natural": natural_figure, "kappa": kappa_figure, "loss": loss_figure}
 
 
-def draw(kind: str, kwargs: dict, path: str | None = None, dpi: int | None = None):
-    """Draw figure `kind` (a key of KINDS) with kwargs: saved to path (returns None), or, without a path, its
-    pixels (H, W, 3) uint8 at dpi (default 80; saved figures default to 110)."""
+def draw(kind: str, kwargs: dict, path: str | None = None, dpi: int | None = None, keep: bool = False):
+    """Draw figure `kind` (a key of KINDS) with kwargs: saved to path as a PNG at dpi (default 110; returns None,
+    or with keep the pixels it saved, so that one rendering serves a file and TensorBoard), or, without a path,
+    its pixels (H, W, 3) uint8 at dpi (default 80)."""
     fig = KINDS[kind](**kwargs)
     if path is None:
         return pixels(fig, dpi or 80)
-    save_figure(fig, path, dpi or 110)
-    return None
+    if not str(path).lower().endswith(".png"):
+        save_figure(fig, path, dpi or 110)
+        return None
+    rgb = pixels(fig, dpi or 110)
+    from PIL import Image  # matplotlib's own PNG writer (Pillow), here without drawing the figure again
+
+    Image.fromarray(rgb).save(path, format="png", compress_level=1, dpi=(dpi or 110,) * 2)
+    return rgb if keep else None
 
 
 class Drawing:
@@ -271,9 +278,10 @@ def stop_worker() -> None:
         worker.close()
 
 
-def submit(kind: str, path: str | Path | None = None, dpi: int | None = None, **kwargs) -> Drawing:
+def submit(kind: str, path: str | Path | None = None, dpi: int | None = None, keep: bool = False,
+           **kwargs) -> Drawing:
     """Draw figure `kind` (see `draw`) in the worker when one runs, else here and now; returns its `Drawing`."""
-    job = (kind, kwargs, None if path is None else str(Path(path).absolute()), dpi)  # the worker's cwd may differ
+    job = (kind, kwargs, None if path is None else str(Path(path).absolute()), dpi, keep)  # the worker's cwd may differ
     return _WORKER.submit(job) if _WORKER is not None else Drawing(job)
 
 

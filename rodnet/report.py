@@ -109,18 +109,26 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
     return {k: _clean(v) for k, v in m.items()}
 
 
-def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, figures: bool = True, **extra) -> dict:
+def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, figures: bool = True,
+                  drawings: list | None = None, **extra) -> dict:
     """Write metrics.json, natural_shape.csv (s, kappa0, x, y), deformed_shape.csv (s, x, y, x_measured,
     y_measured; s the points' placed arc lengths, x, y the designed positions there, x_measured, y_measured
     the measured points exactly as given), deformed_curve.csv (s, x, y, theta: the designed rod's deformed
     curve, densely, for scoring it: `rodnet.score`) and the FIGURES (figures=False: none) into out_dir, all in
-    the user's frame. Returns the metrics dict."""
+    the user's frame. Returns the metrics dict.
+
+    drawings: the figures already submitted by `draw_figures` for this result (a caller with more to compute
+    starts them first, so that the figure worker draws while it computes); None: submitted here."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if figures and drawings is None:
+        drawings = draw_figures(result, target, out)
     m = metrics(result, target, **extra)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     try:
-        _write_shapes(result, target, out, figures)
+        _write_tables(result, target, out)
+        for d in drawings if figures else ():
+            d.result()
     except KeyboardInterrupt:  # the metrics must not claim a complete, converged run
         m.update(interrupted=True, converged=False, missing_outputs=[f for f in (*(FIGURES if figures else ()), *TABLES)
                                                                       if not (out / f).exists()])
@@ -145,17 +153,23 @@ def dense_curve(result: DesignResult, per_interval: int = 8) -> np.ndarray:
     return np.column_stack((s.cpu().numpy(), xy.cpu().numpy(), theta))
 
 
-def _write_shapes(result: DesignResult, target: Target, out: Path, figures: bool = True) -> None:
+def _shapes(result: DesignResult, target: Target):
+    """The design's shapes in the user's frame: frame, s, kappa0 (design units), deformed (N, 2), natural (N, 2)
+    and the measured points exactly as given."""
     frame = frame_of(target)
     s = result.s.numpy()
     kappa = result.kappa0.numpy()
     sol = result.solution
     deformed = frame.to_user(np.stack((sol.x[0].cpu().numpy(), sol.y[0].cpu().numpy()), 1))
     natural = natural_shape(s / frame.factor, kappa * frame.factor, float(sol.theta[0, 0]), tuple(deformed[0]))
+    return frame, s, kappa, deformed, natural, user_points(target)
+
+
+def _write_tables(result: DesignResult, target: Target, out: Path) -> None:
+    frame, s, kappa, _, natural, measured = _shapes(result, target)
     write_csv(out / "natural_shape.csv", {"s": s / frame.factor, "kappa0": kappa * frame.factor,
                                           "x": natural[:, 0], "y": natural[:, 1]})
     curve = frame.to_user(result.curve.numpy())
-    measured = user_points(target)
     write_csv(out / "deformed_shape.csv", {"s": result.s_points.numpy() / frame.factor, "x": curve[:, 0],
                                            "y": curve[:, 1], "x_measured": measured[:, 0],
                                            "y_measured": measured[:, 1]})
@@ -163,19 +177,31 @@ def _write_shapes(result: DesignResult, target: Target, out: Path, figures: bool
     xy = frame.to_user(dense[:, 1:3])
     write_csv(out / "deformed_curve.csv", {"s": dense[:, 0] / frame.factor, "x": xy[:, 0], "y": xy[:, 1],
                                            "theta": dense[:, 3]})
-    if not figures:
-        return
+
+
+def draw_figures(result: DesignResult, target: Target, out_dir: str | Path,
+                 tensorboard: TensorBoardCallback | None = None) -> list:
+    """Submit the four FIGURES of a design into out_dir (`rodnet.figures.submit`: drawn in the figure worker
+    when one runs, else here and now); returns their `Drawing`s, for `write_outputs(drawings=...)` to wait on.
+
+    tensorboard: the run's callback, made with final_figures=False: its final shape and kappa0 images are
+    then these PNGs' pixels, from the same rendering."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    frame, s, kappa, deformed, natural, measured = _shapes(result, target)
     clean = None if target.clean is None else frame.to_user(target.clean)
     history = {k: np.asarray(result.history[k], dtype=float) for k in ("iteration", "loss", "e")}
-    drawings = [  # drawn in the figure worker when one runs (rodnet.figures), all four at once
-        submit("shape", out / "deformed_shape.png", deformed=deformed, measured=measured, clean=clean,
+    keep = tensorboard is not None
+    drawings = [
+        submit("shape", out / "deformed_shape.png", keep=keep, deformed=deformed, measured=measured, clean=clean,
                title=shape_title(result, target.name, frame)),
         submit("natural", out / "natural_shape.png", natural=natural, deformed=deformed),
-        submit("kappa", out / "kappa0.png", s=s / frame.factor, kappa=kappa * frame.factor),
+        submit("kappa", out / "kappa0.png", keep=keep, s=s / frame.factor, kappa=kappa * frame.factor),
         submit("loss", out / "loss.png", history=history, sigma=_sigma(result), length=result.length,
                title=_loss_title(result))]
-    for d in drawings:
-        d.result()
+    if keep:
+        tensorboard.final_images(drawings[0], drawings[2])
+    return drawings
 
 
 # -- figures -----------------------------------------------------------------------------------------------
@@ -243,7 +269,7 @@ class TensorBoardCallback(Callback):
     """
 
     def __init__(self, log_dir: str | Path, every: int = 10, hparams: dict | None = None,
-                 optimizer: str | None = None, frame: Frame | None = None):
+                 optimizer: str | None = None, frame: Frame | None = None, final_figures: bool = True):
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
         self.log_dir = Path(log_dir)
@@ -257,6 +283,10 @@ class TensorBoardCallback(Callback):
         self._sigma: tuple[float, float] | None = None  # (sigma, S) of the run, for the floor scalars
         self._continued = False  # whether the run walks continuation levels (docs/design.md §8)
         self._drawings: list = []  # (tag, step, rodnet.figures.Drawing) submitted and not yet written
+        # the final figures: drawn at on_end (final_figures), or given by `final_images` (the run's PNGs) and
+        # drawn by close() only when they were not
+        self.final_figures = final_figures
+        self._final: tuple | None = None  # the final figures' arguments, while they are owed
 
     @property
     def writer(self):
@@ -325,10 +355,13 @@ class TensorBoardCallback(Callback):
             self.writer.add_scalar("loss", result.loss, 0)
             self.writer.add_scalar("e", result.e, 0)
             if self.points is not None:
-                self._figures(0, result.curve.numpy(), self.points, result.s.numpy(), result.kappa0.numpy(),
-                              result.e)
+                self._final = (0, result.curve.numpy(), self.points, result.s.numpy(), result.kappa0.numpy(),
+                               result.e)
         elif last.iteration == 0 or last.iteration % self.every:
-            self._figures(last.iteration, last.curve, last.points, last.s_nodes, last.kappa0, last.e)
+            self._final = (last.iteration, last.curve, last.points, last.s_nodes, last.kappa0, last.e)
+        if self.final_figures and self._final is not None:
+            self._figures(*self._final)
+            self._final = None
         hp = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in self.hparams.items()}
         hp.update(surrogate=result.surrogate, optimizer=result.optimizer, eta=result.eta,
                   sigma=result.sigma if result.sigma is not None else -1.0, n_points=result.n_points)
@@ -340,14 +373,25 @@ class TensorBoardCallback(Callback):
         self.writer.add_hparams(hp, {f"hparam/{k}": v for k, v in final.items() if v is not None}, run_name=".")
         self.writer.flush()
 
+    def final_images(self, shape, kappa) -> None:
+        """The final shape and kappa0 images are these `Drawing`s' pixels (`draw_figures`), if still owed."""
+        if self._final is not None:
+            self._drawings += [("shape/deformed", self._final[0], shape), ("shape/kappa0", self._final[0], kappa)]
+            self._final = None
+
     def close(self) -> None:
-        """Write the figures still being drawn, then close the event file."""
+        """Write the figures still being drawn (the final ones too, when no `final_images` came), then close the
+        event file."""
         try:
+            if self._final is not None:
+                self._figures(*self._final)
+                self._final = None
             self._write_images(wait=True)
         finally:
             if self._writer is not None:
                 self._writer.close()
 
 
-__all__ = ["FIGURES", "FLOOR", "METRIC_KEYS", "TensorBoardCallback", "kappa_figure", "loss_figure", "metrics",
-           "natural_figure", "natural_shape", "plot_rod", "save_figure", "shape_figure", "write_csv", "write_outputs"]
+__all__ = ["FIGURES", "FLOOR", "METRIC_KEYS", "TensorBoardCallback", "draw_figures", "kappa_figure", "loss_figure",
+           "metrics", "natural_figure", "natural_shape", "plot_rod", "save_figure", "shape_figure", "write_csv",
+           "write_outputs"]

@@ -77,7 +77,7 @@ from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
 from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
 from rodnet.inverse.settings import CONTINUATION_AUTO_INITS, Continuation  # noqa: E402
-from rodnet.report import TensorBoardCallback, write_outputs  # noqa: E402
+from rodnet.report import TensorBoardCallback, draw_figures, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
 from rodnet.surrogates import SURROGATES  # noqa: E402
 from rodnet.targets import frame_of, make_target, measure  # noqa: E402
@@ -230,6 +230,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
         optimizer = hydra.utils.instantiate(cfg.optimizer)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    figures = bool(cfg.get("figures", True))
 
     hparams = dict(method=cfg.method, target=target.name, effects="+".join(e.name for e in effects),
                    seed=int(cfg.seed), init=cfg.init if learn else cfg.method, gradient=cfg.gradient,
@@ -240,7 +241,7 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     if cfg.tensorboard.enabled:
         tb = TensorBoardCallback(out_dir / "tensorboard" / name, every=int(cfg.tensorboard.every), hparams=hparams,
                                  optimizer=getattr(optimizer, "name", None) if learn else cfg.method,
-                                 frame=frame_of(target))
+                                 frame=frame_of(target), final_figures=not figures)
     try:  # the event file is closed last: its final figures are drawn while the run writes the rest
         if learn:
             callbacks = [ProgressBar(int(cfg.max_iter), enabled=progress), *([tb] if tb else [])]
@@ -251,10 +252,11 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
             if tb is not None:
                 tb.on_start(dict(optimizer=cfg.method, points=target.points))
                 tb.on_end(result)
+        drawings = draw_figures(result, target, out_dir, tb) if figures else None  # drawn during the sensitivity
         material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
         fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options,
                                              material)
-        return write_outputs(result, target, out_dir, figures=bool(cfg.get("figures", True)), method=cfg.method,
+        return write_outputs(result, target, out_dir, figures=figures, drawings=drawings, method=cfg.method,
                              seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
                              **fabrication)
     finally:
@@ -394,11 +396,13 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
             result, target, where = results[k], targets[k], out_dir / "targets" / folders[k]
             where.mkdir(parents=True, exist_ok=True)
             (where / "config.yaml").write_text(config_text.replace(PATH_SLOT, json.dumps(files[k])))
+            figures = bool(cfg.get("figures", True))
+            drawings = draw_figures(result, target, where) if figures else None  # drawn during the sensitivity
             fabrication = dict(sensitivity=None)  # rod.eta_uncertainty=null skips its solves (~ a design's each)
             if uncertainty > 0 or exports:
                 fabrication = sensitivity_and_export(result, target, where, uncertainty, exports, effects, options,
                                                      material)
-            m = write_outputs(result, target, where, figures=bool(cfg.get("figures", True)), method=cfg.method,
+            m = write_outputs(result, target, where, figures=figures, drawings=drawings, method=cfg.method,
                               seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
                               **fabrication)
             seconds[k] += time.perf_counter() - t0 + design_s / len(order)

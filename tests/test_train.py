@@ -8,6 +8,7 @@ import warnings
 from pathlib import Path
 
 import hydra
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -152,6 +153,39 @@ def tensorboard_tags(log_dir: Path) -> tuple[set, set]:
         scalars |= set(acc.Tags()["scalars"])
         images |= set(acc.Tags()["images"])
     return scalars, images
+
+
+def final_images(log_dir: Path) -> dict:
+    """{tag: (step, RGB array)} of the last image of each tag in the run's event file."""
+    import io
+
+    from PIL import Image
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(next(log_dir.rglob("events.out.tfevents.*")).parent), size_guidance={"images": 0})
+    acc.Reload()
+    return {tag: (acc.Images(tag)[-1].step,
+                  np.asarray(Image.open(io.BytesIO(acc.Images(tag)[-1].encoded_image_string)).convert("RGB")))
+            for tag in acc.Tags()["images"]}
+
+
+def test_the_final_tensorboard_images_are_the_pngs_of_the_run(tmp_path):
+    """One rendering serves deformed_shape.png and kappa0.png and the event file's final images; without the
+    PNGs (figures=false) the callback draws its final images itself."""
+    from PIL import Image
+
+    train(cfg_for("tensorboard.every=100", "stopping.discrepancy=null", "max_iter=2"), tmp_path / "a",
+          progress=False)
+    last = final_images(tmp_path / "a" / "tensorboard")
+    for tag, png in (("shape/deformed", "deformed_shape.png"), ("shape/kappa0", "kappa0.png")):
+        step, image = last[tag]
+        assert step == 2
+        assert np.array_equal(image, np.asarray(Image.open(tmp_path / "a" / png).convert("RGB"))), tag
+    train(cfg_for("tensorboard.every=100", "stopping.discrepancy=null", "max_iter=2", "figures=false"),
+          tmp_path / "b", progress=False)
+    assert not list((tmp_path / "b").glob("*.png"))
+    last = final_images(tmp_path / "b" / "tensorboard")
+    assert {tag: step for tag, (step, _) in last.items()} == {"shape/deformed": 2, "shape/kappa0": 2}
 
 
 def test_first_order_optimizers_log_their_step_size(tmp_path):
