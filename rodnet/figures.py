@@ -4,7 +4,7 @@ What is drawn: `shape_figure` (measured points against the deformed design), `na
 `loss_figure`, each a function of plain arrays and numbers, so that any process can draw it.
 
 Why a second process (docs/architecture.md, "Figures"): a default run's figures cost about as much as its design,
-importing matplotlib (about 0.5 s) and drawing six small figures (about 0.4 s), and Python threads would not
+importing matplotlib (about 0.5 s) and drawing its small figures (50-120 ms each), and Python threads would not
 overlap that work with the design (the interpreter lock). `start_worker()`, called (through
 scripts/figure_worker.py) by scripts/train.py before it imports torch, starts a second Python process that runs
 this file alone (not the package, which imports torch): it imports matplotlib while the parent imports torch,

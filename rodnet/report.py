@@ -261,7 +261,9 @@ class TensorBoardCallback(Callback):
     - `continuation/level`: the continuation's level t of each iteration (load and shape factor; 1: the problem
       asked), from the first level below 1 on;
     - the shape and kappa0 figures every `every` iterations (k, 2k, ...; not iteration 0, whose figure would
-      only delay the first step) and at the end, in the user's frame (`frame`), and an hparams summary.
+      only delay the first step) and at the end, in the user's frame (`frame`), and an hparams summary. With
+      final_figures=False the final two are the run's PNGs, handed over by `draw_figures` (one rendering for
+      both; docs/architecture.md, "Figures"), and drawn here at close only if they never come.
 
     A run with no iterations (a baseline scored alone) gets its final scalars and figures at step 0.
     hparams: the run's settings to record (str/int/float/bool values); optimizer: its name, when the design
