@@ -42,11 +42,11 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import legendre as L
 from scipy.interpolate import BSpline
-from scipy.linalg import qr
 from scipy.sparse import csr_matrix
 
 from .legendre import legder, legendre_matrix
 from .smoothing import Smoother
+from .smoothing_batch import RULE_CODES, Smoothers, fold_sum, rule_codes
 
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
 PLACEMENTS = ("fixed", "project")
@@ -435,7 +435,9 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
         raise ValueError(f"s must be a finite non-decreasing array of shape ({n},), got shape {s.shape}")
     key = ("bspline", int(knots)) if knots is not None else (
         "legendre", default_degree(n) if degree is None else int(degree))
-    return _fit_fixed(pts, s, float(length), theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
+    return _fit_fixed(pts[None], s, float(length), None if theta0 is None else np.array([float(theta0)]),
+                      np.array([math.nan if sigma is None else float(sigma)]), rule, key, max_iter, panels, tol,
+                      free_origin)[0]
 
 
 def smooth_tangent_angles(points, s, length: float, theta0: float | None = None, sigma: float | None = None,
@@ -464,61 +466,74 @@ def smooth_tangent_angles(points, s, length: float, theta0: float | None = None,
     return angles
 
 
-def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> CurveFit:
-    """Placement "fixed": residuals Gamma(s_i) - p_i, both components, at the given s_i.
-
-    free_origin: Gamma(0) = c is fitted too. c enters linearly with a constant Jacobian, so it is projected
-    out exactly (variable projection): the residuals and their Jacobian are centred over the points, c is
-    their mean, and c costs 2 in edf."""
-    n = len(pts)
-    u = np.clip(s / big_l, 0.0, 1.0)
-    basis, _, unit, t_map, pen = _setup(key, panels, theta0 is not None)
-    offset = unit * (0.0 if theta0 is None else float(theta0))
-    # G exact at the stations: clean points fit to round-off
-    grid = _fixed_grid(key, panels, theta0 is not None, np.ascontiguousarray(u).tobytes())
-    at = grid.edge_index(u)
-
-    # start: the tangent angles of a smooth curve through the points, projected onto the basis
-    ang = smooth_tangent_angles(pts, s, big_l, theta0, sigma, at=grid.nodes * big_l, free_origin=free_origin)
-    sw = np.sqrt(grid.w)[:, None]
-    x, *_ = np.linalg.lstsq(sw * grid.bx_q, sw[:, 0] * (ang - grid.basis_q @ offset), rcond=None)
-
-    def linearise(x, aux):
-        coef = offset + t_map @ x
-        g, dg = grid.integrate(coef)
-        r, j = big_l * g[at] - pts, big_l * dg[at]
-        if free_origin:
-            r, j = r - r.mean(0), j - j.mean(0)
-        return r.ravel(), j.transpose(0, 2, 1).reshape(2 * n, -1), aux
-
-    x, _, rho, lam, edf, it = _gauss_newton(linearise, x, None, pen, sigma, rule, max_iter, tol)
-    if basis.kind == "legendre" and rule != "discrepancy":
-        k = _truncation(linearise, x, rho, edf, sigma)
-        if k is not None:  # a truncated series scores better: refit it, unpenalised
-            q = len(x)
-
-            def linearise_k(xk, aux):
-                r, j, aux = linearise(np.concatenate((xk, np.zeros(q - k))), aux)
-                return r, j[:, :k], aux
-
-            xk, _, rho, lam, edf, it2 = _gauss_newton(linearise_k, x[:k], None, np.zeros((k, k)), sigma, rule,
-                                                      max_iter, tol)
-            x, it = np.concatenate((xk, np.zeros(q - k))), it + it2
-    rss = float(rho @ rho)
-    coef, c = offset + t_map @ x, np.zeros(2)
-    if free_origin:
-        edf += 2.0
-        c = (pts - big_l * grid.integrate(coef, jacobian=False)[0][at]).mean(0)
-    return CurveFit(coef=coef, basis=basis, length=big_l, stations=u * big_l,
-                    sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
-                    lam=float(lam), length_estimated=False, theta0_estimated=theta0 is None, iterations=it,
-                    placement="fixed", origin=(float(c[0]), float(c[1])), origin_estimated=free_origin)
+FIT_CHUNK = 64  # fixed-placement fits per batched pass (bounds the (chunk, panels, q, 2) Jacobian temporaries)
 
 
-def _truncation(linearise, x, rho, edf, sigma) -> int | None:
-    """The number of leading parameters k of a truncated, unpenalised Legendre series whose fit beats the
-    penalised one on the final linearisation by the Bayesian information criterion rss + log(m) sigma^2 k
-    (edf for the penalised fit; sigma^2 its estimate rss / (m - edf) when not given), or None.
+def _bmv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """a (..., m, q) @ x (B, q) -> (B, m), one product per problem (the same shapes whatever B is)."""
+    return np.matmul(a, x[:, :, None])[:, :, 0]
+
+
+def _mean_over_points(a: np.ndarray) -> np.ndarray:
+    """The mean of a (B, n, ...) over its points, keeping the axis (`fold_sum`, the same whatever B is)."""
+    return (fold_sum(np.moveaxis(a, 1, -1)) / a.shape[1])[:, None]
+
+
+def _quad(x: np.ndarray, pen: np.ndarray) -> np.ndarray:
+    """x_b^T P x_b for x (B, q): (B,)."""
+    return fold_sum(_bmv(pen, x) * x)
+
+
+def _gauss_newton_batch(linearise, x, pen, sigma, codes, max_iter, tol):
+    """`_gauss_newton` for B problems at once, each with its own lam, step halving and stop.
+
+    linearise(x (b, q), rows (b,)) -> rho (b, m), jr (b, m, q) for the problems `rows`; x (B, q); sigma (B,)
+    (nan: unknown); codes (B,) the lam rules (`smoothing_batch.rule_codes`). A problem that has stopped is
+    never computed on again, so each one's iterates are those it would have alone.
+    Returns x, rho, jr (at the final x), lam, edf, iterations (per problem).
+    """
+    nb, q = x.shape
+    x = x.copy()
+    rho, jr = linearise(x, np.arange(nb))
+    lam, edf, its = np.zeros(nb), np.full(nb, float(q)), np.zeros(nb, dtype=np.int64)
+    active = np.arange(nb)
+    for it in range(1, max_iter + 1):
+        if not active.size:
+            break
+        its[active] = it
+        xa, ra, ja = x[active], rho[active], jr[active]
+        sm = Smoothers(ja, _bmv(ja, xa) - ra, pen, center=xa)
+        la = sm.choose(sigma[active], codes[active])
+        lam[active], edf[active] = la, sm.edf(la)
+        x_new = sm.solve(la)
+        obj = fold_sum(ra * ra) + la * _quad(xa, pen)
+        predicted = obj - sm.rss(la) - la * _quad(x_new, pen)
+        go = predicted > tol * obj
+        rows, x0, obj0, la = active[go], xa[go], obj[go], la[go]
+        step = x_new[go] - x0
+        trying, accepted = np.arange(len(rows)), np.zeros(len(rows), dtype=bool)
+        for _ in range(12 if rows.size else 0):
+            xt = x0[trying] + step[trying]
+            rt, jt = linearise(xt, rows[trying])
+            ok = np.isfinite(rt).all(1)
+            ok &= np.where(ok, fold_sum(rt * rt) + la[trying] * _quad(xt, pen), np.inf) <= obj0[trying]
+            done = trying[ok]
+            x[rows[done]], rho[rows[done]], jr[rows[done]] = xt[ok], rt[ok], jt[ok]
+            accepted[done] = True
+            trying = trying[~ok]
+            if not trying.size:
+                break
+            step[trying] *= 0.5
+        tiny = np.abs(step).max(1) < 1e-12 * np.maximum(1.0, np.abs(x[rows]).max(1))
+        active = rows[accepted & ~tiny]
+    return x, rho, jr, lam, edf, its
+
+
+def _truncations(jr, x, rho, edf, sigma) -> np.ndarray:
+    """Per problem, the number of leading parameters k of a truncated, unpenalised Legendre series whose fit
+    beats the penalised one on the final linearisation by the Bayesian information criterion
+    rss + log(m) sigma^2 k (edf for the penalised fit; sigma^2 its estimate rss / (m - edf) when not given),
+    or 0 for none; jr (B, m, q), x (B, q), rho (B, m), edf (B,), sigma (B,) (nan: unknown).
 
     Why: a theta that is a low-degree polynomial (the paper's random targets) is fitted without bias by its
     own degree, where the penalised series pays a little bias (in theta' most) for its smoothness. Why BIC and
@@ -528,16 +543,148 @@ def _truncation(linearise, x, rho, edf, sigma) -> int | None:
     All truncations come from one QR of [J z]: the rss of the first k columns' fit is the full fit's plus the
     tail of (Q^T z)^2.
     """
-    _, jr, _ = linearise(x, None)
-    m, q = jr.shape
-    r_full = qr(np.hstack((jr, (jr @ x - rho)[:, None])), mode="r", check_finite=False)[0]
-    qtz2 = r_full[:q, q] ** 2
-    rss_k = float(r_full[q, q]) ** 2 + np.concatenate((np.cumsum(qtz2[::-1])[::-1][1:], [0.0]))  # k = 1..q
-    rss_pen = float(rho @ rho)
-    weight = math.log(m) * (sigma**2 if sigma else rss_pen / max(m - edf, 1.0))
-    scores = rss_k + weight * np.arange(1, q + 1)
-    best = int(np.argmin(scores))
-    return best + 1 if scores[best] < rss_pen + weight * edf and best + 1 < q else None
+    nb, m, q = jr.shape
+    r_full = np.linalg.qr(np.concatenate((jr, (_bmv(jr, x) - rho)[:, :, None]), axis=2), mode="r")
+    qtz2 = r_full[:, :q, q] ** 2
+    tail = np.concatenate((np.cumsum(qtz2[:, ::-1], axis=1)[:, ::-1][:, 1:], np.zeros((nb, 1))), axis=1)
+    rss_k = r_full[:, q, q][:, None] ** 2 + tail  # k = 1..q
+    rss_pen = fold_sum(rho * rho)
+    known = np.isfinite(sigma) & (sigma > 0)
+    weight = math.log(m) * np.where(known, np.where(known, sigma, 0.0) ** 2, rss_pen / np.maximum(m - edf, 1.0))
+    scores = rss_k + weight[:, None] * np.arange(1, q + 1)
+    best = np.argmin(scores, axis=1)
+    better = (scores[np.arange(nb), best] < rss_pen + weight * edf) & (best + 1 < q)
+    return np.where(better, best + 1, 0)
+
+
+def _smooth_angles_batch(pts, u, theta0, sigma, at, free_origin) -> np.ndarray:
+    """`smooth_tangent_angles` for B point sets (B, n, 2) at the same stations u (n,) in [0, 1]: the angles
+    (B, len(at)) at `at` (u), one decomposition for all (`Smoothers.shared`); theta0 (B,) or None, sigma (B,)
+    (nan: unknown)."""
+    basis = LegendreBasis(default_degree(pts.shape[1]) + 1)
+    _, t_map = _clamp_map(basis, None if free_origin else 0.0)  # free_origin: x(0), y(0) fitted too
+    sm = Smoothers.shared(basis.matrix(u) @ t_map, pts, t_map.T @ basis.penalty(basis.penalty_order + 1) @ t_map)
+    coef = np.matmul(t_map, sm.solve(sm.choose(sigma, rule_codes(sigma, None))))  # (B, nb, 2)
+    d = np.matmul(basis.matrix(at, 1), coef)
+    angles = np.unwrap(np.arctan2(d[:, :, 1], d[:, :, 0]), axis=1)
+    if theta0 is not None:
+        angles += 2.0 * math.pi * np.round((theta0 - angles[:, 0]) / (2.0 * math.pi))[:, None]
+    return angles
+
+
+@lru_cache(maxsize=32)
+def _start_projection(key: tuple, panels: int, clamped: bool, u_bytes: bytes) -> np.ndarray:
+    """The least-squares projection (q, Q) of angles at the grid's Gauss nodes onto the basis (weighted by the
+    quadrature weights, so it approximates the L2 projection); read-only, shared like the grid."""
+    grid = _fixed_grid(key, panels, clamped, u_bytes)
+    sw = np.sqrt(grid.w)[:, None]
+    proj = np.linalg.pinv(sw * grid.bx_q) * sw[:, 0]
+    proj.setflags(write=False)
+    return proj
+
+
+class _Segments:
+    """The Gauss nodes of a fixed-station grid (`_fixed_grid`) between consecutive stations, padded to one
+    length L with zero weights: idx (n, L) node indices, w (n, L) weights, b (n, L, q) the basis (in x) there.
+    Segment i runs from station i - 1 (the clamp for i = 0) to station i, so G at the stations is a cumulative
+    sum over n segments rather than over every panel."""
+
+    def __init__(self, grid: _Grid, u: np.ndarray):
+        bounds = 4 * np.concatenate(([0], grid.edge_index(u)))  # node index where each segment starts
+        sizes = np.diff(bounds)
+        lag = np.arange(max(int(sizes.max()), 1))[None, :]
+        inside = lag < sizes[:, None]
+        self.idx = np.where(inside, bounds[:-1, None] + lag, 0)
+        self.w = np.where(inside, grid.w[self.idx], 0.0)
+        self.b = grid.bx_q[self.idx] * inside[:, :, None]
+
+    def integrate(self, theta: np.ndarray, jacobian: bool = False):
+        """G (B, n, 2) = int_0^{u_i} (cos, sin) theta at the stations, from theta (B, Q) at the grid's Gauss
+        nodes, and dG/dx (B, n, 2, q) when asked (one product per segment over the batch)."""
+        th = theta[:, self.idx]  # (B, n, L)
+        c, sn = np.cos(th) * self.w, np.sin(th) * self.w
+        g = np.cumsum(np.stack((fold_sum(c), fold_sum(sn)), axis=2), axis=1)
+        if not jacobian:
+            return g, None
+        nb, n, size = th.shape
+        # the batch in the rows of one product per segment, (n, 2 B, L) @ (n, L, q): a problem's entries then
+        # round alike whatever B is (with the batch in the columns, OpenBLAS's kernels do not)
+        v = np.stack((-sn, c), axis=3).transpose(1, 0, 3, 2).reshape(n, 2 * nb, size)
+        dg = np.cumsum(np.matmul(v, self.b), axis=0).reshape(n, nb, 2, -1).transpose(1, 0, 2, 3)
+        return g, dg
+
+
+@lru_cache(maxsize=32)
+def _station_segments(key: tuple, panels: int, clamped: bool, u_bytes: bytes) -> _Segments:
+    """`_Segments` of `_fixed_grid(key, panels, clamped, u_bytes)`, shared like the grid; read-only."""
+    segments = _Segments(_fixed_grid(key, panels, clamped, u_bytes), np.frombuffer(u_bytes))
+    for arr in vars(segments).values():
+        arr.setflags(write=False)
+    return segments
+
+
+def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> list:
+    """Placement "fixed" for B point sets (B, n, 2) measured at the same s (n,) on rods of the same length:
+    residuals Gamma(s_i) - p_i, both components, at the given s_i. theta0 (B,) or None (estimated); sigma (B,)
+    (nan: unknown); rule: one for all, or None for each one's default. Returns B `CurveFit`s; each is the fit
+    it would be alone (`_gauss_newton_batch`), in chunks of FIT_CHUNK.
+
+    free_origin: Gamma(0) = c is fitted too. c enters linearly with a constant Jacobian, so it is projected
+    out exactly (variable projection): the residuals and their Jacobian are centred over the points, c is
+    their mean, and c costs 2 in edf."""
+    if len(pts) > FIT_CHUNK:
+        return [f for k in range(0, len(pts), FIT_CHUNK)
+                for f in _fit_fixed(pts[k:k + FIT_CHUNK], s, big_l, None if theta0 is None else theta0[k:k + FIT_CHUNK],
+                                    sigma[k:k + FIT_CHUNK], rule, key, max_iter, panels, tol, free_origin)]
+    nb, n, _ = pts.shape
+    codes = rule_codes(sigma, rule)
+    u = np.ascontiguousarray(np.clip(s / big_l, 0.0, 1.0))
+    clamped = theta0 is not None
+    basis, _, unit, t_map, pen = _setup(key, panels, clamped)
+    offset = unit[None, :] * (theta0[:, None] if clamped else np.zeros((nb, 1)))  # (B, nb)
+    # G exact at the stations: clean points fit to round-off
+    grid = _fixed_grid(key, panels, clamped, u.tobytes())
+    segments = _station_segments(key, panels, clamped, u.tobytes())
+
+    # start: the tangent angles of a smooth curve through the points, projected onto the basis
+    ang = _smooth_angles_batch(pts, u, theta0, sigma, grid.nodes, free_origin)
+    x = _bmv(_start_projection(key, panels, clamped, u.tobytes()), ang - _bmv(grid.basis_q, offset))
+
+    def linearise(x, rows):
+        coef = offset[rows] + _bmv(t_map, x)
+        g, dg = segments.integrate(_bmv(grid.basis_q, coef), jacobian=True)
+        r, j = big_l * g - pts[rows], big_l * dg
+        if free_origin:
+            r, j = r - _mean_over_points(r), j - _mean_over_points(j)
+        return r.reshape(len(x), 2 * n), j.reshape(len(x), 2 * n, -1)
+
+    x, rho, jr, lam, edf, its = _gauss_newton_batch(linearise, x, pen, sigma, codes, max_iter, tol)
+    if basis.kind == "legendre":
+        ks = _truncations(jr, x, rho, edf, sigma)
+        ks[codes == RULE_CODES["discrepancy"]] = 0
+        q = x.shape[1]
+        for k in np.unique(ks[ks > 0]):  # a truncated series scores better: refit it, unpenalised
+            rows = np.flatnonzero(ks == k)
+
+            def linearise_k(xk, sub, rows=rows, k=k):
+                r, j = linearise(np.concatenate((xk, np.zeros((len(xk), q - k))), axis=1), rows[sub])
+                return r, np.ascontiguousarray(j[:, :, :k])
+
+            xk, rho_k, _, lam_k, edf_k, its_k = _gauss_newton_batch(
+                linearise_k, x[rows, :k], np.zeros((k, k)), sigma[rows], codes[rows], max_iter, tol)
+            x[rows] = np.concatenate((xk, np.zeros((len(rows), q - k))), axis=1)
+            rho[rows], lam[rows], edf[rows], its[rows] = rho_k, lam_k, edf_k, its[rows] + its_k
+    rss = fold_sum(rho * rho)
+    coef = offset + _bmv(t_map, x)
+    origin = np.zeros((nb, 2))
+    if free_origin:
+        edf = edf + 2.0
+        origin = _mean_over_points(pts - big_l * segments.integrate(_bmv(grid.basis_q, coef))[0])[:, 0]
+    return [CurveFit(coef=coef[i], basis=basis, length=big_l, stations=u * big_l,
+                     sigma=math.sqrt(rss[i] / max(2 * n - edf[i], 1.0)), rss=float(rss[i]), n_obs=2 * n,
+                     edf=float(edf[i]), lam=float(lam[i]), length_estimated=False, theta0_estimated=not clamped,
+                     iterations=int(its[i]), placement="fixed", origin=(float(origin[i, 0]), float(origin[i, 1])),
+                     origin_estimated=free_origin) for i in range(nb)]
 
 
 PROJECTED_STARTS = ("segments", "smooth")
