@@ -40,6 +40,7 @@ from .targets.fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_thet
 from .targets.geometry import Quadrature
 
 THETA_SOURCES = ("tangent", "positions")
+THEORY_CHUNK = 2**22  # floats of stacked theory least-squares problems per pass (32 MiB)
 
 
 def _check_common(target: Target, eta: float, n_nodes: int) -> None:
@@ -169,37 +170,96 @@ def theory_inverse(target: Target, eta: float, degree: int = 11, n_nodes: int = 
 def theory_kappa0(fit: ThetaFit, eta: float, n_nodes: int, modes: int | None = None,
                   regularization: float = 1e-9, effects=(Gravity(),)) -> torch.Tensor:
     """Solve `eq:inverse_theory` + `eq:inverse_BC` + `eq:inverse_IC` for a theta fit; see `theory_inverse`."""
-    length = fit.length
-    probe = np.linspace(0.0, length, 2001)
-    turning = float(np.abs(fit.theta(probe, 1)).mean() * length)  # total turning of the fitted curve
-    p = modes or int(min(400, 40 + 2 * fit.degree + 2 * turning + 2 * math.sqrt(eta * length**3)))
+    return theory_kappa0_batch([fit], [eta], n_nodes, modes, regularization, effects)[0]
+
+
+def _modes(fits: list[ThetaFit], etas: np.ndarray, modes: int | None) -> np.ndarray:
+    """The Legendre terms p of each fit's u = kappa0' (`theory_inverse`): more for more turning and load."""
+    if modes:
+        return np.full(len(fits), int(modes))
+    out = np.zeros(len(fits), dtype=np.int64)
+    for key, idx in _groups(fits).items():
+        length, degree = key
+        coef = np.stack([fits[i].coef for i in idx])
+        probe = np.linspace(0.0, length, 2001)
+        turning = np.abs(_theta_at(coef, probe, length, 1)).mean(1) * length  # total turning of each fit
+        sqrt_load = np.sqrt(etas[idx] * length**3)
+        out[idx] = [int(min(400, 40 + 2 * degree + 2 * t + 2 * w)) for t, w in zip(turning, sqrt_load)]
+    return out
+
+
+def _groups(fits, extra=None) -> dict:
+    """Indices of the fits by (length, degree) (and extra[i] when given)."""
+    groups: dict = {}
+    for i, f in enumerate(fits):
+        key = (float(f.length), f.degree) + (() if extra is None else (int(extra[i]),))
+        groups.setdefault(key, []).append(i)
+    return groups
+
+
+def _theta_at(coef: np.ndarray, s: np.ndarray, length: float, k: int) -> np.ndarray:
+    """d^k theta / ds^k of B Legendre fits coef (B, d + 1) at s (m,): (B, m), through the memoised basis."""
+    return np.matmul(legendre_basis(s, length, coef.shape[1] - 1, k), coef[:, :, None])[:, :, 0]
+
+
+def theory_kappa0_batch(fits: list[ThetaFit], etas, n_nodes: int, modes: int | None = None,
+                        regularization: float = 1e-9, effects=(Gravity(),)) -> list[torch.Tensor]:
+    """`theory_kappa0` of many theta fits at once, eta per fit: kappa0 (N,) float64 each.
+
+    Fits of one length, degree and number of modes p share their collocation points and bases, and their
+    least-squares problems, (4 p + 2, p) each, are solved stacked (one QR for each, in C), so each kappa0 is
+    the one of the fit alone to round-off. Why QR and not numpy's lstsq (an SVD): the regularisation rows
+    keep every problem full rank, where QR gives the same solution at a third of the cost."""
+    etas = np.asarray(etas, dtype=np.float64).reshape(-1)
+    out: list = [None] * len(fits)
+    for (length, _, p), idx in _groups(fits, _modes(fits, etas, modes)).items():
+        chunk = max(1, THEORY_CHUNK // (4 * p * p))  # the stacked problems' size in floats, at most about this
+        for k in range(0, len(idx), chunk):
+            rows = idx[k:k + chunk]
+            coef = np.stack([fits[i].coef for i in rows])
+            for i, kappa0 in zip(rows, _theory_group(coef, etas[rows], length, p, n_nodes, regularization,
+                                                     effects)):
+                out[i] = torch.from_numpy(kappa0)
+    return out
+
+
+def _theory_group(coef, etas, length, p, n_nodes, regularization, effects) -> np.ndarray:
+    """`theory_kappa0_batch` for B fits coef (B, d + 1) of one length with p modes: kappa0 (B, N)."""
     m = 3 * p
     sc = 0.5 * length * (1.0 - np.cos(np.pi * (np.arange(m) + 0.5) / m))  # Chebyshev points in (0, S)
-    th = [fit.theta(sc, k) for k in range(5)]
+    th = [_theta_at(coef, sc, length, k) for k in range(5)]  # (B, m) each
     b0, b1, b2 = (legendre_basis(sc, length, p - 1, k) for k in range(3))
-    op = th[1][:, None] * b2 - th[2][:, None] * b1 + (th[1] ** 3)[:, None] * b0
+    t1, t2 = th[1][:, :, None], th[2][:, :, None]
+    op = t1 * b2 - t2 * b1 + t1**3 * b0  # (B, m, p)
     ends = np.array([0.0, length])
-    (qx, qy), tip = hanging_loads(effects, float(fit.theta(ends[1:])[0]))
+    th_ends = np.stack([_theta_at(coef, ends, length, k) for k in range(3)])  # (3, B, 2)
+    loads = [hanging_loads(effects, float(tip)) for tip in th_ends[0, :, 1]]
+    qx, qy = loads[0][0]
+    tip = np.stack([load[1] for load in loads])  # (B, 2)
     g_n = qy * np.cos(th[0]) - qx * np.sin(th[0])
     g_t = -qx * np.cos(th[0]) - qy * np.sin(th[0])
     rhs = (th[1] * th[4] - th[2] * th[3] + th[2] * th[1] ** 3
-           - eta * (2.0 * g_t * th[1] ** 2 - g_n * th[2]))
-    row = np.abs(op).max(axis=1)
-    row = np.maximum(row, 1e-12 * row.max())
-    op, rhs = op / row[:, None], rhs / row
+           - etas[:, None] * (2.0 * g_t * th[1] ** 2 - g_n * th[2]))
+    row = np.abs(op).max(axis=2)
+    row = np.maximum(row, 1e-12 * row.max(axis=1, keepdims=True))
+    op, rhs = op / row[:, :, None], rhs / row
     bc_op = legendre_basis(ends, length, p - 1)
-    th_ends = fit.theta(ends)
-    nx, ny = qx * (length - ends) + tip[0], qy * (length - ends) + tip[1]
-    bc_rhs = fit.theta(ends, 2) - eta * (nx * np.sin(th_ends) - ny * np.cos(th_ends))
+    nx = qx * (length - ends)[None, :] + tip[:, :1]
+    ny = qy * (length - ends)[None, :] + tip[:, 1:]
+    bc_rhs = th_ends[2] - etas[:, None] * (nx * np.sin(th_ends[0]) - ny * np.cos(th_ends[0]))
     bc_w = 1e3 * np.abs(bc_op).max()
-    a = np.vstack((op, bc_w * bc_op, regularization * np.eye(p)))
-    b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros(p)))
-    c, *_ = np.linalg.lstsq(a, b, rcond=None)
-    anti = L.legint(c) * (0.5 * length)  # antiderivative in s of u = sum c_j P_j(u(s))
-    s = np.linspace(0.0, length, n_nodes)
-    u_of = 2.0 * s / length - 1.0
-    kappa0 = fit.theta(ends[1:], 1)[0] - (L.legval(1.0, anti) - L.legval(u_of, anti))
-    return torch.from_numpy(kappa0)
+    nb = len(coef)
+    a = np.concatenate((op, np.broadcast_to(bc_w * bc_op, (nb, 2, p)),
+                        np.broadcast_to(regularization * np.eye(p), (nb, p, p))), axis=1)
+    b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros((nb, p))), axis=1)
+    if regularization > 0:  # full rank: [A b] = Q R, c = R^-1 (Q^T b)
+        r = np.linalg.qr(np.concatenate((a, b[:, :, None]), axis=2), mode="r")
+        c = np.linalg.solve(r[:, :p, :p], r[:, :p, p:])[:, :, 0]
+    else:  # the minimum-norm least-squares solution, one at a time
+        c = np.stack([np.linalg.lstsq(ai, bi, rcond=None)[0] for ai, bi in zip(a, b)])
+    anti = L.legint(c.T) * (0.5 * length)  # (p + 1, B): antiderivative in s of u = sum c_j P_j(u(s))
+    u_of = 2.0 * np.linspace(0.0, length, n_nodes) / length - 1.0
+    return th_ends[1][:, 1:] - (L.legval(1.0, anti)[:, None] - L.legval(u_of, anti))
 
 
 @dataclass

@@ -41,7 +41,7 @@ from .problem import Problem
 from .result import DesignResult, DesignResults, finish
 from .run import Run
 from .settings import OPTIMIZERS, Continuation, GaussNewton, continuation_of
-from .setup import Prepared, check_common, check_optimizer, prepare
+from .setup import Prepared, check_common, check_optimizer, prefit, prepare
 
 log = logging.getLogger("rodnet.inverse")
 
@@ -167,6 +167,7 @@ def design(
 
     notes = [noter(i) for i in range(b)]
     fits: dict = {}  # one fit per distinct measurement (a grid reuses its points over eta)
+    prefit(tlist, etas, init, baselines, branch, theory_degree, n_nodes, fits, effects)
     prepared = [prepare(t, float(etas[i]), init, placements[i], sigmas[i], baselines, theory_degree, n_nodes,
                         discrepancy, branch, notes[i], optimizers[i], fits, effects) for i, t in enumerate(tlist)]
     if single and prepared[0].error:

@@ -14,13 +14,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..baselines import direct_kappa0, theory_kappa0
+from ..baselines import direct_kappa0, theory_kappa0, theory_kappa0_batch
 from ..gradients import GRADIENTS
 from ..scene import Gravity
 from ..surrogates import SURROGATES
 from ..targets.base import Target
-from ..targets.curvefit import fit_target
-from ..targets.fit import fit_theta_tangent
+from ..targets.curvefit import fit_target, fit_targets
+from ..targets.fit import fit_theta_tangent, fit_theta_tangents
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
 
@@ -114,6 +114,39 @@ def _measurement(target: Target) -> tuple:
             target.theta0_known, target.sigma)
 
 
+def prefit(targets: list[Target], etas, init: str, baselines: bool, branch: str, theory_degree: int,
+           n_nodes: int, cache: dict, effects=(Gravity(),)) -> None:
+    """What `prepare` would compute one target at a time, batched over the targets, where it finds it:
+    - the fixed-placement fits (`rodnet.targets.curvefit.fit_targets`), cached on the targets, each the one
+      `fit_target` gives alone;
+    - the theory baseline of the targets whose rod the data fix (known length and clamp angle, exact s):
+      its theta fits (`fit_theta_tangents`) and kappa0 (`theory_kappa0_batch`) in `cache`, each the one alone
+      to round-off. A group whose batch fails is left to `prepare`, which says why per target."""
+    ok = [i for i, t in enumerate(targets) if np.isfinite(t.points).all() and np.isfinite(t.s).all()]
+    wanted = baselines or init == "direct" or branch == "target"
+    fit_targets([targets[i] for i in ok if not targets[i].needs_placement and (wanted or not targets[i].theta0_known)])
+    if not (baselines or init == "theory"):
+        return
+    groups: dict = {}
+    for i in ok:
+        t = targets[i]
+        key = ("theory", _measurement(t), theory_degree)
+        if not t.needs_placement and t.theta0_known and np.all(np.diff(t.s) > 0) and (key, etas[i]) not in cache:
+            groups.setdefault((t.s.tobytes(), float(t.length)), {}).setdefault(key, []).append(i)
+    for group in groups.values():
+        first = [targets[idx[0]] for idx in group.values()]
+        try:
+            fits = fit_theta_tangents(np.stack([t.points for t in first]), first[0].s, first[0].length,
+                                      theory_degree, np.array([t.theta0 for t in first]))
+            pairs = [(key, fit, etas[i]) for (key, idx), fit in zip(group.items(), fits) for i in idx]
+            kappa0 = theory_kappa0_batch([f for _, f, _ in pairs], [e for *_, e in pairs], n_nodes,
+                                         effects=effects)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        for (key, fit, eta), k0 in zip(pairs, kappa0):
+            cache[key], cache[(key, eta)] = fit, k0
+
+
 def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, baselines: bool,
             theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton",
             cache: dict | None = None, effects=(Gravity(),)) -> Prepared:
@@ -163,7 +196,8 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                 if tk not in cache:
                     t = _strictly_increasing(target)
                     cache[tk] = fit_theta_tangent(t.points, t.s, t.length, theory_degree, t.theta0)
-                base[kind] = theory_kappa0(cache[tk], eta, n_nodes, effects=effects)
+                base[kind] = cache[(tk, eta)] if (tk, eta) in cache else \
+                    theory_kappa0(cache[tk], eta, n_nodes, effects=effects)
             elif kind == "direct":
                 base[kind] = direct_kappa0(theta_fit, eta, n_nodes, effects)
             else:
@@ -193,4 +227,4 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                     length_source=length_source, theta0_source=theta0_source, error=error)
 
 
-__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prepare"]
+__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prefit", "prepare"]

@@ -150,7 +150,7 @@ class Target:
     @property
     def s_is_chord(self) -> bool:
         """True when `s` is the chord length of the measured points (so it carries their tangential noise)."""
-        return bool(np.allclose(self.s, chord_length(self.points), rtol=0.0, atol=1e-12 * self.length))
+        return bool(np.all(np.abs(self.s - chord_length(self.points)) <= 1e-12 * self.length))
 
     @property
     def needs_placement(self) -> bool:

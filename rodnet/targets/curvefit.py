@@ -598,9 +598,9 @@ class _Segments:
         self.w = np.where(inside, grid.w[self.idx], 0.0)
         self.b = grid.bx_q[self.idx] * inside[:, :, None]
 
-    def integrate(self, theta: np.ndarray, jacobian: bool = False):
+    def integrate(self, theta: np.ndarray, jacobian: bool = False, cols: int | None = None):
         """G (B, n, 2) = int_0^{u_i} (cos, sin) theta at the stations, from theta (B, Q) at the grid's Gauss
-        nodes, and dG/dx (B, n, 2, q) when asked (one product per segment over the batch)."""
+        nodes, and dG/dx (B, n, 2, cols) for the first `cols` parameters (default all) when asked."""
         th = theta[:, self.idx]  # (B, n, L)
         c, sn = np.cos(th) * self.w, np.sin(th) * self.w
         g = np.cumsum(np.stack((fold_sum(c), fold_sum(sn)), axis=2), axis=1)
@@ -610,8 +610,11 @@ class _Segments:
         # the batch in the rows of one product per segment, (n, 2 B, L) @ (n, L, q): a problem's entries then
         # round alike whatever B is (with the batch in the columns, OpenBLAS's kernels do not)
         v = np.stack((-sn, c), axis=3).transpose(1, 0, 3, 2).reshape(n, 2 * nb, size)
-        dg = np.cumsum(np.matmul(v, self.b), axis=0).reshape(n, nb, 2, -1).transpose(1, 0, 2, 3)
-        return g, dg
+        basis = self.b if cols is None else self.b[:, :, :cols]
+        dg = np.matmul(v, basis)
+        for i in range(1, n):  # the cumulative sum over the segments, row by row (contiguous, unlike cumsum's)
+            dg[i] += dg[i - 1]
+        return g, dg.reshape(n, nb, 2, -1).transpose(1, 0, 2, 3)
 
 
 @lru_cache(maxsize=32)
@@ -650,9 +653,10 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
     ang = _smooth_angles_batch(pts, u, theta0, sigma, grid.nodes, free_origin)
     x = _bmv(_start_projection(key, panels, clamped, u.tobytes()), ang - _bmv(grid.basis_q, offset))
 
-    def linearise(x, rows):
+    def linearise(x, rows, cols=None):
+        """Residuals (b, 2 n) and their Jacobian (b, 2 n, cols) in the first cols parameters, at x (b, q)."""
         coef = offset[rows] + _bmv(t_map, x)
-        g, dg = segments.integrate(_bmv(grid.basis_q, coef), jacobian=True)
+        g, dg = segments.integrate(_bmv(grid.basis_q, coef), jacobian=True, cols=cols)
         r, j = big_l * g - pts[rows], big_l * dg
         if free_origin:
             r, j = r - _mean_over_points(r), j - _mean_over_points(j)
@@ -667,8 +671,7 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
             rows = np.flatnonzero(ks == k)
 
             def linearise_k(xk, sub, rows=rows, k=k):
-                r, j = linearise(np.concatenate((xk, np.zeros((len(xk), q - k))), axis=1), rows[sub])
-                return r, np.ascontiguousarray(j[:, :, :k])
+                return linearise(np.concatenate((xk, np.zeros((len(xk), q - k))), axis=1), rows[sub], k)
 
             xk, rho_k, _, lam_k, edf_k, its_k = _gauss_newton_batch(
                 linearise_k, x[rows, :k], np.zeros((k, k)), sigma[rows], codes[rows], max_iter, tol)
@@ -836,3 +839,47 @@ def fit_target(target) -> CurveFit:
                     sigma=target.sigma if target.sigma else None, placement="fixed" if key[-1] else "project")
     target.meta["curve_fit"] = (key, fit)
     return fit
+
+
+def fit_targets(targets) -> list[CurveFit]:
+    """`fit_target` for many targets at once, each fit the same as `fit_target` alone and cached alike.
+
+    The fixed-placement targets measured at the same s on rods of the same length, with the clamp angle known
+    (or unknown) for all, are fitted together (`_fit_fixed`); the rest one at a time. Targets with the same
+    data share one fit."""
+    fits, groups = [None] * len(targets), {}
+    for i, t in enumerate(targets):
+        key = _fit_key(t)
+        cached = t.meta.get("curve_fit")
+        if cached is not None and cached[0] == key:
+            fits[i] = cached[1]
+        elif t.needs_placement or not np.isfinite(t.points).all():
+            fits[i] = fit_target(t)
+        else:
+            group = groups.setdefault((t.s.tobytes(), float(t.length), t.theta0_known), {})
+            group.setdefault(key, []).append(i)
+    for group in groups.values():
+        first = [targets[idx[0]] for idx in group.values()]
+        t0 = first[0]
+        batch = _fit_fixed_targets(first) if len(first) > 1 else [fit_target(t0)]
+        for idx, fit in zip(group.values(), batch):
+            for i in idx:
+                cache_fit(targets[i], fit)
+                fits[i] = fit
+    return fits
+
+
+def _fit_fixed_targets(targets) -> list[CurveFit]:
+    """`fit_curve`'s fixed placement, as `fit_target` calls it, for targets that share s, length and whether
+    theta0 is known."""
+    t0 = targets[0]
+    pts = np.stack([np.asarray(t.points, dtype=np.float64) for t in targets])
+    for p, t in zip(pts, targets):
+        _check_common(p, float(t.length), t.sigma if t.sigma else None, "fixed")
+    s = np.asarray(t0.s, dtype=np.float64)
+    if s.shape != (pts.shape[1],) or not np.isfinite(s).all() or np.any(np.diff(s) < 0):
+        raise ValueError(f"s must be a finite non-decreasing array of shape ({len(s)},), got shape {s.shape}")
+    theta0 = np.array([float(t.theta0) for t in targets]) if t0.theta0_known else None
+    sigma = np.array([float(t.sigma) if t.sigma else math.nan for t in targets])
+    return _fit_fixed(pts, s, float(t0.length), theta0, sigma, None, ("legendre", default_degree(len(s))), 40,
+                      FIT_PANELS, 1e-6)

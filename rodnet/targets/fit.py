@@ -134,6 +134,32 @@ def fit_theta_tangent(points, s, length: float, degree: int, theta0: float | Non
     return ThetaFit(_coef(c, degree, theta0), float(length), 1.0, rss, len(s), basis.shape[1], "tangent")
 
 
+def fit_theta_tangents(points, s, length: float, degree: int, theta0=None) -> list[ThetaFit]:
+    """`fit_theta_tangent` (smooth=False, the paper's route) for B point sets (B, n, 2) at the same s on rods
+    of the same length, theta0 (B,) or None: one spline solve and one least-squares solve for all, so each fit
+    is the one alone to round-off (the splines and the least squares see several right-hand sides at once)."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3:
+        raise ValueError(f"points must be (B, n, 2), got {points.shape}")
+    for p in points:
+        _check(p, s, length, degree)
+    s = np.asarray(s, dtype=np.float64)
+    if np.any(np.diff(s) <= 0):
+        raise ValueError("s must be strictly increasing to take tangent angles")
+    nb, n, _ = points.shape
+    d = CubicSpline(s, points.transpose(1, 0, 2).reshape(n, 2 * nb)).derivative()(s).reshape(n, nb, 2)
+    angles = np.unwrap(np.arctan2(d[:, :, 1], d[:, :, 0]), axis=0)  # (n, B)
+    if theta0 is not None:
+        theta0 = np.asarray(theta0, dtype=np.float64)
+        angles += 2.0 * math.pi * np.round((theta0 - angles[0]) / (2.0 * math.pi))
+    basis, _ = _design(s, length, degree, None if theta0 is None else 0.0)
+    rhs = angles - (0.0 if theta0 is None else theta0[None, :])
+    c, *_ = np.linalg.lstsq(basis, rhs, rcond=None)  # (p, B)
+    rss = ((basis @ c - rhs) ** 2).sum(0)
+    return [ThetaFit(_coef(c[:, b], degree, None if theta0 is None else float(theta0[b])), float(length), 1.0,
+                     float(rss[b]), n, basis.shape[1], "tangent") for b in range(nb)]
+
+
 def fit_theta_positions(points, s, length: float, degree: int, theta0: float | None = None,
                         fit_scale: bool = False, init: ThetaFit | None = None,
                         sorted_ok: bool = True, angles: np.ndarray | None = None) -> ThetaFit:

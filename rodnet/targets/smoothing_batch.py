@@ -26,25 +26,29 @@ from .smoothing import DECADES, GCV_GAMMA, PER_DECADE, REFINE, RIDGE, RULES, SUB
 RULE_CODES = {rule: i for i, rule in enumerate(RULES)}  # "ubre" 0, "gcv" 1, "discrepancy" 2
 
 
-def _tri_solve(r: np.ndarray, b: np.ndarray, transpose: bool = False) -> np.ndarray:
-    """R^-1 b (or R^-T b) for triangular R (..., q, q) and b (..., q, k), stacked.
-
-    Why np.linalg.solve: its LU of a triangular matrix does not pivot (the entries below the pivot are 0)
-    and is the substitution itself, one LAPACK call per problem in C; torch's batched triangular solve
-    rounds a problem differently with the batch size, which would make a fit depend on its batch."""
-    return np.linalg.solve(r.transpose(*range(r.ndim - 2), -1, -2) if transpose else r, b)
+def _inverse(r: np.ndarray) -> np.ndarray:
+    """R^-1 of triangular R (B, q, q), stacked. Why one inverse and products rather than triangular solves:
+    R serves three solves per problem (the penalty's two sides and x), and numpy has no stacked triangular
+    solve; np.linalg.inv's LU of a triangular matrix does not pivot (the entries below the pivot are 0), so
+    it is the substitution itself. (torch's batched triangular solve rounds a problem differently with the
+    batch size, which would make a fit depend on its batch.)"""
+    return np.linalg.inv(r)
 
 
 def fold_sum(a: np.ndarray) -> np.ndarray:
-    """The sum over the last axis, by pairwise folding in elementwise adds.
+    """The sum over the last axis, by folding it in halves with elementwise adds.
 
     Why not a.sum(-1): numpy picks its reduction loop order from the array's shape, so a problem's sum
     could round differently in a batch than alone; elementwise adds in a fixed tree cannot."""
+    if not a.shape[-1]:
+        return np.zeros(a.shape[:-1])
     while a.shape[-1] > 1:
+        half = a.shape[-1] // 2
+        folded = a[..., :half] + a[..., half:2 * half]
         if a.shape[-1] % 2:
-            a = np.concatenate((a, np.zeros((*a.shape[:-1], 1))), axis=-1)
-        a = a[..., 0::2] + a[..., 1::2]
-    return a[..., 0] if a.shape[-1] else np.zeros(a.shape[:-1])
+            folded[..., 0] += a[..., -1]
+        a = folded
+    return a[..., 0]
 
 
 def rule_codes(sigma: np.ndarray, rule: str | None) -> np.ndarray:
@@ -85,7 +89,7 @@ class Smoothers:
         if center is not None:
             aug[:, self.m:, q:] = root[:, None, None] * np.asarray(center, dtype=np.float64).reshape(nb, q, self.k)
         r_full = np.linalg.qr(aug, mode="r")
-        self.r, qtz = r_full[:, :q, :q], r_full[:, :q, q:]
+        self.r_inv, qtz = _inverse(r_full[:, :q, :q]), r_full[:, :q, q:]
         self._decompose(pen, nb)
         self.y = np.matmul(self.u.transpose(0, 2, 1), qtz)  # (B, q, k)
         self._finish(j, z3)
@@ -100,7 +104,7 @@ class Smoothers:
         self.k = z3.shape[2]
         root = math.sqrt(RIDGE * max(float((j**2).sum()) / q, 1e-300))
         qm, r = np.linalg.qr(np.vstack((j, root * np.eye(q))))
-        self.r = r[None]
+        self.r_inv = _inverse(r[None])
         self._decompose(pen, 1)
         self.y = np.matmul((qm[: self.m] @ self.u[0]).T, z3)  # (B, q, k): U^T Q^T z (the ridge rows' data is 0)
         self._finish(np.broadcast_to(j, (len(z3), *j.shape)), z3)
@@ -112,8 +116,7 @@ class Smoothers:
         if not pen.any():  # unpenalised (a truncated series): d = 0, and any orthonormal u; take I
             self.d, self.u = np.zeros((nb, q)), np.broadcast_to(np.eye(q), (nb, q, q))
             return
-        half = _tri_solve(self.r, np.broadcast_to(pen, self.r.shape), transpose=True)  # R^-T P
-        m_pen = _tri_solve(self.r, half.transpose(0, 2, 1), transpose=True)  # R^-T P R^-1
+        m_pen = np.matmul(self.r_inv.transpose(0, 2, 1), np.matmul(pen, self.r_inv))  # R^-T P R^-1
         d, self.u = np.linalg.eigh(0.5 * (m_pen + m_pen.transpose(0, 2, 1)))
         self.d = np.maximum(d, 0.0)
 
@@ -123,7 +126,7 @@ class Smoothers:
         self.rss0 = fold_sum(((z3 - np.matmul(j, self._x(self.y))) ** 2).reshape(len(z3), -1))
 
     def _x(self, w: np.ndarray) -> np.ndarray:
-        return _tri_solve(self.r, np.matmul(self.u, w))
+        return np.matmul(self.r_inv, np.matmul(self.u, w))
 
     def _shrink(self, lam: np.ndarray) -> np.ndarray:
         """1 / (1 + lam d): lam (B,) or (B, L) -> (B, q) or (B, L, q)."""
