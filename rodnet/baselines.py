@@ -93,6 +93,37 @@ def direct_kappa0(fit: ThetaFit | CurveFit, eta: float, n_nodes: int, effects=(G
     return torch.from_numpy(fit.theta(s, 1) - eta * _hanging_moment(fit, s, effects))
 
 
+def direct_kappa0_batch(fits: list[CurveFit], etas, n_nodes: int, effects=(Gravity(),)) -> list[torch.Tensor]:
+    """`direct_kappa0` of many smooth fits at once, eta per fit: kappa0 (N,) float64 each.
+
+    Fits of one basis and length share their basis matrices on the nodes and the moment's quadrature
+    (memoised), so theta and theta' of all of them are one stacked product each."""
+    etas = np.asarray(etas, dtype=np.float64).reshape(-1)
+    groups: dict = {}
+    for i, f in enumerate(fits):
+        groups.setdefault((f.basis.key, float(f.length)), []).append(i)
+    out: list = [None] * len(fits)
+    for (_, length), idx in groups.items():
+        basis = fits[idx[0]].basis
+        coef = np.stack([fits[i].coef for i in idx])[:, :, None]
+        s = np.linspace(0.0, length, n_nodes)
+        quad = _moment_quadrature(s.tobytes(), length)
+        t = quad.nodes
+
+        def theta(at, nu=0, coef=coef, basis=basis, length=length):
+            return np.matmul(basis.matrix(np.clip(at / length, 0.0, 1.0), nu), coef)[:, :, 0] / length**nu
+
+        loads = [hanging_loads(effects, float(tip)) for tip in theta(np.array([length]))[:, 0]]
+        q, tips = loads[0][0], np.stack([load[1] for load in loads])
+        th = theta(t)
+        nx, ny = q[0] * (length - t) + tips[:, :1], q[1] * (length - t) + tips[:, 1:]
+        cum = quad.cumulative(nx * np.sin(th) - ny * np.cos(th))
+        kappa0 = theta(s, 1) + etas[idx, None] * (cum[:, -1:] - cum[:, :-1])
+        for i, k in zip(idx, kappa0):
+            out[i] = torch.from_numpy(k)
+    return out
+
+
 def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int | None = None,
                    fit: ThetaFit | CurveFit | None = None, degrees=None, effects=(Gravity(),)) -> torch.Tensor:
     """The direct statics inverse (docs/physics.md §3): kappa0 (N,) float64 on N uniform nodes over [0, S],

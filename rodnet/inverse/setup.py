@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..baselines import direct_kappa0, theory_kappa0, theory_kappa0_batch
+from ..baselines import direct_kappa0, direct_kappa0_batch, theory_kappa0, theory_kappa0_batch
 from ..gradients import GRADIENTS
 from ..scene import Gravity
 from ..surrogates import SURROGATES
@@ -116,22 +116,41 @@ def _measurement(target: Target) -> tuple:
 
 def prefit(targets: list[Target], etas, init: str, baselines: bool, branch: str, theory_degree: int,
            n_nodes: int, cache: dict, effects=(Gravity(),)) -> None:
-    """What `prepare` would compute one target at a time, batched over the targets, where it finds it:
-    - the fixed-placement fits (`rodnet.targets.curvefit.fit_targets`), cached on the targets, each the one
-      `fit_target` gives alone;
-    - the theory baseline of the targets whose rod the data fix (known length and clamp angle, exact s):
-      its theta fits (`fit_theta_tangents`) and kappa0 (`theory_kappa0_batch`) in `cache`, each the one alone
-      to round-off. A group whose batch fails is left to `prepare`, which says why per target."""
-    ok = [i for i, t in enumerate(targets) if np.isfinite(t.points).all() and np.isfinite(t.s).all()]
-    wanted = baselines or init == "direct" or branch == "target"
-    fit_targets([targets[i] for i in ok if not targets[i].needs_placement and (wanted or not targets[i].theta0_known)])
-    if not (baselines or init == "theory"):
-        return
+    """What `prepare` computes one target at a time, batched over the targets whose rod the data fix (exact s
+    and a known length), and left where `prepare` finds it:
+    - their fits (`rodnet.targets.curvefit.fit_targets`), cached on the targets, each the one `fit_target`
+      gives alone;
+    - the direct baseline and the first shape from those fits (`direct_kappa0_batch`), and, where the clamp
+      angle is known too, the theory baseline (`fit_theta_tangents`, `theory_kappa0_batch`), in `cache`,
+      each the one alone to round-off. A group whose batch fails is left to `prepare`, which says why."""
+    fixed = [i for i, t in enumerate(targets) if np.isfinite(t.points).all() and np.isfinite(t.s).all()
+             and not t.needs_placement]
+    kinds = {init, "theory", "direct"} if baselines else {init}
+    if not ("direct" in kinds or branch == "target"):
+        fixed = [i for i in fixed if not targets[i].theta0_known]
+    fits = fit_targets([targets[i] for i in fixed])
+    keys = {i: _measurement(targets[i]) for i in fixed}
+    if "direct" in kinds:  # the direct baseline and the guess read the fit alone
+        todo = [(i, f) for i, f in zip(fixed, fits) if ("direct", keys[i], etas[i]) not in cache]
+        for (i, _), k0 in zip(todo, direct_kappa0_batch([f for _, f in todo], [etas[i] for i, _ in todo],
+                                                        n_nodes, effects)):
+            cache[("direct", keys[i], etas[i])] = k0
+    if branch == "target":
+        for i, f in zip(fixed, fits):
+            cache[("guess", keys[i])] = np.asarray(f.theta(np.linspace(0.0, f.length, n_nodes)), dtype=float)
+    if "theory" in kinds:  # the theory baseline reads the target, which prepare changes unless theta0 is known
+        _theory_batch([i for i in fixed if targets[i].theta0_known], targets, keys, etas, theory_degree, n_nodes,
+                      cache, effects)
+
+
+def _theory_batch(rows, targets, keys, etas, theory_degree, n_nodes, cache, effects) -> None:
+    """The theory baseline of targets[rows] (exact, strictly increasing s; known length and clamp angle),
+    batched over those measured at the same s: its theta fits and kappa0 in `cache`, as `prepare` keys them."""
     groups: dict = {}
-    for i in ok:
+    for i in rows:
         t = targets[i]
-        key = ("theory", _measurement(t), theory_degree)
-        if not t.needs_placement and t.theta0_known and np.all(np.diff(t.s) > 0) and (key, etas[i]) not in cache:
+        key = ("theory", keys[i], theory_degree)
+        if np.all(np.diff(t.s) > 0) and (key, etas[i]) not in cache:
             groups.setdefault((t.s.tobytes(), float(t.length)), {}).setdefault(key, []).append(i)
     for group in groups.values():
         first = [targets[idx[0]] for idx in group.values()]
@@ -196,10 +215,11 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                 if tk not in cache:
                     t = _strictly_increasing(target)
                     cache[tk] = fit_theta_tangent(t.points, t.s, t.length, theory_degree, t.theta0)
-                base[kind] = cache[(tk, eta)] if (tk, eta) in cache else \
+                base[kind] = cache[(tk, eta)].clone() if (tk, eta) in cache else \
                     theory_kappa0(cache[tk], eta, n_nodes, effects=effects)
             elif kind == "direct":
-                base[kind] = direct_kappa0(theta_fit, eta, n_nodes, effects)
+                dk = ("direct", key, eta)
+                base[kind] = cache[dk].clone() if dk in cache else direct_kappa0(theta_fit, eta, n_nodes, effects)
             else:
                 base[kind] = torch.zeros(n_nodes, dtype=torch.float64)
         except (ValueError, np.linalg.LinAlgError) as err:
@@ -219,7 +239,8 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
         target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
     guess = None
     if branch == "target" and theta_fit is not None:
-        guess = np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
+        guess = cache[("guess", key)].copy() if ("guess", key) in cache else \
+            np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
         if not np.isfinite(guess).all():
             guess = None
     return Prepared(target=target, eta=float(eta), placement=placement, init=init, base=base, weights=weights,

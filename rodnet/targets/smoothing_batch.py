@@ -144,6 +144,12 @@ class Smoothers:
         """Effective degrees of freedom per right-hand side at lam (B,) or (B, L)."""
         return fold_sum(self._shrink(lam))
 
+    def _rss_edf(self, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`rss` and `edf` at lam (B, L), from one shrink and one fold."""
+        s = self._shrink(lam)
+        total = fold_sum(np.stack(((1.0 - s) ** 2 * self.y2[:, None, :], s)))
+        return self.rss0[:, None] + total[0], total[1]
+
     def solve(self, lam: np.ndarray) -> np.ndarray:
         """x(lam (B,)): (B, q) for one right-hand side, else (B, q, k)."""
         x = self._x(self._shrink(lam)[:, :, None] * self.y)
@@ -151,14 +157,15 @@ class Smoothers:
 
     def _score(self, lam: np.ndarray, code: int, sigma: np.ndarray, gamma: float) -> np.ndarray:
         """The rule's score at lam (B, L), sigma (B,): UBRE, GCV (`Smoother.ubre`, `gcv`) or the discrepancy."""
+        rss, edf = self._rss_edf(lam)
         if code == RULE_CODES["gcv"]:
             n = self.m * self.k
-            dof = n - gamma * self.k * self.edf(lam)
-            return np.where(dof > 0, n * self.rss(lam) / np.maximum(dof, 1e-300) ** 2, np.inf)
+            dof = n - gamma * self.k * edf
+            return np.where(dof > 0, n * rss / np.maximum(dof, 1e-300) ** 2, np.inf)
         s2 = (sigma**2)[:, None]
         if code == RULE_CODES["ubre"]:
-            return self.rss(lam) + 2.0 * gamma * s2 * self.k * self.edf(lam)
-        return self.rss(lam) - s2 * (self.m * self.k - self.k * self.edf(lam))
+            return rss + 2.0 * gamma * s2 * self.k * edf
+        return rss - s2 * (self.m * self.k - self.k * edf)
 
     def grids(self) -> tuple[np.ndarray, np.ndarray]:
         """Each problem's lam grid (`Smoother.grid`), padded: log lam (B, L) and the grid lengths (B,);
