@@ -211,9 +211,8 @@ def _modes(fits: list[ThetaFit], etas: np.ndarray, modes: int | None) -> np.ndar
     out = np.zeros(len(fits), dtype=np.int64)
     for key, idx in _groups(fits).items():
         length, degree = key
-        coef = np.stack([fits[i].coef for i in idx])
         probe = np.linspace(0.0, length, 2001)
-        turning = np.abs(_theta_at(coef, probe, length, 1)).mean(1) * length  # total turning of each fit
+        turning = np.abs(_thetas([fits[i] for i in idx], probe, 1)).mean(1) * length  # each fit's total turning
         sqrt_load = np.sqrt(etas[idx] * length**3)
         out[idx] = [int(min(400, 40 + 2 * degree + 2 * t + 2 * w)) for t, w in zip(turning, sqrt_load)]
     return out
@@ -228,9 +227,13 @@ def _groups(fits, extra=None) -> dict:
     return groups
 
 
-def _theta_at(coef: np.ndarray, s: np.ndarray, length: float, k: int) -> np.ndarray:
-    """d^k theta / ds^k of B Legendre fits coef (B, d + 1) at s (m,): (B, m), through the memoised basis."""
-    return np.matmul(legendre_basis(s, length, coef.shape[1] - 1, k), coef[:, :, None])[:, :, 0]
+def _thetas(fits: list, s: np.ndarray, k: int) -> np.ndarray:
+    """d^k theta / ds^k of B fits of one length and degree at s (m,): (B, m); `ThetaFit`s (Legendre series)
+    through the memoised basis, anything else with .theta(s, derivative) one at a time."""
+    if all(isinstance(f, ThetaFit) for f in fits):
+        coef = np.stack([f.coef for f in fits])[:, :, None]
+        return np.matmul(legendre_basis(s, fits[0].length, fits[0].degree, k), coef)[:, :, 0]
+    return np.stack([np.asarray(f.theta(s, k), dtype=np.float64) for f in fits])
 
 
 def theory_kappa0_batch(fits: list[ThetaFit], etas, n_nodes: int, modes: int | None = None,
@@ -247,23 +250,22 @@ def theory_kappa0_batch(fits: list[ThetaFit], etas, n_nodes: int, modes: int | N
         chunk = max(1, THEORY_CHUNK // (4 * p * p))  # the stacked problems' size in floats, at most about this
         for k in range(0, len(idx), chunk):
             rows = idx[k:k + chunk]
-            coef = np.stack([fits[i].coef for i in rows])
-            for i, kappa0 in zip(rows, _theory_group(coef, etas[rows], length, p, n_nodes, regularization,
-                                                     effects)):
+            for i, kappa0 in zip(rows, _theory_group([fits[i] for i in rows], etas[rows], length, p, n_nodes,
+                                                     regularization, effects)):
                 out[i] = torch.from_numpy(kappa0)
     return out
 
 
-def _theory_group(coef, etas, length, p, n_nodes, regularization, effects) -> np.ndarray:
-    """`theory_kappa0_batch` for B fits coef (B, d + 1) of one length with p modes: kappa0 (B, N)."""
+def _theory_group(fits, etas, length, p, n_nodes, regularization, effects) -> np.ndarray:
+    """`theory_kappa0_batch` for B fits of one length and degree with p modes: kappa0 (B, N)."""
     m = 3 * p
     sc = 0.5 * length * (1.0 - np.cos(np.pi * (np.arange(m) + 0.5) / m))  # Chebyshev points in (0, S)
-    th = [_theta_at(coef, sc, length, k) for k in range(5)]  # (B, m) each
+    th = [_thetas(fits, sc, k) for k in range(5)]  # (B, m) each
     b0, b1, b2 = (legendre_basis(sc, length, p - 1, k) for k in range(3))
     t1, t2 = th[1][:, :, None], th[2][:, :, None]
     op = t1 * b2 - t2 * b1 + t1**3 * b0  # (B, m, p)
     ends = np.array([0.0, length])
-    th_ends = np.stack([_theta_at(coef, ends, length, k) for k in range(3)])  # (3, B, 2)
+    th_ends = np.stack([_thetas(fits, ends, k) for k in range(3)])  # (3, B, 2)
     loads = [hanging_loads(effects, float(tip)) for tip in th_ends[0, :, 1]]
     qx, qy = loads[0][0]
     tip = np.stack([load[1] for load in loads])  # (B, 2)
@@ -279,7 +281,7 @@ def _theory_group(coef, etas, length, p, n_nodes, regularization, effects) -> np
     ny = qy * (length - ends)[None, :] + tip[:, 1:]
     bc_rhs = th_ends[2] - etas[:, None] * (nx * np.sin(th_ends[0]) - ny * np.cos(th_ends[0]))
     bc_w = 1e3 * np.abs(bc_op).max()
-    nb = len(coef)
+    nb = len(fits)
     a = np.concatenate((op, np.broadcast_to(bc_w * bc_op, (nb, 2, p)),
                         np.broadcast_to(regularization * np.eye(p), (nb, p, p))), axis=1)
     b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros((nb, p))), axis=1)
