@@ -79,8 +79,12 @@ class BSplineBasis:
         return BSpline(self.knots, coef, 3, extrapolate=False)(np.clip(u, 0.0, 1.0), nu)
 
     def penalty(self, order: int | None = None) -> np.ndarray:
-        d = np.diff(np.eye(self.size), n=order or self.penalty_order, axis=0)
+        d = self.penalty_factor(order)
         return d.T @ d
+
+    def penalty_factor(self, order: int | None = None) -> np.ndarray:
+        """F with penalty() = F^T F: the difference matrix."""
+        return np.diff(np.eye(self.size), n=order or self.penalty_order, axis=0)
 
     def panels(self, at_least: int) -> int:
         """A panel count >= at_least whose edges include every knot (the integrand is smooth per panel)."""
@@ -112,8 +116,20 @@ class LegendreBasis:
         """int_0^1 (d^order theta / du^order)^2 du as c^T P c, exact (Gauss with degree + 1 nodes); read-only."""
         return _legendre_penalty(self.degree, order or self.penalty_order)
 
+    def penalty_factor(self, order: int | None = None) -> np.ndarray:
+        """F with penalty() = F^T F: the derivative at the Gauss nodes times the root of their weights."""
+        return _legendre_penalty_factor(self.degree, order or self.penalty_order)
+
     def panels(self, at_least: int) -> int:
         return int(at_least)
+
+
+@lru_cache(maxsize=64)
+def _legendre_penalty_factor(degree: int, order: int) -> np.ndarray:
+    x, w = np.polynomial.legendre.leggauss(degree + 1)
+    f = np.sqrt(0.5 * w)[:, None] * LegendreBasis(degree).matrix(0.5 * (x + 1.0), order)
+    f.setflags(write=False)
+    return f
 
 
 @lru_cache(maxsize=64)
@@ -151,6 +167,15 @@ def _setup(key: tuple, panels: int, clamped: bool):
         if isinstance(arr, np.ndarray):
             arr.setflags(write=False)
     return basis, grid, unit, t_map, pen
+
+
+@lru_cache(maxsize=32)
+def _penalty_factor(key: tuple, panels: int, clamped: bool) -> np.ndarray:
+    """F t_map: the factor of `_setup`'s penalty (t_map^T P t_map = (F t_map)^T (F t_map)); read-only."""
+    basis, _, _, t_map, _ = _setup(key, panels, clamped)
+    factor = basis.penalty_factor() @ t_map
+    factor.setflags(write=False)
+    return factor
 
 
 @lru_cache(maxsize=32)
@@ -321,17 +346,18 @@ def default_degree(n_points: int) -> int:
     return int(min(MAX_DEGREE, max(2, n_points // 3)))
 
 
-def _gauss_newton(linearise, x, aux, pen, sigma, rule, max_iter, tol, valid=lambda x: True):
+def _gauss_newton(linearise, x, aux, pen, sigma, rule, max_iter, tol, valid=lambda x: True, factor=None):
     """Penalised Gauss-Newton: lam chosen on each linearised problem, step halving on the penalised objective.
 
-    linearise(x, aux) -> (rho (m,), jr (m, q), aux); returns x, aux, rho, lam, edf, iterations.
+    linearise(x, aux) -> (rho (m,), jr (m, q), aux); returns x, aux, rho, lam, edf, iterations. factor: pen's,
+    when known (`Smoother`).
     Converged when the linearised problem predicts a decrease of at most tol times the objective (why not
     the realised decrease: lam moves a little with every linearisation, which makes the realised one noisy).
     """
     rho, jr, aux = linearise(x, aux)
     lam, edf, it = 0.0, float(len(x)), 0
     for it in range(1, max_iter + 1):
-        sm = Smoother(jr, jr @ x - rho, pen, center=x)
+        sm = Smoother(jr, jr @ x - rho, pen, center=x, factor=factor)
         lam = sm.choose(sigma, rule)
         edf = float(sm.edf(lam))
         x_new = sm.solve(lam)
@@ -479,17 +505,19 @@ def _mean_over_points(a: np.ndarray) -> np.ndarray:
     return (fold_sum(np.moveaxis(a, 1, -1)) / a.shape[1])[:, None]
 
 
-def _quad(x: np.ndarray, pen: np.ndarray) -> np.ndarray:
-    """x_b^T P x_b for x (B, q): (B,)."""
-    return fold_sum(_bmv(pen, x) * x)
+def _quad(x: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """x_b^T P x_b = |F x_b|^2 for x (B, q): (B,)."""
+    fx = _bmv(factor, x)
+    return fold_sum(fx * fx)
 
 
-def _gauss_newton_batch(linearise, x, pen, sigma, codes, max_iter, tol):
+def _gauss_newton_batch(linearise, x, factor, sigma, codes, max_iter, tol):
     """`_gauss_newton` for B problems at once, each with its own lam, step halving and stop.
 
-    linearise(x (b, q), rows (b,)) -> rho (b, m), jr (b, m, q) for the problems `rows`; x (B, q); sigma (B,)
-    (nan: unknown); codes (B,) the lam rules (`smoothing_batch.rule_codes`). A problem that has stopped is
-    never computed on again, so each one's iterates are those it would have alone.
+    linearise(x (b, q), rows (b,)) -> rho (b, m), jr (b, m, q) for the problems `rows`; x (B, q); factor
+    (r, q) the penalty's (`Smoothers`); sigma (B,) (nan: unknown); codes (B,) the lam rules
+    (`smoothing_batch.rule_codes`). A problem that has stopped is never computed on again, so each one's
+    iterates are those it would have alone.
     Returns x, rho, jr (at the final x), lam, edf, iterations (per problem).
     """
     nb, q = x.shape
@@ -502,12 +530,12 @@ def _gauss_newton_batch(linearise, x, pen, sigma, codes, max_iter, tol):
             break
         its[active] = it
         xa, ra, ja = x[active], rho[active], jr[active]
-        sm = Smoothers(ja, _bmv(ja, xa) - ra, pen, center=xa)
+        sm = Smoothers(ja, _bmv(ja, xa) - ra, factor, center=xa)
         la = sm.choose(sigma[active], codes[active])
         lam[active], edf[active] = la, sm.edf(la)
         x_new = sm.solve(la)
-        obj = fold_sum(ra * ra) + la * _quad(xa, pen)
-        predicted = obj - sm.rss(la) - la * _quad(x_new, pen)
+        obj = fold_sum(ra * ra) + la * _quad(xa, factor)
+        predicted = obj - sm.rss(la) - la * _quad(x_new, factor)
         go = predicted > tol * obj
         rows, x0, obj0, la = active[go], xa[go], obj[go], la[go]
         step = x_new[go] - x0
@@ -516,7 +544,7 @@ def _gauss_newton_batch(linearise, x, pen, sigma, codes, max_iter, tol):
             xt = x0[trying] + step[trying]
             rt, jt = linearise(xt, rows[trying])
             ok = np.isfinite(rt).all(1)
-            ok &= np.where(ok, fold_sum(rt * rt) + la[trying] * _quad(xt, pen), np.inf) <= obj0[trying]
+            ok &= np.where(ok, fold_sum(rt * rt) + la[trying] * _quad(xt, factor), np.inf) <= obj0[trying]
             done = trying[ok]
             x[rows[done]], rho[rows[done]], jr[rows[done]] = xt[ok], rt[ok], jt[ok]
             accepted[done] = True
@@ -563,7 +591,7 @@ def _smooth_angles_batch(pts, u, theta0, sigma, at, free_origin) -> np.ndarray:
     (nan: unknown)."""
     basis = LegendreBasis(default_degree(pts.shape[1]) + 1)
     _, t_map = _clamp_map(basis, None if free_origin else 0.0)  # free_origin: x(0), y(0) fitted too
-    sm = Smoothers.shared(basis.matrix(u) @ t_map, pts, t_map.T @ basis.penalty(basis.penalty_order + 1) @ t_map)
+    sm = Smoothers.shared(basis.matrix(u) @ t_map, pts, basis.penalty_factor(basis.penalty_order + 1) @ t_map)
     coef = np.matmul(t_map, sm.solve(sm.choose(sigma, rule_codes(sigma, None))))  # (B, nb, 2)
     d = np.matmul(basis.matrix(at, 1), coef)
     angles = np.unwrap(np.arctan2(d[:, :, 1], d[:, :, 0]), axis=1)
@@ -643,7 +671,7 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
     codes = rule_codes(sigma, rule)
     u = np.ascontiguousarray(np.clip(s / big_l, 0.0, 1.0))
     clamped = theta0 is not None
-    basis, _, unit, t_map, pen = _setup(key, panels, clamped)
+    basis, _, unit, t_map, _ = _setup(key, panels, clamped)
     offset = unit[None, :] * (theta0[:, None] if clamped else np.zeros((nb, 1)))  # (B, nb)
     # G exact at the stations: clean points fit to round-off
     grid = _fixed_grid(key, panels, clamped, u.tobytes())
@@ -662,7 +690,8 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
             r, j = r - _mean_over_points(r), j - _mean_over_points(j)
         return r.reshape(len(x), 2 * n), j.reshape(len(x), 2 * n, -1)
 
-    x, rho, jr, lam, edf, its = _gauss_newton_batch(linearise, x, pen, sigma, codes, max_iter, tol)
+    x, rho, jr, lam, edf, its = _gauss_newton_batch(linearise, x, _penalty_factor(key, panels, clamped), sigma,
+                                                    codes, max_iter, tol)
     if basis.kind == "legendre":
         ks = _truncations(jr, x, rho, edf, sigma)
         ks[codes == RULE_CODES["discrepancy"]] = 0
@@ -674,7 +703,7 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
                 return linearise(np.concatenate((xk, np.zeros((len(xk), q - k))), axis=1), rows[sub], k)
 
             xk, rho_k, _, lam_k, edf_k, its_k = _gauss_newton_batch(
-                linearise_k, x[rows, :k], np.zeros((k, k)), sigma[rows], codes[rows], max_iter, tol)
+                linearise_k, x[rows, :k], np.zeros((0, k)), sigma[rows], codes[rows], max_iter, tol)
             x[rows] = np.concatenate((xk, np.zeros((len(rows), q - k))), axis=1)
             rho[rows], lam[rows], edf[rows], its[rows] = rho_k, lam_k, edf_k, its[rows] + its_k
     rss = fold_sum(rho * rho)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import eigh, qr, solve_triangular
+from scipy.linalg import eigh, qr, solve_triangular, svd
 
 GCV_GAMMA = 1.4
 RIDGE = 1e-12  # the ridge's weight relative to J's mean squared column norm
@@ -48,11 +48,15 @@ class Smoother:
         j: (m, q) design matrix; z: (m,) or (m, k) data; pen: (q, q) positive semi-definite penalty.
         center: (q,) or (q, k) where the tiny ridge pulls x (default 0); a Gauss-Newton step passes its
             current iterate, so that the ridge damps the step, not the solution.
+        factor: (r, q) with pen = F^T F, when known: d and u then come from the SVD of F R^-1, which keeps the
+            smallest non-zero d that an eigen-decomposition of R^-T P R^-1 loses to round-off
+            (`rodnet.targets.smoothing_batch` says why that matters).
     Attributes: d (q,) the penalty's eigenvalues in the fit's metric, y (q, k) the data's coordinates, rss0
     the unpenalised residual sum of squares, m rows, k right-hand sides.
     """
 
-    def __init__(self, j: np.ndarray, z: np.ndarray, pen: np.ndarray, center: np.ndarray | None = None):
+    def __init__(self, j: np.ndarray, z: np.ndarray, pen: np.ndarray, center: np.ndarray | None = None,
+                 factor: np.ndarray | None = None):
         j = np.asarray(j, dtype=np.float64)
         z = np.asarray(z, dtype=np.float64)
         z2 = z.reshape(len(z), -1)
@@ -69,10 +73,15 @@ class Smoother:
             aug[self.m:, q:] = root * np.asarray(center, dtype=np.float64).reshape(q, self.k)
         r_full = qr(aug, mode="r", check_finite=False)[0]
         self.r, qtz = r_full[:q, :q], r_full[:q, q:]
-        half = solve_triangular(self.r, pen, trans="T", check_finite=False)  # R^-T P
-        m_pen = solve_triangular(self.r, half.T, trans="T", check_finite=False)  # R^-T P R^-1
-        d, self.u = eigh(0.5 * (m_pen + m_pen.T), check_finite=False)
-        self.d = np.maximum(d, 0.0)
+        if factor is not None:  # (F R^-1)^T (F R^-1) = R^-T P R^-1
+            _, sv, vt = svd(solve_triangular(self.r, factor.T, trans="T", check_finite=False).T,
+                            check_finite=False)
+            self.d, self.u = np.concatenate((sv**2, np.zeros(q - len(sv)))), vt.T
+        else:
+            half = solve_triangular(self.r, pen, trans="T", check_finite=False)  # R^-T P
+            m_pen = solve_triangular(self.r, half.T, trans="T", check_finite=False)  # R^-T P R^-1
+            d, self.u = eigh(0.5 * (m_pen + m_pen.T), check_finite=False)
+            self.d = np.maximum(d, 0.0)
         self.y = self.u.T @ qtz  # (q, k)
         self.y2 = (self.y**2).sum(1)
         # rss0 from the residual itself, not |z|^2 - |y|^2: near an exact fit (clean data, or z = J x - r of a

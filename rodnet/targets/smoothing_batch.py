@@ -1,10 +1,17 @@
 """`Smoother` over a batch of problems at once: B penalised least-squares problems that share the penalty.
 
-The problem b: x_b(lam) = argmin_x |J_b x - z_b|^2 + lam x^T P x, with J_b (m, q), z_b (m, k), P (q, q);
-the formulas, the ridge and the rules for lam are `rodnet.targets.smoothing`'s (its module docstring), per
-problem. Either every problem has its own J_b (`Smoothers(j, z, pen)`, j (B, m, q): the linearised problems of
-B Gauss-Newton fits), or all share one J (`Smoothers.shared(j, z, pen)`, j (m, q), z (B, m, k): B point sets
-at the same stations), whose decomposition is then done once.
+The problem b: x_b(lam) = argmin_x |J_b x - z_b|^2 + lam |F x|^2, with J_b (m, q), z_b (m, k) and the
+penalty P = F^T F given by its factor F (r, q); the formulas, the ridge and the rules for lam are
+`rodnet.targets.smoothing`'s (its module docstring), per problem. Either every problem has its own J_b
+(`Smoothers(j, z, factor)`, j (B, m, q): the linearised problems of B Gauss-Newton fits), or all share one J
+(`Smoothers.shared(j, z, factor)`, j (m, q), z (B, m, k): B point sets at the same stations), whose
+decomposition is then done once.
+
+Why the factor: R^-T P R^-1 = (F R^-1)^T (F R^-1), so its eigenvalues d are the squared singular values of
+F R^-1 and its eigenvectors their right singular vectors. An eigen-decomposition of the product itself (as
+`Smoother` does) loses the smallest non-zero d to round-off of the largest, since they span ~1e17 for the
+fits' Legendre penalties; those set the top of the lam grid and the smoothest modes' shrinkage, so the lam
+chosen would follow the round-off. The SVD of F R^-1 keeps them to ~1e-7.
 
 Why a batch: the problems are tiny (q ~ 35), so one at a time their cost is Python's and LAPACK's call
 overhead; stacked, numpy and torch loop over them in C. Why it gives the same answer for problem b whatever
@@ -68,18 +75,18 @@ class Smoothers:
     """The Demmler-Reinsch forms of B penalised least-squares problems (module docstring).
 
     Args:
-        j: (B, m, q) design matrices; z: (B, m) or (B, m, k) data; pen: (q, q) positive semi-definite penalty,
-            shared; center: (B, q) where the tiny ridge pulls each x (default 0), as in `Smoother`.
+        j: (B, m, q) design matrices; z: (B, m) or (B, m, k) data; factor: (r, q), the shared penalty
+            F^T F (zero or r = 0: none); center: (B, q) where the tiny ridge pulls each x (default 0), as in `Smoother`.
     Attributes: d (B, q) or (1, q) the penalty's eigenvalues in each fit's metric, y (B, q, k) the data's
     coordinates, y2 (B, q), rss0 (B,) the unpenalised residual sums of squares, m rows, k right-hand sides.
     """
 
-    def __init__(self, j: np.ndarray, z: np.ndarray, pen: np.ndarray, center: np.ndarray | None = None):
+    def __init__(self, j: np.ndarray, z: np.ndarray, factor: np.ndarray, center: np.ndarray | None = None):
         j, z = np.asarray(j, dtype=np.float64), np.asarray(z, dtype=np.float64)
         z3 = z.reshape(z.shape[0], z.shape[1], -1)
-        if j.ndim != 3 or z3.shape[:2] != j.shape[:2] or pen.shape != (j.shape[2], j.shape[2]):
-            raise ValueError(f"j must be (B, m, q), z (B, m) or (B, m, k) and pen (q, q), got {j.shape}, "
-                             f"{z.shape} and {pen.shape}")
+        if j.ndim != 3 or z3.shape[:2] != j.shape[:2] or factor.ndim != 2 or factor.shape[1] != j.shape[2]:
+            raise ValueError(f"j must be (B, m, q), z (B, m) or (B, m, k) and factor (r, q), got {j.shape}, "
+                             f"{z.shape} and {factor.shape}")
         nb, self.m, q = j.shape
         self.k = z3.shape[2]
         root = np.sqrt(RIDGE * np.maximum(fold_sum((j**2).reshape(nb, -1)) / q, 1e-300))  # (B,), as Smoother's
@@ -90,12 +97,12 @@ class Smoothers:
             aug[:, self.m:, q:] = root[:, None, None] * np.asarray(center, dtype=np.float64).reshape(nb, q, self.k)
         r_full = np.linalg.qr(aug, mode="r")
         self.r_inv, qtz = _inverse(r_full[:, :q, :q]), r_full[:, :q, q:]
-        self._decompose(pen, nb)
+        self._decompose(factor, nb)
         self.y = np.matmul(self.u.transpose(0, 2, 1), qtz)  # (B, q, k)
         self._finish(j, z3)
 
     @classmethod
-    def shared(cls, j: np.ndarray, z: np.ndarray, pen: np.ndarray) -> Smoothers:
+    def shared(cls, j: np.ndarray, z: np.ndarray, factor: np.ndarray) -> Smoothers:
         """B problems with one design matrix j (m, q), data z (B, m) or (B, m, k): one QR and one eigh."""
         j, z = np.asarray(j, dtype=np.float64), np.asarray(z, dtype=np.float64)
         z3 = z.reshape(z.shape[0], z.shape[1], -1)
@@ -105,20 +112,22 @@ class Smoothers:
         root = math.sqrt(RIDGE * max(float((j**2).sum()) / q, 1e-300))
         qm, r = np.linalg.qr(np.vstack((j, root * np.eye(q))))
         self.r_inv = _inverse(r[None])
-        self._decompose(pen, 1)
+        self._decompose(factor, 1)
         self.y = np.matmul((qm[: self.m] @ self.u[0]).T, z3)  # (B, q, k): U^T Q^T z (the ridge rows' data is 0)
         self._finish(np.broadcast_to(j, (len(z3), *j.shape)), z3)
         return self
 
-    def _decompose(self, pen: np.ndarray, nb: int) -> None:
-        """d, u: the eigen-decomposition of R^-T P R^-1, per problem (none needed for a zero penalty)."""
-        q = pen.shape[0]
-        if not pen.any():  # unpenalised (a truncated series): d = 0, and any orthonormal u; take I
+    def _decompose(self, factor: np.ndarray, nb: int) -> None:
+        """d, u: the eigen-decomposition of R^-T P R^-1, per problem, from the SVD of F R^-1 (module
+        docstring; none needed for a zero penalty)."""
+        q = factor.shape[1]
+        if not factor.any():  # unpenalised (a truncated series): d = 0, and any orthonormal u; take I
             self.d, self.u = np.zeros((nb, q)), np.broadcast_to(np.eye(q), (nb, q, q))
             return
-        m_pen = np.matmul(self.r_inv.transpose(0, 2, 1), np.matmul(pen, self.r_inv))  # R^-T P R^-1
-        d, self.u = np.linalg.eigh(0.5 * (m_pen + m_pen.transpose(0, 2, 1)))
-        self.d = np.maximum(d, 0.0)
+        _, sv, vt = np.linalg.svd(np.matmul(factor, self.r_inv), full_matrices=True)
+        d = np.zeros((len(sv), q))
+        d[:, : sv.shape[1]] = sv**2  # r < q: the remaining right singular vectors are unpenalised
+        self.d, self.u = d, vt.transpose(0, 2, 1)
 
     def _finish(self, j: np.ndarray, z3: np.ndarray) -> None:
         self.y2 = fold_sum(self.y**2)
