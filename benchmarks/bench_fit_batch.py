@@ -2,8 +2,10 @@
 
 The question: how far do the batched fixed-placement fits (`rodnet.targets.curvefit.fit_targets`, what a
 design of many targets runs) lie from the same fits computed one target at a time
-(`rodnet.targets.fit_reference.fit_fixed_reference`, the fit as it was before batching), and do the designs
-built on them score alike? The answer's page: docs/results/cost.md ("Batched fits and the reference").
+(`rodnet.targets.fit_reference.fit_fixed_reference`), with the same decomposition of each smoothing problem
+(the SVD of F R^-1, "accurate") and with the one the fit used before batching (the eigh of R^-T P R^-1,
+"eigh"), and do the designs built on them score alike? The answer's page: docs/results/cost.md ("Batched
+fits and the reference").
 
 Targets: `measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k)`, k = 0..n-1, in four variants:
 sigma known (the default protocol), sigma unknown, theta0 unknown (sigma known), and clean points (sigma = 0).
@@ -59,10 +61,10 @@ def objective(fit) -> float:
     return fit.rss + fit.lam * float(fit.coef @ fit.basis.penalty() @ fit.coef)
 
 
-def compare(n: int, variant: str) -> list:
+def compare(n: int, variant: str, accurate: bool = True) -> list:
     ts = targets(n, variant)
     batched = fit_targets(ts)
-    reference = [fit_fixed_reference(t) for t in targets(n, variant)]
+    reference = [fit_fixed_reference(t, accurate) for t in targets(n, variant)]
     s = np.linspace(0.0, 1.0, 2001)
     rss = [abs(b.rss - r.rss) / r.rss for b, r in zip(batched, reference)]
     obj = [abs(objective(b) - objective(r)) / objective(r) for b, r in zip(batched, reference)]
@@ -71,7 +73,8 @@ def compare(n: int, variant: str) -> list:
     dk = [float((direct_kappa0(b, ETA, 201) - direct_kappa0(r, ETA, 201)).abs().max())
           for b, r in zip(batched, reference)]
     steps = sum(b.iterations != r.iterations for b, r in zip(batched, reference))
-    return [variant, f"{np.median(rss):.1e} / {max(rss):.1e}", f"{np.median(obj):.1e} / {max(obj):.1e}",
+    return [variant, "accurate" if accurate else "eigh", f"{np.median(rss):.1e} / {max(rss):.1e}",
+            f"{np.median(obj):.1e} / {max(obj):.1e}",
             f"{np.median(dth):.1e} / {max(dth):.1e}", f"{np.median(dth1):.1e} / {max(dth1):.1e}",
             f"{np.median(dk):.1e} / {max(dk):.1e}", f"{steps} of {n}"]
 
@@ -79,11 +82,11 @@ def compare(n: int, variant: str) -> list:
 def designs(n: int) -> list:
     """e / sigma and e_clean / sigma of the default design, with batched and with reference fits."""
     rows = []
-    for name in ("batched", "reference"):
+    for name in ("batched", "reference, accurate", "reference, eigh"):
         ts = targets(n, "sigma known")
-        if name == "reference":
+        if name != "batched":
             for t in ts:
-                cache_fit(t, fit_fixed_reference(t))
+                cache_fit(t, fit_fixed_reference(t, accurate=name.endswith("accurate")))
         res = rodnet.design(ts, ETA)
         e = np.array([r.e for r in res]) / SIGMA
         ec = np.array([r.e_clean for r in res]) / SIGMA
@@ -100,9 +103,9 @@ def main() -> None:
     torch.set_num_threads(1)
     print(f"bench_fit_batch: {args.n} random targets per variant, sigma = {SIGMA}, eta = {ETA}\n")
     print("Fits (median / max over the targets):\n")
-    print(markdown_table(["targets", "rss: rel. diff", "objective: rel. diff", "theta: max diff",
+    print(markdown_table(["targets", "reference", "rss: rel. diff", "objective: rel. diff", "theta: max diff",
                           "theta': max diff", "direct kappa0: max diff", "other step count"],
-                         [compare(args.n, v) for v in VARIANTS]))
+                         [compare(args.n, v) for v in VARIANTS] + [compare(args.n, v, False) for v in VARIANTS]))
     print("\nDesigns (`rodnet.design(targets, 10.0)`, sigma known):\n")
     print(markdown_table(["fits", "e/sigma median", "mean", "90th pct", "e_clean/sigma median", "mean",
                           "90th pct", "converged"], designs(args.n)))
