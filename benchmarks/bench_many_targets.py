@@ -9,9 +9,10 @@ same run. The targets: n = 150 is the paper's grid (eta in {5, 10, 15} x sigma i
 0..9; its 50 measurements are fitted once each, across eta); every other n is the random targets
 `measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k)`, k = 0..n-1, at eta = 10, each fitted
 afresh (new targets for every timed call, so no fit is reused from an earlier call). "defaults" is
-`rodnet.design(targets, eta)`; "lean" adds baselines=False, verify=False. "set-up" is the per-target set-up
-alone (`rodnet.inverse.setup.prepare`: the fit, the theory and direct baselines, the first shape, as the
-default design runs it), timed on fresh targets too; its share is of the defaults' time.
+`rodnet.design(targets, eta)`; "lean" adds baselines=False, verify=False. "set-up" is the set-up alone, as the
+default design runs it (`rodnet.inverse.setup.prefit`, batched over the targets: the fits, the theory and
+direct baselines, the first shapes; then `prepare` per target), timed on fresh targets too; its share is of
+the defaults' time.
 One thread (torch and BLAS); one timed call per cell (best of 3 for n = 1).
 """
 
@@ -32,7 +33,7 @@ from pathlib import Path
 import torch
 
 import rodnet
-from rodnet.inverse.setup import prepare
+from rodnet.inverse.setup import prefit, prepare
 from rodnet.targets import make_target, measure
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -59,11 +60,12 @@ def timed(fn, n: int) -> float:
 
 
 def setup_time(n: int) -> float:
-    """The per-target set-up of the default design, alone: `prepare` with design()'s defaults and its shared
-    fit cache."""
+    """The set-up of the default design, alone: `prefit` and `prepare` with design()'s defaults and its shared
+    cache."""
     def run():
         ts, etas = targets(n)
         cache = {}
+        prefit(ts, etas, "direct", True, "target", 11, 201, cache)
         for t, eta in zip(ts, etas):
             prepare(t, eta, "direct", "auto", None, True, 11, 201, 1.0, "target", lambda m: None, cache=cache)
     return timed(run, n)
