@@ -35,11 +35,12 @@ from scipy.interpolate import CubicSpline
 from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, solve
 from .targets.base import Target
-from .targets.curvefit import CurveFit, fit_curve, fit_target
+from .targets.curvefit import CurveFit, fit_curve, fit_target, fit_thetas
 from .targets.fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent, legendre_basis
 from .targets.geometry import Quadrature
 
 THETA_SOURCES = ("tangent", "positions")
+DIRECT_CHUNK = 128  # fits per pass of the batched direct baseline (its (chunk, quadrature nodes) arrays)
 THEORY_CHUNK = 2**22  # floats of stacked theory least-squares problems per pass (32 MiB)
 
 
@@ -103,24 +104,21 @@ def direct_kappa0_batch(fits: list[CurveFit], etas, n_nodes: int, effects=(Gravi
     for i, f in enumerate(fits):
         groups.setdefault((f.basis.key, float(f.length)), []).append(i)
     out: list = [None] * len(fits)
-    for (_, length), idx in groups.items():
-        basis = fits[idx[0]].basis
-        coef = np.stack([fits[i].coef for i in idx])[:, :, None]
+    for (_, length), group in groups.items():
         s = np.linspace(0.0, length, n_nodes)
         quad = _moment_quadrature(s.tobytes(), length)
         t = quad.nodes
-
-        def theta(at, nu=0, coef=coef, basis=basis, length=length):
-            return np.matmul(basis.matrix(np.clip(at / length, 0.0, 1.0), nu), coef)[:, :, 0] / length**nu
-
-        loads = [hanging_loads(effects, float(tip)) for tip in theta(np.array([length]))[:, 0]]
-        q, tips = loads[0][0], np.stack([load[1] for load in loads])
-        th = theta(t)
-        nx, ny = q[0] * (length - t) + tips[:, :1], q[1] * (length - t) + tips[:, 1:]
-        cum = quad.cumulative(nx * np.sin(th) - ny * np.cos(th))
-        kappa0 = theta(s, 1) + etas[idx, None] * (cum[:, -1:] - cum[:, :-1])
-        for i, k in zip(idx, kappa0):
-            out[i] = torch.from_numpy(k)
+        for k in range(0, len(group), DIRECT_CHUNK):
+            idx = group[k:k + DIRECT_CHUNK]
+            part = [fits[i] for i in idx]
+            loads = [hanging_loads(effects, float(tip)) for tip in fit_thetas(part, np.array([length]))[:, 0]]
+            q, tips = loads[0][0], np.stack([load[1] for load in loads])
+            th = fit_thetas(part, t)
+            nx, ny = q[0] * (length - t) + tips[:, :1], q[1] * (length - t) + tips[:, 1:]
+            cum = quad.cumulative(nx * np.sin(th) - ny * np.cos(th))
+            kappa0 = fit_thetas(part, s, 1) + etas[idx, None] * (cum[:, -1:] - cum[:, :-1])
+            for i, k0 in zip(idx, kappa0):
+                out[i] = torch.from_numpy(k0)
     return out
 
 

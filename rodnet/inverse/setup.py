@@ -19,7 +19,7 @@ from ..gradients import GRADIENTS
 from ..scene import Gravity
 from ..surrogates import SURROGATES
 from ..targets.base import Target
-from ..targets.curvefit import fit_target, fit_targets
+from ..targets.curvefit import fit_target, fit_targets, fit_thetas
 from ..targets.fit import fit_theta_tangent, fit_theta_tangents
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
@@ -135,9 +135,14 @@ def prefit(targets: list[Target], etas, init: str, baselines: bool, branch: str,
         for (i, _), k0 in zip(todo, direct_kappa0_batch([f for _, f in todo], [etas[i] for i, _ in todo],
                                                         n_nodes, effects)):
             cache[("direct", keys[i], etas[i])] = k0
-    if branch == "target":
+    if branch == "target":  # the first shape: theta of the fit on the nodes
+        groups: dict = {}
         for i, f in zip(fixed, fits):
-            cache[("guess", keys[i])] = np.asarray(f.theta(np.linspace(0.0, f.length, n_nodes)), dtype=float)
+            groups.setdefault((f.basis.key, f.length), []).append((i, f))
+        for (_, length), group in groups.items():
+            thetas = fit_thetas([f for _, f in group], np.linspace(0.0, length, n_nodes))
+            for (i, _), guess in zip(group, thetas):
+                cache[("guess", keys[i])] = guess
     if "theory" in kinds:  # the theory baseline reads the target, which prepare changes unless theta0 is known
         _theory_batch([i for i in fixed if targets[i].theta0_known], targets, keys, etas, theory_degree, n_nodes,
                       cache, effects)
@@ -175,13 +180,14 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     target's units; both baselines carry them (`rodnet.baselines`, a follower along the fit's tip tangent)."""
     cache = {} if cache is None else cache
     check_target(target, optimizer, placement, point_sigma)
+    needs_placement = target.needs_placement
     if placement == "auto":
-        placement = "project" if target.needs_placement else "fixed"
+        placement = "project" if needs_placement else "fixed"
     curve_fit, sigma_estimated = None, None
     length_source = "given" if target.length_known else "estimated"
     theta0_source = "given" if target.theta0_known else "estimated"
     key = _measurement(target)
-    if target.needs_placement or not target.theta0_known:
+    if needs_placement or not target.theta0_known:
         curve_fit = cache.get(("curve", key)) or cache.setdefault(("curve", key), fit_target(target))
         updates = {}
         if not target.length_known:

@@ -870,6 +870,16 @@ def fit_target(target) -> CurveFit:
     return fit
 
 
+def fit_thetas(fits: list[CurveFit], s: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """`CurveFit.theta(s, derivative)` of fits that share one basis and length: (B, m), one stacked product
+    through the basis matrix at s (memoised for a Legendre basis)."""
+    length = fits[0].length
+    if any(f.basis.key != fits[0].basis.key or f.length != length for f in fits):
+        raise ValueError("fit_thetas needs fits of one basis and length")
+    b = fits[0].basis.matrix(np.clip(np.asarray(s, dtype=np.float64) / length, 0.0, 1.0), derivative)
+    return np.matmul(b, np.stack([f.coef for f in fits])[:, :, None])[:, :, 0] / length**derivative
+
+
 def fit_targets(targets) -> list[CurveFit]:
     """`fit_target` for many targets at once, each fit the same as `fit_target` alone and cached alike.
 
@@ -882,7 +892,7 @@ def fit_targets(targets) -> list[CurveFit]:
         cached = t.meta.get("curve_fit")
         if cached is not None and cached[0] == key:
             fits[i] = cached[1]
-        elif t.needs_placement or not np.isfinite(t.points).all():
+        elif not key[-1] or not np.isfinite(t.points).all():  # key[-1]: not t.needs_placement
             fits[i] = fit_target(t)
         else:
             group = groups.setdefault((t.s.tobytes(), float(t.length), t.theta0_known), {})
@@ -891,9 +901,9 @@ def fit_targets(targets) -> list[CurveFit]:
         first = [targets[idx[0]] for idx in group.values()]
         t0 = first[0]
         batch = _fit_fixed_targets(first) if len(first) > 1 else [fit_target(t0)]
-        for idx, fit in zip(group.values(), batch):
+        for key, idx, fit in zip(group, group.values(), batch):
             for i in idx:
-                cache_fit(targets[i], fit)
+                targets[i].meta["curve_fit"] = (key, fit)  # cache_fit's, with the key already made
                 fits[i] = fit
     return fits
 
