@@ -79,9 +79,10 @@ def compare(n: int, variant: str, accurate: bool = True) -> list:
             f"{np.median(dk):.1e} / {max(dk):.1e}", f"{steps} of {n}"]
 
 
-def designs(n: int) -> list:
-    """e / sigma and e_clean / sigma of the default design, with batched and with reference fits."""
-    rows = []
+def designs(n: int) -> tuple[list, list]:
+    """e / sigma and e_clean / sigma of the default design, with batched and with reference fits; and the
+    paired differences (batched minus reference, per target): mean and its standard error."""
+    rows, scores = [], {}
     for name in ("batched", "reference, accurate", "reference, eigh"):
         ts = targets(n, "sigma known")
         if name != "batched":
@@ -93,7 +94,14 @@ def designs(n: int) -> list:
         rows.append([name, f"{np.median(e):.4f}", f"{e.mean():.4f}", f"{np.percentile(e, 90):.4f}",
                      f"{np.median(ec):.4f}", f"{ec.mean():.4f}", f"{np.percentile(ec, 90):.4f}",
                      sum(bool(r.converged) for r in res)])
-    return rows
+        scores[name] = (e, ec)
+    paired = []
+    for name in ("reference, accurate", "reference, eigh"):
+        de, dec = (scores["batched"][k] - scores[name][k] for k in (0, 1))
+        paired.append([f"batched - ({name})", f"{de.mean():+.4f} ± {de.std(ddof=1) / np.sqrt(n):.4f}",
+                       f"{dec.mean():+.4f} ± {dec.std(ddof=1) / np.sqrt(n):.4f}",
+                       f"{np.mean(dec > 1e-6):.2f} / {np.mean(dec < -1e-6):.2f}"])
+    return rows, paired
 
 
 def main() -> None:
@@ -107,8 +115,11 @@ def main() -> None:
                           "theta': max diff", "direct kappa0: max diff", "other step count"],
                          [compare(args.n, v) for v in VARIANTS] + [compare(args.n, v, False) for v in VARIANTS]))
     print("\nDesigns (`rodnet.design(targets, 10.0)`, sigma known):\n")
+    rows, paired = designs(args.n)
     print(markdown_table(["fits", "e/sigma median", "mean", "90th pct", "e_clean/sigma median", "mean",
-                          "90th pct", "converged"], designs(args.n)))
+                          "90th pct", "converged"], rows))
+    print("\nPer target, paired (mean ± standard error over the targets):\n")
+    print(markdown_table(["difference", "e/sigma", "e_clean/sigma", "e_clean higher / lower by > 1e-6"], paired))
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from .curvefit import (
     _penalty_factor,
     _setup,
     default_degree,
+    smooth_tangent_angles,
 )
 from .smoothing import Smoother
 
@@ -45,7 +46,8 @@ def fit_fixed_reference(target, accurate: bool = True, max_iter: int = 40, tol: 
     offset = unit * (0.0 if theta0 is None else float(theta0))
     grid = _fixed_grid(key, FIT_PANELS, theta0 is not None, np.ascontiguousarray(u).tobytes())
     at = grid.edge_index(u)
-    ang = _start_angles(pts, u, theta0, sigma, grid.nodes, accurate)
+    ang = _start_angles(pts, u, theta0, sigma, grid.nodes) if accurate else \
+        smooth_tangent_angles(pts, s, big_l, theta0, sigma, at=grid.nodes * big_l)
     sw = np.sqrt(grid.w)[:, None]
     x, *_ = np.linalg.lstsq(sw * grid.bx_q, sw[:, 0] * (ang - grid.basis_q @ offset), rcond=None)
 
@@ -73,12 +75,12 @@ def fit_fixed_reference(target, accurate: bool = True, max_iter: int = 40, tol: 
                     placement="fixed")
 
 
-def _start_angles(pts, u, theta0, sigma, at, accurate) -> np.ndarray:
-    """`curvefit.smooth_tangent_angles` at `at` (u), its smoother with the penalty's factor when accurate."""
+def _start_angles(pts, u, theta0, sigma, at) -> np.ndarray:
+    """`curvefit.smooth_tangent_angles` at `at` (u), its smoother decomposed through the penalty's factor."""
     basis = LegendreBasis(default_degree(len(pts)) + 1)
     _, t_map = _clamp_map(basis, 0.0)
     factor = basis.penalty_factor(basis.penalty_order + 1) @ t_map
-    sm = Smoother(basis.matrix(u) @ t_map, pts, factor.T @ factor, factor=factor if accurate else None)
+    sm = Smoother(basis.matrix(u) @ t_map, pts, factor.T @ factor, factor=factor)
     d = basis.matrix(at, 1) @ (t_map @ sm.solve(sm.choose(sigma)))
     angles = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
     if theta0 is not None:
