@@ -3,6 +3,8 @@
 One fit per target (cached on the target) estimates what the data leave open (docs/physics.md §5): the rod
 length, the clamp angle and sigma, and where the points sit; the same fit gives the direct baseline and the
 shape the first solve starts from. Placement "auto" picks "project" for chord-length or unknown-length targets.
+A design of many targets runs `prefit` first, which computes what it can of that for all the targets at once
+and leaves it where `prepare` finds it (docs/results/cost.md, "Many targets in one call").
 """
 
 from __future__ import annotations

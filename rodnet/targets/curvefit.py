@@ -31,6 +31,12 @@ normal projection of dGamma(s_i)/dc (at a foot the tangential residual and its d
 vanish: variable projection); after each step the stations move to the new feet by Newton steps along the
 curve. The last point, when the length is estimated, stays at s = L and keeps both residual components, which
 fixes L. Finally sigma_hat^2 = rss / (m - edf), edf the trace of the hat matrix.
+
+Many targets at once. The fixed placement is written for a stack of point sets measured at the same stations
+(`_fit_fixed`, `fit_targets`): every step of the fit above, batched over them (`Smoothers`, whose
+decomposition keeps the small eigenvalues the lam search needs, `rodnet.targets.smoothing_batch`), each
+point set's fit the same alone or in a batch, to the bit (docs/results/cost.md, "Many targets in one call").
+The projected placement fits one target at a time.
 """
 
 from __future__ import annotations

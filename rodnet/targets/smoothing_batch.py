@@ -15,8 +15,8 @@ chosen would follow the round-off. The SVD of F R^-1 keeps them to ~1e-7.
 
 Why a batch: the problems are tiny (q ~ 35), so one at a time their cost is Python's and LAPACK's call
 overhead; stacked, numpy and torch loop over them in C. Why it gives the same answer for problem b whatever
-else is in the batch: every operation acts on one problem's slice with the same shapes (stacked QR, eigh,
-triangular solves and matmuls, elementwise arithmetic and reductions along a problem's own axes), so a fit in
+else is in the batch: every operation acts on one problem's slice with the same shapes (stacked QR, inverse,
+SVD and matmuls, elementwise arithmetic, and sums by `fold_sum`), so a fit in
 a batch equals the same fit alone to the bit (tests/test_fit_batch.py), and a design of many targets equals
 each designed alone (docs/design.md §2). The lam search is vectorised over the problems: each one's grid is
 its own (padded with +inf scores), refined as `Smoother.choose` does.
@@ -34,11 +34,13 @@ RULE_CODES = {rule: i for i, rule in enumerate(RULES)}  # "ubre" 0, "gcv" 1, "di
 
 
 def _inverse(r: np.ndarray) -> np.ndarray:
-    """R^-1 of triangular R (B, q, q), stacked. Why one inverse and products rather than triangular solves:
-    R serves three solves per problem (the penalty's two sides and x), and numpy has no stacked triangular
-    solve; np.linalg.inv's LU of a triangular matrix does not pivot (the entries below the pivot are 0), so
-    it is the substitution itself. (torch's batched triangular solve rounds a problem differently with the
-    batch size, which would make a fit depend on its batch.)"""
+    """R^-1 of triangular R (B, q, q), stacked.
+
+    Why one inverse and products rather than triangular solves: R serves several solves per problem (F R^-1
+    and every x), and numpy has no stacked triangular solve; np.linalg.inv's LU of a triangular matrix does
+    not pivot (the entries below the pivot are 0), so it is the substitution itself. torch's batched
+    triangular solve rounds a problem differently with the batch size, which would make a fit depend on its
+    batch."""
     return np.linalg.inv(r)
 
 
@@ -103,7 +105,7 @@ class Smoothers:
 
     @classmethod
     def shared(cls, j: np.ndarray, z: np.ndarray, factor: np.ndarray) -> Smoothers:
-        """B problems with one design matrix j (m, q), data z (B, m) or (B, m, k): one QR and one eigh."""
+        """B problems with one design matrix j (m, q), data z (B, m) or (B, m, k): one QR and one SVD."""
         j, z = np.asarray(j, dtype=np.float64), np.asarray(z, dtype=np.float64)
         z3 = z.reshape(z.shape[0], z.shape[1], -1)
         self = cls.__new__(cls)
