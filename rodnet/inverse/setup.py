@@ -134,8 +134,11 @@ def prefit(targets: list[Target], etas, init: str, baselines: bool, branch: str,
     keys = {i: _measurement(targets[i]) for i in fixed}
     if "direct" in kinds:  # the direct baseline and the guess read the fit alone
         todo = [(i, f) for i, f in zip(fixed, fits) if ("direct", keys[i], etas[i]) not in cache]
-        for (i, _), k0 in zip(todo, direct_kappa0_batch([f for _, f in todo], [etas[i] for i, _ in todo],
-                                                        n_nodes, effects)):
+        try:
+            kappa0 = direct_kappa0_batch([f for _, f in todo], [etas[i] for i, _ in todo], n_nodes, effects)
+        except (ValueError, np.linalg.LinAlgError):
+            kappa0 = []
+        for (i, _), k0 in zip(todo, kappa0):
             cache[("direct", keys[i], etas[i])] = k0
     if branch == "target":  # the first shape: theta of the fit on the nodes
         groups: dict = {}
