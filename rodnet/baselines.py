@@ -255,13 +255,20 @@ def theory_kappa0_batch(fits: list[ThetaFit], etas, n_nodes: int, modes: int | N
 
 
 def _theory_group(fits, etas, length, p, n_nodes, regularization, effects) -> np.ndarray:
-    """`theory_kappa0_batch` for B fits of one length and degree with p modes: kappa0 (B, N)."""
-    m = 3 * p
+    """`theory_kappa0_batch` for B fits of one length and degree with p modes: kappa0 (B, N).
+
+    The least-squares problems are built in place as [A b] (B, 4 p + 2, p + 1): the collocation rows, each
+    scaled to unit size, the two boundary rows, the regularisation rows."""
+    m, nb = 3 * p, len(fits)
     sc = 0.5 * length * (1.0 - np.cos(np.pi * (np.arange(m) + 0.5) / m))  # Chebyshev points in (0, S)
     th = [_thetas(fits, sc, k) for k in range(5)]  # (B, m) each
     b0, b1, b2 = (legendre_basis(sc, length, p - 1, k) for k in range(3))
     t1, t2 = th[1][:, :, None], th[2][:, :, None]
-    op = t1 * b2 - t2 * b1 + t1**3 * b0  # (B, m, p)
+    aug = np.zeros((nb, m + 2 + p, p + 1))
+    op = aug[:, :m, :p]
+    np.multiply(t1, b2, out=op)
+    op -= t2 * b1
+    op += t1**3 * b0  # (B, m, p)
     ends = np.array([0.0, length])
     th_ends = np.stack([_thetas(fits, ends, k) for k in range(3)])  # (3, B, 2)
     loads = [hanging_loads(effects, float(tip)) for tip in th_ends[0, :, 1]]
@@ -273,21 +280,20 @@ def _theory_group(fits, etas, length, p, n_nodes, regularization, effects) -> np
            - etas[:, None] * (2.0 * g_t * th[1] ** 2 - g_n * th[2]))
     row = np.abs(op).max(axis=2)
     row = np.maximum(row, 1e-12 * row.max(axis=1, keepdims=True))
-    op, rhs = op / row[:, :, None], rhs / row
+    op /= row[:, :, None]
+    aug[:, :m, p] = rhs / row
     bc_op = legendre_basis(ends, length, p - 1)
     nx = qx * (length - ends)[None, :] + tip[:, :1]
     ny = qy * (length - ends)[None, :] + tip[:, 1:]
     bc_rhs = th_ends[2] - etas[:, None] * (nx * np.sin(th_ends[0]) - ny * np.cos(th_ends[0]))
     bc_w = 1e3 * np.abs(bc_op).max()
-    nb = len(fits)
-    a = np.concatenate((op, np.broadcast_to(bc_w * bc_op, (nb, 2, p)),
-                        np.broadcast_to(regularization * np.eye(p), (nb, p, p))), axis=1)
-    b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros((nb, p))), axis=1)
+    aug[:, m:m + 2, :p], aug[:, m:m + 2, p] = bc_w * bc_op, bc_w * bc_rhs
+    aug[:, m + 2:, :p] = regularization * np.eye(p)
     if regularization > 0:  # full rank: [A b] = Q R, c = R^-1 (Q^T b)
-        r = np.linalg.qr(np.concatenate((a, b[:, :, None]), axis=2), mode="r")
+        r = np.linalg.qr(aug, mode="r")
         c = np.linalg.solve(r[:, :p, :p], r[:, :p, p:])[:, :, 0]
     else:  # the minimum-norm least-squares solution, one at a time
-        c = np.stack([np.linalg.lstsq(ai, bi, rcond=None)[0] for ai, bi in zip(a, b)])
+        c = np.stack([np.linalg.lstsq(ai[:, :p], ai[:, p], rcond=None)[0] for ai in aug])
     anti = L.legint(c.T) * (0.5 * length)  # (p + 1, B): antiderivative in s of u = sum c_j P_j(u(s))
     u_of = 2.0 * np.linspace(0.0, length, n_nodes) / length - 1.0
     return th_ends[1][:, 1:] - (L.legval(1.0, anti)[:, None] - L.legval(u_of, anti))
