@@ -35,11 +35,13 @@ from scipy.interpolate import CubicSpline
 from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, solve
 from .targets.base import Target
-from .targets.curvefit import CurveFit, fit_curve, fit_target
+from .targets.curvefit import CurveFit, fit_curve, fit_target, fit_thetas
 from .targets.fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent, legendre_basis
 from .targets.geometry import Quadrature
 
 THETA_SOURCES = ("tangent", "positions")
+DIRECT_CHUNK = 128  # fits per pass of the batched direct baseline (its (chunk, quadrature nodes) arrays)
+THEORY_CHUNK = 2**22  # floats of stacked theory least-squares problems per pass (32 MiB)
 
 
 def _check_common(target: Target, eta: float, n_nodes: int) -> None:
@@ -90,6 +92,34 @@ def direct_kappa0(fit: ThetaFit | CurveFit, eta: float, n_nodes: int, effects=(G
     with .theta(s, derivative) and .length) under `effects` (`_hanging_moment`); (N,) float64."""
     s = np.linspace(0.0, fit.length, n_nodes)
     return torch.from_numpy(fit.theta(s, 1) - eta * _hanging_moment(fit, s, effects))
+
+
+def direct_kappa0_batch(fits: list[CurveFit], etas, n_nodes: int, effects=(Gravity(),)) -> list[torch.Tensor]:
+    """`direct_kappa0` of many smooth fits at once, eta per fit: kappa0 (N,) float64 each.
+
+    Fits of one basis and length share their basis matrices on the nodes and the moment's quadrature
+    (memoised), so theta and theta' of all of them are one stacked product each."""
+    etas = np.asarray(etas, dtype=np.float64).reshape(-1)
+    groups: dict = {}
+    for i, f in enumerate(fits):
+        groups.setdefault((f.basis.key, float(f.length)), []).append(i)
+    out: list = [None] * len(fits)
+    for (_, length), group in groups.items():
+        s = np.linspace(0.0, length, n_nodes)
+        quad = _moment_quadrature(s.tobytes(), length)
+        t = quad.nodes
+        for k in range(0, len(group), DIRECT_CHUNK):
+            idx = group[k:k + DIRECT_CHUNK]
+            part = [fits[i] for i in idx]
+            loads = [hanging_loads(effects, float(tip)) for tip in fit_thetas(part, np.array([length]))[:, 0]]
+            q, tips = loads[0][0], np.stack([load[1] for load in loads])
+            th = fit_thetas(part, t)
+            nx, ny = q[0] * (length - t) + tips[:, :1], q[1] * (length - t) + tips[:, 1:]
+            cum = quad.cumulative(nx * np.sin(th) - ny * np.cos(th))
+            kappa0 = fit_thetas(part, s, 1) + etas[idx, None] * (cum[:, -1:] - cum[:, :-1])
+            for i, k0 in zip(idx, kappa0):
+                out[i] = torch.from_numpy(k0)
+    return out
 
 
 def direct_inverse(target: Target, eta: float, n_nodes: int = 101, degree: int | None = None,
@@ -169,37 +199,104 @@ def theory_inverse(target: Target, eta: float, degree: int = 11, n_nodes: int = 
 def theory_kappa0(fit: ThetaFit, eta: float, n_nodes: int, modes: int | None = None,
                   regularization: float = 1e-9, effects=(Gravity(),)) -> torch.Tensor:
     """Solve `eq:inverse_theory` + `eq:inverse_BC` + `eq:inverse_IC` for a theta fit; see `theory_inverse`."""
-    length = fit.length
-    probe = np.linspace(0.0, length, 2001)
-    turning = float(np.abs(fit.theta(probe, 1)).mean() * length)  # total turning of the fitted curve
-    p = modes or int(min(400, 40 + 2 * fit.degree + 2 * turning + 2 * math.sqrt(eta * length**3)))
-    m = 3 * p
+    return theory_kappa0_batch([fit], [eta], n_nodes, modes, regularization, effects)[0]
+
+
+def _modes(fits: list[ThetaFit], etas: np.ndarray, modes: int | None) -> np.ndarray:
+    """The Legendre terms p of each fit's u = kappa0' (`theory_inverse`): more for more turning and load."""
+    if modes:
+        return np.full(len(fits), int(modes))
+    out = np.zeros(len(fits), dtype=np.int64)
+    for key, idx in _groups(fits).items():
+        length, degree = key
+        probe = np.linspace(0.0, length, 2001)
+        turning = np.abs(_thetas([fits[i] for i in idx], probe, 1)).mean(1) * length  # each fit's total turning
+        sqrt_load = np.sqrt(etas[idx] * length**3)
+        out[idx] = [int(min(400, 40 + 2 * degree + 2 * t + 2 * w)) for t, w in zip(turning, sqrt_load)]
+    return out
+
+
+def _groups(fits, extra=None) -> dict:
+    """Indices of the fits by (length, degree) (and extra[i] when given)."""
+    groups: dict = {}
+    for i, f in enumerate(fits):
+        key = (float(f.length), f.degree) + (() if extra is None else (int(extra[i]),))
+        groups.setdefault(key, []).append(i)
+    return groups
+
+
+def _thetas(fits: list, s: np.ndarray, k: int) -> np.ndarray:
+    """d^k theta / ds^k of B fits of one length and degree at s (m,): (B, m); `ThetaFit`s (Legendre series)
+    through the memoised basis, anything else with .theta(s, derivative) one at a time."""
+    if all(isinstance(f, ThetaFit) for f in fits):
+        coef = np.stack([f.coef for f in fits])[:, :, None]
+        return np.matmul(legendre_basis(s, fits[0].length, fits[0].degree, k), coef)[:, :, 0]
+    return np.stack([np.asarray(f.theta(s, k), dtype=np.float64) for f in fits])
+
+
+def theory_kappa0_batch(fits: list[ThetaFit], etas, n_nodes: int, modes: int | None = None,
+                        regularization: float = 1e-9, effects=(Gravity(),)) -> list[torch.Tensor]:
+    """`theory_kappa0` of many theta fits at once, eta per fit: kappa0 (N,) float64 each.
+
+    Fits of one length, degree and number of modes p share their collocation points and bases, and their
+    least-squares problems, (4 p + 2, p) each, are solved stacked (one QR for each, in C), so each kappa0 is
+    the one of the fit alone to round-off. Why QR and not numpy's lstsq (an SVD): the regularisation rows
+    keep every problem full rank, where QR gives the same solution at a third of the cost."""
+    etas = np.asarray(etas, dtype=np.float64).reshape(-1)
+    out: list = [None] * len(fits)
+    for (length, _, p), idx in _groups(fits, _modes(fits, etas, modes)).items():
+        chunk = max(1, THEORY_CHUNK // (4 * p * p))  # the stacked problems' size in floats, at most about this
+        for k in range(0, len(idx), chunk):
+            rows = idx[k:k + chunk]
+            for i, kappa0 in zip(rows, _theory_group([fits[i] for i in rows], etas[rows], length, p, n_nodes,
+                                                     regularization, effects)):
+                out[i] = torch.from_numpy(kappa0)
+    return out
+
+
+def _theory_group(fits, etas, length, p, n_nodes, regularization, effects) -> np.ndarray:
+    """`theory_kappa0_batch` for B fits of one length and degree with p modes: kappa0 (B, N).
+
+    The least-squares problems are built in place as [A b] (B, 4 p + 2, p + 1): the collocation rows, each
+    scaled to unit size, the two boundary rows, the regularisation rows."""
+    m, nb = 3 * p, len(fits)
     sc = 0.5 * length * (1.0 - np.cos(np.pi * (np.arange(m) + 0.5) / m))  # Chebyshev points in (0, S)
-    th = [fit.theta(sc, k) for k in range(5)]
+    th = [_thetas(fits, sc, k) for k in range(5)]  # (B, m) each
     b0, b1, b2 = (legendre_basis(sc, length, p - 1, k) for k in range(3))
-    op = th[1][:, None] * b2 - th[2][:, None] * b1 + (th[1] ** 3)[:, None] * b0
+    t1, t2 = th[1][:, :, None], th[2][:, :, None]
+    aug = np.zeros((nb, m + 2 + p, p + 1))
+    op = aug[:, :m, :p]
+    np.multiply(t1, b2, out=op)
+    op -= t2 * b1
+    op += t1**3 * b0  # (B, m, p)
     ends = np.array([0.0, length])
-    (qx, qy), tip = hanging_loads(effects, float(fit.theta(ends[1:])[0]))
+    th_ends = np.stack([_thetas(fits, ends, k) for k in range(3)])  # (3, B, 2)
+    loads = [hanging_loads(effects, float(tip)) for tip in th_ends[0, :, 1]]
+    qx, qy = loads[0][0]
+    tip = np.stack([load[1] for load in loads])  # (B, 2)
     g_n = qy * np.cos(th[0]) - qx * np.sin(th[0])
     g_t = -qx * np.cos(th[0]) - qy * np.sin(th[0])
     rhs = (th[1] * th[4] - th[2] * th[3] + th[2] * th[1] ** 3
-           - eta * (2.0 * g_t * th[1] ** 2 - g_n * th[2]))
-    row = np.abs(op).max(axis=1)
-    row = np.maximum(row, 1e-12 * row.max())
-    op, rhs = op / row[:, None], rhs / row
+           - etas[:, None] * (2.0 * g_t * th[1] ** 2 - g_n * th[2]))
+    row = np.abs(op).max(axis=2)
+    row = np.maximum(row, 1e-12 * row.max(axis=1, keepdims=True))
+    op /= row[:, :, None]
+    aug[:, :m, p] = rhs / row
     bc_op = legendre_basis(ends, length, p - 1)
-    th_ends = fit.theta(ends)
-    nx, ny = qx * (length - ends) + tip[0], qy * (length - ends) + tip[1]
-    bc_rhs = fit.theta(ends, 2) - eta * (nx * np.sin(th_ends) - ny * np.cos(th_ends))
+    nx = qx * (length - ends)[None, :] + tip[:, :1]
+    ny = qy * (length - ends)[None, :] + tip[:, 1:]
+    bc_rhs = th_ends[2] - etas[:, None] * (nx * np.sin(th_ends[0]) - ny * np.cos(th_ends[0]))
     bc_w = 1e3 * np.abs(bc_op).max()
-    a = np.vstack((op, bc_w * bc_op, regularization * np.eye(p)))
-    b = np.concatenate((rhs, bc_w * bc_rhs, np.zeros(p)))
-    c, *_ = np.linalg.lstsq(a, b, rcond=None)
-    anti = L.legint(c) * (0.5 * length)  # antiderivative in s of u = sum c_j P_j(u(s))
-    s = np.linspace(0.0, length, n_nodes)
-    u_of = 2.0 * s / length - 1.0
-    kappa0 = fit.theta(ends[1:], 1)[0] - (L.legval(1.0, anti) - L.legval(u_of, anti))
-    return torch.from_numpy(kappa0)
+    aug[:, m:m + 2, :p], aug[:, m:m + 2, p] = bc_w * bc_op, bc_w * bc_rhs
+    aug[:, m + 2:, :p] = regularization * np.eye(p)
+    if regularization > 0:  # full rank: [A b] = Q R, c = R^-1 (Q^T b)
+        r = np.linalg.qr(aug, mode="r")
+        c = np.linalg.solve(r[:, :p, :p], r[:, :p, p:])[:, :, 0]
+    else:  # the minimum-norm least-squares solution, one at a time
+        c = np.stack([np.linalg.lstsq(ai[:, :p], ai[:, p], rcond=None)[0] for ai in aug])
+    anti = L.legint(c.T) * (0.5 * length)  # (p + 1, B): antiderivative in s of u = sum c_j P_j(u(s))
+    u_of = 2.0 * np.linspace(0.0, length, n_nodes) / length - 1.0
+    return th_ends[1][:, 1:] - (L.legval(1.0, anti)[:, None] - L.legval(u_of, anti))
 
 
 @dataclass

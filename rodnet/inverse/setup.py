@@ -3,6 +3,8 @@
 One fit per target (cached on the target) estimates what the data leave open (docs/physics.md §5): the rod
 length, the clamp angle and sigma, and where the points sit; the same fit gives the direct baseline and the
 shape the first solve starts from. Placement "auto" picks "project" for chord-length or unknown-length targets.
+A design of many targets runs `prefit` first, which computes what it can of that for all the targets at once
+and leaves it where `prepare` finds it (docs/results/cost.md, "Many targets in one call").
 """
 
 from __future__ import annotations
@@ -14,13 +16,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..baselines import direct_kappa0, theory_kappa0
+from ..baselines import direct_kappa0, direct_kappa0_batch, theory_kappa0, theory_kappa0_batch
 from ..gradients import GRADIENTS
 from ..scene import Gravity
 from ..surrogates import SURROGATES
 from ..targets.base import Target
-from ..targets.curvefit import fit_target
-from ..targets.fit import fit_theta_tangent
+from ..targets.curvefit import fit_target, fit_targets, fit_thetas
+from ..targets.fit import fit_theta_tangent, fit_theta_tangents
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
 
@@ -114,6 +116,66 @@ def _measurement(target: Target) -> tuple:
             target.theta0_known, target.sigma)
 
 
+def prefit(targets: list[Target], etas, init: str, baselines: bool, branch: str, theory_degree: int,
+           n_nodes: int, cache: dict, effects=(Gravity(),)) -> None:
+    """What `prepare` computes one target at a time, batched over the targets whose rod the data fix (exact s
+    and a known length), and left where `prepare` finds it:
+    - their fits (`rodnet.targets.curvefit.fit_targets`), cached on the targets, each the one `fit_target`
+      gives alone;
+    - the direct baseline and the first shape from those fits (`direct_kappa0_batch`), and, where the clamp
+      angle is known too, the theory baseline (`fit_theta_tangents`, `theory_kappa0_batch`), in `cache`,
+      each the one alone to round-off. A group whose batch fails is left to `prepare`, which says why."""
+    fixed = [i for i, t in enumerate(targets) if np.isfinite(t.points).all() and np.isfinite(t.s).all()
+             and not t.needs_placement]
+    kinds = {init, "theory", "direct"} if baselines else {init}
+    if not ("direct" in kinds or branch == "target"):
+        fixed = [i for i in fixed if not targets[i].theta0_known]
+    fits = fit_targets([targets[i] for i in fixed])
+    keys = {i: _measurement(targets[i]) for i in fixed}
+    if "direct" in kinds:  # the direct baseline and the guess read the fit alone
+        todo = [(i, f) for i, f in zip(fixed, fits) if ("direct", keys[i], etas[i]) not in cache]
+        try:
+            kappa0 = direct_kappa0_batch([f for _, f in todo], [etas[i] for i, _ in todo], n_nodes, effects)
+        except (ValueError, np.linalg.LinAlgError):
+            kappa0 = []
+        for (i, _), k0 in zip(todo, kappa0):
+            cache[("direct", keys[i], etas[i])] = k0
+    if branch == "target":  # the first shape: theta of the fit on the nodes
+        groups: dict = {}
+        for i, f in zip(fixed, fits):
+            groups.setdefault((f.basis.key, f.length), []).append((i, f))
+        for (_, length), group in groups.items():
+            thetas = fit_thetas([f for _, f in group], np.linspace(0.0, length, n_nodes))
+            for (i, _), guess in zip(group, thetas):
+                cache[("guess", keys[i])] = guess
+    if "theory" in kinds:  # the theory baseline reads the target, which prepare changes unless theta0 is known
+        _theory_batch([i for i in fixed if targets[i].theta0_known], targets, keys, etas, theory_degree, n_nodes,
+                      cache, effects)
+
+
+def _theory_batch(rows, targets, keys, etas, theory_degree, n_nodes, cache, effects) -> None:
+    """The theory baseline of targets[rows] (exact, strictly increasing s; known length and clamp angle),
+    batched over those measured at the same s: its theta fits and kappa0 in `cache`, as `prepare` keys them."""
+    groups: dict = {}
+    for i in rows:
+        t = targets[i]
+        key = ("theory", keys[i], theory_degree)
+        if np.all(np.diff(t.s) > 0) and (key, etas[i]) not in cache:
+            groups.setdefault((t.s.tobytes(), float(t.length)), {}).setdefault(key, []).append(i)
+    for group in groups.values():
+        first = [targets[idx[0]] for idx in group.values()]
+        try:
+            fits = fit_theta_tangents(np.stack([t.points for t in first]), first[0].s, first[0].length,
+                                      theory_degree, np.array([t.theta0 for t in first]))
+            pairs = [(key, fit, etas[i]) for (key, idx), fit in zip(group.items(), fits) for i in idx]
+            kappa0 = theory_kappa0_batch([f for _, f, _ in pairs], [e for *_, e in pairs], n_nodes,
+                                         effects=effects)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        for (key, fit, eta), k0 in zip(pairs, kappa0):
+            cache[key], cache[(key, eta)] = fit, k0
+
+
 def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, baselines: bool,
             theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton",
             cache: dict | None = None, effects=(Gravity(),)) -> Prepared:
@@ -123,13 +185,14 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     target's units; both baselines carry them (`rodnet.baselines`, a follower along the fit's tip tangent)."""
     cache = {} if cache is None else cache
     check_target(target, optimizer, placement, point_sigma)
+    needs_placement = target.needs_placement
     if placement == "auto":
-        placement = "project" if target.needs_placement else "fixed"
+        placement = "project" if needs_placement else "fixed"
     curve_fit, sigma_estimated = None, None
     length_source = "given" if target.length_known else "estimated"
     theta0_source = "given" if target.theta0_known else "estimated"
     key = _measurement(target)
-    if target.needs_placement or not target.theta0_known:
+    if needs_placement or not target.theta0_known:
         curve_fit = cache.get(("curve", key)) or cache.setdefault(("curve", key), fit_target(target))
         updates = {}
         if not target.length_known:
@@ -163,9 +226,11 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                 if tk not in cache:
                     t = _strictly_increasing(target)
                     cache[tk] = fit_theta_tangent(t.points, t.s, t.length, theory_degree, t.theta0)
-                base[kind] = theory_kappa0(cache[tk], eta, n_nodes, effects=effects)
+                base[kind] = cache[(tk, eta)].clone() if (tk, eta) in cache else \
+                    theory_kappa0(cache[tk], eta, n_nodes, effects=effects)
             elif kind == "direct":
-                base[kind] = direct_kappa0(theta_fit, eta, n_nodes, effects)
+                dk = ("direct", key, eta)
+                base[kind] = cache[dk].clone() if dk in cache else direct_kappa0(theta_fit, eta, n_nodes, effects)
             else:
                 base[kind] = torch.zeros(n_nodes, dtype=torch.float64)
         except (ValueError, np.linalg.LinAlgError) as err:
@@ -185,7 +250,8 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
         target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(curve_fit.rss / max(curve_fit.n_obs, 1))
     guess = None
     if branch == "target" and theta_fit is not None:
-        guess = np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
+        guess = cache[("guess", key)].copy() if ("guess", key) in cache else \
+            np.asarray(theta_fit.theta(np.linspace(0.0, length, n_nodes)), dtype=float)
         if not np.isfinite(guess).all():
             guess = None
     return Prepared(target=target, eta=float(eta), placement=placement, init=init, base=base, weights=weights,
@@ -193,4 +259,4 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                     length_source=length_source, theta0_source=theta0_source, error=error)
 
 
-__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prepare"]
+__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prefit", "prepare"]

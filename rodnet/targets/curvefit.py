@@ -31,6 +31,12 @@ normal projection of dGamma(s_i)/dc (at a foot the tangential residual and its d
 vanish: variable projection); after each step the stations move to the new feet by Newton steps along the
 curve. The last point, when the length is estimated, stays at s = L and keeps both residual components, which
 fixes L. Finally sigma_hat^2 = rss / (m - edf), edf the trace of the hat matrix.
+
+Many targets at once. The fixed placement is written for a stack of point sets measured at the same stations
+(`_fit_fixed`, `fit_targets`): every step of the fit above, batched over them (`Smoothers`, whose
+decomposition keeps the small eigenvalues the lam search needs, `rodnet.targets.smoothing_batch`), each
+point set's fit the same alone or in a batch, to the bit (docs/results/cost.md, "Many targets in one call").
+The projected placement fits one target at a time.
 """
 
 from __future__ import annotations
@@ -42,11 +48,11 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import legendre as L
 from scipy.interpolate import BSpline
-from scipy.linalg import qr
 from scipy.sparse import csr_matrix
 
 from .legendre import legder, legendre_matrix
 from .smoothing import Smoother
+from .smoothing_batch import RULE_CODES, Smoothers, fold_sum, rule_codes
 
 GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(4)
 PLACEMENTS = ("fixed", "project")
@@ -79,8 +85,12 @@ class BSplineBasis:
         return BSpline(self.knots, coef, 3, extrapolate=False)(np.clip(u, 0.0, 1.0), nu)
 
     def penalty(self, order: int | None = None) -> np.ndarray:
-        d = np.diff(np.eye(self.size), n=order or self.penalty_order, axis=0)
+        d = self.penalty_factor(order)
         return d.T @ d
+
+    def penalty_factor(self, order: int | None = None) -> np.ndarray:
+        """F with penalty() = F^T F: the difference matrix."""
+        return np.diff(np.eye(self.size), n=order or self.penalty_order, axis=0)
 
     def panels(self, at_least: int) -> int:
         """A panel count >= at_least whose edges include every knot (the integrand is smooth per panel)."""
@@ -112,8 +122,20 @@ class LegendreBasis:
         """int_0^1 (d^order theta / du^order)^2 du as c^T P c, exact (Gauss with degree + 1 nodes); read-only."""
         return _legendre_penalty(self.degree, order or self.penalty_order)
 
+    def penalty_factor(self, order: int | None = None) -> np.ndarray:
+        """F with penalty() = F^T F: the derivative at the Gauss nodes times the root of their weights."""
+        return _legendre_penalty_factor(self.degree, order or self.penalty_order)
+
     def panels(self, at_least: int) -> int:
         return int(at_least)
+
+
+@lru_cache(maxsize=64)
+def _legendre_penalty_factor(degree: int, order: int) -> np.ndarray:
+    x, w = np.polynomial.legendre.leggauss(degree + 1)
+    f = np.sqrt(0.5 * w)[:, None] * LegendreBasis(degree).matrix(0.5 * (x + 1.0), order)
+    f.setflags(write=False)
+    return f
 
 
 @lru_cache(maxsize=64)
@@ -151,6 +173,15 @@ def _setup(key: tuple, panels: int, clamped: bool):
         if isinstance(arr, np.ndarray):
             arr.setflags(write=False)
     return basis, grid, unit, t_map, pen
+
+
+@lru_cache(maxsize=32)
+def _penalty_factor(key: tuple, panels: int, clamped: bool) -> np.ndarray:
+    """F t_map: the factor of `_setup`'s penalty (t_map^T P t_map = (F t_map)^T (F t_map)); read-only."""
+    basis, _, _, t_map, _ = _setup(key, panels, clamped)
+    factor = basis.penalty_factor() @ t_map
+    factor.setflags(write=False)
+    return factor
 
 
 @lru_cache(maxsize=32)
@@ -321,17 +352,18 @@ def default_degree(n_points: int) -> int:
     return int(min(MAX_DEGREE, max(2, n_points // 3)))
 
 
-def _gauss_newton(linearise, x, aux, pen, sigma, rule, max_iter, tol, valid=lambda x: True):
+def _gauss_newton(linearise, x, aux, pen, sigma, rule, max_iter, tol, valid=lambda x: True, factor=None):
     """Penalised Gauss-Newton: lam chosen on each linearised problem, step halving on the penalised objective.
 
-    linearise(x, aux) -> (rho (m,), jr (m, q), aux); returns x, aux, rho, lam, edf, iterations.
+    linearise(x, aux) -> (rho (m,), jr (m, q), aux); returns x, aux, rho, lam, edf, iterations. factor: pen's,
+    when known (`Smoother`).
     Converged when the linearised problem predicts a decrease of at most tol times the objective (why not
     the realised decrease: lam moves a little with every linearisation, which makes the realised one noisy).
     """
     rho, jr, aux = linearise(x, aux)
     lam, edf, it = 0.0, float(len(x)), 0
     for it in range(1, max_iter + 1):
-        sm = Smoother(jr, jr @ x - rho, pen, center=x)
+        sm = Smoother(jr, jr @ x - rho, pen, center=x, factor=factor)
         lam = sm.choose(sigma, rule)
         edf = float(sm.edf(lam))
         x_new = sm.solve(lam)
@@ -435,7 +467,9 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
         raise ValueError(f"s must be a finite non-decreasing array of shape ({n},), got shape {s.shape}")
     key = ("bspline", int(knots)) if knots is not None else (
         "legendre", default_degree(n) if degree is None else int(degree))
-    return _fit_fixed(pts, s, float(length), theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
+    return _fit_fixed(pts[None], s, float(length), None if theta0 is None else np.array([float(theta0)]),
+                      np.array([math.nan if sigma is None else float(sigma)]), rule, key, max_iter, panels, tol,
+                      free_origin)[0]
 
 
 def smooth_tangent_angles(points, s, length: float, theta0: float | None = None, sigma: float | None = None,
@@ -464,61 +498,76 @@ def smooth_tangent_angles(points, s, length: float, theta0: float | None = None,
     return angles
 
 
-def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> CurveFit:
-    """Placement "fixed": residuals Gamma(s_i) - p_i, both components, at the given s_i.
-
-    free_origin: Gamma(0) = c is fitted too. c enters linearly with a constant Jacobian, so it is projected
-    out exactly (variable projection): the residuals and their Jacobian are centred over the points, c is
-    their mean, and c costs 2 in edf."""
-    n = len(pts)
-    u = np.clip(s / big_l, 0.0, 1.0)
-    basis, _, unit, t_map, pen = _setup(key, panels, theta0 is not None)
-    offset = unit * (0.0 if theta0 is None else float(theta0))
-    # G exact at the stations: clean points fit to round-off
-    grid = _fixed_grid(key, panels, theta0 is not None, np.ascontiguousarray(u).tobytes())
-    at = grid.edge_index(u)
-
-    # start: the tangent angles of a smooth curve through the points, projected onto the basis
-    ang = smooth_tangent_angles(pts, s, big_l, theta0, sigma, at=grid.nodes * big_l, free_origin=free_origin)
-    sw = np.sqrt(grid.w)[:, None]
-    x, *_ = np.linalg.lstsq(sw * grid.bx_q, sw[:, 0] * (ang - grid.basis_q @ offset), rcond=None)
-
-    def linearise(x, aux):
-        coef = offset + t_map @ x
-        g, dg = grid.integrate(coef)
-        r, j = big_l * g[at] - pts, big_l * dg[at]
-        if free_origin:
-            r, j = r - r.mean(0), j - j.mean(0)
-        return r.ravel(), j.transpose(0, 2, 1).reshape(2 * n, -1), aux
-
-    x, _, rho, lam, edf, it = _gauss_newton(linearise, x, None, pen, sigma, rule, max_iter, tol)
-    if basis.kind == "legendre" and rule != "discrepancy":
-        k = _truncation(linearise, x, rho, edf, sigma)
-        if k is not None:  # a truncated series scores better: refit it, unpenalised
-            q = len(x)
-
-            def linearise_k(xk, aux):
-                r, j, aux = linearise(np.concatenate((xk, np.zeros(q - k))), aux)
-                return r, j[:, :k], aux
-
-            xk, _, rho, lam, edf, it2 = _gauss_newton(linearise_k, x[:k], None, np.zeros((k, k)), sigma, rule,
-                                                      max_iter, tol)
-            x, it = np.concatenate((xk, np.zeros(q - k))), it + it2
-    rss = float(rho @ rho)
-    coef, c = offset + t_map @ x, np.zeros(2)
-    if free_origin:
-        edf += 2.0
-        c = (pts - big_l * grid.integrate(coef, jacobian=False)[0][at]).mean(0)
-    return CurveFit(coef=coef, basis=basis, length=big_l, stations=u * big_l,
-                    sigma=math.sqrt(rss / max(len(rho) - edf, 1.0)), rss=rss, n_obs=len(rho), edf=edf,
-                    lam=float(lam), length_estimated=False, theta0_estimated=theta0 is None, iterations=it,
-                    placement="fixed", origin=(float(c[0]), float(c[1])), origin_estimated=free_origin)
+FIT_CHUNK = 64  # fixed-placement fits per batched pass (bounds the (chunk, panels, q, 2) Jacobian temporaries)
 
 
-def _truncation(linearise, x, rho, edf, sigma) -> int | None:
-    """The number of leading parameters k of a truncated, unpenalised Legendre series whose fit beats the
-    penalised one on the final linearisation by the Bayesian information criterion rss + log(m) sigma^2 k
-    (edf for the penalised fit; sigma^2 its estimate rss / (m - edf) when not given), or None.
+def _bmv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """a (..., m, q) @ x (B, q) -> (B, m), one product per problem (the same shapes whatever B is)."""
+    return np.matmul(a, x[:, :, None])[:, :, 0]
+
+
+def _mean_over_points(a: np.ndarray) -> np.ndarray:
+    """The mean of a (B, n, ...) over its points, keeping the axis (`fold_sum`, the same whatever B is)."""
+    return (fold_sum(np.moveaxis(a, 1, -1)) / a.shape[1])[:, None]
+
+
+def _quad(x: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """x_b^T P x_b = |F x_b|^2 for x (B, q): (B,)."""
+    fx = _bmv(factor, x)
+    return fold_sum(fx * fx)
+
+
+def _gauss_newton_batch(linearise, x, factor, sigma, codes, max_iter, tol):
+    """`_gauss_newton` for B problems at once, each with its own lam, step halving and stop.
+
+    linearise(x (b, q), rows (b,)) -> rho (b, m), jr (b, m, q) for the problems `rows`; x (B, q); factor
+    (r, q) the penalty's (`Smoothers`); sigma (B,) (nan: unknown); codes (B,) the lam rules
+    (`smoothing_batch.rule_codes`). A problem that has stopped is never computed on again, so each one's
+    iterates are those it would have alone.
+    Returns x, rho, jr (at the final x), lam, edf, iterations (per problem).
+    """
+    nb, q = x.shape
+    x = x.copy()
+    rho, jr = linearise(x, np.arange(nb))
+    lam, edf, its = np.zeros(nb), np.full(nb, float(q)), np.zeros(nb, dtype=np.int64)
+    active = np.arange(nb)
+    for it in range(1, max_iter + 1):
+        if not active.size:
+            break
+        its[active] = it
+        xa, ra, ja = x[active], rho[active], jr[active]
+        sm = Smoothers(ja, _bmv(ja, xa) - ra, factor, center=xa)
+        la = sm.choose(sigma[active], codes[active])
+        lam[active], edf[active] = la, sm.edf(la)
+        x_new = sm.solve(la)
+        obj = fold_sum(ra * ra) + la * _quad(xa, factor)
+        predicted = obj - sm.rss(la) - la * _quad(x_new, factor)
+        go = predicted > tol * obj
+        rows, x0, obj0, la = active[go], xa[go], obj[go], la[go]
+        step = x_new[go] - x0
+        trying, accepted = np.arange(len(rows)), np.zeros(len(rows), dtype=bool)
+        for _ in range(12 if rows.size else 0):
+            xt = x0[trying] + step[trying]
+            rt, jt = linearise(xt, rows[trying])
+            ok = np.isfinite(rt).all(1)
+            ok &= np.where(ok, fold_sum(rt * rt) + la[trying] * _quad(xt, factor), np.inf) <= obj0[trying]
+            done = trying[ok]
+            x[rows[done]], rho[rows[done]], jr[rows[done]] = xt[ok], rt[ok], jt[ok]
+            accepted[done] = True
+            trying = trying[~ok]
+            if not trying.size:
+                break
+            step[trying] *= 0.5
+        tiny = np.abs(step).max(1) < 1e-12 * np.maximum(1.0, np.abs(x[rows]).max(1))
+        active = rows[accepted & ~tiny]
+    return x, rho, jr, lam, edf, its
+
+
+def _truncations(jr, x, rho, edf, sigma) -> np.ndarray:
+    """Per problem, the number of leading parameters k of a truncated, unpenalised Legendre series whose fit
+    beats the penalised one on the final linearisation by the Bayesian information criterion
+    rss + log(m) sigma^2 k (edf for the penalised fit; sigma^2 its estimate rss / (m - edf) when not given),
+    or 0 for none; jr (B, m, q), x (B, q), rho (B, m), edf (B,), sigma (B,) (nan: unknown).
 
     Why: a theta that is a low-degree polynomial (the paper's random targets) is fitted without bias by its
     own degree, where the penalised series pays a little bias (in theta' most) for its smoothness. Why BIC and
@@ -528,16 +577,152 @@ def _truncation(linearise, x, rho, edf, sigma) -> int | None:
     All truncations come from one QR of [J z]: the rss of the first k columns' fit is the full fit's plus the
     tail of (Q^T z)^2.
     """
-    _, jr, _ = linearise(x, None)
-    m, q = jr.shape
-    r_full = qr(np.hstack((jr, (jr @ x - rho)[:, None])), mode="r", check_finite=False)[0]
-    qtz2 = r_full[:q, q] ** 2
-    rss_k = float(r_full[q, q]) ** 2 + np.concatenate((np.cumsum(qtz2[::-1])[::-1][1:], [0.0]))  # k = 1..q
-    rss_pen = float(rho @ rho)
-    weight = math.log(m) * (sigma**2 if sigma else rss_pen / max(m - edf, 1.0))
-    scores = rss_k + weight * np.arange(1, q + 1)
-    best = int(np.argmin(scores))
-    return best + 1 if scores[best] < rss_pen + weight * edf and best + 1 < q else None
+    nb, m, q = jr.shape
+    r_full = np.linalg.qr(np.concatenate((jr, (_bmv(jr, x) - rho)[:, :, None]), axis=2), mode="r")
+    qtz2 = r_full[:, :q, q] ** 2
+    tail = np.concatenate((np.cumsum(qtz2[:, ::-1], axis=1)[:, ::-1][:, 1:], np.zeros((nb, 1))), axis=1)
+    rss_k = r_full[:, q, q][:, None] ** 2 + tail  # k = 1..q
+    rss_pen = fold_sum(rho * rho)
+    known = np.isfinite(sigma) & (sigma > 0)
+    weight = math.log(m) * np.where(known, np.where(known, sigma, 0.0) ** 2, rss_pen / np.maximum(m - edf, 1.0))
+    scores = rss_k + weight[:, None] * np.arange(1, q + 1)
+    best = np.argmin(scores, axis=1)
+    better = (scores[np.arange(nb), best] < rss_pen + weight * edf) & (best + 1 < q)
+    return np.where(better, best + 1, 0)
+
+
+def _smooth_angles_batch(pts, u, theta0, sigma, at, free_origin) -> np.ndarray:
+    """`smooth_tangent_angles` for B point sets (B, n, 2) at the same stations u (n,) in [0, 1]: the angles
+    (B, len(at)) at `at` (u), one decomposition for all (`Smoothers.shared`); theta0 (B,) or None, sigma (B,)
+    (nan: unknown)."""
+    basis = LegendreBasis(default_degree(pts.shape[1]) + 1)
+    _, t_map = _clamp_map(basis, None if free_origin else 0.0)  # free_origin: x(0), y(0) fitted too
+    sm = Smoothers.shared(basis.matrix(u) @ t_map, pts, basis.penalty_factor(basis.penalty_order + 1) @ t_map)
+    coef = np.matmul(t_map, sm.solve(sm.choose(sigma, rule_codes(sigma, None))))  # (B, nb, 2)
+    d = np.matmul(basis.matrix(at, 1), coef)
+    angles = np.unwrap(np.arctan2(d[:, :, 1], d[:, :, 0]), axis=1)
+    if theta0 is not None:
+        angles += 2.0 * math.pi * np.round((theta0 - angles[:, 0]) / (2.0 * math.pi))[:, None]
+    return angles
+
+
+@lru_cache(maxsize=32)
+def _start_projection(key: tuple, panels: int, clamped: bool, u_bytes: bytes) -> np.ndarray:
+    """The least-squares projection (q, Q) of angles at the grid's Gauss nodes onto the basis (weighted by the
+    quadrature weights, so it approximates the L2 projection); read-only, shared like the grid."""
+    grid = _fixed_grid(key, panels, clamped, u_bytes)
+    sw = np.sqrt(grid.w)[:, None]
+    proj = np.linalg.pinv(sw * grid.bx_q) * sw[:, 0]
+    proj.setflags(write=False)
+    return proj
+
+
+class _Segments:
+    """The Gauss nodes of a fixed-station grid (`_fixed_grid`) between consecutive stations, padded to one
+    length L with zero weights: idx (n, L) node indices, w (n, L) weights, b (n, L, q) the basis (in x) there.
+    Segment i runs from station i - 1 (the clamp for i = 0) to station i, so G at the stations is a cumulative
+    sum over n segments rather than over every panel."""
+
+    def __init__(self, grid: _Grid, u: np.ndarray):
+        bounds = 4 * np.concatenate(([0], grid.edge_index(u)))  # node index where each segment starts
+        sizes = np.diff(bounds)
+        lag = np.arange(max(int(sizes.max()), 1))[None, :]
+        inside = lag < sizes[:, None]
+        self.idx = np.where(inside, bounds[:-1, None] + lag, 0)
+        self.w = np.where(inside, grid.w[self.idx], 0.0)
+        self.b = grid.bx_q[self.idx] * inside[:, :, None]
+
+    def integrate(self, theta: np.ndarray, jacobian: bool = False, cols: int | None = None):
+        """G (B, n, 2) = int_0^{u_i} (cos, sin) theta at the stations, from theta (B, Q) at the grid's Gauss
+        nodes, and dG/dx (B, n, 2, cols) for the first `cols` parameters (default all) when asked."""
+        th = theta[:, self.idx]  # (B, n, L)
+        c, sn = np.cos(th) * self.w, np.sin(th) * self.w
+        g = np.cumsum(np.stack((fold_sum(c), fold_sum(sn)), axis=2), axis=1)
+        if not jacobian:
+            return g, None
+        nb, n, size = th.shape
+        # the batch in the rows of one product per segment, (n, 2 B, L) @ (n, L, q): a problem's entries then
+        # round alike whatever B is (with the batch in the columns, OpenBLAS's kernels do not)
+        v = np.stack((-sn, c), axis=3).transpose(1, 0, 3, 2).reshape(n, 2 * nb, size)
+        basis = self.b if cols is None else self.b[:, :, :cols]
+        dg = np.matmul(v, basis)
+        for i in range(1, n):  # the cumulative sum over the segments, row by row (contiguous, unlike cumsum's)
+            dg[i] += dg[i - 1]
+        return g, dg.reshape(n, nb, 2, -1).transpose(1, 0, 2, 3)
+
+
+@lru_cache(maxsize=32)
+def _station_segments(key: tuple, panels: int, clamped: bool, u_bytes: bytes) -> _Segments:
+    """`_Segments` of `_fixed_grid(key, panels, clamped, u_bytes)`, shared like the grid; read-only."""
+    segments = _Segments(_fixed_grid(key, panels, clamped, u_bytes), np.frombuffer(u_bytes))
+    for arr in vars(segments).values():
+        arr.setflags(write=False)
+    return segments
+
+
+def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False) -> list:
+    """Placement "fixed" for B point sets (B, n, 2) measured at the same s (n,) on rods of the same length:
+    residuals Gamma(s_i) - p_i, both components, at the given s_i. theta0 (B,) or None (estimated); sigma (B,)
+    (nan: unknown); rule: one for all, or None for each one's default. Returns B `CurveFit`s; each is the fit
+    it would be alone (`_gauss_newton_batch`), in chunks of FIT_CHUNK.
+
+    free_origin: Gamma(0) = c is fitted too. c enters linearly with a constant Jacobian, so it is projected
+    out exactly (variable projection): the residuals and their Jacobian are centred over the points, c is
+    their mean, and c costs 2 in edf."""
+    if len(pts) > FIT_CHUNK:
+        return [f for k in range(0, len(pts), FIT_CHUNK)
+                for f in _fit_fixed(pts[k:k + FIT_CHUNK], s, big_l, None if theta0 is None else theta0[k:k + FIT_CHUNK],
+                                    sigma[k:k + FIT_CHUNK], rule, key, max_iter, panels, tol, free_origin)]
+    nb, n, _ = pts.shape
+    codes = rule_codes(sigma, rule)
+    u = np.ascontiguousarray(np.clip(s / big_l, 0.0, 1.0))
+    clamped = theta0 is not None
+    basis, _, unit, t_map, _ = _setup(key, panels, clamped)
+    offset = unit[None, :] * (theta0[:, None] if clamped else np.zeros((nb, 1)))  # (B, nb)
+    # G exact at the stations: clean points fit to round-off
+    grid = _fixed_grid(key, panels, clamped, u.tobytes())
+    segments = _station_segments(key, panels, clamped, u.tobytes())
+
+    # start: the tangent angles of a smooth curve through the points, projected onto the basis
+    ang = _smooth_angles_batch(pts, u, theta0, sigma, grid.nodes, free_origin)
+    x = _bmv(_start_projection(key, panels, clamped, u.tobytes()), ang - _bmv(grid.basis_q, offset))
+
+    def linearise(x, rows, cols=None):
+        """Residuals (b, 2 n) and their Jacobian (b, 2 n, cols) in the first cols parameters, at x (b, q)."""
+        coef = offset[rows] + _bmv(t_map, x)
+        g, dg = segments.integrate(_bmv(grid.basis_q, coef), jacobian=True, cols=cols)
+        r, j = big_l * g - pts[rows], big_l * dg
+        if free_origin:
+            r, j = r - _mean_over_points(r), j - _mean_over_points(j)
+        return r.reshape(len(x), 2 * n), j.reshape(len(x), 2 * n, -1)
+
+    x, rho, jr, lam, edf, its = _gauss_newton_batch(linearise, x, _penalty_factor(key, panels, clamped), sigma,
+                                                    codes, max_iter, tol)
+    if basis.kind == "legendre":
+        ks = _truncations(jr, x, rho, edf, sigma)
+        ks[codes == RULE_CODES["discrepancy"]] = 0
+        q = x.shape[1]
+        for k in np.unique(ks[ks > 0]):  # a truncated series scores better: refit it, unpenalised
+            rows = np.flatnonzero(ks == k)
+
+            def linearise_k(xk, sub, rows=rows, k=k):
+                return linearise(np.concatenate((xk, np.zeros((len(xk), q - k))), axis=1), rows[sub], k)
+
+            xk, rho_k, _, lam_k, edf_k, its_k = _gauss_newton_batch(
+                linearise_k, x[rows, :k], np.zeros((0, k)), sigma[rows], codes[rows], max_iter, tol)
+            x[rows] = np.concatenate((xk, np.zeros((len(rows), q - k))), axis=1)
+            rho[rows], lam[rows], edf[rows], its[rows] = rho_k, lam_k, edf_k, its[rows] + its_k
+    rss = fold_sum(rho * rho)
+    coef = offset + _bmv(t_map, x)
+    origin = np.zeros((nb, 2))
+    if free_origin:
+        edf = edf + 2.0
+        origin = _mean_over_points(pts - big_l * segments.integrate(_bmv(grid.basis_q, coef))[0])[:, 0]
+    return [CurveFit(coef=coef[i], basis=basis, length=big_l, stations=u * big_l,
+                     sigma=math.sqrt(rss[i] / max(2 * n - edf[i], 1.0)), rss=float(rss[i]), n_obs=2 * n,
+                     edf=float(edf[i]), lam=float(lam[i]), length_estimated=False, theta0_estimated=not clamped,
+                     iterations=int(its[i]), placement="fixed", origin=(float(origin[i, 0]), float(origin[i, 1])),
+                     origin_estimated=free_origin) for i in range(nb)]
 
 
 PROJECTED_STARTS = ("segments", "smooth")
@@ -689,3 +874,57 @@ def fit_target(target) -> CurveFit:
                     sigma=target.sigma if target.sigma else None, placement="fixed" if key[-1] else "project")
     target.meta["curve_fit"] = (key, fit)
     return fit
+
+
+def fit_thetas(fits: list[CurveFit], s: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """`CurveFit.theta(s, derivative)` of fits that share one basis and length: (B, m), one stacked product
+    through the basis matrix at s (memoised for a Legendre basis)."""
+    length = fits[0].length
+    if any(f.basis.key != fits[0].basis.key or f.length != length for f in fits):
+        raise ValueError("fit_thetas needs fits of one basis and length")
+    b = fits[0].basis.matrix(np.clip(np.asarray(s, dtype=np.float64) / length, 0.0, 1.0), derivative)
+    return np.matmul(b, np.stack([f.coef for f in fits])[:, :, None])[:, :, 0] / length**derivative
+
+
+def fit_targets(targets) -> list[CurveFit]:
+    """`fit_target` for many targets at once, each fit the same as `fit_target` alone and cached alike.
+
+    The fixed-placement targets measured at the same s on rods of the same length, with the clamp angle known
+    (or unknown) for all, are fitted together (`_fit_fixed`); the rest one at a time. Targets with the same
+    data share one fit."""
+    fits, groups = [None] * len(targets), {}
+    for i, t in enumerate(targets):
+        key = _fit_key(t)
+        cached = t.meta.get("curve_fit")
+        if cached is not None and cached[0] == key:
+            fits[i] = cached[1]
+        elif not key[-1] or not np.isfinite(t.points).all():  # key[-1]: not t.needs_placement
+            fits[i] = fit_target(t)
+        else:
+            group = groups.setdefault((t.s.tobytes(), float(t.length), t.theta0_known), {})
+            group.setdefault(key, []).append(i)
+    for group in groups.values():
+        first = [targets[idx[0]] for idx in group.values()]
+        t0 = first[0]
+        batch = _fit_fixed_targets(first) if len(first) > 1 else [fit_target(t0)]
+        for key, idx, fit in zip(group, group.values(), batch):
+            for i in idx:
+                targets[i].meta["curve_fit"] = (key, fit)  # cache_fit's, with the key already made
+                fits[i] = fit
+    return fits
+
+
+def _fit_fixed_targets(targets) -> list[CurveFit]:
+    """`fit_curve`'s fixed placement, as `fit_target` calls it, for targets that share s, length and whether
+    theta0 is known."""
+    t0 = targets[0]
+    pts = np.stack([np.asarray(t.points, dtype=np.float64) for t in targets])
+    for p, t in zip(pts, targets):
+        _check_common(p, float(t.length), t.sigma if t.sigma else None, "fixed")
+    s = np.asarray(t0.s, dtype=np.float64)
+    if s.shape != (pts.shape[1],) or not np.isfinite(s).all() or np.any(np.diff(s) < 0):
+        raise ValueError(f"s must be a finite non-decreasing array of shape ({len(s)},), got shape {s.shape}")
+    theta0 = np.array([float(t.theta0) for t in targets]) if t0.theta0_known else None
+    sigma = np.array([float(t.sigma) if t.sigma else math.nan for t in targets])
+    return _fit_fixed(pts, s, float(t0.length), theta0, sigma, None, ("legendre", default_degree(len(s))), 40,
+                      FIT_PANELS, 1e-6)
