@@ -3,7 +3,8 @@
 # torch's 0.999: the loss falls by three to four decades in a few hundred iterations, and a second moment that
 # remembers 1000 iterations keeps the early, large gradients and shrinks every later step (measured in
 # docs/results/training.md). Adam sees each rod's loss over its initial loss (loss_scale: initial). Under
-# continuation one schedule and one pair of moments span every level (docs/design.md §8).
+# continuation one pair of moments spans every level, one schedule the levels below the problem asked, and the
+# problem asked restarts it from final_lr with final_betas (docs/design.md §8).
 _target_: rodnet.inverse.Adam
 lr: 0.1
 betas: [0.9, 0.9]
@@ -17,3 +18,5 @@ plateau: 50          # ... for this many iterations ...
 threshold: 1.0e-2    # ... by this fraction
 loss_scale: initial  # initial | none
 patience: 1000       # rel_tol's window: long, as the loss wanders above its best while lr is high
+final_lr: 0.02       # continuation: the problem asked restarts the schedule from this peak; null: it goes on
+final_betas: [0.97, 0.97]  # continuation: the moments' decay rates on the problem asked

@@ -18,11 +18,14 @@ from .run import Run
 from .settings import Adam, AdamLBFGS, PaperAdam
 
 
-def level_settings(settings, level: int):
-    """The optimiser of a continuation level: Adam -> L-BFGS hands over at once above the first level, whose
-    design already sits in the basin (Adam's large first steps would throw the warm start away)."""
+def level_settings(settings, level: int, last: bool = False):
+    """The optimiser of a continuation level (`last`: the problem asked, after levels below it): Adam -> L-BFGS
+    hands over at once above the first level, whose design already sits in the basin (Adam's large first steps
+    would throw the warm start away); Adam runs the problem asked with its `final_betas`."""
     if level and isinstance(settings, AdamLBFGS):
         return replace(settings, adam_iter=0)
+    if level and last and isinstance(settings, Adam) and settings.final_lr is not None:
+        return replace(settings, betas=settings.final_betas)
     return settings
 
 
@@ -35,7 +38,7 @@ class Walk:
     points at the full load. Without a shape guess (branch="loading") only the load ramps."""
 
     def __init__(self, prob: Problem, run: Run, state0, continuation, max_iter: int, first_order: bool, notes):
-        self.prob, self.run, self.first_order = prob, run, first_order
+        self.prob, self.run, self.first_order, self.max_iter = prob, run, first_order, max_iter
         self.shape = continuation is None or continuation.shape
         self.eta, self.points = prob.eta.clone(), prob.points.clone()
         factors = continuation.factors() if continuation is not None and max_iter > 0 else []
@@ -87,6 +90,9 @@ class Walk:
             return
         if self.memory is not None:
             self.memory.new_level()
+            final_lr = getattr(run.settings, "final_lr", None)
+            if t == 1.0 and final_lr is not None:  # the problem asked: a schedule of its own (docs/design.md §8)
+                self.memory.sched.restart(rods, self.max_iter - it, final_lr)
         st = prob.score(rods, with_grad=self.first_order)
         lost = rods[~st.ok]
         if st.ok.any():

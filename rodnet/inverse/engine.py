@@ -385,7 +385,7 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
                 continue
             walk.enter(t, it)
             run.max_iter = max_iter if t == 1.0 else min(max_iter - 1, it + continuation.budget(max_iter))
-            it = max(it, optimise(level_settings(settings, k), prob, run, start=it, memory=walk.memory))
+            it = max(it, optimise(level_settings(settings, k, t == 1.0), prob, run, start=it, memory=walk.memory))
     except KeyboardInterrupt as err:
         flags["interrupted"] = True
         run.stop(run.active_idx().tolist(), "interrupted", f"interrupted ({err or 'KeyboardInterrupt'})")

@@ -9,6 +9,9 @@ rods of the batch. The schedules are the usual ones:
   `plateau` steps (torch.optim.lr_scheduler.ReduceLROnPlateau's rule, mode "min", threshold mode "rel"),
   never below lr_min;
 - constant: lr after the warm-up.
+
+`Schedule.restart` begins a second schedule from a rod's current step (no warm-up; the step count that Adam's
+bias correction reads goes on): a continuation walk's problem asked (docs/design.md §8).
 """
 
 from __future__ import annotations
@@ -20,7 +23,9 @@ import torch
 
 class Schedule:
     """The learning rate of B rods under `settings` (an `Adam`, or any settings with `lr`; those without a
-    `schedule` field keep lr constant). horizon: the iterations the cosine spans when `decay_iter` is None."""
+    `schedule` field keep lr constant). horizon: the iterations the cosine spans when `decay_iter` is None.
+    `steps` counts every step of a rod (Adam's bias correction reads it); the lr follows the steps since the
+    rod's schedule began (`restart`)."""
 
     def __init__(self, settings, b: int, horizon: int, dtype=torch.float64):
         self.kind = getattr(settings, "schedule", "constant")
@@ -34,11 +39,22 @@ class Schedule:
         self.scale = torch.ones(b, dtype=dtype)  # plateau: the product of the decays so far
         self.best = torch.full((b,), math.inf, dtype=dtype)
         self.waited = torch.zeros(b, dtype=torch.long)
+        self.origin = torch.zeros(b, dtype=dtype)  # the step each rod's schedule began after
+
+    def restart(self, idx: torch.Tensor, horizon: int, lr: float) -> None:
+        """Rods idx begin a new schedule from their current step: peak `lr` at once (no warm-up), the cosine
+        over `horizon` steps down to lr_min, the plateau rule from `lr` with its best loss forgotten. Every rod
+        of a batch restarts together (lr and the cosine's span are the batch's)."""
+        self.origin[idx] = self.steps[idx]
+        self.lr, self.warmup, self.decay = float(lr), 0, max(int(horizon), 1)
+        self.scale[idx] = 1.0
+        self.best[idx] = math.inf
+        self.waited[idx] = 0
 
     def step(self, idx: torch.Tensor) -> torch.Tensor:
         """Advance rods idx by one step; their learning rates for it, (b,)."""
         self.steps[idx] += 1
-        k = self.steps[idx]
+        k = self.steps[idx] - self.origin[idx]
         warm = torch.clamp(k / self.warmup, max=1.0) if self.warmup else torch.ones_like(k)
         if self.kind == "cosine":
             t = torch.clamp((k - self.warmup) / self.decay, 0.0, 1.0)

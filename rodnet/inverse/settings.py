@@ -26,6 +26,13 @@ def _check_schedule(settings) -> None:
     """ValueError naming a bad schedule field; betas as a tuple (a config gives a list, and the engine groups
     rods by settings, which must hash)."""
     object.__setattr__(settings, "betas", tuple(float(b) for b in settings.betas))
+    object.__setattr__(settings, "final_betas", tuple(float(b) for b in settings.final_betas))
+    for name in ("betas", "final_betas"):
+        value = getattr(settings, name)
+        if len(value) != 2 or not all(0 <= b < 1 for b in value):
+            raise ValueError(f"{name} must be two numbers in [0, 1), got {value!r}")
+    if settings.final_lr is not None and not settings.final_lr > 0:
+        raise ValueError(f"final_lr must be None or > 0, got {settings.final_lr!r}")
     if settings.schedule not in SCHEDULES:
         raise ValueError(f"schedule must be one of {SCHEDULES}, got {settings.schedule!r}")
     if settings.loss_scale not in LOSS_SCALES:
@@ -48,6 +55,9 @@ class Adam:
     The schedule: a linear warm-up over `warmup` iterations to `lr`, then "cosine" down to `lr_min` over
     `decay_iter` iterations (None: the rest of max_iter), "plateau" (lr times `factor` whenever the best loss
     has not improved by a fraction `threshold` over `plateau` iterations, down to `lr_min`), or "constant".
+
+    Under continuation (docs/design.md §8) the levels run this schedule and these betas; the problem asked
+    begins a second schedule of the same kind from `final_lr` over the iterations left, with `final_betas`.
     """
 
     lr: float = 0.1  # peak step size
@@ -63,6 +73,10 @@ class Adam:
     loss_scale: str = "initial"  # initial: Adam sees loss / the rod's initial loss | none: the loss as it is
     patience: int = 1000  # rel_tol compares the best loss with the best `patience` iterations earlier (long:
     # while the lr is high Adam's loss wanders for hundreds of iterations above its best, then decays below it)
+    final_lr: float | None = 0.02  # continuation: the problem asked restarts the schedule from this peak (no
+    # warm-up) over the iterations left; None: the walk's one schedule goes on (docs/results/continuation.md §1)
+    final_betas: tuple[float, float] = (0.97, 0.97)  # continuation: the moments' decay on the problem asked,
+    # which starts in its basin: longer averages cancel the steps that bounce across its valley
     name: ClassVar[str] = "adam"
 
     def __post_init__(self):
