@@ -9,6 +9,7 @@ from zero even Levenberg-Marquardt stalls in a local minimum on some targets).
 """
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from hydra.utils import instantiate
 
 import rodnet
 from rodnet.inverse import OPTIMIZERS, Adam, AdamLBFGS, Continuation
+from rodnet.inverse.continuation import level_settings
 from rodnet.inverse.schedules import Schedule
 from rodnet.surrogates import MLPCurvature, fourier_features
 from rodnet.targets import make_target, measure
@@ -73,10 +75,27 @@ def test_plateau_decays_per_rod():
     assert float(lr[0]) == 0.05  # never below lr_min
 
 
+def test_restart_begins_a_cosine_from_the_current_step():
+    """A restart: the lr falls from its new peak along a cosine over the new horizon, with no warm-up, while the
+    step count (Adam's bias correction) goes on."""
+    sched = Schedule(Adam(lr=0.1, lr_min=1e-3, warmup=10), 2, horizon=110)
+    both = torch.arange(2)
+    for _ in range(30):
+        sched.step(both)
+    sched.restart(torch.tensor([1]), horizon=20, lr=0.05)
+    lrs = torch.stack([sched.step(both) for _ in range(25)]).numpy()
+    t = np.minimum(np.arange(1, 26) / 20, 1.0)
+    np.testing.assert_allclose(lrs[:, 1], 1e-3 + (0.05 - 1e-3) * 0.5 * (1 + np.cos(np.pi * t)), rtol=1e-12)
+    t0 = (np.arange(31, 56) - 10) / 100  # rod 0 did not restart: its cosine over the first horizon goes on
+    np.testing.assert_allclose(lrs[:, 0], 1e-3 + (0.1 - 1e-3) * 0.5 * (1 + np.cos(np.pi * t0)), rtol=1e-12)
+    assert sched.steps.tolist() == [55.0, 55.0]
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(schedule="linear"), "schedule must be one of"), (dict(loss_scale="sigma"), "loss_scale must be one of"),
     (dict(lr=0.0), "lr > 0"), (dict(lr_min=1.0, lr=0.1), "lr_min <= lr"), (dict(warmup=-1), "warmup must be"),
     (dict(decay_iter=0), "decay_iter must be"), (dict(factor=1.0), "factor must be in"),
+    (dict(final_lr=0.0), "final_lr must be None or > 0"), (dict(final_betas=(0.97, 1.0)), "final_betas must be"),
 ])
 def test_bad_schedule_settings_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -308,11 +327,8 @@ def test_continuation_from_zero_on_the_hard_seeds_mlp_adam_lbfgs():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("k", [
-    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.07 x the floor at "
-                                            "max_iter, short of the discrepancy stop (docs/results/continuation.md "
-                                            "§1)")),
-    1,
-    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.07 x the floor at "
+    0, 1,
+    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.02 x the floor at "
                                             "max_iter, short of the discrepancy stop (docs/results/continuation.md "
                                             "§1)"))])
 def test_continuation_from_zero_on_the_hard_seeds_mlp_adam(k):
@@ -325,6 +341,22 @@ def test_continuation_from_a_random_start():
     r = rodnet.design(paper_target(1), ETA, surrogate="mlp", optimizer="adam_lbfgs", max_iter=500,
                       **walk(init="random"))
     assert learned_at_the_floor(r), (r.e / FLOOR, r.stop_reason)
+
+
+def test_adam_restarts_its_schedule_on_the_problem_asked():
+    """Under continuation Adam's levels follow one schedule over max_iter in its own steps; the problem asked
+    restarts it from final_lr over the iterations left, with final_betas (docs/design.md §8)."""
+    st = Adam(lr=0.1, warmup=2, lr_min=1e-3, final_lr=0.02)
+    r = rodnet.design(paper_target(4), ETA, surrogate="poly", optimizer=st, max_iter=12, discrepancy=None,
+                      **walk(stages=2, stage_iter=3))
+    assert r.history["iteration"] == list(range(13)) and r.history["level"][7:] == [1.0] * 6
+    sched = Schedule(st, 1, horizon=12)
+    below = [float(sched.step(torch.tensor([0]))[0]) for _ in range(6)]
+    np.testing.assert_allclose(r.history["lr"][1:7], below, rtol=1e-12)
+    t = np.arange(1, 7) / 6
+    np.testing.assert_allclose(r.history["lr"][7:], 1e-3 + (0.02 - 1e-3) * 0.5 * (1 + np.cos(np.pi * t)), rtol=1e-12)
+    assert level_settings(st, 2, last=True).betas == (0.97, 0.97) and level_settings(st, 1).betas == (0.9, 0.9)
+    assert level_settings(replace(st, final_lr=None), 2, last=True).betas == (0.9, 0.9)
 
 
 def test_continuation_levels_are_recorded(tmp_path):

@@ -39,14 +39,19 @@ class Schedule:
         self.scale = torch.ones(b, dtype=dtype)  # plateau: the product of the decays so far
         self.best = torch.full((b,), math.inf, dtype=dtype)
         self.waited = torch.zeros(b, dtype=torch.long)
-        self.origin = torch.zeros(b, dtype=dtype)  # the step each rod's schedule began after
+        # each rod's current schedule: the step it began after, its peak, warm-up and cosine span
+        self.origin = torch.zeros(b, dtype=dtype)
+        self.peak = torch.full((b,), self.lr, dtype=dtype)
+        self.warm = torch.full((b,), float(self.warmup), dtype=dtype)
+        self.span = torch.full((b,), float(self.decay), dtype=dtype)
 
     def restart(self, idx: torch.Tensor, horizon: int, lr: float) -> None:
-        """Rods idx begin a new schedule from their current step: peak `lr` at once (no warm-up), the cosine
-        over `horizon` steps down to lr_min, the plateau rule from `lr` with its best loss forgotten. Every rod
-        of a batch restarts together (lr and the cosine's span are the batch's)."""
+        """Rods idx begin a new schedule from their current step: peak `lr` (at least lr_min) at once, with no
+        warm-up, the cosine over `horizon` steps down to lr_min, the plateau rule from the peak with its best
+        loss forgotten."""
         self.origin[idx] = self.steps[idx]
-        self.lr, self.warmup, self.decay = float(lr), 0, max(int(horizon), 1)
+        self.peak[idx] = max(float(lr), self.lr_min)
+        self.warm[idx], self.span[idx] = 0.0, float(max(int(horizon), 1))
         self.scale[idx] = 1.0
         self.best[idx] = math.inf
         self.waited[idx] = 0
@@ -55,14 +60,15 @@ class Schedule:
         """Advance rods idx by one step; their learning rates for it, (b,)."""
         self.steps[idx] += 1
         k = self.steps[idx] - self.origin[idx]
-        warm = torch.clamp(k / self.warmup, max=1.0) if self.warmup else torch.ones_like(k)
+        lr, warmup = self.peak[idx], self.warm[idx]
+        warm = torch.where(warmup > 0, torch.clamp(k / warmup.clamp(min=1.0), max=1.0), torch.ones_like(k))
         if self.kind == "cosine":
-            t = torch.clamp((k - self.warmup) / self.decay, 0.0, 1.0)
-            peak = self.lr_min + (self.lr - self.lr_min) * 0.5 * (1.0 + torch.cos(math.pi * t))
+            t = torch.clamp((k - warmup) / self.span[idx], 0.0, 1.0)
+            peak = self.lr_min + (lr - self.lr_min) * 0.5 * (1.0 + torch.cos(math.pi * t))
         elif self.kind == "plateau":
-            peak = torch.clamp(self.lr * self.scale[idx], min=self.lr_min)
+            peak = torch.clamp(lr * self.scale[idx], min=self.lr_min)
         else:
-            peak = torch.full_like(k, self.lr)
+            peak = lr.clone()
         return warm * peak
 
     def observe(self, idx: torch.Tensor, loss: torch.Tensor) -> None:

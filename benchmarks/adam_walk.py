@@ -1,0 +1,85 @@
+"""Adam alone through the continuation walk, measured: python benchmarks/adam_walk.py [--seeds 0,1,5] [--variants ...]
+
+The question: from init="zero", which settings of Adam's problem asked (the last level of the walk,
+docs/design.md §8) take the MLP 1 x 32 to the discrepancy stop within 3000 iterations on the seeds whose
+from-zero path crosses a fold? The answer's page: docs/results/continuation.md §1.
+
+Each target `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (eta = 10) is designed alone, as
+tests/test_training.py does (with continuation a rod's levels depend on its batch), with
+`design(..., surrogate="mlp", optimizer=Adam(...), max_iter=3000, init="zero", baselines=False, verify=False,
+continuation=Continuation())`. A variant changes only the named Adam fields. Per design: e / (1.2533 sigma), the
+stop, the iterations run, the iteration at which the problem asked starts, the first iteration of the problem
+asked with e <= 1.05 x the floor, and whether the learned design passes the test (`chosen` the iterate,
+`learned_converged`, e / floor <= 1.05). Prints the Markdown table; --out writes it with a JSON beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import markdown_table  # noqa: E402
+
+from rodnet import Adam, design  # noqa: E402
+from rodnet.inverse import Continuation  # noqa: E402
+from rodnet.targets import make_target, measure  # noqa: E402
+
+SIGMA, ETA, MAX_ITER = 0.002, 10.0, 3000
+FLOOR = 1.2533 * SIGMA
+VARIANTS = {
+    "the walk's one schedule (final_lr=None)": dict(final_lr=None),
+    "a schedule of its own, betas kept (final_betas=(0.9, 0.9))": dict(final_betas=(0.9, 0.9)),
+    "final_betas=(0.95, 0.95)": dict(final_betas=(0.95, 0.95)),
+    "the default (final_lr=0.02, final_betas=(0.97, 0.97))": dict(),
+}
+
+
+def run(seed: int, fields: dict) -> dict:
+    target = measure(make_target("random", seed=seed), sigma=SIGMA, seed=seed)
+    t0 = time.perf_counter()
+    r = design(target, ETA, surrogate="mlp", optimizer=Adam(**fields), max_iter=MAX_ITER, init="zero",
+               baselines=False, verify=False, continuation=Continuation())
+    wall = time.perf_counter() - t0
+    h = r.history
+    asked = [(it, e) for it, e, lv in zip(h["iteration"], h["e"], h["level"]) if lv == 1.0 and it > 0]
+    first = next((it for it, e in asked if e * r.length / FLOOR <= 1.05), None)
+    ratio = r.e * r.length / FLOOR
+    return dict(seed=seed, e_over_floor=ratio, stop_reason=r.stop_reason, iterations=r.iterations,
+                asked_from=asked[0][0] - 1 if asked else None, first_at_1_05=first, wall_s=wall,
+                passes=bool(r.chosen == "iterate" and r.learned_converged and ratio <= 1.05))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,5")
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), help="names in VARIANTS")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    seeds = [int(k) for k in args.seeds.split(",")]
+    rows, per = [], []
+    for name in args.variants:
+        for k in seeds:
+            p = run(k, VARIANTS[name])
+            per.append(dict(variant=name, **p))
+            rows.append([name, k, f"{p['e_over_floor']:.4f}", p["stop_reason"], p["iterations"], p["asked_from"],
+                         p["first_at_1_05"] if p["first_at_1_05"] is not None else "—",
+                         "yes" if p["passes"] else "no", f"{p['wall_s']:.0f} s"])
+            print(rows[-1], flush=True)
+    md = markdown_table(["problem asked", "seed", "e / (1.2533σ)", "stop", "iterations run",
+                         "problem asked from", "first e ≤ 1.05 × floor", "test passes", "wall time"], rows)
+    print(md)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "adam_walk.md").write_text(md + "\n")
+        (args.out / "adam_walk.json").write_text(json.dumps(per, indent=1))
+
+
+if __name__ == "__main__":
+    main()
