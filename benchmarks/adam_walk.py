@@ -4,8 +4,8 @@ The question: from init="zero", which settings of Adam's problem asked (the last
 docs/design.md §8) take the MLP 1 x 32 to the discrepancy stop within 3000 iterations on the seeds whose
 from-zero path crosses a fold? The answer's page: docs/results/continuation.md §1.
 
-Each target `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (eta = 10) is designed alone, as
-tests/test_training.py does (with continuation a rod's levels depend on its batch), with
+Each target `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (eta = 10; --sigma to change) is
+designed alone, as tests/test_training.py does (with continuation a rod's levels depend on its batch), with
 `design(..., surrogate="mlp", optimizer=Adam(...), max_iter=3000, init="zero", baselines=False, verify=False,
 continuation=Continuation())`. A variant changes only the named Adam fields. Per design: e / (1.2533 sigma), the
 stop, the iterations run, the iteration at which the problem asked starts, the first iteration of the problem
@@ -30,26 +30,34 @@ from rodnet import Adam, design  # noqa: E402
 from rodnet.inverse import Continuation  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
-SIGMA, ETA, MAX_ITER = 0.002, 10.0, 3000
-FLOOR = 1.2533 * SIGMA
+ETA, MAX_ITER = 10.0, 3000
 VARIANTS = {
     "the walk's one schedule (final_lr=None)": dict(final_lr=None),
     "a schedule of its own, betas kept (final_betas=(0.9, 0.9))": dict(final_betas=(0.9, 0.9)),
-    "final_betas=(0.95, 0.95)": dict(final_betas=(0.95, 0.95)),
     "the default (final_lr=0.02, final_betas=(0.97, 0.97))": dict(),
+    # the alternatives measured on the way to the default (docs/results/continuation.md §1)
+    "final_lr=0.005, betas kept": dict(final_lr=0.005, final_betas=(0.9, 0.9)),
+    "final_lr=0.01, betas kept": dict(final_lr=0.01, final_betas=(0.9, 0.9)),
+    "final_lr=0.1, betas kept": dict(final_lr=0.1, final_betas=(0.9, 0.9)),
+    "final_betas=(0.9, 0.999)": dict(final_betas=(0.9, 0.999)),
+    "final_betas=(0.95, 0.95)": dict(final_betas=(0.95, 0.95)),
+    "final_lr=0.01": dict(final_lr=0.01),
+    "final_lr=0.01, final_betas=(0.99, 0.99)": dict(final_lr=0.01, final_betas=(0.99, 0.99)),
+    "betas (0.97, 0.97) on every level": dict(betas=(0.97, 0.97)),
 }
 
 
-def run(seed: int, fields: dict) -> dict:
-    target = measure(make_target("random", seed=seed), sigma=SIGMA, seed=seed)
+def run(seed: int, fields: dict, sigma: float) -> dict:
+    floor = 1.2533 * sigma
+    target = measure(make_target("random", seed=seed), sigma=sigma, seed=seed)
     t0 = time.perf_counter()
     r = design(target, ETA, surrogate="mlp", optimizer=Adam(**fields), max_iter=MAX_ITER, init="zero",
                baselines=False, verify=False, continuation=Continuation())
     wall = time.perf_counter() - t0
     h = r.history
     asked = [(it, e) for it, e, lv in zip(h["iteration"], h["e"], h["level"]) if lv == 1.0 and it > 0]
-    first = next((it for it, e in asked if e * r.length / FLOOR <= 1.05), None)
-    ratio = r.e * r.length / FLOOR
+    first = next((it for it, e in asked if e * r.length / floor <= 1.05), None)
+    ratio = r.e * r.length / floor
     return dict(seed=seed, e_over_floor=ratio, stop_reason=r.stop_reason, iterations=r.iterations,
                 asked_from=asked[0][0] - 1 if asked else None, first_at_1_05=first, wall_s=wall,
                 passes=bool(r.chosen == "iterate" and r.learned_converged and ratio <= 1.05))
@@ -58,7 +66,9 @@ def run(seed: int, fields: dict) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,5")
-    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), help="names in VARIANTS")
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS)[:3], help="names in VARIANTS (default: the "
+                    "first three)")
+    ap.add_argument("--sigma", type=float, default=0.002, help="the noise level of the targets")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -66,7 +76,7 @@ def main() -> None:
     rows, per = [], []
     for name in args.variants:
         for k in seeds:
-            p = run(k, VARIANTS[name])
+            p = run(k, VARIANTS[name], args.sigma)
             per.append(dict(variant=name, **p))
             rows.append([name, k, f"{p['e_over_floor']:.4f}", p["stop_reason"], p["iterations"], p["asked_from"],
                          p["first_at_1_05"] if p["first_at_1_05"] is not None else "—",
