@@ -8,7 +8,9 @@ Two measurements, side by side in one run (issue 20, "Seconds end to end"):
    printed. The wall-time ratio on an idle machine is the figure of merit; on a machine shared with other work
    the CPU ratio is the steadier one. Three more commands in the same rounds show what the time is made of
    (PARTS): the libraries a default run needs, imported and nothing else; train.py's start (imports and
-   Hydra's config, --cfg job); the run without figures and TensorBoard. --compare DIR times another
+   Hydra's config, --cfg job); the run without figures and TensorBoard; `import torch` without the
+   interpreter's teardown (os._exit) and train.py with it (RODNET_FAST_EXIT=0: a run otherwise leaves without
+   it, docs/architecture.md "Leaving"). --compare DIR times another
    checkout's train.py (e.g. an older commit) in the same rounds.
 2. A 36-megapixel photo (6000 x 6000 px, one dark stroke 25 px wide, camera effects, JPEG at quality 90) is
    rendered to a file, then traced (`trace_image` on the file) in a fresh interpreter --photo-runs times: the
@@ -52,23 +54,28 @@ print(json.dumps(dict(wall_s=wall, peak_mb=peak, imports_mb=before, work_scale=i
 
 # What the default run's time is made of: the libraries it needs, imported and nothing else; train.py's start
 # (its imports and Hydra's composition of the config, then exit: --cfg job); the run without figures and TensorBoard
-PARTS = {"stack": ["-c", "import torch, hydra, scipy.linalg, scipy.interpolate, matplotlib.figure, "
-                         "torch.utils.tensorboard"],
-         "start": ["scripts/train.py", "--cfg", "job"],
-         "lean": ["scripts/train.py", "figures=false", "tensorboard.enabled=false"]}
+PARTS = {"stack": (["-c", "import torch, hydra, scipy.linalg, scipy.interpolate, matplotlib.figure, "
+                          "torch.utils.tensorboard"], {}),
+         "start": (["scripts/train.py", "--cfg", "job"], {}),
+         "lean": (["scripts/train.py", "figures=false", "tensorboard.enabled=false"], {}),
+         "torch_exit": (["-c", "import torch, os; os._exit(0)"], {}),
+         "teardown": (["scripts/train.py"], {"RODNET_FAST_EXIT": "0"})}
 PART_LABELS = {"stack": 'python -c "import torch, hydra, scipy.linalg, scipy.interpolate, matplotlib.figure, '
                         'torch.utils.tensorboard" (the libraries a default run needs)',
                "start": "python scripts/train.py --cfg job (imports and Hydra's config, no run)",
-               "lean": "python scripts/train.py figures=false tensorboard.enabled=false"}
+               "lean": "python scripts/train.py figures=false tensorboard.enabled=false",
+               "torch_exit": 'python -c "import torch, os; os._exit(0)" (import torch, without the interpreter\'s '
+                             'teardown)',
+               "teardown": "RODNET_FAST_EXIT=0 python scripts/train.py (defaults, with the interpreter's teardown)"}
 
 
-def timed(cmd: list[str], cwd: Path) -> tuple[float, float]:
+def timed(cmd: list[str], cwd: Path, env: dict | None = None) -> tuple[float, float]:
     """(wall, CPU) seconds of one command run in cwd, with cwd's rodnet first on the path. CPU is user + system
     time of the process and its threads: on a machine shared with other work it grows far less than wall."""
     import os
     import resource
 
-    env = {**os.environ, "PYTHONPATH": f"{cwd}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    env = {**os.environ, **(env or {}), "PYTHONPATH": f"{cwd}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env)
@@ -82,17 +89,17 @@ def timed(cmd: list[str], cwd: Path) -> tuple[float, float]:
 def cli_times(runs: int, tmp: Path, compare: Path | None = None) -> dict:
     """Medians (wall and CPU) of the two commands, alternating; with compare (another checkout of rodnet), its
     train.py too."""
-    cmds = {"import_torch": ([sys.executable, "-c", "import torch"], ROOT),
-            "train": ([sys.executable, "scripts/train.py"], ROOT)}
-    for name, cmd in PARTS.items():
-        cmds[name] = ([sys.executable, *cmd], ROOT)
+    cmds = {"import_torch": ([sys.executable, "-c", "import torch"], ROOT, {}),
+            "train": ([sys.executable, "scripts/train.py"], ROOT, {})}
+    for name, (cmd, env) in PARTS.items():
+        cmds[name] = ([sys.executable, *cmd], ROOT, env)
     if compare:
-        cmds["compare"] = ([sys.executable, "scripts/train.py"], compare)
+        cmds["compare"] = ([sys.executable, "scripts/train.py"], compare, {})
     times = {k: [] for k in cmds}
     for i in range(runs + 1):  # the first round warms the file cache and is not counted
-        for name, (cmd, cwd) in cmds.items():
+        for name, (cmd, cwd, env) in cmds.items():
             extra = [f"hydra.run.dir={tmp / f'{name}{i}'}"] if "scripts/train.py" in cmd else []
-            t = timed(cmd + extra, cwd)
+            t = timed(cmd + extra, cwd, env)
             if i:
                 times[name].append(t)
     out = dict(runs=runs, compare=str(compare) if compare else None)

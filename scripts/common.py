@@ -138,14 +138,19 @@ def _composition_error(err: BaseException) -> str:
     return one_line(err)
 
 
+_SINGLE_RUN = False  # set by run_job once a single run (not a multirun's job) has run its task
+
+
 def cli(main: Callable[[], object]) -> None:
     """Call a @hydra.main function so that a config Hydra cannot compose gives one `error: ...` line and exit 1.
 
     Why HYDRA_FULL_ERROR: without it Hydra prints its errors itself over several lines; with it, they reach
-    us. A user who set it gets Hydra's full traceback as usual.
+    us. A user who set it gets Hydra's full traceback as usual. A single run that ends, with any status, leaves
+    by `leave` (an unexpected exception still ends the usual way, with its traceback).
     """
     full = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ["HYDRA_FULL_ERROR"] = "1"
+    status: object = 0
     try:
         main()
     except (HydraException, OmegaConfBaseException) as err:
@@ -153,6 +158,39 @@ def cli(main: Callable[[], object]) -> None:
             raise
         print(f"error: {_composition_error(err)}", file=sys.stderr)
         sys.exit(1)
+    except SystemExit as stop:
+        if not _SINGLE_RUN:
+            raise
+        status = stop.code
+    if _SINGLE_RUN:
+        leave(status)
+
+
+def leave(status: object = 0) -> None:
+    """End a finished single run now, without the interpreter's teardown (docs/architecture.md, "Leaving").
+
+    Why: tearing down torch, SciPy and Hydra's modules takes about 0.5 s on this project's CPU, after every
+    output is written (`benchmarks/bench_cli.py`'s "os._exit" rows). Before it leaves, the figure worker has
+    finished and ended, the log handlers are flushed and closed (Hydra's run log among them), and stdout and
+    stderr are flushed. It steps aside (sys.exit: the interpreter ends the usual way) under a tracer or a
+    profiler (a debugger, coverage, cProfile: they write at exit), with RODNET_FAST_EXIT=0, and when the script
+    is not the program this interpreter was started for (sys.orig_argv; e.g. run by runpy from a test).
+    status: sys.exit's code (None: 0; a string: printed, status 1)."""
+    if (os.environ.get("RODNET_FAST_EXIT", "1") == "0" or sys.gettrace() is not None or sys.getprofile() is not None
+            or sys.argv[0] not in getattr(sys, "orig_argv", ())):
+        sys.exit(status)
+    if isinstance(status, str):
+        print(status, file=sys.stderr)
+        status = 1
+    figures = sys.modules.get("rodnet.figures")
+    if figures is not None:
+        figures.stop_worker()
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(0 if status is None else int(status))
 
 
 def run_job(task: Callable[[DictConfig, Path], int], cfg: DictConfig) -> int:
@@ -163,9 +201,11 @@ def run_job(task: Callable[[DictConfig, Path], int], cfg: DictConfig) -> int:
     writes error.txt and returns 1, so the sweep goes on and `SweepSummary` reports it. A single run exits
     with the task's status; a multirun job returns it.
     """
+    global _SINGLE_RUN
     hc = HydraConfig.get()
     out_dir = Path(hc.runtime.output_dir)
     multirun = hc.mode == RunMode.MULTIRUN
+    _SINGLE_RUN = not multirun
     try:
         status = task(cfg, out_dir)
     except CONFIG_ERRORS as err:

@@ -235,3 +235,33 @@ def test_the_hard_case_table_needs_nothing_from_tests(tmp_path):
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "| few_points_12 | forward+gradient | yes |" in (tmp_path / "hard.md").read_text()
+
+
+def test_a_finished_run_leaves_without_the_teardown_with_its_status_and_every_output(tmp_path):
+    """scripts/common.py `leave`: a single run ends by os._exit (the atexit hook a sitecustomize registers never
+    runs) with the run's status, its outputs and log complete; RODNET_FAST_EXIT=0 ends the usual way, alike."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(
+        "import atexit, os, sys\n"
+        "def mark():\n"
+        "    if sys.argv[0].endswith('train.py'):  # the run, not its figure worker\n"
+        "        open(os.environ['TEARDOWN_MARK'], 'w').close()\n"
+        "atexit.register(mark)\n")
+    outs = {}
+    for fast in ("1", "0"):
+        mark, run = tmp_path / f"teardown{fast}", tmp_path / f"run{fast}"
+        env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+        env.update(RODNET_FAST_EXIT=fast, TEARDOWN_MARK=str(mark),
+                   PYTHONPATH=os.pathsep.join((str(hook), env.get("PYTHONPATH", ""))))
+        out = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), *SMALL, "init=zero",
+                              "continuation.stages=0", "strict_method=true", f"hydra.run.dir={run}"],
+                             capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+        assert out.returncode == 2, out.stderr  # strict_method: the optimiser's own result failed
+        assert mark.exists() == (fast == "0")
+        metrics = json.loads((run / "metrics.json").read_text())
+        log = (run / "train.log").read_text()
+        assert "not converged" in out.stderr.lower() and log.strip()
+        outs[fast] = ({k: v for k, v in metrics.items() if "time" not in k and k != "events"},
+                      sorted(p.name for p in run.iterdir()), len(log.splitlines()))
+    assert outs["1"] == outs["0"]
