@@ -236,13 +236,16 @@ class FigureWorker:
         if _WORKER is self:
             _WORKER = None
 
-    def close(self) -> None:
-        """Wait for every submitted figure, then end the worker."""
+    def close(self, wait: bool = True) -> None:
+        """Wait for every submitted figure, then end the worker: its stdin closes, and it exits. wait=False
+        does not wait for that exit (its own teardown), for a caller that leaves at once (scripts/common.py
+        `leave`): every figure is drawn and written by then."""
         if self._pending:
             self.wait(self._pending[-1])
         try:
             self._proc.stdin.close()
-            self._proc.wait(timeout=10)
+            if wait:
+                self._proc.wait(timeout=10)
         except (OSError, subprocess.TimeoutExpired):
             self._proc.kill()
 
@@ -270,12 +273,12 @@ def start_worker() -> FigureWorker | None:
     return _WORKER
 
 
-def stop_worker() -> None:
-    """Wait for the worker's figures and end it (a no-op without one)."""
+def stop_worker(wait: bool = True) -> None:
+    """Wait for the worker's figures and end it (a no-op without one); wait=False: see `FigureWorker.close`."""
     global _WORKER
     if _WORKER is not None:
         worker, _WORKER = _WORKER, None
-        worker.close()
+        worker.close(wait)
 
 
 def submit(kind: str, path: str | Path | None = None, dpi: int | None = None, keep: bool = False,
