@@ -107,7 +107,7 @@ class Walk:
             run.stop([rod], "forward_failed", f"no converged forward solve at continuation level {t:.3g}")
         live = rods[run.active[rods]]
         if live.numel():
-            run.check(it, run.cur.state(live), rules="level")
+            run.check(it, run.cur.state(live, solution=False), rules="level")
 
     def restore(self) -> None:
         self.prob.eta, self.prob.points, self.run.load = self.eta, self.points, 1.0

@@ -367,7 +367,7 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
     run.record(0, state0.rows(live), settings.damping if isinstance(settings, GaussNewton) else settings.lr,
                grad_norm=None if state0.grad is None else torch.linalg.vector_norm(state0.grad[live], dim=1),
                emit=first_order)
-    run.check(0, state0.rows(live), rules="all" if first_order else "level")
+    run.check(0, state0.rows(live, solution=False), rules="all" if first_order else "level")
     if not first_order:  # Levenberg-Marquardt emits the rods still running after their first Jacobian
         run.emit(live[~run.active[live]])
     old_handler = None

@@ -100,7 +100,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
                 cache[rod] = (jac[row], g[row], float(cos[row]))
         still = idx[run.active[idx]]
         if still.numel():
-            run.check(it, run.cur.state(still), rules="stall")
+            run.check(it, run.cur.state(still, solution=False), rules="stall")
 
     linearise(start, run.active_idx())
     it = start
@@ -143,7 +143,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
                                            f"{settings.gtol:g}, so this is a stall, not a first-order optimum")
         done = idx[~pending]
         if done.numel():
-            run.check(it, run.cur.state(done), rules="level")
+            run.check(it, run.cur.state(done, solution=False), rules="level")
             run.emit(done[~run.active[done]])
             linearise(it, done[run.active[done]])
     return it
@@ -227,7 +227,7 @@ def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 
                     frac[pj[row]] *= 0.5
         done = idx[run.active[idx]]
         if done.numel():
-            run.check(it, run.cur.state(done))
+            run.check(it, run.cur.state(done, solution=False))
     return it
 
 
@@ -310,7 +310,7 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> int:
                                            f"{float(a[row]) * settings.lr:.3g})")
         done = idx[~pending]
         if done.numel():
-            run.check(it, run.cur.state(done))
+            run.check(it, run.cur.state(done, solution=False))
     return it
 
 

@@ -45,11 +45,12 @@ def take(sol: Solution, idx: torch.Tensor) -> Solution:
                        for f in fields(sol)})
 
 
-def put(sol: Solution, idx: torch.Tensor, sub: Solution) -> None:
-    """Rods idx of sol replaced, in place, by sub's rods."""
+def put(sol: Solution, idx: torch.Tensor, sub: Solution, rows: torch.Tensor | None = None) -> None:
+    """Rods idx of sol replaced, in place, by sub's rods (its rows `rows`, default all of them)."""
     for f in fields(sol):
         if f.name != "s":
-            getattr(sol, f.name)[idx] = getattr(sub, f.name).to(getattr(sol, f.name).dtype)
+            new = getattr(sub, f.name) if rows is None else getattr(sub, f.name)[rows]
+            getattr(sol, f.name)[idx] = new.to(getattr(sol, f.name).dtype)
 
 
 @dataclass
@@ -69,10 +70,12 @@ class State:
     grad: torch.Tensor | None = None  # (b, P) d loss / d phi (first-order optimisers)
     q: int = 1  # solves per design (robust design: one per eta quadrature point; solution rows b * q + k)
 
-    def rows(self, sel: torch.Tensor) -> State:
-        """The rows sel (positions in this state, not rod numbers)."""
+    def rows(self, sel: torch.Tensor, solution: bool = True) -> State:
+        """The rows sel (positions in this state, not rod numbers); solution False: without their solves
+        (None), for the stop rules, which read the scores alone (a solve's shooting matrix is most of a row)."""
         vals = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "q"}
-        out = {k: (take(v, solve_rows(sel, self.q)) if isinstance(v, Solution) else (None if v is None else v[sel]))
+        out = {k: (None if v is None or (k == "solution" and not solution) else
+                   take(v, solve_rows(sel, self.q)) if isinstance(v, Solution) else v[sel])
                for k, v in vals.items()}
         return State(**out, q=self.q)
 
@@ -83,23 +86,22 @@ class Store:
     def __init__(self, state: State):
         self.s = state.rows(torch.arange(state.idx.numel()))
 
-    def put(self, st: State) -> None:
-        pos = st.idx
+    def put(self, st: State, sel: torch.Tensor | None = None) -> None:
+        """The rods of st (its rows sel, default all) replace theirs here."""
+        pos = st.idx if sel is None else st.idx[sel]
         for f in fields(State):
             if f.name in ("idx", "q"):
                 continue
             v, new = getattr(self.s, f.name), getattr(st, f.name)
-            if new is None:
+            if new is None or v is None:
                 continue
             if isinstance(v, Solution):
-                put(v, solve_rows(pos, st.q), new)
-            elif v is None:
-                continue
+                put(v, solve_rows(pos, st.q), new, None if sel is None else solve_rows(sel, st.q))
             else:
-                v[pos] = new.to(v.dtype)
+                v[pos] = (new if sel is None else new[sel]).to(v.dtype)
 
-    def state(self, idx: torch.Tensor) -> State:
-        return self.s.rows(idx)
+    def state(self, idx: torch.Tensor, solution: bool = True) -> State:
+        return self.s.rows(idx, solution)
 
 
 class Problem:

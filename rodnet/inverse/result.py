@@ -195,7 +195,7 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
     initial = run.initial.state(everyone)
     candidates = _candidates(prep, prob, run, guess, baselines, init, keep_remainder, initial)
     chosen = ["iterate"] * b
-    pick = best.rows(everyone)
+    pick, best_e = best, best.e.clone()  # the pick starts as the best iterate (a copy of run.best's rows)
     key = "loss" if prob.q > 1 else "e"  # robust designs compare their expected loss, others e
     learned = _verdicts(prep, prob, run, best, [True] * b)
     meets = [v[0] for v in learned]  # does the design picked so far meet its verdict?
@@ -213,7 +213,7 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
     for i in range(b):
         if chosen[i] != "iterate":
             run.notes[i](f"the {chosen[i]} design scores better (e = {float(pick.e[i]):.4g}) than the optimiser's "
-                         f"best iterate (e = {float(best.e[i]):.4g}); returning it (chosen: {chosen[i]}, "
+                         f"best iterate (e = {float(best_e[i]):.4g}); returning it (chosen: {chosen[i]}, "
                          f"learned_converged: {str(learned[i][0]).lower()})")
         if not converged[i][0] and converged[i][1]:
             run.notes[i](converged[i][1])
@@ -297,6 +297,9 @@ def _candidates(prep, prob: Problem, run: Run, guess, baselines, init, keep_rema
         if sel.numel() == 0:
             continue
         st = prob.score(sel, kappa=kap[sel], init="cold" if guess is None else guess[sel])
+        if sel.numel() == b:  # every rod has this baseline: the score's rows are the rods
+            candidates[kind] = st
+            continue
         full = run.initial.state(everyone)  # a template (a copy); rows without a score are marked not ok
         full.ok = torch.zeros(b, dtype=torch.bool)
         for row, rod in enumerate(sel.tolist()):

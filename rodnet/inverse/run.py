@@ -133,7 +133,7 @@ class Run:
             better = st.loss < self.best.s.loss[st.idx]
             if better.any():
                 sel = better.nonzero().flatten()
-                self.best.put(st.rows(sel))
+                self.best.put(st, sel)
                 self.best_vectors[st.idx[sel]] = self.prob.vectors(st.idx[sel])
         else:
             better[:] = True

@@ -124,11 +124,11 @@ class GaussNewton:
 
     damping: float = 1e-3  # initial lambda
     increase: float = 10.0
-    decrease: float = 0.3
+    decrease: float = 0.1
     min_damping: float = 1e-9
     max_tries: int = 12  # rejected steps per iteration before stopping with "no_decrease"
     gtol: float = 1e-6  # first-order test: max_j |cos(angle between r and column j of J)| <= gtol
-    patience: int = 1
+    patience: int = 2
     name: ClassVar[str] = "gauss_newton"
 
 
