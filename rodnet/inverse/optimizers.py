@@ -132,7 +132,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
                 prob.set_vectors(rods[~good], prev[pj[~good]])
             if good.any():
                 sel = good.nonzero().flatten()
-                acc = trial.rows(sel)
+                acc = trial.accepted(sel)
                 run.accept(acc)
                 run.record(it, acc, lam[acc.idx], trials=trials[pj[sel]], emit=False)
                 pending[pj[sel]] = False
@@ -209,7 +209,7 @@ def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 
             st = prob.score(rods, with_grad=True)
             if st.ok.any():
                 sel = st.ok.nonzero().flatten()
-                acc = st.rows(sel)
+                acc = st.accepted(sel)
                 run.accept(acc)
                 sched.observe(acc.idx, acc.loss)
                 run.record(it, acc, lr[pj[sel]] * frac[pj[sel]], grad_norm=torch.linalg.vector_norm(acc.grad, dim=1),
@@ -287,7 +287,7 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> int:
             good = st.ok & (f <= f0[pj] + settings.armijo * a[pj] * gtd[pj])
             if good.any():
                 sel = good.nonzero().flatten()
-                acc = st.rows(sel)
+                acc = st.accepted(sel)
                 step = a[pj[sel], None] * d[pj[sel]]
                 yv = acc.grad / scale[acc.idx, None] - g[pj[sel]]
                 sy = (step * yv).sum(-1)

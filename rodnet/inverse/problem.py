@@ -79,6 +79,11 @@ class State:
                for k, v in vals.items()}
         return State(**out, q=self.q)
 
+    def accepted(self, sel: torch.Tensor) -> State:
+        """The rows sel of a fresh score whose other rows are dropped: the state itself when sel is all of
+        them (no copy of the solves), else `rows`."""
+        return self if sel.numel() == self.idx.numel() else self.rows(sel)
+
 
 class Store:
     """One State row per rod for all B rods (the current or the best design), updated rod by rod."""
