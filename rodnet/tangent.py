@@ -44,9 +44,8 @@ def curve_tangents(sol: Solution, scene, s: torch.Tensor, directions: torch.Tens
         options: the solve's `SolverOptions` (the segment count is taken from `sol`).
     """
     b, n_nodes = sol.kappa0.shape
-    if directions.ndim == 2:
-        directions = directions.expand(b, -1, -1)
-    if directions.shape[:2] != (b, n_nodes):
+    shared = directions.ndim == 2
+    if (directions.shape[0] != n_nodes) if shared else (directions.shape[:2] != (b, n_nodes)):
         raise ValueError(f"directions must be (N={n_nodes}, P) or (B={b}, N, P), got {tuple(directions.shape)}")
     p = directions.shape[-1]
     width = 2 + 4 + 2 * p + 4 + 2 * p if not scene.needs_general_shooting else 4 + 16 + 4 * p + 8 + 2 * p
@@ -54,7 +53,7 @@ def curve_tangents(sol: Solution, scene, s: torch.Tensor, directions: torch.Tens
     chunk = max(1, _MAX_STATE // max(per_rod, 1))
     if b > chunk:
         return torch.cat([_tangents(_rows(sol, slice(i, i + chunk)), _rows_scene(scene, slice(i, i + chunk), b),
-                                    s[i:i + chunk], directions[i:i + chunk], options)
+                                    s[i:i + chunk], directions if shared else directions[i:i + chunk], options)
                           for i in range(0, b, chunk)])
     return _tangents(sol, scene, s, directions, options)
 
@@ -79,7 +78,9 @@ def _tangents(sol: Solution, scene, s, directions, options) -> torch.Tensor:
     p = directions.shape[-1]
     dtype, device = sol.theta.dtype, sol.theta.device
     rods = torch.arange(b, device=device)
-    dkappa = GridCurvature(directions.transpose(1, 2).reshape(b * p, n).to(dtype), sh.length)
+    # shared directions (a linear surrogate's basis) are interpolated once, not once per rod
+    rows = 1 if directions.ndim == 2 else b
+    dkappa = GridCurvature(directions.reshape(rows, n, p).transpose(1, 2).reshape(rows * p, n).to(dtype), sh.length)
     eta_col = sh.eta[:, None]
     sizes = (d, d * d, d * p, 2 * d, 2 * p)
     eye = torch.eye(d, dtype=dtype, device=device).expand(b, k, d, d)
@@ -89,7 +90,7 @@ def _tangents(sol: Solution, scene, s, directions, options) -> torch.Tensor:
         q, phi, g, _, _ = torch.split(y, sizes, -1)
         phi, g = phi.unflatten(-1, (d, d)), g.unflatten(-1, (d, p))
         f, a = model.rhs(sh.coefficients(tau, rods), q, eta_col)
-        dk = dkappa(sh.seg_start + tau).view(b, p, k).transpose(1, 2)  # (B, K, P)
+        dk = dkappa(sh.seg_start + tau).view(rows, p, k).transpose(1, 2)  # (B or 1, K, P)
         dg = a @ g
         dg[..., 0, :] += dk
         if d == 4:  # kappa0 also enters V' (+ kappa T) and T' (- kappa V)

@@ -126,6 +126,8 @@ def test_tangent_jacobian_is_the_derivative_of_the_discrete_solve(effects):
     opts = rodnet.SolverOptions(segments=sol.starts.shape[1])
     s = torch.rand(b, 40, dtype=torch.float64).sort(-1).values
     tan = curve_tangents(sol, scene, s, basis, opts)  # (B, n, 2, P)
+    per_rod = curve_tangents(sol, scene, s, basis.expand(b, -1, -1).contiguous(), opts)  # one basis per rod
+    assert float((per_rod - tan).abs().max()) <= 1e-12 * float(tan.abs().max())
     eps = 1e-6
     for col in (0, 3, 6):
         plus = rodnet.solve(kappa + eps * basis[:, col], scene, options=opts, init=sol)
