@@ -33,8 +33,9 @@ _MAX_STATE = 1 << 25  # entries of the augmented state per pass (~256 MB in floa
 
 
 def curve_tangents(sol: Solution, scene, s: torch.Tensor, directions: torch.Tensor,
-                   options: SolverOptions | None = None) -> torch.Tensor:
-    """d Gamma(s_i) / d phi_p, shape (B, n, 2, P), at a converged `Solution` of B rods.
+                   options: SolverOptions | None = None, with_starts: bool = False):
+    """d Gamma(s_i) / d phi_p, shape (B, n, 2, P), at a converged `Solution` of B rods; with_starts: also the
+    segment-start sensitivities d z / d phi (B, K, d, P), a first-order predictor of the next solve's start.
 
     Args:
         sol: the converged forward solution (its kappa0 nodes, segment starts and Newton matrix are used).
@@ -52,10 +53,13 @@ def curve_tangents(sol: Solution, scene, s: torch.Tensor, directions: torch.Tens
     per_rod = width * sol.starts.shape[1] * (n_nodes // max(sol.starts.shape[1], 1) + 2)
     chunk = max(1, _MAX_STATE // max(per_rod, 1))
     if b > chunk:
-        return torch.cat([_tangents(_rows(sol, slice(i, i + chunk)), _rows_scene(scene, slice(i, i + chunk), b),
-                                    s[i:i + chunk], directions if shared else directions[i:i + chunk], options)
-                          for i in range(0, b, chunk)])
-    return _tangents(sol, scene, s, directions, options)
+        parts = [_tangents(_rows(sol, slice(i, i + chunk)), _rows_scene(scene, slice(i, i + chunk), b),
+                           s[i:i + chunk], directions if shared else directions[i:i + chunk], options)
+                 for i in range(0, b, chunk)]
+        tan, dz = torch.cat([t for t, _ in parts]), torch.cat([z for _, z in parts])
+    else:
+        tan, dz = _tangents(sol, scene, s, directions, options)
+    return (tan, dz) if with_starts else tan
 
 
 def _rows(sol: Solution, sel) -> Solution:
@@ -136,7 +140,7 @@ def _tangents(sol: Solution, scene, s, directions, options) -> torch.Tensor:
               - h * (c(h10 * torch.sin(th0)) * a0 + c(h11 * torch.sin(th1)) * a1))
         dy = (c(h00) * x0[:, :, 1] + c(h01) * x1[:, :, 1]
               + h * (c(h10 * torch.cos(th0)) * a0 + c(h11 * torch.cos(th1)) * a1))
-    return torch.stack((dx, dy), 2)
+    return torch.stack((dx, dy), 2), dz
 
 
 __all__ = ["curve_tangents"]

@@ -126,8 +126,8 @@ def test_tangent_jacobian_is_the_derivative_of_the_discrete_solve(effects):
     opts = rodnet.SolverOptions(segments=sol.starts.shape[1])
     s = torch.rand(b, 40, dtype=torch.float64).sort(-1).values
     tan = curve_tangents(sol, scene, s, basis, opts)  # (B, n, 2, P)
-    per_rod = curve_tangents(sol, scene, s, basis.expand(b, -1, -1).contiguous(), opts)  # one basis per rod
-    assert float((per_rod - tan).abs().max()) <= 1e-12 * float(tan.abs().max())
+    per_rod, dz = curve_tangents(sol, scene, s, basis.expand(b, -1, -1).contiguous(), opts, with_starts=True)
+    assert float((per_rod - tan).abs().max()) <= 1e-12 * float(tan.abs().max())  # one basis per rod, or shared
     eps = 1e-6
     for col in (0, 3, 6):
         plus = rodnet.solve(kappa + eps * basis[:, col], scene, options=opts, init=sol)
@@ -135,6 +135,8 @@ def test_tangent_jacobian_is_the_derivative_of_the_discrete_solve(effects):
         fd = (hermite_curve(0.01, plus.x, plus.y, plus.theta, s)
               - hermite_curve(0.01, minus.x, minus.y, minus.theta, s)) / (2 * eps)
         assert float((tan[..., col] - fd).abs().max()) < 1e-7 * max(1.0, float(fd.abs().max()))
+        fd_starts = (plus.starts - minus.starts) / (2 * eps)  # the segment starts (Levenberg-Marquardt's predictor)
+        assert float((dz[..., col] - fd_starts).abs().max()) < 1e-7 * max(1.0, float(fd_starts.abs().max()))
     jac, _ = rodnet.adjoint.curve_jacobian(kappa, scene, s, options=opts, init=sol)
     adj = torch.einsum("bicn,np->bicp", jac, basis)
     assert float((tan - adj).abs().max()) < 1e-5 * float(adj.abs().max())

@@ -73,13 +73,14 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
     accepted step is checked against them before its Jacobian is computed, then tested for a first-order
     optimum, then for a stall."""
     lam = torch.full((run.b,), settings.damping, dtype=prob.points.dtype)
-    cache: dict = {}  # rod -> (Jacobian (2n, P), weighted gradient (P,), cosine)
+    cache: dict = {}  # rod -> (Jacobian (2n, P), weighted gradient (P,), cosine, d starts / d phi (q, K, d, P))
 
     def linearise(it: int, idx: torch.Tensor) -> None:
         if idx.numel() == 0:
             return
         st = run.cur.state(idx)
-        jac = prob.jacobian(st)  # (b, 2n, P)
+        jac, dz = prob.jacobian(st, with_starts=True)  # (b, 2n, P), (b q, K, d, P)
+        dz = dz.view(idx.numel(), prob.q, *dz.shape[1:])
         w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
         r = st.residual.reshape(idx.numel(), -1)
         g = ((jac * w[..., None]).transpose(1, 2) @ r[..., None])[..., 0]  # (b, P)
@@ -97,7 +98,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
                                                f"orthogonal to every Jacobian column to {c:.2g} <= gtol "
                                                f"{settings.gtol:g}")
             else:
-                cache[rod] = (jac[row], g[row], float(cos[row]))
+                cache[rod] = (jac[row], g[row], float(cos[row]), dz[row])
         still = idx[run.active[idx]]
         if still.numel():
             run.check(it, run.cur.state(still, solution=False), rules="stall")
@@ -109,6 +110,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
         idx = run.active_idx()
         jac = torch.stack([cache[r][0] for r in idx.tolist()])
         g = torch.stack([cache[r][1] for r in idx.tolist()])
+        dz = torch.stack([cache[r][3] for r in idx.tolist()])  # (b, q, K, d, P)
         w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
         hess = jac.transpose(1, 2) @ (jac * w[..., None])
         diag = hess.diagonal(dim1=1, dim2=2)
@@ -121,7 +123,9 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
             a = hess[pj] + lam[rods, None, None] * torch.diag_embed(diag[pj])
             delta = torch.linalg.solve(a, -g[pj])
             prob.set_vectors(rods, prev[pj] + delta)
-            trial = prob.score(rods)
+            # each trial solve starts from the accepted one moved by the step's first-order change
+            shift = torch.einsum("bqkdp,bp->bqkd", dz[pj], delta).flatten(0, 1)
+            trial = prob.score(rods, init=prob.start(rods, shift))
             good = trial.ok & (trial.loss < old_loss[pj])
             for row in (~trial.ok).nonzero().flatten().tolist():
                 run.notes[int(rods[row])](f"iteration {it}: forward solve did not converge; damping -> "

@@ -183,10 +183,15 @@ class Problem:
         """(b, q n, ...) per-point rows -> the nominal eta's (b, n, ...)."""
         return v if self.q == 1 else v[:, self.nominal_q * self.n:(self.nominal_q + 1) * self.n]
 
-    def start(self, idx: torch.Tensor):
-        """Warm start of designs idx: their last accepted solves, else the shape guess, else cold."""
+    def start(self, idx: torch.Tensor, shift: torch.Tensor | None = None):
+        """Warm start of designs idx: their last accepted solves, else the shape guess, else cold. shift
+        (b q, K, d): a predicted change of the solves' segment starts, added to them (Levenberg-Marquardt's
+        first-order predictor of its trial step, docs/design.md §3)."""
         if self.solution is not None:
-            return take(self.solution, solve_rows(idx, self.q))
+            init = take(self.solution, solve_rows(idx, self.q))
+            if shift is not None:
+                init.starts = init.starts + shift.to(init.starts)
+            return init
         return None if self.guess is None else self.expand(self.guess[idx])
 
     # -- scoring --------------------------------------------------------------------------------
@@ -213,7 +218,7 @@ class Problem:
             init = self.start(idx)
         elif isinstance(init, torch.Tensor):
             init = self.expand(init)
-        elif init == "cold":
+        elif isinstance(init, str) and init == "cold":
             init = None
         with torch.no_grad(), quiet_grid():
             sol = solve(self.expand(kap), scene, options=self.options, init=init)
@@ -267,10 +272,11 @@ class Problem:
                                        for gi, p in zip(g, self.params)], 1))
         return torch.stack(rows, 1).detach()
 
-    def jacobian(self, state: State) -> torch.Tensor:
+    def jacobian(self, state: State, with_starts: bool = False):
         """d r / d phi (b, 2n, P) at a converged state: `rodnet.tangent.curve_tangents` chained with the
         surrogate. With placement "project" each point's rows are projected onto the curve's normal there:
-        a tangential move is taken up by the point's foot (variable projection)."""
+        a tangential move is taken up by the point's foot (variable projection). with_starts: also
+        d starts / d phi (b q, K, d, P), for `start`'s predictor."""
         idx = state.idx
         b, q, n = idx.numel(), self.q, self.n
         jphi = self.surrogate_jacobian(idx)
@@ -278,7 +284,8 @@ class Problem:
             jphi = self.expand(jphi)
         stations = state.stations.reshape(b * q, n)
         with quiet_grid():
-            t = curve_tangents(state.solution, self.scene(idx), stations, jphi, self.options)  # (b q, n, 2, P)
+            t, dz = curve_tangents(state.solution, self.scene(idx), stations, jphi, self.options,
+                                   with_starts=True)  # (b q, n, 2, P), (b q, K, d, P)
         project = self.expand(self.project[idx])
         if bool(project.any()):
             th = _angles(state.solution, stations)
@@ -286,7 +293,8 @@ class Problem:
             proj = nrm[..., :, None] * (nrm[..., :, None] * t).sum(2, keepdim=True)
             t = torch.where(project[:, None, None, None], proj, t)
         t = t.reshape(b, q * n, 2, -1) * (self.residual_weights(idx) > 0)[..., None, None]
-        return t.reshape(b, -1, t.shape[-1])
+        t = t.reshape(b, -1, t.shape[-1])
+        return (t, dz) if with_starts else t
 
 
 def _angles(sol: Solution, s: torch.Tensor) -> torch.Tensor:
