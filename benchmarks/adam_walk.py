@@ -7,7 +7,8 @@ from-zero path crosses a fold? The answer's page: docs/results/continuation.md �
 Each target `measure(make_target("random", seed=k), sigma=0.002, seed=k)` (eta = 10; --sigma to change) is
 designed alone, as tests/test_training.py does (with continuation a rod's levels depend on its batch), with
 `design(..., surrogate="mlp", optimizer=Adam(...), max_iter=3000, init="zero", baselines=False, verify=False,
-continuation=Continuation())`. A variant changes only the named Adam fields. Per design: e / (1.2533 sigma), the
+continuation=Continuation())`. A variant changes only the named Adam fields (and, under "continuation", the named
+`Continuation` fields). Per design: e / (1.2533 sigma), the
 stop, the iterations run, the iteration at which the problem asked starts, the first iteration of the problem
 asked with e <= 1.05 x the floor, and whether the learned design passes the test (`chosen` the iterate,
 `learned_converged`, e / floor <= 1.05). Prints the Markdown table; --out writes it with a JSON beside it.
@@ -44,15 +45,29 @@ VARIANTS = {
     "final_lr=0.01": dict(final_lr=0.01),
     "final_lr=0.01, final_betas=(0.99, 0.99)": dict(final_lr=0.01, final_betas=(0.99, 0.99)),
     "betas (0.97, 0.97) on every level": dict(betas=(0.97, 0.97)),
+    # the problem asked's schedule (docs/results/continuation.md §1)
+    "final_lr=0.005": dict(final_lr=0.005),
+    "final_lr=0.04": dict(final_lr=0.04),
+    "lr_min=1e-3": dict(lr_min=1e-3),
+    "eps=1e-12": dict(eps=1e-12),
+    "constant lr, final_lr=0.01": dict(schedule="constant", final_lr=0.01),
+    "constant lr, final_lr=0.005": dict(schedule="constant", final_lr=0.005),
+    "eps=1e-6": dict(eps=1e-6),
+    # the levels below the problem asked stop sooner (docs/results/continuation.md §1)
+    "levels stop at 2 x the discrepancy level": dict(continuation=dict(level_discrepancy=2.0)),
+    "levels stop at 3 x the discrepancy level": dict(continuation=dict(level_discrepancy=3.0)),
+    "at most 50 iterations a level": dict(continuation=dict(stage_iter=50)),
 }
 
 
 def run(seed: int, fields: dict, sigma: float) -> dict:
+    fields = dict(fields)
+    walk = Continuation(**fields.pop("continuation", {}))
     floor = 1.2533 * sigma
     target = measure(make_target("random", seed=seed), sigma=sigma, seed=seed)
     t0 = time.perf_counter()
     r = design(target, ETA, surrogate="mlp", optimizer=Adam(**fields), max_iter=MAX_ITER, init="zero",
-               baselines=False, verify=False, continuation=Continuation())
+               baselines=False, verify=False, continuation=walk)
     wall = time.perf_counter() - t0
     h = r.history
     asked = [(it, e) for it, e, lv in zip(h["iteration"], h["e"], h["level"]) if lv == 1.0 and it > 0]
@@ -60,7 +75,8 @@ def run(seed: int, fields: dict, sigma: float) -> dict:
     ratio = r.e * r.length / floor
     return dict(seed=seed, e_over_floor=ratio, stop_reason=r.stop_reason, iterations=r.iterations,
                 asked_from=asked[0][0] - 1 if asked else None, first_at_1_05=first, wall_s=wall,
-                passes=bool(r.chosen == "iterate" and r.learned_converged and ratio <= 1.05))
+                passes=bool(r.chosen == "iterate" and r.learned_converged and ratio <= 1.05),
+                e_over_floor_every_100=[round(e * r.length / floor, 4) for it, e in asked if it % 100 == 0])
 
 
 def main() -> None:
