@@ -53,9 +53,7 @@ VARIANTS = {
     "constant lr, final_lr=0.01": dict(schedule="constant", final_lr=0.01),
     "constant lr, final_lr=0.005": dict(schedule="constant", final_lr=0.005),
     "eps=1e-6": dict(eps=1e-6),
-    # the levels below the problem asked stop sooner (docs/results/continuation.md §1)
-    "levels stop at 2 x the discrepancy level": dict(continuation=dict(level_discrepancy=2.0)),
-    "levels stop at 3 x the discrepancy level": dict(continuation=dict(level_discrepancy=3.0)),
+    # the levels below the problem asked get fewer iterations (docs/results/continuation.md §1)
     "at most 50 iterations a level": dict(continuation=dict(stage_iter=50)),
 }
 

@@ -22,7 +22,6 @@ continuation:      # walk from a problem the optimiser can solve to the one aske
   stages: auto     # auto: 9 levels from init=zero|random, none from a baseline | N: N levels below the full problem | 0: off
   stage_iter: null # iterations per level below the full problem; null: max_iter // (2 (stages + 1))
   shape: true      # walk the shape with the load; false: ramp the load alone
-  level_discrepancy: 1.0  # a level below the full problem stops at this multiple of the discrepancy level
 branch: target     # target: follow the equilibrium nearest the target | loading: the one loading reaches
 placement: auto    # auto | fixed | project: measured points at the target's s, or each at its foot on the rod
 robust: false      # true: minimise the expected loss over eta (1 +- rod.eta_uncertainty) (docs/design.md §7)

@@ -176,8 +176,7 @@ def continuation_from_cfg(cfg: DictConfig) -> Continuation | None:
         stages = Continuation().stages
     if isinstance(stages, bool) or not isinstance(stages, int):
         raise ValueError(f"continuation.stages must be 'auto' or an integer >= 0, got {stages!r}")
-    cont = Continuation(stages=stages, stage_iter=stage_iter, shape=bool(c.get("shape", True)),
-                        level_discrepancy=float(c.get("level_discrepancy", 1.0)))
+    cont = Continuation(stages=stages, stage_iter=stage_iter, shape=bool(c.get("shape", True)))
     return cont if cont.stages else None
 
 

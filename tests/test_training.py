@@ -343,18 +343,6 @@ def test_continuation_from_a_random_start():
     assert learned_at_the_floor(r), (r.e / FLOOR, r.stop_reason)
 
 
-def test_a_looser_level_stop_ends_the_levels_sooner():
-    """Continuation(level_discrepancy=k): the levels below the problem asked stop at k x the discrepancy level,
-    the problem asked at the discrepancy level itself; a huge k ends every level at its start."""
-    kw = dict(surrogate="poly", optimizer="gauss_newton", max_iter=40)
-    tight = rodnet.design(paper_target(0), ETA, **kw, **walk(stages=3))
-    loose = rodnet.design(paper_target(0), ETA, **kw, **walk(stages=3, level_discrepancy=1e9))
-    assert sum(lv < 1.0 for lv in tight.history["level"][1:]) > 0
-    assert all(lv == 1.0 for lv in loose.history["level"][1:]), loose.history["level"]
-    with pytest.raises(ValueError, match="level_discrepancy"):
-        Continuation(level_discrepancy=0.5)
-
-
 def test_adam_restarts_its_schedule_on_the_problem_asked():
     """Under continuation Adam's levels follow one schedule over max_iter in its own steps; the problem asked
     restarts it from final_lr over the iterations left, with final_betas (docs/design.md §8)."""

@@ -40,7 +40,6 @@ class Walk:
     def __init__(self, prob: Problem, run: Run, state0, continuation, max_iter: int, first_order: bool, notes):
         self.prob, self.run, self.first_order, self.max_iter = prob, run, first_order, max_iter
         self.shape = continuation is None or continuation.shape
-        self.level_tol = 1.0 if continuation is None else continuation.level_discrepancy
         self.eta, self.points = prob.eta.clone(), prob.points.clone()
         factors = continuation.factors() if continuation is not None and max_iter > 0 else []
         self.levels = factors + [1.0]
@@ -84,7 +83,6 @@ class Walk:
         if len(self.levels) == 1:
             return
         prob.eta, run.load = self.eta * t, t
-        run.level_tol = 1.0 if t == 1.0 else self.level_tol
         prob.points = self.points if t == 1.0 else self.level_points(t)
         rods = torch.tensor([i for i in self.rods.tolist() if run.reason[i] not in ("init_failed", "interrupted")],
                             dtype=torch.long)
@@ -113,7 +111,6 @@ class Walk:
 
     def restore(self) -> None:
         self.prob.eta, self.prob.points, self.run.load = self.eta, self.points, 1.0
-        self.run.level_tol = 1.0
 
 
 __all__ = ["Walk", "level_settings"]

@@ -82,7 +82,6 @@ class Run:
         self.cur = self.best = self.initial = None
         self.best_vectors = None
         self.load = 1.0  # the continuation's load factor of the level running
-        self.level_tol = 1.0  # the discrepancy level's multiple at the level running (a continuation level's own)
         self.stage_start = [0] * self.b  # history index where each rod's level began (stalls count from there)
         self.stage_loss = [math.inf] * self.b  # each rod's loss at the start of its level
         self.emitted = [0] * self.b  # history entries the callbacks have seen
@@ -195,7 +194,7 @@ class Run:
         levels, stalls = rules in ("all", "level"), rules in ("all", "stall")
         rms = self.rms(st).tolist()
         length2 = (self.lengths[st.idx] ** 2).tolist()
-        target = (self.target_rms[st.idx] * self.level_tol).tolist()
+        target = self.target_rms[st.idx].tolist()
         for row, rod in enumerate(st.idx.tolist()):
             if self.reason[rod] != "running":
                 continue
@@ -203,7 +202,7 @@ class Run:
             rss = float(st.rss[row]) * length2[row]
             if levels and target[row] > 0 and rms[row] <= target[row]:
                 self.stop([rod], "discrepancy", f"RMS residual {rms[row] * length2[row] ** 0.5:.3g} per coordinate "
-                                                f"reached {self.discrepancy * self.level_tol:g} x sigma = "
+                                                f"reached {self.discrepancy:g} x sigma = "
                                                 f"{target[row] * length2[row] ** 0.5:.3g}")
             elif levels and loss <= self.loss_threshold:
                 self.stop([rod], "loss_threshold", f"loss {loss:.3g} <= loss_threshold {self.loss_threshold:g}")

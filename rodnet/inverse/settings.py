@@ -183,8 +183,6 @@ class Continuation:
     stages: int = 9  # levels below the problem asked (0: off)
     stage_iter: int | None = None  # iterations per level below the problem asked; None: max_iter // (2 (stages + 1))
     shape: bool = True  # walk the shape with the load; False: the load alone, the target's points at every level
-    level_discrepancy: float = 1.0  # a level below the problem asked stops at this multiple of the discrepancy
-    # level (its points are a clean shape: the level only has to keep the design on the branch)
 
     def __post_init__(self):
         if isinstance(self.stages, bool) or not isinstance(self.stages, int) or self.stages < 0:
@@ -192,8 +190,6 @@ class Continuation:
         if self.stage_iter is not None and (isinstance(self.stage_iter, bool) or not isinstance(self.stage_iter, int)
                                             or self.stage_iter < 1):
             raise ValueError(f"continuation.stage_iter must be None or an integer >= 1, got {self.stage_iter!r}")
-        if not self.level_discrepancy >= 1.0:
-            raise ValueError(f"continuation.level_discrepancy must be >= 1, got {self.level_discrepancy!r}")
 
     def factors(self) -> list[float]:
         """The levels below the problem asked, in order."""
