@@ -8,7 +8,8 @@ The unit: one cold forward solve (B = 1, eta = 10, N = 201, kappa0 = 0, `rodnet.
 same run. The targets: n = 150 is the paper's grid (eta in {5, 10, 15} x sigma in {0.0005 ... 0.003} x seeds
 0..9; its 50 measurements are fitted once each, across eta); every other n is the random targets
 `measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k)`, k = 0..n-1, at eta = 10, each fitted
-afresh (new targets for every timed call, so no fit is reused from an earlier call). "defaults" is
+afresh (new targets for every timed call, so no fit is reused from an earlier call, made before the clock
+starts: making the synthetic targets, about 1 ms a target, is not the design's cost). "defaults" is
 `rodnet.design(targets, eta)`; "lean" adds baselines=False, verify=False. "set-up" is the set-up alone, as the
 default design runs it (`rodnet.inverse.setup.prefit`, batched over the targets: the fits, the theory and
 direct baselines, the first shapes; then `prepare` per target), timed on fresh targets too; its share is of
@@ -56,19 +57,22 @@ def targets(n: int) -> tuple[list, list[float]]:
 
 
 def timed(fn, n: int) -> float:
-    return best_time(fn, 3 if n == 1 else 1)[0]
+    """The best of 3 (n = 1) or the one time of fn(targets, etas), each call on fresh targets made before its
+    clock starts: making the synthetic targets is not the design's cost."""
+    best = float("inf")
+    for _ in range(3 if n == 1 else 1):
+        ts, etas = targets(n)
+        best = min(best, best_time(lambda: fn(ts, etas), 1)[0])
+    return best
 
 
-def setup_time(n: int) -> float:
+def setup(ts, etas) -> None:
     """The set-up of the default design, alone: `prefit` and `prepare` with design()'s defaults and its shared
     cache."""
-    def run():
-        ts, etas = targets(n)
-        cache = {}
-        prefit(ts, etas, "direct", True, "target", 11, 201, cache)
-        for t, eta in zip(ts, etas):
-            prepare(t, eta, "direct", "auto", None, True, 11, 201, 1.0, "target", lambda m: None, cache=cache)
-    return timed(run, n)
+    cache = {}
+    prefit(ts, etas, "direct", True, "target", 11, 201, cache)
+    for t, eta in zip(ts, etas):
+        prepare(t, eta, "direct", "auto", None, True, 11, 201, 1.0, "target", lambda m: None, cache=cache)
 
 
 def main() -> None:
@@ -85,9 +89,9 @@ def main() -> None:
           "set-up alone: ms per target | set-up share of defaults |")
     print("|---|---|---|---|---|---|---|")
     for n in args.n:
-        t_def = timed(lambda: rodnet.design(*targets(n)), n)
-        t_lean = timed(lambda: rodnet.design(*targets(n), baselines=False, verify=False), n)
-        t_set = setup_time(n)
+        t_def = timed(rodnet.design, n)
+        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n)
+        t_set = timed(setup, n)
         label = f"{n} (paper grid)" if n == GRID else str(n)
         print(f"| {label} | {t_def:.2f} | {t_def / n / unit:.3f} | {t_lean:.2f} | {t_lean / n / unit:.3f} | "
               f"{1e3 * t_set / n:.1f} | {t_set / t_def:.0%} |", flush=True)
