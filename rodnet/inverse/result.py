@@ -226,6 +226,8 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
         scene = Scene(eta=prob.eta[live], length=1.0, theta0=prob.theta0[live], effects=prob.effects)
         verdict = verify_design(pick.kappa[live], scene, take(nominal, live))
     clean_e = _clean_errors(prep, nominal, prob)
+    rows_of = {rod: row for row, rod in enumerate(live.tolist())}  # rod -> its row among the verified
+    warnings_of = _warnings_of(None if verdict is None else verdict["warning"], live.numel())
     results = []
     for i, p in enumerate(prep):
         length = p.length
@@ -233,10 +235,10 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
         ok = bool(pick.ok[i]) and not failed
         v = dict(stable=None, reached_by_loading=None, loading_distance=None, min_eigenvalue=None, warning=None)
         if verdict is not None and ok:
-            row = int((live == i).nonzero()[0, 0])
+            row = rows_of[i]
             v = {k: (val[row] if isinstance(val, list) else val) for k, val in verdict.items()
                  if k != "warning"}
-            v["warning"] = _warning_of(verdict["warning"], row, live.numel())
+            v["warning"] = warnings_of.get(row)
             if v["warning"]:
                 run.notes[i](f"warning: {v['warning']}")
         coarse = check_resolution(float(pick.kappa[i].abs().max()) / length, length, prob.s_nodes.numel(),
@@ -406,17 +408,18 @@ def _clean_errors(prep, nominal: Solution, prob: Problem) -> torch.Tensor:
     return out
 
 
-def _warning_of(text: str | None, row: int, n: int) -> str | None:
-    """Rod row's part of verify_design's joined warning ("rod r: ..." per rod when n > 1)."""
+def _warnings_of(text: str | None, n: int) -> dict[int, str]:
+    """Each row's part of verify_design's joined warning ("rod r: ..." per rod when n > 1), by row."""
     if not text:
-        return None
+        return {}
     if n == 1:
-        return text
-    prefix = f"rod {row}: "
+        return {0: text}
+    out = {}
     for part in text.split(" | "):
-        if part.startswith(prefix):
-            return part[len(prefix):]
-    return None
+        head, sep, rest = part.partition(": ")
+        if sep and head.startswith("rod ") and head[4:].isdigit():
+            out.setdefault(int(head[4:]), rest)
+    return out
 
 
 def _physical(sol: Solution, length: float) -> Solution:
