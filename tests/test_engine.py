@@ -227,3 +227,14 @@ def test_an_mlp_design_does_not_depend_on_torchs_default_dtype():
         torch.set_default_dtype(torch.float64)
     assert other.kappa0.dtype == torch.float64
     torch.testing.assert_close(other.kappa0, ref.kappa0, rtol=0, atol=0)
+
+
+def test_a_batch_gives_each_rod_its_own_verification_warning():
+    """verify_design joins the batch's warnings ("rod r: ..."); each result gets its own rod's part, the one it
+    gets designed alone (random target 1857 hangs on a branch loading from eta = 0 does not reach)."""
+    ts = [measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k) for k in (857, 0)]
+    batch = rodnet.design(ts, 10.0)
+    alone = [rodnet.design(t, 10.0) for t in ts]
+    assert batch[0].reached is False and "loading the rod quasi-statically" in batch[0].warning
+    assert batch[1].warning is None and batch[1].reached is True
+    assert [r.warning for r in batch] == [r.warning for r in alone]
