@@ -14,7 +14,8 @@ starts: making the synthetic targets, about 1 ms a target, is not the design's c
 default design runs it (`rodnet.inverse.setup.prefit`, batched over the targets: the fits, the theory and
 direct baselines, the first shapes; then `prepare` per target), timed on fresh targets too; its share is of
 the defaults' time.
-One thread (torch and BLAS); one timed call per cell (best of 3 for n = 1).
+One thread (torch and BLAS); the best of --repeats (3) timed calls per cell up to 1000 targets, as the unit is
+the best of 5 (on a shared machine other jobs only ever add time), one call above 1000.
 """
 
 # ruff: noqa: E402 (the BLAS thread setting below must precede the numpy and torch imports)
@@ -56,11 +57,11 @@ def targets(n: int) -> tuple[list, list[float]]:
     return [measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k) for k in range(n)], [10.0] * n
 
 
-def timed(fn, n: int) -> float:
-    """The best of 3 (n = 1) or the one time of fn(targets, etas), each call on fresh targets made before its
-    clock starts: making the synthetic targets is not the design's cost."""
+def timed(fn, n: int, repeats: int) -> float:
+    """The best time of `repeats` calls of fn(targets, etas), each on fresh targets made before its clock
+    starts: making the synthetic targets is not the design's cost."""
     best = float("inf")
-    for _ in range(3 if n == 1 else 1):
+    for _ in range(repeats):
         ts, etas = targets(n)
         best = min(best, best_time(lambda: fn(ts, etas), 1)[0])
     return best
@@ -78,6 +79,8 @@ def setup(ts, etas) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1, GRID, 1000], help="target counts (150: the paper grid)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="timed calls per cell up to 1000 targets, the best kept (1 above 1000)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     unit, _ = best_time(lambda: rodnet.solve(torch.zeros(1, 201), rodnet.Scene(eta=10.0)), 5, warmup=True)
@@ -89,9 +92,10 @@ def main() -> None:
           "set-up alone: ms per target | set-up share of defaults |")
     print("|---|---|---|---|---|---|---|")
     for n in args.n:
-        t_def = timed(rodnet.design, n)
-        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n)
-        t_set = timed(setup, n)
+        reps = args.repeats if n <= 1000 else 1
+        t_def = timed(rodnet.design, n, reps)
+        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n, reps)
+        t_set = timed(setup, n, reps)
         label = f"{n} (paper grid)" if n == GRID else str(n)
         print(f"| {label} | {t_def:.2f} | {t_def / n / unit:.3f} | {t_lean:.2f} | {t_lean / n / unit:.3f} | "
               f"{1e3 * t_set / n:.1f} | {t_set / t_def:.0%} |", flush=True)
