@@ -13,7 +13,8 @@ starts: making the synthetic targets, about 1 ms a target, is not the design's c
 `rodnet.design(targets, eta)`; "lean" adds baselines=False, verify=False. "set-up" is the set-up alone, as the
 default design runs it (`rodnet.inverse.setup.prefit`, batched over the targets: the fits, the theory and
 direct baselines, the first shapes; then `prepare` per target), timed on fresh targets too; its share is of
-the defaults' time.
+the defaults' time. "iterations (longest)" and "converged" are those of the defaults' designs: the
+optimiser's iterations summed over the targets (the longest target's), and how many converged.
 One thread (torch and BLAS); the best of --repeats (3) timed calls per cell up to 1000 targets, as the unit is
 the best of 5 (on a shared machine other jobs only ever add time), one call above 1000.
 """
@@ -57,14 +58,15 @@ def targets(n: int) -> tuple[list, list[float]]:
     return [measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k) for k in range(n)], [10.0] * n
 
 
-def timed(fn, n: int, repeats: int) -> float:
+def timed(fn, n: int, repeats: int) -> tuple[float, object]:
     """The best time of `repeats` calls of fn(targets, etas), each on fresh targets made before its clock
-    starts: making the synthetic targets is not the design's cost."""
-    best = float("inf")
+    starts (making the synthetic targets is not the design's cost), and the last call's result."""
+    best, out = float("inf"), None
     for _ in range(repeats):
         ts, etas = targets(n)
-        best = min(best, best_time(lambda: fn(ts, etas), 1)[0])
-    return best
+        t, out = best_time(lambda: fn(ts, etas), 1)
+        best = min(best, t)
+    return best, out
 
 
 def setup(ts, etas) -> None:
@@ -89,16 +91,18 @@ def main() -> None:
           f"{platform.processor() or platform.machine()}")
     print(f"one cold solve (B = 1, eta = 10, N = 201): {1e3 * unit:.1f} ms\n")
     print("| targets | defaults: s | cold solves per target | lean: s | cold solves per target | "
-          "set-up alone: ms per target | set-up share of defaults |")
-    print("|---|---|---|---|---|---|---|")
+          "set-up alone: ms per target | set-up share of defaults | iterations (longest) | converged |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for n in args.n:
         reps = args.repeats if n <= 1000 else 1
-        t_def = timed(rodnet.design, n, reps)
-        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n, reps)
-        t_set = timed(setup, n, reps)
+        t_def, res = timed(rodnet.design, n, reps)
+        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n, reps)[0]
+        t_set = timed(setup, n, reps)[0]
         label = f"{n} (paper grid)" if n == GRID else str(n)
+        its = [r.iterations for r in res]
         print(f"| {label} | {t_def:.2f} | {t_def / n / unit:.3f} | {t_lean:.2f} | {t_lean / n / unit:.3f} | "
-              f"{1e3 * t_set / n:.1f} | {t_set / t_def:.0%} |", flush=True)
+              f"{1e3 * t_set / n:.1f} | {t_set / t_def:.0%} | {sum(its)} ({max(its)}) | "
+              f"{sum(r.converged for r in res)}/{n} |", flush=True)
 
 
 if __name__ == "__main__":
