@@ -5,7 +5,8 @@ targets (and 10 000 with --n 10000), with the defaults and lean, and how much of
 The answer's page: docs/results/cost.md ("Many targets in one call"); its table is what this script prints.
 
 The unit: one cold forward solve (B = 1, eta = 10, N = 201, kappa0 = 0, `rodnet.solve`), best of 5, timed in the
-same run. The targets: n = 150 is the paper's grid (eta in {5, 10, 15} x sigma in {0.0005 ... 0.003} x seeds
+same run, before every timed call of a row (the row's unit is the best of those: the machine's speed drifts
+within a run). The targets: n = 150 is the paper's grid (eta in {5, 10, 15} x sigma in {0.0005 ... 0.003} x seeds
 0..9; its 50 measurements are fitted once each, across eta); every other n is the random targets
 `measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k)`, k = 0..n-1, at eta = 10, each fitted
 afresh (new targets for every timed call, so no fit is reused from an earlier call, made before the clock
@@ -58,12 +59,19 @@ def targets(n: int) -> tuple[list, list[float]]:
     return [measure(make_target("random", seed=1000 + k), sigma=0.001, seed=k) for k in range(n)], [10.0] * n
 
 
-def timed(fn, n: int, repeats: int) -> tuple[float, object]:
+def cold_solve() -> float:
+    """The unit: the best of 5 cold solves (B = 1, eta = 10, N = 201, kappa0 = 0)."""
+    return best_time(lambda: rodnet.solve(torch.zeros(1, 201), rodnet.Scene(eta=10.0)), 5)[0]
+
+
+def timed(fn, n: int, repeats: int, units: list) -> tuple[float, object]:
     """The best time of `repeats` calls of fn(targets, etas), each on fresh targets made before its clock
-    starts (making the synthetic targets is not the design's cost), and the last call's result."""
+    starts (making the synthetic targets is not the design's cost), and the last call's result. Before each
+    call the unit is timed again into `units`, so that a row is compared with the machine as it was then."""
     best, out = float("inf"), None
     for _ in range(repeats):
         ts, etas = targets(n)
+        units.append(cold_solve())
         t, out = best_time(lambda: fn(ts, etas), 1)
         best = min(best, t)
     return best, out
@@ -85,23 +93,24 @@ def main() -> None:
                     help="timed calls per cell up to 1000 targets, the best kept (1 above 1000)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    unit, _ = best_time(lambda: rodnet.solve(torch.zeros(1, 201), rodnet.Scene(eta=10.0)), 5, warmup=True)
+    cold_solve()
     rodnet.design(targets(1)[0], 10.0)  # warm-up: first-call costs of torch and the caches
     print(f"bench_many_targets: torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
-          f"{platform.processor() or platform.machine()}")
-    print(f"one cold solve (B = 1, eta = 10, N = 201): {1e3 * unit:.1f} ms\n")
-    print("| targets | defaults: s | cold solves per target | lean: s | cold solves per target | "
+          f"{platform.processor() or platform.machine()}\n")
+    print("| targets | one cold solve: ms | defaults: s | cold solves per target | lean: s | cold solves per target | "
           "set-up alone: ms per target | set-up share of defaults | iterations (longest) | converged |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in args.n:
         reps = args.repeats if n <= 1000 else 1
-        t_def, res = timed(rodnet.design, n, reps)
-        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n, reps)[0]
-        t_set = timed(setup, n, reps)[0]
+        units: list = []
+        t_def, res = timed(rodnet.design, n, reps, units)
+        t_lean = timed(lambda ts, etas: rodnet.design(ts, etas, baselines=False, verify=False), n, reps, units)[0]
+        t_set = timed(setup, n, reps, units)[0]
+        unit = min(units)
         label = f"{n} (paper grid)" if n == GRID else str(n)
         its = [r.iterations for r in res]
-        print(f"| {label} | {t_def:.2f} | {t_def / n / unit:.3f} | {t_lean:.2f} | {t_lean / n / unit:.3f} | "
-              f"{1e3 * t_set / n:.1f} | {t_set / t_def:.0%} | {sum(its)} ({max(its)}) | "
+        print(f"| {label} | {1e3 * unit:.1f} | {t_def:.2f} | {t_def / n / unit:.3f} | {t_lean:.2f} | "
+              f"{t_lean / n / unit:.3f} | {1e3 * t_set / n:.1f} | {t_set / t_def:.0%} | {sum(its)} ({max(its)}) | "
               f"{sum(r.converged for r in res)}/{n} |", flush=True)
 
 
