@@ -79,7 +79,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
         if idx.numel() == 0:
             return
         st = run.cur.state(idx)
-        jac, dz = prob.jacobian(st, with_starts=True)  # (b, 2n, P), (b q, K, d, P)
+        jac, dz = prob.jacobian(st)  # (b, 2n, P), (b q, K, d, P)
         dz = dz.view(idx.numel(), prob.q, *dz.shape[1:])
         w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
         r = st.residual.reshape(idx.numel(), -1)

@@ -272,11 +272,11 @@ class Problem:
                                        for gi, p in zip(g, self.params)], 1))
         return torch.stack(rows, 1).detach()
 
-    def jacobian(self, state: State, with_starts: bool = False):
+    def jacobian(self, state: State) -> tuple[torch.Tensor, torch.Tensor]:
         """d r / d phi (b, 2n, P) at a converged state: `rodnet.tangent.curve_tangents` chained with the
         surrogate. With placement "project" each point's rows are projected onto the curve's normal there:
-        a tangential move is taken up by the point's foot (variable projection). with_starts: also
-        d starts / d phi (b q, K, d, P), for `start`'s predictor."""
+        a tangential move is taken up by the point's foot (variable projection). Also d starts / d phi
+        (b q, K, d, P), which the same pass gives, for `start`'s predictor."""
         idx = state.idx
         b, q, n = idx.numel(), self.q, self.n
         jphi = self.surrogate_jacobian(idx)
@@ -293,8 +293,7 @@ class Problem:
             proj = nrm[..., :, None] * (nrm[..., :, None] * t).sum(2, keepdim=True)
             t = torch.where(project[:, None, None, None], proj, t)
         t = t.reshape(b, q * n, 2, -1) * (self.residual_weights(idx) > 0)[..., None, None]
-        t = t.reshape(b, -1, t.shape[-1])
-        return (t, dz) if with_starts else t
+        return t.reshape(b, -1, t.shape[-1]), dz
 
 
 def _angles(sol: Solution, s: torch.Tensor) -> torch.Tensor:
