@@ -32,29 +32,34 @@ from rodnet.inverse import Continuation  # noqa: E402
 from rodnet.targets import make_target, measure  # noqa: E402
 
 ETA, MAX_ITER = 10.0, 3000
+P = dict(final_space="parameters")  # the problem asked's steps on the parameters, as before function space
 VARIANTS = {
-    "the walk's one schedule (final_lr=None)": dict(final_lr=None),
-    "a schedule of its own, betas kept (final_betas=(0.9, 0.9))": dict(final_betas=(0.9, 0.9)),
-    "the default (final_lr=0.02, final_betas=(0.97, 0.97))": dict(),
-    # the alternatives measured on the way to the default (docs/results/continuation.md §1)
-    "final_lr=0.005, betas kept": dict(final_lr=0.005, final_betas=(0.9, 0.9)),
-    "final_lr=0.01, betas kept": dict(final_lr=0.01, final_betas=(0.9, 0.9)),
-    "final_lr=0.1, betas kept": dict(final_lr=0.1, final_betas=(0.9, 0.9)),
-    "final_betas=(0.9, 0.999)": dict(final_betas=(0.9, 0.999)),
-    "final_betas=(0.95, 0.95)": dict(final_betas=(0.95, 0.95)),
-    "final_lr=0.01": dict(final_lr=0.01),
-    "final_lr=0.01, final_betas=(0.99, 0.99)": dict(final_lr=0.01, final_betas=(0.99, 0.99)),
-    "betas (0.97, 0.97) on every level": dict(betas=(0.97, 0.97)),
-    # the problem asked's schedule (docs/results/continuation.md §1)
-    "final_lr=0.005": dict(final_lr=0.005),
-    "final_lr=0.04": dict(final_lr=0.04),
-    "lr_min=1e-3": dict(lr_min=1e-3),
-    "eps=1e-12": dict(eps=1e-12),
-    "constant lr, final_lr=0.01": dict(schedule="constant", final_lr=0.01),
-    "constant lr, final_lr=0.005": dict(schedule="constant", final_lr=0.005),
-    "eps=1e-6": dict(eps=1e-6),
-    # the levels below the problem asked get fewer iterations (docs/results/continuation.md §1)
-    "at most 50 iterations a level": dict(continuation=dict(stage_iter=50)),
+    "the default (function space, function_damping=1e-3)": dict(),
+    "parameter space (final_space=parameters)": P,
+    # function space: the least-squares map's damping (docs/results/continuation.md §1)
+    "function_damping=1e-6": dict(function_damping=1e-6),
+    "function_damping=1e-5": dict(function_damping=1e-5),
+    "function_damping=1e-4": dict(function_damping=1e-4),
+    "function_damping=1e-2": dict(function_damping=1e-2),
+    # parameter space, the rows measured before function space (docs/results/continuation.md §1)
+    "the walk's one schedule (final_lr=None)": dict(P, final_lr=None),
+    "a schedule of its own, betas kept (final_betas=(0.9, 0.9))": dict(P, final_betas=(0.9, 0.9)),
+    "final_lr=0.005, betas kept": dict(P, final_lr=0.005, final_betas=(0.9, 0.9)),
+    "final_lr=0.01, betas kept": dict(P, final_lr=0.01, final_betas=(0.9, 0.9)),
+    "final_lr=0.1, betas kept": dict(P, final_lr=0.1, final_betas=(0.9, 0.9)),
+    "final_betas=(0.9, 0.999)": dict(P, final_betas=(0.9, 0.999)),
+    "final_betas=(0.95, 0.95)": dict(P, final_betas=(0.95, 0.95)),
+    "final_lr=0.01": dict(P, final_lr=0.01),
+    "final_lr=0.01, final_betas=(0.99, 0.99)": dict(P, final_lr=0.01, final_betas=(0.99, 0.99)),
+    "betas (0.97, 0.97) on every level": dict(P, betas=(0.97, 0.97)),
+    "final_lr=0.005": dict(P, final_lr=0.005),
+    "final_lr=0.04": dict(P, final_lr=0.04),
+    "lr_min=1e-3": dict(P, lr_min=1e-3),
+    "eps=1e-12": dict(P, eps=1e-12),
+    "constant lr, final_lr=0.01": dict(P, schedule="constant", final_lr=0.01),
+    "constant lr, final_lr=0.005": dict(P, schedule="constant", final_lr=0.005),
+    "eps=1e-6": dict(P, eps=1e-6),
+    "at most 50 iterations a level": dict(P, continuation=dict(stage_iter=50)),
 }
 
 
@@ -80,8 +85,8 @@ def run(seed: int, fields: dict, sigma: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,5")
-    ap.add_argument("--variants", nargs="*", default=list(VARIANTS)[:3], help="names in VARIANTS (default: the "
-                    "first three)")
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS)[:2], help="names in VARIANTS (default: the "
+                    "first two)")
     ap.add_argument("--sigma", type=float, default=0.002, help="the noise level of the targets")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()

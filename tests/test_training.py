@@ -21,8 +21,9 @@ from hydra.utils import instantiate
 import rodnet
 from rodnet.inverse import OPTIMIZERS, Adam, AdamLBFGS, Continuation
 from rodnet.inverse.continuation import level_settings
+from rodnet.inverse.problem import Problem
 from rodnet.inverse.schedules import Schedule
-from rodnet.surrogates import MLPCurvature, fourier_features
+from rodnet.surrogates import MLPCurvature, PolynomialCurvature, fourier_features
 from rodnet.targets import make_target, measure
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -96,6 +97,7 @@ def test_restart_begins_a_cosine_from_the_current_step():
     (dict(lr=0.0), "lr > 0"), (dict(lr_min=1.0, lr=0.1), "lr_min <= lr"), (dict(warmup=-1), "warmup must be"),
     (dict(decay_iter=0), "decay_iter must be"), (dict(factor=1.0), "factor must be in"),
     (dict(final_lr=0.0), "final_lr must be None or > 0"), (dict(final_betas=(0.97, 1.0)), "final_betas must be"),
+    (dict(final_space="weights"), "final_space must be one of"), (dict(function_damping=0.0), "function_damping must"),
 ])
 def test_bad_schedule_settings_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -326,11 +328,7 @@ def test_continuation_from_zero_on_the_hard_seeds_mlp_adam_lbfgs():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("k", [
-    0, 1,
-    pytest.param(5, marks=pytest.mark.xfail(strict=True, reason="measured: Adam alone ends at 1.02 x the floor at "
-                                            "max_iter, short of the discrepancy stop (docs/results/continuation.md "
-                                            "§1)"))])
+@pytest.mark.parametrize("k", HARD)
 def test_continuation_from_zero_on_the_hard_seeds_mlp_adam(k):
     r = rodnet.design(paper_target(k), ETA, surrogate="mlp", optimizer="adam", max_iter=3000, **walk())
     assert learned_at_the_floor(r), (k, r.e / FLOOR, r.stop_reason)
@@ -357,6 +355,60 @@ def test_adam_restarts_its_schedule_on_the_problem_asked():
     np.testing.assert_allclose(r.history["lr"][7:], 1e-3 + (0.02 - 1e-3) * 0.5 * (1 + np.cos(np.pi * t)), rtol=1e-12)
     assert level_settings(st, 2, last=True).betas == (0.97, 0.97) and level_settings(st, 1).betas == (0.9, 0.9)
     assert level_settings(replace(st, final_lr=None), 2, last=True).betas == (0.9, 0.9)
+
+
+def _two_rods(surrogate, gradient: str = "adjoint") -> Problem:
+    """A Problem of two rods on the points of one paper target, in the unit frame, with the surrogate's own
+    kappa0 (no offset); the first solve is cold (by loading)."""
+    t = paper_target(4)
+    kw = dict(dtype=torch.float64)
+    pts = torch.as_tensor(t.points, **kw)[None].expand(2, -1, -1).clone()
+    return Problem(surrogate, torch.linspace(0.0, 1.0, 41, **kw), pts, torch.ones(2, t.n, **kw),
+                   torch.as_tensor(t.s, **kw)[None].expand(2, -1).clone(), torch.zeros(2, dtype=torch.bool),
+                   torch.full((2,), 3.0, **kw), torch.full((2,), float(t.theta0), **kw), (rodnet.Gravity(),),
+                   rodnet.SolverOptions(), gradient, torch.zeros(2, 41, **kw), None)
+
+
+def test_the_function_space_gradient_is_the_derivative_of_the_loss():
+    """State.kgrad (Adam's gradient in function space) against central differences of the loss in kappa0 at
+    single nodes (through the discrete solve: autograd), and chained through the surrogate's Jacobian it is the
+    parameter gradient."""
+    torch.set_default_dtype(torch.float64)
+    try:
+        mlp = MLPCurvature(2, width=6, output_scale=2.0, generator=torch.Generator().manual_seed(3))
+    finally:
+        torch.set_default_dtype(torch.float32)
+    prob = _two_rods(mlp, gradient="autograd")
+    idx = torch.arange(2)
+    st = prob.score(idx, with_grad=True)
+    assert bool(st.ok.all())
+    torch.testing.assert_close(st.grad, (mlp.jacobian(prob.s_nodes).transpose(1, 2) @ st.kgrad[..., None])[..., 0],
+                               rtol=1e-10, atol=1e-14)
+    h = 1e-4  # the solves converge to about 1e-10: a smaller h leaves their error in the differences
+    for node in (0, 7, 20, 40):
+        bump = torch.zeros_like(st.kappa)
+        bump[:, node] = h
+        up, down = prob.score(idx, kappa=st.kappa + bump), prob.score(idx, kappa=st.kappa - bump)
+        fd = (up.loss - down.loss) / (2 * h)
+        torch.testing.assert_close(st.kgrad[:, node], fd, rtol=1e-6, atol=1e-6 * float(st.kgrad.abs().max()))
+
+
+def test_a_function_space_step_is_the_least_squares_parameter_change():
+    """Problem.parameter_step: a kappa0 change the Legendre basis spans comes back as its coefficients; one
+    orthogonal to the basis moves nothing; the damping shortens the step."""
+    poly = PolynomialCurvature(2, degree=4)
+    poly.double()
+    prob = _two_rods(poly)
+    idx = torch.arange(2)
+    basis = poly.basis(prob.s_nodes).detach()  # (N, P)
+    c = torch.tensor([[0.5, -1.0, 2.0, 0.25, -0.75], [1.0, 0.0, 0.0, 0.0, 3.0]], dtype=torch.float64)
+    torch.testing.assert_close(prob.parameter_step(idx, c @ basis.T, 1e-12), c, rtol=1e-8, atol=1e-10)
+    q, _ = torch.linalg.qr(torch.cat((basis, torch.randn(41, 1, dtype=torch.float64,
+                                                         generator=torch.Generator().manual_seed(0))), 1))
+    off = q[:, -1].expand(2, -1)
+    assert float(prob.parameter_step(idx, off, 1e-12).abs().max()) < 1e-10
+    damped = prob.parameter_step(idx, c @ basis.T, 1e-3)
+    assert bool((damped.norm(dim=1) < c.norm(dim=1)).all())
 
 
 def test_continuation_levels_are_recorded(tmp_path):

@@ -21,7 +21,8 @@ from .settings import Adam, AdamLBFGS, PaperAdam
 def level_settings(settings, level: int, last: bool = False):
     """The optimiser of a continuation level (`last`: the problem asked, after levels below it): Adam -> L-BFGS
     hands over at once above the first level, whose design already sits in the basin (Adam's large first steps
-    would throw the warm start away); Adam runs the problem asked with its `final_betas`."""
+    would throw the warm start away); Adam runs the problem asked with its `final_betas` (and, with
+    `final_space` "function", in function space: `Walk.enter`)."""
     if level and isinstance(settings, AdamLBFGS):
         return replace(settings, adam_iter=0)
     if level and last and isinstance(settings, Adam) and settings.final_lr is not None:
@@ -57,10 +58,12 @@ class Walk:
             kap = state0.kappa
             self.theta_start = prob.theta0[:, None] + torch.cat(
                 (torch.zeros_like(kap[:, :1]), torch.cumsum(0.5 * h * (kap[:, 1:] + kap[:, :-1]), 1)), 1)
+            space = ("; on the full problem Adam steps in function space (kappa0 at the nodes)"
+                     if self.memory is not None and getattr(run.settings, "final_space", "") == "function" else "")
             for i in self.rods.tolist():
                 notes[i](f"continuation: {len(factors)} levels below the full problem (load and shape factors "
                          f"{', '.join(f'{t:.3g}' for t in factors)}), each from the design of the one below, at "
-                         f"most {continuation.budget(max_iter)} iterations each")
+                         f"most {continuation.budget(max_iter)} iterations each{space}")
 
     def level_points(self, t: float) -> torch.Tensor:
         """(B, n, 2) the points of level t: the shape theta_t at the points' stations (unit frame)."""
@@ -93,6 +96,8 @@ class Walk:
             final_lr = getattr(run.settings, "final_lr", None)
             if t == 1.0 and final_lr is not None:  # the problem asked: a schedule of its own (docs/design.md §8)
                 self.memory.sched.restart(rods, self.max_iter - it, final_lr)
+            if t == 1.0 and getattr(run.settings, "final_space", "parameters") == "function":
+                self.memory.to_function_space(prob.s_nodes.numel())
         st = prob.score(rods, with_grad=self.first_order)
         lost = rods[~st.ok]
         if st.ok.any():

@@ -154,14 +154,18 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
 
 
 class AdamMemory:
-    """Adam's per-rod state: the moments m, v (B, P), the learning-rate `Schedule` (its step counts) and the
-    loss scale, taken at the rods' current designs over a schedule of `horizon` iterations."""
+    """Adam's per-rod state: the moments m, v, the learning-rate `Schedule` (its step counts) and the loss
+    scale, taken at the rods' current designs over a schedule of `horizon` iterations. The moments are of the
+    gradient in `space`: "parameters" (B, P), or "function" (B, N), d loss / d kappa0 at the nodes;
+    `origin` is each rod's step count when its moments began (their bias correction counts from there)."""
 
     def __init__(self, settings, prob: Problem, run: Run, horizon: int):
         dtype = prob.points.dtype
+        self.space = "parameters"
         self.m = torch.zeros(run.b, prob.n_parameters, dtype=dtype)
         self.v = torch.zeros_like(self.m)
         self.sched = Schedule(settings, run.b, horizon, dtype)
+        self.origin = torch.zeros(run.b, dtype=dtype)
         self.scale = torch.ones(run.b, dtype=dtype)
         if getattr(settings, "loss_scale", "none") == "initial":
             self.scale = run.cur.s.loss.clamp(min=1e-300).clone()
@@ -170,6 +174,13 @@ class AdamMemory:
         """A continuation level begins: a new problem, whose loss the plateau rule watches afresh."""
         self.sched.best[:] = float("inf")
         self.sched.waited[:] = 0
+
+    def to_function_space(self, n_nodes: int) -> None:
+        """Adam's steps go on in function space (docs/design.md §8), with fresh moments of d loss / d kappa0."""
+        self.space = "function"
+        self.m = torch.zeros(self.m.shape[0], n_nodes, dtype=self.m.dtype)
+        self.v = torch.zeros_like(self.m)
+        self.origin = self.sched.steps.clone()
 
 
 def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 0, stop: int | None = None,
@@ -180,16 +191,18 @@ def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 
     Each rod's learning rate follows its own `Schedule`; with loss_scale "initial" each rod's gradient is that
     of its loss over its loss at `start` (Adam's step does not depend on the scale; its eps does). memory: the
     state to go on from (and update); None: a fresh one here, its schedule over the iterations up to `stop`
-    or run.max_iter."""
+    or run.max_iter. In function space (memory.space) the moments are those of d loss / d kappa0 and each
+    step is mapped to the parameters by `Problem.parameter_step`."""
     b1, b2 = settings.betas
     if memory is None:
         memory = AdamMemory(settings, prob, run, (run.max_iter if stop is None else stop) - start)
     m, v, sched, scale = memory.m, memory.v, memory.sched, memory.scale
+    function = memory.space == "function"
     it = start
     while run.active.any() and (stop is None or it < stop):
         it += 1
         idx = run.active_idx()
-        g = run.cur.s.grad[idx] / scale[idx, None]
+        g = (run.cur.s.kgrad if function else run.cur.s.grad)[idx] / scale[idx, None]
         if isinstance(settings, PaperAdam):
             g = g * settings.grad_scale
             norm = torch.linalg.vector_norm(g, dim=1, keepdim=True)
@@ -197,11 +210,13 @@ def adam(settings, prob: Problem, run: Run, max_halvings: int = 8, start: int = 
         lr = sched.step(idx)
         m[idx] = b1 * m[idx] + (1 - b1) * g
         v[idx] = b2 * v[idx] + (1 - b2) * g.square()
-        bc1 = 1 - b1 ** sched.steps[idx, None]
-        bc2 = 1 - b2 ** sched.steps[idx, None]
-        denom = v[idx].sqrt() / bc2.sqrt() + settings.eps
+        steps = (sched.steps[idx] - memory.origin[idx])[:, None]
+        bc1, bc2 = 1 - b1 ** steps, 1 - b2 ** steps
+        step = -lr[:, None] / bc1 * m[idx] / (v[idx].sqrt() / bc2.sqrt() + settings.eps)
+        if function:
+            step = prob.parameter_step(idx, step, settings.function_damping)
         prev = prob.vectors(idx)
-        new = prev - lr[:, None] / bc1 * m[idx] / denom
+        new = prev + step
         pending = torch.ones(idx.numel(), dtype=torch.bool)
         frac = torch.ones(idx.numel(), dtype=prev.dtype)
         for k in range(max_halvings + 1):

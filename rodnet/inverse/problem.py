@@ -68,6 +68,7 @@ class State:
     e: torch.Tensor  # (b,) mean_i |r_i| (unit frame = e of the physical frame)
     ok: torch.Tensor  # (b,) bool
     grad: torch.Tensor | None = None  # (b, P) d loss / d phi (first-order optimisers)
+    kgrad: torch.Tensor | None = None  # (b, N) d loss / d (kappa0 S) at the nodes (Adam in function space)
     q: int = 1  # solves per design (robust design: one per eta quadrature point; solution rows b * q + k)
 
     def rows(self, sel: torch.Tensor, solution: bool = True) -> State:
@@ -201,7 +202,8 @@ class Problem:
 
         Placement "project" moves every station to its point's foot on the new curve (`project_feet`):
         the residuals are then normal to the curve, and the loss is the mean squared distance from the points
-        to the rod. with_grad: d (loss / loss_scale) / d phi of every converged rod, in `State.grad`.
+        to the rod. with_grad: d (loss / loss_scale) / d phi of every converged rod, in `State.grad`, and
+        d loss / d kappa0 at the nodes, in `State.kgrad` (where kappa carries the surrogate's graph).
         """
         for p in self.params:
             p.grad = None
@@ -241,8 +243,11 @@ class Problem:
         state = State(idx, kap, sol, stations, curve, residual, rss, loss, e, ok, q=q)
         if with_grad:
             state.grad = torch.zeros(b, self.n_parameters, dtype=kap.dtype, device=kap.device)
+            state.kgrad = torch.zeros_like(kap)
             j = ok.nonzero().flatten()
             if j.numel():
+                if kappa.requires_grad and kappa.grad_fn is not None:
+                    kappa.retain_grad()
                 rows = solve_rows(j, q)
                 with quiet_grid():
                     cg = deformed_curve(self.expand(kappa[j]), self.scene(idx[j]), stations[j].reshape(-1, n),
@@ -252,6 +257,8 @@ class Problem:
                 scale = torch.ones_like(lg) if loss_scale is None else loss_scale[j]
                 (lg / scale).sum().backward()
                 state.grad[j] = self.grads(idx[j]) * scale[:, None]
+                if kappa.grad is not None:
+                    state.kgrad[j] = kappa.grad[j] * scale[:, None]
         return state
 
     # -- Jacobian -------------------------------------------------------------------------------
@@ -271,6 +278,19 @@ class Problem:
                 rows.append(torch.cat([(gi if gi is not None else torch.zeros_like(p))[idx].reshape(idx.numel(), -1)
                                        for gi, p in zip(g, self.params)], 1))
         return torch.stack(rows, 1).detach()
+
+    def parameter_step(self, idx: torch.Tensor, dkappa: torch.Tensor, damping: float) -> torch.Tensor:
+        """(b, P) the parameter change of rods idx whose change of kappa0 at the nodes best matches dkappa
+        (b, N) to first order: (Jk^T Jk + damping mean(diag Jk^T Jk) I)^-1 Jk^T dkappa, Jk = d kappa0 / d phi
+        (Adam in function space, docs/design.md §8). The damping bounds the step along the parameter
+        directions that barely move kappa0."""
+        jk = self.surrogate_jacobian(idx)
+        if jk.ndim == 2:
+            jk = jk.expand(idx.numel(), -1, -1)
+        a = jk.transpose(1, 2) @ jk
+        a = a + damping * a.diagonal(dim1=1, dim2=2).mean(1)[:, None, None] * torch.eye(
+            a.shape[-1], dtype=a.dtype, device=a.device)
+        return torch.linalg.solve(a, (jk.transpose(1, 2) @ dkappa[..., None].to(jk))[..., 0])
 
     def jacobian(self, state: State) -> tuple[torch.Tensor, torch.Tensor]:
         """d r / d phi (b, 2n, P) at a converged state: `rodnet.tangent.curve_tangents` chained with the

@@ -7,6 +7,7 @@ paper's preset elementwise, L-BFGS with its own history and line search.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -20,6 +21,7 @@ CONVERGED_STOPS = ("discrepancy", "loss_threshold", "paper_threshold", "first_or
 
 SCHEDULES = ("constant", "cosine", "plateau")
 LOSS_SCALES = ("initial", "none")
+SPACES = ("function", "parameters")
 
 
 def _check_schedule(settings) -> None:
@@ -35,6 +37,11 @@ def _check_schedule(settings) -> None:
         raise ValueError(f"final_lr must be None or > 0, got {settings.final_lr!r}")
     if settings.schedule not in SCHEDULES:
         raise ValueError(f"schedule must be one of {SCHEDULES}, got {settings.schedule!r}")
+    if getattr(settings, "final_space", "parameters") not in SPACES:
+        raise ValueError(f"final_space must be one of {SPACES}, got {settings.final_space!r}")
+    damping = getattr(settings, "function_damping", 1.0)
+    if not (isinstance(damping, (int, float)) and math.isfinite(damping) and damping > 0):
+        raise ValueError(f"function_damping must be a number > 0, got {damping!r}")
     if settings.loss_scale not in LOSS_SCALES:
         raise ValueError(f"loss_scale must be one of {LOSS_SCALES}, got {settings.loss_scale!r}")
     if not (settings.lr > 0 and 0 <= settings.lr_min <= settings.lr):
@@ -57,7 +64,10 @@ class Adam:
     has not improved by a fraction `threshold` over `plateau` iterations, down to `lr_min`), or "constant".
 
     Under continuation (docs/design.md §8) the levels run this schedule and these betas; the problem asked
-    begins a second schedule of the same kind from `final_lr` over the iterations left, with `final_betas`.
+    begins a second schedule of the same kind from `final_lr` over the iterations left, with `final_betas`,
+    and with `final_space` "function" takes Adam's steps on kappa0 at the nodes: the moments are those of
+    d loss / d kappa0, and each step is mapped to the parameters by damped least squares through the
+    surrogate's Jacobian (`function_damping`), so the surrogate's parametrisation no longer shapes the step.
     """
 
     lr: float = 0.1  # peak step size
@@ -77,6 +87,10 @@ class Adam:
     # warm-up) over the iterations left; None: the walk's one schedule goes on (docs/results/continuation.md §1)
     final_betas: tuple[float, float] = (0.97, 0.97)  # continuation: the moments' decay on the problem asked,
     # which starts in its basin: longer averages cancel the steps that bounce across its valley
+    final_space: str = "function"  # continuation: the problem asked's Adam steps on kappa0 at the nodes (its
+    # moments start afresh there), mapped to the parameters | "parameters": on the parameters, moments carried
+    function_damping: float = 1e-3  # function space: the least-squares map's damping, relative to the mean
+    # diagonal of Jk^T Jk (smaller lets the steps along parameter directions that barely move kappa0 grow)
     name: ClassVar[str] = "adam"
 
     def __post_init__(self):
