@@ -37,6 +37,7 @@ VARIANTS = {
     "the default (function space, function_damping=1e-3)": dict(),
     "parameter space (final_space=parameters)": P,
     # function space: the least-squares map's damping (docs/results/continuation.md §1)
+    "function_damping=1e-9": dict(function_damping=1e-9),
     "function_damping=1e-6": dict(function_damping=1e-6),
     "function_damping=1e-5": dict(function_damping=1e-5),
     "function_damping=1e-4": dict(function_damping=1e-4),

@@ -411,6 +411,25 @@ def test_a_function_space_step_is_the_least_squares_parameter_change():
     assert bool((damped.norm(dim=1) < c.norm(dim=1)).all())
 
 
+def test_the_problem_asked_takes_function_space_for_a_network_and_coefficients_for_legendre():
+    """final_space "auto": an MLP's problem asked steps in function space, the levels below it do not; the
+    Legendre series keeps its coefficients (docs/design.md §8)."""
+    def run(surrogate, space):
+        return rodnet.design(paper_target(4), ETA, surrogate=surrogate, optimizer=Adam(final_space=space),
+                             max_iter=12, discrepancy=None, **walk(stages=2, stage_iter=3))
+
+    mlp = {space: run("mlp", space) for space in ("auto", "function", "parameters")}
+    said = [any("Adam steps in function space" in e for e in r.events) for r in mlp.values()]
+    assert said == [True, True, False]
+    assert mlp["auto"].history["loss"] == mlp["function"].history["loss"]
+    levels, asked = slice(0, 7), slice(7, None)
+    assert mlp["function"].history["loss"][levels] == mlp["parameters"].history["loss"][levels]
+    assert mlp["function"].history["loss"][asked] != mlp["parameters"].history["loss"][asked]
+    poly = {space: run("poly", space) for space in ("auto", "parameters")}
+    assert poly["auto"].history["loss"] == poly["parameters"].history["loss"]
+    assert not any("function space" in e for e in poly["auto"].events)
+
+
 def test_continuation_levels_are_recorded(tmp_path):
     """The level of each iteration in the history's records and in TensorBoard; each level stops by its own rules
     and the problem asked gets the rest of max_iter."""

@@ -4,8 +4,8 @@
 # remembers 1000 iterations keeps the early, large gradients and shrinks every later step (measured in
 # docs/results/training.md). Adam sees each rod's loss over its initial loss (loss_scale: initial). Under
 # continuation one pair of moments spans every level, one schedule the levels below the problem asked, and the
-# problem asked restarts it from final_lr with final_betas, its steps taken on kappa0 at the nodes
-# (final_space: function; docs/design.md §8).
+# problem asked restarts it from final_lr with final_betas; for an MLP its steps are taken on kappa0 at the
+# nodes (final_space: auto; docs/design.md §8).
 _target_: rodnet.inverse.Adam
 lr: 0.1
 betas: [0.9, 0.9]
@@ -21,5 +21,6 @@ loss_scale: initial  # initial | none
 patience: 1000       # rel_tol's window: long, as the loss wanders above its best while lr is high
 final_lr: 0.02       # continuation: the problem asked restarts the schedule from this peak; null: it goes on
 final_betas: [0.97, 0.97]  # continuation: the moments' decay rates on the problem asked
-final_space: function      # continuation: the problem asked's steps on kappa0 at the nodes | parameters
+final_space: auto          # continuation: the problem asked's steps on kappa0 at the nodes (function),
+                           # on the parameters (parameters), or auto: function for an MLP, parameters for Legendre
 function_damping: 1.0e-3   # function space: the least-squares map's damping, relative to mean diag(Jk^T Jk)

@@ -59,11 +59,17 @@ class Walk:
             self.theta_start = prob.theta0[:, None] + torch.cat(
                 (torch.zeros_like(kap[:, :1]), torch.cumsum(0.5 * h * (kap[:, 1:] + kap[:, :-1]), 1)), 1)
             space = ("; on the full problem Adam steps in function space (kappa0 at the nodes)"
-                     if self.memory is not None and getattr(run.settings, "final_space", "") == "function" else "")
+                     if self.function_space() else "")
             for i in self.rods.tolist():
                 notes[i](f"continuation: {len(factors)} levels below the full problem (load and shape factors "
                          f"{', '.join(f'{t:.3g}' for t in factors)}), each from the design of the one below, at "
                          f"most {continuation.budget(max_iter)} iterations each{space}")
+
+    def function_space(self) -> bool:
+        """Whether Adam takes the problem asked in function space (`Adam.final_space`; "auto": for a surrogate
+        that is not linear in its parameters)."""
+        space = getattr(self.run.settings, "final_space", "parameters") if self.memory is not None else "parameters"
+        return space == "function" or (space == "auto" and not self.prob.linear)
 
     def level_points(self, t: float) -> torch.Tensor:
         """(B, n, 2) the points of level t: the shape theta_t at the points' stations (unit frame)."""
@@ -96,7 +102,7 @@ class Walk:
             final_lr = getattr(run.settings, "final_lr", None)
             if t == 1.0 and final_lr is not None:  # the problem asked: a schedule of its own (docs/design.md §8)
                 self.memory.sched.restart(rods, self.max_iter - it, final_lr)
-            if t == 1.0 and getattr(run.settings, "final_space", "parameters") == "function":
+            if t == 1.0 and self.function_space():
                 self.memory.to_function_space(prob.s_nodes.numel())
         st = prob.score(rods, with_grad=self.first_order)
         lost = rods[~st.ok]

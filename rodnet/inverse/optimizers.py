@@ -178,7 +178,7 @@ class AdamMemory:
     def to_function_space(self, n_nodes: int) -> None:
         """Adam's steps go on in function space (docs/design.md §8), with fresh moments of d loss / d kappa0."""
         self.space = "function"
-        self.m = torch.zeros(self.m.shape[0], n_nodes, dtype=self.m.dtype)
+        self.m = self.m.new_zeros(self.m.shape[0], n_nodes)
         self.v = torch.zeros_like(self.m)
         self.origin = self.sched.steps.clone()
 

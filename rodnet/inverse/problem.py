@@ -147,6 +147,11 @@ class Problem:
         self.n_parameters = sum(self.sizes)
 
     # -- parameters, per rod --------------------------------------------------------------------
+    @property
+    def linear(self) -> bool:
+        """Whether kappa0 is linear in the parameters through one shared basis (the Legendre surrogate)."""
+        return hasattr(self.surrogate, "basis") and len(self.params) == 1
+
     def vectors(self, idx: torch.Tensor) -> torch.Tensor:
         """(b, P) the parameters of rods idx."""
         return torch.cat([p.detach()[idx].reshape(idx.numel(), -1) for p in self.params], 1).clone()
@@ -265,7 +270,7 @@ class Problem:
     def surrogate_jacobian(self, idx: torch.Tensor) -> torch.Tensor:
         """d (kappa0 S)(s_nodes) / d phi: (N, P) when linear and shared (Legendre), else (b, N, P)."""
         sur = self.surrogate
-        if hasattr(sur, "basis") and len(self.params) == 1:
+        if self.linear:
             return sur.basis(self.s_nodes).detach()
         if hasattr(sur, "jacobian"):  # closed form (MLPCurvature)
             return sur.jacobian(self.s_nodes)[idx]

@@ -21,7 +21,7 @@ CONVERGED_STOPS = ("discrepancy", "loss_threshold", "paper_threshold", "first_or
 
 SCHEDULES = ("constant", "cosine", "plateau")
 LOSS_SCALES = ("initial", "none")
-SPACES = ("function", "parameters")
+SPACES = ("auto", "function", "parameters")
 
 
 def _check_schedule(settings) -> None:
@@ -65,9 +65,9 @@ class Adam:
 
     Under continuation (docs/design.md §8) the levels run this schedule and these betas; the problem asked
     begins a second schedule of the same kind from `final_lr` over the iterations left, with `final_betas`,
-    and with `final_space` "function" takes Adam's steps on kappa0 at the nodes: the moments are those of
+    and in function space (`final_space`) takes Adam's steps on kappa0 at the nodes: the moments are those of
     d loss / d kappa0, and each step is mapped to the parameters by damped least squares through the
-    surrogate's Jacobian (`function_damping`), so the surrogate's parametrisation no longer shapes the step.
+    surrogate's Jacobian (`function_damping`), so a network's parametrisation no longer shapes the step.
     """
 
     lr: float = 0.1  # peak step size
@@ -87,8 +87,10 @@ class Adam:
     # warm-up) over the iterations left; None: the walk's one schedule goes on (docs/results/continuation.md §1)
     final_betas: tuple[float, float] = (0.97, 0.97)  # continuation: the moments' decay on the problem asked,
     # which starts in its basin: longer averages cancel the steps that bounce across its valley
-    final_space: str = "function"  # continuation: the problem asked's Adam steps on kappa0 at the nodes (its
-    # moments start afresh there), mapped to the parameters | "parameters": on the parameters, moments carried
+    final_space: str = "auto"  # continuation: "function": the problem asked's Adam steps on kappa0 at the nodes
+    # (its moments start afresh there), mapped to the parameters | "parameters": on the parameters, moments
+    # carried | "auto": function for a surrogate nonlinear in its parameters (the MLP), parameters for a linear
+    # one (Legendre, whose coefficients already are kappa0's coordinates; docs/results/continuation.md §1)
     function_damping: float = 1e-3  # function space: the least-squares map's damping, relative to the mean
     # diagonal of Jk^T Jk (smaller lets the steps along parameter directions that barely move kappa0 grow)
     name: ClassVar[str] = "adam"
