@@ -21,8 +21,8 @@ from .settings import Adam, AdamLBFGS, PaperAdam
 def level_settings(settings, level: int, last: bool = False):
     """The optimiser of a continuation level (`last`: the problem asked, after levels below it): Adam -> L-BFGS
     hands over at once above the first level, whose design already sits in the basin (Adam's large first steps
-    would throw the warm start away); Adam runs the problem asked with its `final_betas` (and, with
-    `final_space` "function", in function space: `Walk.enter`)."""
+    would throw the warm start away); Adam runs the problem asked with its `final_betas` (and, for a network,
+    in function space: `Walk.function_space`)."""
     if level and isinstance(settings, AdamLBFGS):
         return replace(settings, adam_iter=0)
     if level and last and isinstance(settings, Adam) and settings.final_lr is not None:

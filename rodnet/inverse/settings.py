@@ -40,7 +40,7 @@ def _check_schedule(settings) -> None:
     if getattr(settings, "final_space", "parameters") not in SPACES:
         raise ValueError(f"final_space must be one of {SPACES}, got {settings.final_space!r}")
     damping = getattr(settings, "function_damping", 1.0)
-    if not (isinstance(damping, (int, float)) and math.isfinite(damping) and damping > 0):
+    if isinstance(damping, bool) or not (isinstance(damping, (int, float)) and math.isfinite(damping) and damping > 0):
         raise ValueError(f"function_damping must be a number > 0, got {damping!r}")
     if settings.loss_scale not in LOSS_SCALES:
         raise ValueError(f"loss_scale must be one of {LOSS_SCALES}, got {settings.loss_scale!r}")
