@@ -411,6 +411,26 @@ def test_a_function_space_step_is_the_least_squares_parameter_change():
     assert bool((damped.norm(dim=1) < c.norm(dim=1)).all())
 
 
+def test_a_function_space_step_with_more_parameters_than_nodes_is_the_same_step():
+    """A network with more weights than nodes (193 > 41): the step solved in the nodes' dimension equals the
+    damped normal equations in the weights'."""
+    torch.set_default_dtype(torch.float64)
+    try:
+        mlp = MLPCurvature(2, width=64, generator=torch.Generator().manual_seed(2))
+    finally:
+        torch.set_default_dtype(torch.float32)
+    prob = _two_rods(mlp)
+    idx = torch.arange(2)
+    dk = torch.randn(2, 41, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    jk = mlp.jacobian(prob.s_nodes)
+    assert jk.shape[2] > jk.shape[1]
+    a = jk.transpose(1, 2) @ jk
+    lam = 1e-3 * a.diagonal(dim1=1, dim2=2).mean(1)
+    primal = torch.linalg.solve(a + lam[:, None, None] * torch.eye(a.shape[-1], dtype=a.dtype),
+                                (jk.transpose(1, 2) @ dk[..., None])[..., 0])
+    torch.testing.assert_close(prob.parameter_step(idx, dk, 1e-3), primal, rtol=1e-8, atol=1e-10)
+
+
 def test_the_problem_asked_takes_function_space_for_a_network_and_coefficients_for_legendre():
     """final_space "auto": an MLP's problem asked steps in function space, the levels below it do not; the
     Legendre series keeps its coefficients (docs/design.md §8)."""

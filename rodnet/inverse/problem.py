@@ -288,14 +288,18 @@ class Problem:
         """(b, P) the parameter change of rods idx whose change of kappa0 at the nodes best matches dkappa
         (b, N) to first order: (Jk^T Jk + damping mean(diag Jk^T Jk) I)^-1 Jk^T dkappa, Jk = d kappa0 / d phi
         (Adam in function space, docs/design.md §8). The damping bounds the step along the parameter
-        directions that barely move kappa0."""
+        directions that barely move kappa0. With more parameters than nodes the same step is solved in the
+        nodes' dimension, Jk^T (Jk Jk^T + lambda I)^-1 dkappa."""
         jk = self.surrogate_jacobian(idx)
         if jk.ndim == 2:
             jk = jk.expand(idx.numel(), -1, -1)
-        a = jk.transpose(1, 2) @ jk
-        a = a + damping * a.diagonal(dim1=1, dim2=2).mean(1)[:, None, None] * torch.eye(
-            a.shape[-1], dtype=a.dtype, device=a.device)
-        return torch.linalg.solve(a, (jk.transpose(1, 2) @ dkappa[..., None].to(jk))[..., 0])
+        n, p = jk.shape[1:]
+        lam = damping * jk.square().sum((1, 2)) / p  # damping x the mean diagonal of Jk^T Jk
+        eye = torch.eye(min(n, p), dtype=jk.dtype, device=jk.device)
+        dk, jt = dkappa[..., None].to(jk), jk.transpose(1, 2)
+        if p <= n:
+            return torch.linalg.solve(jt @ jk + lam[:, None, None] * eye, jt @ dk)[..., 0]
+        return (jt @ torch.linalg.solve(jk @ jt + lam[:, None, None] * eye, dk))[..., 0]
 
     def jacobian(self, state: State) -> tuple[torch.Tensor, torch.Tensor]:
         """d r / d phi (b, 2n, P) at a converged state: `rodnet.tangent.curve_tangents` chained with the
