@@ -373,11 +373,7 @@ def test_the_function_space_gradient_is_the_derivative_of_the_loss():
     """State.kgrad (Adam's gradient in function space) against central differences of the loss in kappa0 at
     single nodes (through the discrete solve: autograd), and chained through the surrogate's Jacobian it is the
     parameter gradient."""
-    torch.set_default_dtype(torch.float64)
-    try:
-        mlp = MLPCurvature(2, width=6, output_scale=2.0, generator=torch.Generator().manual_seed(3))
-    finally:
-        torch.set_default_dtype(torch.float32)
+    mlp = MLPCurvature(2, width=6, output_scale=2.0, generator=torch.Generator().manual_seed(3)).double()
     prob = _two_rods(mlp, gradient="autograd")
     idx = torch.arange(2)
     st = prob.score(idx, with_grad=True)
@@ -414,11 +410,7 @@ def test_a_function_space_step_is_the_least_squares_parameter_change():
 def test_a_function_space_step_with_more_parameters_than_nodes_is_the_same_step():
     """A network with more weights than nodes (193 > 41): the step solved in the nodes' dimension equals the
     damped normal equations in the weights'."""
-    torch.set_default_dtype(torch.float64)
-    try:
-        mlp = MLPCurvature(2, width=64, generator=torch.Generator().manual_seed(2))
-    finally:
-        torch.set_default_dtype(torch.float32)
+    mlp = MLPCurvature(2, width=64, generator=torch.Generator().manual_seed(2)).double()
     prob = _two_rods(mlp)
     idx = torch.arange(2)
     dk = torch.randn(2, 41, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
