@@ -16,13 +16,16 @@ drawing here, with a warning. Either way the same function draws the same figure
 from __future__ import annotations
 
 import atexit
+import collections
 import logging
 import math
 import os
 import pickle
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import traceback
 from pathlib import Path
 
@@ -170,19 +173,28 @@ class Drawing:
     """One submitted figure; result() waits for it and returns draw's value (the pixels, or None once saved)."""
 
     def __init__(self, job: tuple, worker: FigureWorker | None = None):
-        self.job, self._worker, self.done, self._value = job, worker, worker is None, None
+        self.job, self._value, self._lost = job, None, False
+        self._ready = threading.Event()
         if worker is None:
             self._value = draw(*job)
+            self._ready.set()
+
+    @property
+    def done(self) -> bool:
+        """True once the answer is here (or the worker died, so that result() draws it here)."""
+        return self._ready.is_set()
 
     def result(self):
-        if not self.done:
-            self._worker.wait(self)
+        self._ready.wait()
+        if self._lost:  # the worker died before it answered: drawn here, in the caller's thread
+            self._value, self._lost = _here(self.job), False
         if isinstance(self._value, BaseException):
             raise self._value
         return self._value
 
-    def _set(self, value) -> None:
-        self._value, self.done = value, True
+    def _set(self, value, lost: bool = False) -> None:
+        self._value, self._lost = value, lost
+        self._ready.set()
 
 
 # The worker runs this file, loaded by its path: importing the package `rodnet` would import torch, the very
@@ -193,61 +205,106 @@ BOOT = ("import importlib.util, sys; spec = importlib.util.spec_from_file_locati
 
 
 class FigureWorker:
-    """This file's `serve` in a second Python process, behind a pipe: jobs go in as pickles, and the answers come
-    back in order."""
+    """This file's `serve` in a second Python process, behind two pipes: jobs go in as pickles, and the answers
+    come back in order.
+
+    Why two threads here (docs/architecture.md, "Figures"): a pipe holds about 64 kB, and one TensorBoard image
+    is about 0.5 MB. If this process wrote its jobs and read the answers only when it wanted one, the worker
+    would block writing an answer nobody reads, stop reading jobs, and the next job's write would block this
+    process: each waiting for the other (issue 32 §0). So a receiving thread reads every answer as soon as it
+    comes, and a sending thread writes the jobs, pickled at submit time (the caller may change its arrays
+    afterwards); neither the run nor the worker ever blocks on the other. Both threads only move bytes; every
+    figure is drawn in the worker, or, if it dies, here by `Drawing.result` in the caller's thread.
+    """
 
     def __init__(self):
         self._proc = subprocess.Popen([sys.executable, "-c", BOOT, str(Path(__file__).resolve())],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        self._pending: list[Drawing] = []
-        self.alive = True
+        self._lock = threading.Lock()
+        self._pending: collections.deque[Drawing] = collections.deque()  # submitted, not yet answered, in order
+        self._jobs: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self.alive, self._closing = True, False
+        self._threads = [threading.Thread(target=f, name=f"rodnet-figures-{f.__name__.strip('_')}", daemon=True)
+                         for f in (self._send, self._receive)]
+        for t in self._threads:
+            t.start()
 
     def submit(self, job: tuple) -> Drawing:
-        d = Drawing(job, self)
         try:
-            pickle.dump(job, self._proc.stdin)
-            self._proc.stdin.flush()
+            data = pickle.dumps(job)
+        except (pickle.PicklingError, TypeError, AttributeError) as err:
+            log.warning(f"a figure job could not be sent to the figure worker ({err}); drawing it here")
+            return Drawing(job)
+        d = Drawing(job, self)
+        with self._lock:
+            if not self.alive:
+                d._set(None, lost=True)
+                return d
             self._pending.append(d)
-        except (OSError, pickle.PicklingError) as err:
-            self._fail(err)
-            d._set(_here(job))
+        self._jobs.put(data)
         return d
 
-    def wait(self, drawing: Drawing) -> None:
-        """Read answers until drawing's has come (every earlier one is set on the way)."""
-        while not drawing.done:
+    def _send(self) -> None:
+        """The sending thread: write each job to the worker's stdin; None closes it (the worker then exits)."""
+        stdin = self._proc.stdin
+        while True:
+            data = self._jobs.get()
             try:
-                status, value = pickle.load(self._proc.stdout)
-            except (OSError, EOFError, pickle.UnpicklingError) as err:
+                if data is None:
+                    stdin.close()
+                    return
+                stdin.write(data)
+                stdin.flush()
+            except (OSError, ValueError) as err:
                 self._fail(err)
-                for d in self._pending:
-                    d._set(_here(d.job))
-                self._pending = []
                 return
-            d = self._pending.pop(0)
+
+    def _receive(self) -> None:
+        """The receiving thread: read every answer as it comes and hand it to its drawing, in order."""
+        stdout = self._proc.stdout
+        while True:
+            try:
+                status, value = pickle.load(stdout)
+            except (OSError, EOFError, ValueError, pickle.UnpicklingError) as err:
+                self._fail(err)
+                return
+            with self._lock:
+                d = self._pending.popleft() if self._pending else None
+            if d is None:  # an answer to nothing: the stream is out of step, so nothing more can be trusted
+                self._fail(RuntimeError("an answer came for no submitted figure"))
+                return
             d._set(value if status == "ok" else RuntimeError(f"drawing the {d.job[0]} figure failed in the "
                                                              f"figure worker:\n{value}"))
 
     def _fail(self, err: BaseException) -> None:
+        """The worker is gone (or out of step): every unanswered figure is drawn here when asked for."""
         global _WORKER
-        if self.alive:
+        with self._lock:
+            was_alive, self.alive = self.alive, False
+            lost, self._pending = list(self._pending), collections.deque()
+        if (was_alive and not self._closing) or lost:
             log.warning(f"the figure worker stopped ({type(err).__name__}: {err}); drawing in this process")
-        self.alive = False
+        for d in lost:
+            d._set(None, lost=True)
         if _WORKER is self:
             _WORKER = None
 
-    def close(self, wait: bool = True) -> None:
-        """Wait for every submitted figure, then end the worker: its stdin closes, and it exits. wait=False
-        does not wait for that exit (its own teardown), for a caller that leaves at once (scripts/common.py
-        `leave`): every figure is drawn and written by then."""
-        if self._pending:
-            self.wait(self._pending[-1])
+    def close(self, timeout: float = 10.0) -> None:
+        """Wait for every submitted figure, then end the worker: its stdin closes, it exits at once
+        (`serve`), and this waits for that exit, so that no process is left behind (issue 32 §7)."""
+        with self._lock:
+            last = self._pending[-1] if self._pending else None
+        if last is not None:
+            last._ready.wait()
+        self._closing = True
+        self._jobs.put(None)
         try:
-            self._proc.stdin.close()
-            if wait:
-                self._proc.wait(timeout=10)
-        except (OSError, subprocess.TimeoutExpired):
+            self._proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
             self._proc.kill()
+            self._proc.wait()
+        for t in self._threads:
+            t.join(timeout=1.0)
 
 
 def _here(job: tuple):
@@ -273,19 +330,20 @@ def start_worker() -> FigureWorker | None:
     return _WORKER
 
 
-def stop_worker(wait: bool = True) -> None:
-    """Wait for the worker's figures and end it (a no-op without one); wait=False: see `FigureWorker.close`."""
+def stop_worker() -> None:
+    """Wait for the worker's figures and end it (a no-op without one); see `FigureWorker.close`."""
     global _WORKER
     if _WORKER is not None:
         worker, _WORKER = _WORKER, None
-        worker.close(wait)
+        worker.close()
 
 
 def submit(kind: str, path: str | Path | None = None, dpi: int | None = None, keep: bool = False,
            **kwargs) -> Drawing:
     """Draw figure `kind` (see `draw`) in the worker when one runs, else here and now; returns its `Drawing`."""
     job = (kind, kwargs, None if path is None else str(Path(path).absolute()), dpi, keep)  # the worker's cwd may differ
-    return _WORKER.submit(job) if _WORKER is not None else Drawing(job)
+    worker = _WORKER
+    return worker.submit(job) if worker is not None and worker.alive else Drawing(job)
 
 
 def serve() -> None:
@@ -299,12 +357,18 @@ def serve() -> None:
         try:
             job = pickle.load(inp)
         except EOFError:
-            return
+            break
         try:
             answer = ("ok", draw(*job))
         except Exception:  # noqa: BLE001 (sent to the parent, which raises it)
             answer = ("error", traceback.format_exc())
-        pickle.dump(answer, out)
-        out.flush()
+        try:
+            pickle.dump(answer, out)
+            out.flush()
+        except OSError:  # the parent is gone
+            break
+    # Every answer is written and flushed: leave without the interpreter's teardown (matplotlib's, ~0.1 s), so
+    # that the parent, which waits for this exit, is not held up (`FigureWorker.close`).
+    os._exit(0)
 
 

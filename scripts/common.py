@@ -171,7 +171,7 @@ def leave(status: object = 0) -> None:
 
     Why: tearing down torch, SciPy and Hydra's modules takes about 0.5 s on this project's CPU, after every
     output is written (`benchmarks/bench_cli.py`'s "os._exit" rows). Before it leaves, the figure worker has
-    written its last figure and been told to end, the log handlers are flushed and closed (Hydra's run log
+    written its last figure and exited (none is left behind), the log handlers are flushed and closed (Hydra's run log
     among them), and stdout and stderr are flushed. It steps aside (sys.exit: the interpreter ends the usual
     way) under a tracer or a profiler (a debugger, coverage, cProfile: they write at exit), with
     RODNET_FAST_EXIT=0, and when the script is not the program this interpreter was started for
@@ -185,7 +185,7 @@ def leave(status: object = 0) -> None:
         status = 1
     figures = sys.modules.get("rodnet.figures")
     if figures is not None:
-        figures.stop_worker(wait=False)  # its figures are written; its own exit need not hold up this one
+        figures.stop_worker()  # its last figures are written, and it has exited: no process is left behind
     import logging
 
     logging.shutdown()
