@@ -209,6 +209,20 @@ def test_unreadable_files_are_refused(tmp_path):
         load_points(cloud)
 
 
+def test_a_csv_with_a_z_column_is_planar_only_when_z_is_zero(tmp_path):
+    """A header naming x, y, z once let z be dropped without a word (issue 30 §1)."""
+    s = np.linspace(0.0, 1.0, 8)
+    rows = "".join(f"{a},{b},{c}\n" for a, b, c in zip(s, -s**2, 0.2 * s))
+    spatial = tmp_path / "scan.csv"
+    spatial.write_text("x,y,z\n" + rows)
+    with pytest.raises(ValueError, match="z column must be 0.*rod in space"):
+        load_points(spatial)
+    flat = tmp_path / "flat.csv"
+    flat.write_text("x,y,z\n" + "".join(f"{a},{b},0\n" for a, b in zip(s, -s**2)))
+    points, arc = load_points(flat)
+    assert np.allclose(points, np.c_[s, -s**2]) and arc is None
+
+
 # -- images ------------------------------------------------------------------------------------------------
 
 def _draw(path, curves, shape=(240, 320), radius=3):

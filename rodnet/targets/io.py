@@ -3,7 +3,8 @@
 Formats:
 - "xy": two whitespace-separated columns ``x y``.
 - "xyz": three columns ``x y 0`` (a planar point cloud; the third column must be zero).
-- "csv": comma-separated with a header naming ``x`` and ``y`` and optionally ``s`` (other columns ignored).
+- "csv": comma-separated with a header naming ``x`` and ``y`` and optionally ``s`` and ``z`` (which must be zero);
+  other columns are ignored.
 Lines starting with ``#`` are comments. `save_points` writes with 17 significant digits, so a file it wrote
 loads back bit for bit.
 """
@@ -100,6 +101,8 @@ def load_points(path) -> tuple[np.ndarray, np.ndarray | None]:
         if data.shape[1] != len(names):
             raise ValueError(f"{str(path)!r}: header has {len(names)} columns but rows have {data.shape[1]}")
         points = data[:, [names.index("x"), names.index("y")]]
+        if "z" in names:
+            _check_planar(data[:, names.index("z")], path, "its z column")
         if "s" in names:
             s = data[:, names.index("s")]
     else:
@@ -108,9 +111,15 @@ def load_points(path) -> tuple[np.ndarray, np.ndarray | None]:
         if data.shape[1] not in (2, 3):
             raise ValueError(f"{str(path)!r}: expected 2 columns (x y) or 3 (x y 0), got {data.shape[1]}")
         if data.shape[1] == 3:
-            z = data[:, 2]
-            if np.any(np.isfinite(z) & (np.abs(z) > 0)):
-                raise ValueError(f"{str(path)!r}: third column must be 0 (a planar point cloud), "
-                                 f"max |z| = {np.nanmax(np.abs(z)):.3g}")
+            _check_planar(data[:, 2], path, "its third column")
         points = data[:, :2]
     return check_points(points, s=s, name=f"points in {path.name}")
+
+
+def _check_planar(z: np.ndarray, path: Path, what: str) -> None:
+    """Refuse out-of-plane points rather than design their x-y projection: a z that is not all zero is a rod in
+    space, which a planar design would silently misrepresent."""
+    if np.any(np.isfinite(z) & (np.abs(z) > 0)):
+        raise ValueError(f"{str(path)!r}: {what} must be 0 (a planar point cloud), max |z| = "
+                         f"{np.nanmax(np.abs(z)):.3g}; points that leave the x-y plane are a rod in space, which "
+                         f"this version designs only in the plane")
