@@ -1,6 +1,7 @@
 """rodnet: inverse design of the natural curvature of planar rods that hang under gravity."""
 
 from .calibrate import CalibrationResult, calibrate
+from .direct_space import SpaceInverse, direct_u0_space
 from .export import export_design
 from .gradients import GRADIENTS, NotConvergedError, deformed_curve
 from .inverse import (
@@ -59,5 +60,7 @@ __all__ = [
     "CalibrationResult",
     "calibrate",
     "export_design",
+    "SpaceInverse",
+    "direct_u0_space",
     "sensitivity",
 ]
