@@ -115,9 +115,12 @@ def node_curve(positions: torch.Tensor, length: float, order: int = 8) -> tuple[
     mid = torch.nn.functional.conv1d(x[:, None, :], torch.as_tensor(interior[:, None, :], **dev))  # (3B, K, L)
     ends = torch.einsum("cw,kjw->kcj", x[:, :width], torch.as_tensor(left, **dev))  # (K, 3B, half)
     out = []
-    for i, (_, k) in enumerate(KINDS):
-        tail = x[:, n - width:] @ torch.as_tensor(right[i].T, **dev)  # (3B, half or half - 1)
-        out.append(torch.cat([ends[i], mid[:, i], tail], 1).reshape(3, b, -1) / h**k)
+    for i, (offset, k) in enumerate(KINDS):
+        values = torch.empty(3 * b, n if offset == 0.0 else n - 1, **dev)
+        values[:, :half] = ends[i]
+        values[:, half:n - half] = mid[:, i]
+        torch.matmul(x[:, n - width:], torch.as_tensor(right[i].T, **dev), out=values[:, n - half:])
+        out.append(values.view(3, b, -1).mul_(h**-k))
     return [positions.permute(2, 0, 1), out[0], out[1]], [[None, out[2], out[3]], [None, out[4], out[5]]]
 
 
@@ -197,12 +200,18 @@ def _rotations(omega: torch.Tensor) -> torch.Tensor:
     theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
     a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
     b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / (theta * theta))
-    w1, w2, w3 = omega
-    diag = 1.0 - b * theta2
-    rows = [[diag + b * w1 * w1, b * w1 * w2 - a * w3, b * w1 * w3 + a * w2],
-            [b * w2 * w1 + a * w3, diag + b * w2 * w2, b * w2 * w3 - a * w1],
-            [b * w3 * w1 - a * w2, b * w3 * w2 + a * w1, diag + b * w3 * w3]]
-    return torch.stack([torch.stack(row) for row in rows]).permute(3, 0, 1, 2).contiguous()
+    e = (b * omega)[:, None] * omega[None]  # b w w^T, then cos|w| on the diagonal (1 - b |w|^2) and a [w]x
+    cos = 1.0 - b * theta2
+    aw = a * omega
+    for i in range(3):
+        e[i, i] += cos
+    e[0, 1] -= aw[2]
+    e[1, 0] += aw[2]
+    e[0, 2] += aw[1]
+    e[2, 0] -= aw[1]
+    e[1, 2] -= aw[0]
+    e[2, 1] += aw[0]
+    return e.permute(3, 0, 1, 2).contiguous()
 
 
 def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | None = None, b2: float = 1.0,
@@ -247,8 +256,9 @@ def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | N
     g, f_tip = _vector("gravity", gravity, dev), _vector("tip", tip, dev)
     batch = values[0].shape[1] if callable_target else positions.shape[0]
     frames = _clamp_frames(clamp_frame, batch, dev)
-    out = SpaceInverse(s=s, **{k: torch.empty((batch, n, 3, 3) if k == "frame" else (batch, n, 3), **dev)
-                               for k in ("u0", "u", "frame", "n", "m")})
+    # the results live component first, as they are computed, and are handed out as (B, N, 3) views
+    buffers = {k: torch.empty((3, 3, batch, n) if k == "frame" else (3, batch, n), **dev)
+               for k in ("u0", "u", "frame", "n", "m")}
     for lo in range(0, batch, CHUNK):  # chunks of strands keep the temporaries in cache
         rows = slice(lo, lo + CHUNK)
         if callable_target:  # the stations are the nodes, then each Gauss point of every interval
@@ -256,13 +266,15 @@ def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | N
             gauss = [[None] + [v[:, rows, n + i * (n - 1):n + (i + 1) * (n - 1)] for v in values[1:]] for i in (0, 1)]
         else:
             nodes, gauss = node_curve(positions[rows], length, order)
-        _invert(out, rows, s, h, nodes, gauss, eta, (1.0, b2, twist_ratio), g, f_tip, follower,
+        _invert(buffers, rows, s, h, nodes, gauss, eta, (1.0, b2, twist_ratio), g, f_tip, follower,
                 None if frames is None else frames[rows])
-    return out
+    return SpaceInverse(s=s, frame=buffers.pop("frame").permute(2, 3, 0, 1),
+                        **{k: v.permute(1, 2, 0) for k, v in buffers.items()})
 
 
-def _invert(out: SpaceInverse, rows: slice, s, h, nodes, gauss, eta, stiff, g, f_tip, follower, frames) -> None:
-    """`direct_u0_space` on the stations of the strands `rows`, written into out's rows: nodes [r, r', r'']
+def _invert(out: dict, rows: slice, s, h, nodes, gauss, eta, stiff, g, f_tip, follower, frames) -> None:
+    """`direct_u0_space` on the stations of the strands `rows`, written into the buffers `out` (component first,
+    (3, B, N); the frame (3 rows, 3, B, N)) at those rows: nodes [r, r', r'']
     (3, b, N) each, gauss two lists [_, r', r''] (3, b, N - 1); stiff = (1, b2, twist_ratio); frames the clamp
     frames (b, 3, 3) or None."""
     r, r1, r2 = nodes
@@ -289,10 +301,10 @@ def _invert(out: SpaceInverse, rows: slice, s, h, nodes, gauss, eta, stiff, g, f
     tail = torch.cat([pieces.flip(2).cumsum(2).flip(2), torch.zeros_like(pieces[:, :, :1])], 2)  # int_s^S r
     m = _cross(r[:, :, -1:] - r, force[:, :, None].expand_as(r)) + _cross(tail - lever_len * r,
                                                                          g[:, None, None].expand_as(r))
-    frame = (d1, d2, t)
-    for i in range(3):
-        out.frame[rows, :, i] = frame[i].permute(1, 2, 0)
-        out.u[rows, :, i] = _dot(omega, frame[i])  # R^T omega; its twist (i = 2) is zero to round-off
-        out.u0[rows, :, i] = out.u[rows, :, i] - eta / stiff[i] * _dot(m, frame[i])
-    out.n[rows] = n.permute(1, 2, 0)
-    out.m[rows] = m.permute(1, 2, 0)
+    frame = out["frame"][:, :, rows]
+    frame[0], frame[1], frame[2] = d1, d2, t
+    u = out["u"][:, rows]
+    torch.sum(omega[None] * frame, 1, out=u)  # R^T omega; its twist u[2] is zero to round-off
+    scale = torch.tensor(stiff, dtype=u.dtype, device=u.device)[:, None, None] / eta if eta > 0 else None
+    out["u0"][:, rows] = u if scale is None else u - (m[None] * frame).sum(1) / scale
+    out["n"][:, rows], out["m"][:, rows] = n, m
