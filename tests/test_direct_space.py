@@ -146,3 +146,28 @@ def test_bad_input_is_named(target, kwargs, match):
     kwargs = dict({"eta": 1.0}, **kwargs)
     with pytest.raises(ValueError, match=match):
         direct_u0_space(target, kwargs.pop("eta"), **kwargs)
+
+
+def test_a_planar_target_gives_the_planar_kappa0_in_the_default_frame():
+    """The paper's rod: a known kappa0 solved by the planar reference (6 states), its curve inverted in space with
+    no clamp frame: d1 = ez throughout, and u0 = (kappa0, 0, 0) whatever b2 (docs/physics.md §8.1)."""
+    from rodnet.reference import bvp_reference
+
+    def kappa0(s):
+        return 1.0 + 2.0 * np.cos(3.0 * np.asarray(s))
+
+    eta, theta0, tip = 10.0, -0.4, (0.2, -0.3)
+    ref = bvp_reference(kappa0, eta, theta0=theta0, tip=tip, tol=1e-10, n_eta=8, n_mesh=201)
+
+    def curve(s):
+        th, m, _, _, x, y = ref(s.numpy())
+        k = eta * m + kappa0(s.numpy())
+        zero = 0 * th
+        cols = (np.stack([x, y, zero], -1), np.stack([np.cos(th), np.sin(th), zero], -1),
+                np.stack([-k * np.sin(th), k * np.cos(th), zero], -1))
+        return [torch.from_numpy(c)[None] for c in cols]
+
+    out = direct_u0_space(curve, eta, n_nodes=201, b2=0.5, tip=(tip[0], tip[1], 0.0))
+    assert float((out.frame[0, :, 0] - torch.tensor([0.0, 0.0, 1.0])).abs().max()) <= 1e-14
+    want = torch.stack([torch.from_numpy(kappa0(out.s.numpy())), torch.zeros(201), torch.zeros(201)], -1)
+    assert float((out.u0[0] - want).abs().max()) <= 1e-8
