@@ -183,12 +183,12 @@ def _clamp_d1(frames: torch.Tensor | None, t0: torch.Tensor) -> torch.Tensor:
 
 
 def _tangents(r1: torch.Tensor, r2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The unit tangent d3 and omega = d3 x d3' (the transport's angular velocity) from r', r'' (3, ...)."""
-    speed = torch.sqrt(_dot(r1, r1))
-    if float(speed.min()) <= 0.0:
+    """The unit tangent d3 and omega = d3 x d3' (the transport's angular velocity) from r', r'' (3, ...):
+    d3 x (r'' - (r''.d3) d3) / |r'| = r' x r'' / |r'|^2."""
+    speed2 = _dot(r1, r1)
+    if float(speed2.min()) <= 0.0:
         raise ValueError("the target has a zero tangent r'(s) somewhere (repeated nodes?)")
-    t = r1 / speed
-    return t, _cross(t, r2) / speed  # t x (r'' - (r''.t) t) / |r'| = t x r'' / |r'|
+    return r1 / torch.sqrt(speed2), _cross(r1, r2) / speed2
 
 
 def _rotations(omega: torch.Tensor) -> torch.Tensor:
@@ -287,7 +287,7 @@ def _invert(out: dict, rows: slice, s, h, nodes, gauss, eta, stiff, g, f_tip, fo
     d1[0] = _clamp_d1(frames, t[:, :, 0])
     for j, turn in enumerate(turns):  # the one sequential part: N - 1 matrix-vector products over the batch
         torch.sum(turn * d1[j][None], 1, out=d1[j + 1])
-    d1 = d1.permute(1, 2, 0)
+    d1 = d1.permute(1, 2, 0).contiguous()  # (3, b, N), as everything else
     # the transported d1 is normal to the transported d3, which is the target's tangent to O(h^4): put it
     # back normal to the target's own tangent, so that the frame and the curve are one
     d1 = d1 - _dot(d1, t) * t
