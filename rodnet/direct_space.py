@@ -12,14 +12,16 @@ has no twist, so u = (-d3'.d2, d3'.d1, 0). For b2 = 1 any other frame on the sam
 natural centreline is the same); for b2 != 1 the frame is part of the design and this is the choice made.
 
 How the target is given (`direct_u0_space`):
-- positions at N uniform nodes over [0, S] (B, N, 3): r, r' and r'' anywhere come from local polynomials of
-  degree `order` through the nearest nodes (order + 1 of them at a node, order at a point inside an interval),
-  applied as fixed stencils (a 1-D convolution in the interior). This is the version for measured data; its
-  accuracy is that of the nodes' derivatives.
+- positions at N uniform nodes over [0, S] (B, N, 3): r' and r'' at the nodes and at the Gauss points come from
+  the polynomial of degree `order` (even; 8 by default) through the order + 1 nearest nodes, applied as fixed
+  stencils (one 1-D convolution in the interior; the windows at the two ends are clipped to the nodes). This is
+  the version for measured data: the nodes must lie at arc length, and be smooth, since r'' amplifies noise
+  by 1/h^2.
 - a smooth callable s (M,) -> (r, r', r''), each (B, M, 3), with n_nodes: the clean version, exact up to the
   quadrature (a curve from a forward solve gives r' = d3 and r'' = omega x d3 from its states).
 Between nodes the transport R' = [omega]x R is stepped by the fourth-order Magnus method with the two Gauss
-points of each interval, and int r dt by the same two-point Gauss rule, so both are O(h^4).
+points of each interval, and int r dt by the corrected trapezoid rule h/2 (r_j + r_j+1) + h^2/12 (r'_j - r'_j+1),
+so both are O(h^4).
 """
 
 from __future__ import annotations
@@ -100,7 +102,8 @@ def _stencils(n: int, half: int) -> tuple:
 def node_curve(positions: torch.Tensor, length: float, order: int = 8) -> tuple[list, list]:
     """The plain-node target's stations: positions (B, N, 3) at N uniform nodes over [0, length] -> [r, r', r'']
     at the nodes and, for each Gauss point, [None, r', r''] at it in every interval, each component first
-    (3, B, N) and (3, B, N - 1), from local polynomials of degree 2 (order // 2) (module note).
+    (3, B, N) and (3, B, N - 1), from local polynomials of degree `order` (even; fewer nodes: N - 1 or N - 2)
+    (module note).
 
     Why one convolution: in the interior every kind's weights are the same at every station, so all six
     (r' and r'' at the nodes and at the two Gauss points) are one pass over the nodes; only the `half`
@@ -228,8 +231,8 @@ def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | N
     """
     eta, length, b2 = _check("eta", eta, strict=False), _check("length", length), _check("b2", b2)
     twist_ratio, follower = _check("twist_ratio", twist_ratio), _check("follower", follower, -math.inf)
-    if not (isinstance(order, int) and order >= 2):
-        raise ValueError(f"order must be an integer >= 2, got {order!r}")
+    if not (isinstance(order, int) and order >= 2 and order % 2 == 0):
+        raise ValueError(f"order must be an even integer >= 2 (a centred stencil), got {order!r}")
     callable_target = callable(target) and not isinstance(target, torch.Tensor)
     if callable_target:
         if not (isinstance(n_nodes, int) and n_nodes >= 4):

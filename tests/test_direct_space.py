@@ -141,6 +141,7 @@ HOLED[0, 2, 1] = float("nan")
     (GOOD, {"clamp_frame": np.eye(3)[:2]}, "clamp_frame"),
     (GOOD, {"gravity": (0.0, np.nan, 0.0)}, "gravity"),
     (lambda s: None, {}, "n_nodes"),
+    (GOOD, {"order": 5}, "order"),
 ])
 def test_bad_input_is_named(target, kwargs, match):
     kwargs = dict({"eta": 1.0}, **kwargs)
