@@ -172,3 +172,31 @@ def test_a_planar_target_gives_the_planar_kappa0_in_the_default_frame():
     assert float((out.frame[0, :, 0] - torch.tensor([0.0, 0.0, 1.0])).abs().max()) <= 1e-14
     want = torch.stack([torch.from_numpy(kappa0(out.s.numpy())), torch.zeros(201), torch.zeros(201)], -1)
     assert float((out.u0[0] - want).abs().max()) <= 1e-8
+
+
+def test_node_positions_of_a_longer_planar_rod_off_the_origin_give_its_kappa0():
+    """The plain-node version on the planar reference's positions (S = 1.7, clamp at (0.1, 0.2)): kappa0 to 1e-8."""
+    from rodnet.reference import bvp_reference
+
+    def kappa0(s):
+        return 0.5 + np.sin(np.asarray(s))
+
+    length, eta = 1.7, 2.0
+    ref = bvp_reference(kappa0, eta, length=length, theta0=0.3, tol=1e-10, n_eta=8, n_mesh=201)
+    s = np.linspace(0.0, length, 301)
+    _, _, _, _, x, y = ref(s)
+    pos = torch.from_numpy(np.stack([x + 0.1, y + 0.2, 0 * x], -1))[None]
+    out = direct_u0_space(pos, eta, length=length)
+    assert float((out.u0[0, :, 0] - torch.from_numpy(kappa0(s))).abs().max()) <= 1e-8
+    assert float(out.u0[0, :, 1:].abs().max()) <= 1e-8
+
+
+@pytest.mark.parametrize("forward", ["b2 = 2, twist_ratio 0.5"], indirect=True)
+def test_node_positions_alone_solved_again_reproduce_the_target(forward):
+    """The measured-data version end to end: positions at 201 nodes of the b2 = 2 scene, designed, solved again."""
+    scene, sol = forward
+    eta, rest = scene["eta"], {k: v for k, v in scene.items() if k != "eta"}
+    nodes = torch.from_numpy(np.ascontiguousarray(sol(np.linspace(0.0, 1.0, 201))["r"].T))[None]
+    inverse = direct_u0_space(nodes, eta, **rest)
+    again = bvp_reference_spatial(spline(inverse), **dict(scene, clamp_frame=inverse.frame[0, 0].numpy()), **FAST)
+    assert np.abs(again(S_EVAL)["r"] - sol(S_EVAL)["r"]).max() <= 1e-8
