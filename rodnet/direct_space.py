@@ -223,7 +223,8 @@ def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | N
     """The direct inverse in space (module note; docs/physics.md §8): u0 (B, N, 3) that holds a centreline.
 
     target: positions (B, N, 3) float at N >= 4 uniform nodes over [0, length] (the clamp at node 0), or a
-    smooth callable s (M,) -> (r, r', r'') each (B, M, 3), with n_nodes. eta: the material group rho*A*g/B1;
+    smooth callable s (M,) -> (r, r', r'') each (B, M, 3), with n_nodes (s comes as float64 on the CPU, and the
+    results take the dtype and device of what it returns). eta: the material group rho*A*g/B1;
     b2 = B2/B1, twist_ratio = C/B1; gravity (3,): the distributed dead load w g; tip (3,): a dead tip force;
     follower: a tension along the target's tip tangent; clamp_frame: the clamp's frame (rows d1, d2, d3), whose
     d1 starts the rotation-minimising frame (None: see `_clamp_d1`). order: the local polynomials' degree for

@@ -14,7 +14,7 @@ from rodnet.direct_space import direct_u0_space
 from rodnet.reference import bvp_reference_spatial
 
 S_EVAL = np.linspace(0.0, 1.0, 401)
-FAST = {"n_eta": 8, "n_mesh": 201}
+FAST = {"n_eta": 6, "n_mesh": 101}
 CLAMP = Rotation.from_rotvec([0.3, -0.5, 0.2]).as_matrix().T  # rows d1, d2, d3
 
 

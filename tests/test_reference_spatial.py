@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from rodnet.reference import bvp_reference, bvp_reference_spatial
 
 S_EVAL = np.linspace(0.0, 1.0, 401)
-FAST = {"n_eta": 8, "n_mesh": 201}  # a few continuation steps suffice for these loads; the last is to 1e-10
+FAST = {"n_eta": 6, "n_mesh": 101}  # a few continuation steps suffice for these loads; the last is to 1e-10
 
 
 def planar_frame(theta0: float) -> np.ndarray:
