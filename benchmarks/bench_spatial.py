@@ -62,12 +62,18 @@ def best_of(fn, repeats: int) -> tuple[float, float]:
     return wall, cpu
 
 
-def row_direct(b: int, n: int, repeats: int) -> list:
-    """The direct inverse of B strands of N nodes (positions, the measured-data version), b2 = 2, eta = 30."""
+def row_direct(b: int, n: int, repeats: int, threads: int = 1) -> list:
+    """The direct inverse of B strands of N nodes (positions, the measured-data version), b2 = 2, eta = 30, on
+    `threads` torch threads."""
     pos = strands(b, n)
-    wall, cpu = best_of(lambda: rodnet.direct_u0_space(pos, 30.0, b2=2.0, twist_ratio=0.5), repeats)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        wall, cpu = best_of(lambda: rodnet.direct_u0_space(pos, 30.0, b2=2.0, twist_ratio=0.5), repeats)
+    finally:
+        torch.set_num_threads(before)
     goal = "≤ 0.5 s" if (b, n) == (10_000, 100) else ""
-    return [f"{b:,}".replace(",", " "), n, f"{wall:.3f}", f"{cpu:.3f}", f"{wall / b * 1e6:.1f}", goal]
+    return [f"{b:,}".replace(",", " "), n, threads, f"{wall:.3f}", f"{cpu:.3f}", f"{wall / b * 1e6:.1f}", goal]
 
 
 def smooth_target(sol):
@@ -104,7 +110,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     load = os.getloadavg()[0]
-    timing = [row_direct(b, n, args.repeats) for b, n in ((1_000, 100), (10_000, 100))]
+    timing = [row_direct(b, n, args.repeats, k) for b, n, k in ((1_000, 100, 1), (10_000, 100, 1), (10_000, 100, 2))]
     load_after = os.getloadavg()[0]
     sol = bvp_reference_spatial(lambda s: np.vstack([1.5 + np.sin(2.0 * np.asarray(s)), -0.8 + 1.2 * np.asarray(s),
                                                      0.6 * np.cos(np.asarray(s))]),
@@ -118,8 +124,7 @@ def main() -> None:
         "",
         "Regenerate: `python benchmarks/bench_spatial.py` (writes this page).",
         "",
-        f"## The direct inverse for a batch of strands (torch {torch.__version__}, 1 thread, float64; best of "
-        f"{args.repeats})",
+        f"## The direct inverse for a batch of strands (torch {torch.__version__}, float64; best of {args.repeats})",
         "",
         "Strands: helices at arc length with random radius, pitch and orientation, given as positions at N nodes "
         "(the measured-data version: degree-8 local stencils); b2 = 2, twist_ratio 0.5, eta = 30, gravity. Wall "
@@ -127,7 +132,8 @@ def main() -> None:
         f"average was {load:.1f} before the rows and {load_after:.1f} after, on {os.cpu_count()} cores, so the "
         "wall time includes waiting for a core and the CPU time is the closer measure of the code's own cost.",
         "",
-        markdown_table(["strands", "nodes", "wall s", "CPU s", "wall µs / strand", "goal"], timing),
+        markdown_table(["strands", "nodes", "threads", "wall s", "CPU s (all threads)", "wall µs / strand", "goal"],
+                       timing),
         "",
         "## A design solved again",
         "",
