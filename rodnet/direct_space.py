@@ -114,16 +114,17 @@ def node_curve(positions: torch.Tensor, length: float, order: int = 8) -> tuple[
     width = 2 * half + 1
     x = positions.permute(2, 0, 1).reshape(3 * b, n)
     interior, left, right = _stencils(n, half)
+    per_h = np.array([h**-k for _, k in KINDS])  # the weights of d^k/ds^k, in the nodes' spacing h
     dev = {"dtype": x.dtype, "device": x.device}
-    mid = torch.nn.functional.conv1d(x[:, None, :], torch.as_tensor(interior[:, None, :], **dev))  # (3B, K, L)
-    ends = torch.einsum("cw,kjw->kcj", x[:, :width], torch.as_tensor(left, **dev))  # (K, 3B, half)
+    mid = torch.nn.functional.conv1d(x[:, None, :], torch.as_tensor((per_h[:, None] * interior)[:, None, :], **dev))
+    ends = torch.einsum("cw,kjw->kcj", x[:, :width], torch.as_tensor(per_h[:, None, None] * left, **dev))
     out = []
-    for i, (offset, k) in enumerate(KINDS):
+    for i, (offset, _) in enumerate(KINDS):  # (3B, K, L) in the interior, the clipped windows at the ends
         values = torch.empty(3 * b, n if offset == 0.0 else n - 1, **dev)
         values[:, :half] = ends[i]
         values[:, half:n - half] = mid[:, i]
-        torch.matmul(x[:, n - width:], torch.as_tensor(right[i].T, **dev), out=values[:, n - half:])
-        out.append(values.view(3, b, -1).mul_(h**-k))
+        torch.matmul(x[:, n - width:], torch.as_tensor(per_h[i] * right[i].T, **dev), out=values[:, n - half:])
+        out.append(values.view(3, b, -1))
     return [positions.permute(2, 0, 1), out[0], out[1]], [[None, out[2], out[3]], [None, out[4], out[5]]]
 
 
@@ -307,8 +308,10 @@ def _invert(out: dict, rows: slice, s, h, nodes, gauss, eta, stiff, g, f_tip, fo
                                                                          g[:, None, None].expand_as(r))
     frame = out["frame"][:, :, rows]
     frame[0], frame[1], frame[2] = d1, d2, t
-    u = out["u"][:, rows]
-    torch.sum(omega[None] * frame, 1, out=u)  # R^T omega; its twist u[2] is zero to round-off
-    scale = torch.tensor(stiff, dtype=u.dtype, device=u.device)[:, None, None] / eta if eta > 0 else None
-    out["u0"][:, rows] = u if scale is None else u - (m[None] * frame).sum(1) / scale
+    # u = R^T omega: omega = d3 x d3' is normal to d3, so the frame's twist u3 is zero exactly
+    u, u0 = out["u"][:, rows], out["u0"][:, rows]
+    u[0], u[1], u[2] = _dot(omega, d1), _dot(omega, d2), 0.0
+    u0[0] = u[0] - eta / stiff[0] * _dot(m, d1)
+    u0[1] = u[1] - eta / stiff[1] * _dot(m, d2)
+    u0[2] = -eta / stiff[2] * _dot(m, t)
     out["n"][:, rows], out["m"][:, rows] = n, m

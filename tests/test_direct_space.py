@@ -6,6 +6,7 @@ the smooth one (docs/physics.md §8)."""
 import numpy as np
 import pytest
 import torch
+from scipy.integrate import cumulative_simpson
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
@@ -59,7 +60,16 @@ def test_the_design_solved_again_reproduces_its_target(forward):
     assert np.abs(inverse.frame[0, 0].numpy()[0] - CLAMP[0]).max() <= 1e-12  # the clamp's d1 starts the frame
     again = bvp_reference_spatial(spline(inverse), **dict(scene, clamp_frame=inverse.frame[0, 0].numpy()), **FAST)
     assert np.abs(again(S_EVAL)["r"] - sol(S_EVAL)["r"]).max() <= 1e-8
-    assert float(inverse.u[..., 2].abs().max()) <= 1e-12  # the rotation-minimising frame does not twist
+    # the rotation-minimising frame is the forward solve's frame (D1, D2, D3) turned about D3 by minus that
+    # frame's twist integrated from the clamp (Simpson on the reference's u3); the transport is fourth order
+    errors = []
+    for n in (201, 401):
+        fine = direct_u0_space(smooth_target(sol), eta, n_nodes=n, **rest)
+        ref = sol(fine.s.numpy())
+        d1 = fine.frame[0, :, 0].numpy().T
+        angle = np.unwrap(np.arctan2((d1 * ref["d2"]).sum(0), (d1 * ref["d1"]).sum(0)))
+        errors.append(np.abs(angle + cumulative_simpson(ref["u"][2], x=fine.s.numpy(), initial=0.0)).max())
+    assert errors[0] <= 5e-8 and errors[1] <= errors[0] / 10.0, errors
     # and the statics: the reference's internal force and moment along the same curve
     ref = sol(inverse.s.numpy())
     assert np.abs(inverse.n[0].numpy().T - ref["n"]).max() <= 1e-12
