@@ -99,6 +99,7 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
              clamp=[float(v) for v in frame.origin], clamp_source=frame.clamp_source,
              theta0=result.theta0, theta0_source=result.theta0_source,
              chosen=result.chosen, learned_converged=getattr(result, "learned_converged", result.converged),
+             **_learned(result, to_user, sigma),
              strict_method=getattr(result, "strict_method", False),
              continuation_stages=getattr(result, "continuation_stages", 0), events=list(result.events),
              frame=frame.as_dict())
@@ -107,6 +108,18 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
         m["trace"] = {k: v for k, v in trace.items() if isinstance(v, (int, float, str, bool, list, tuple))}
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}
+
+
+def _learned(result: DesignResult, to_user, sigma: float | None) -> dict:
+    """The optimiser's own best iterate's e, e_over_floor and stop reason (`e_learned`, `e_over_floor_learned`,
+    `stop_reason_learned`): the design a baseline replaced, when `chosen` is one (equal to e, e_over_floor and
+    stop_reason when the iterate itself was returned; None for a baseline scored alone)."""
+    e = getattr(result, "e_learned", None)
+    if e is None:
+        return dict(e_learned=None, e_over_floor_learned=None, stop_reason_learned=None)
+    e = e * result.length
+    return dict(e_learned=to_user(e), e_over_floor_learned=e / (FLOOR * sigma) if sigma and math.isfinite(e) else None,
+                stop_reason_learned=result.stop_reason)
 
 
 def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, figures: bool = True,

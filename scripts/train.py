@@ -479,8 +479,11 @@ def summary_line(m: dict) -> str:
                f"{STOPS_AT_START[m['stop_reason']]} stop; no iterations needed {took}")
     elif baseline:
         learned = "converged" if m.get("learned_converged") else "NOT converged"
-        how = (f"learn {m['surrogate']}/{m['optimizer']} {learned} ({m['stop_reason']}) after {m['iterations']} "
-               f"iterations{walked} {took}; returned the {m['chosen']} design instead ({state})")
+        own = (f", e_learned = {m['e_learned']:.4g}" if m.get("e_learned") is not None else "") + (
+            f", e_over_floor_learned = {m['e_over_floor_learned']:.2f}" if m.get("e_over_floor_learned") else "")
+        how = (f"learn {m['surrogate']}/{m['optimizer']} {learned} "
+               f"(stop_reason_learned: {m.get('stop_reason_learned') or m['stop_reason']}{own}) after "
+               f"{m['iterations']} iterations{walked} {took}; returned the {m['chosen']} design instead ({state})")
     else:
         how = (f"learn {m['surrogate']}/{m['optimizer']} {state} ({m['stop_reason']}) after {m['iterations']} "
                f"iterations{walked} {took}")

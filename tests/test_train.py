@@ -287,6 +287,13 @@ def test_the_result_says_whose_it_is_and_strict_method_never_returns_a_baseline(
     m = train(cfg_for(*args, "strict_method=true"), tmp_path / "strict", progress=False)
     assert m["chosen"] == "iterate" and m["converged"] is False and m["learned_converged"] is False
     assert m["strict_method"] is True and m["e"] > 2 * m["e_direct"]
+    # the learned design's own numbers, in metrics.json and the summary line of the run that returned a baseline,
+    # are those of the strict run, which returned that very design (the same seeded optimisation)
+    assert saved["e_learned"] == pytest.approx(m["e"], rel=1e-9) and saved["e_learned"] > saved["e"]
+    assert saved["e_over_floor_learned"] == pytest.approx(m["e_over_floor"], rel=1e-9)
+    assert saved["e_over_floor_learned"] == pytest.approx(saved["e_learned"] / (1.2533141373155 * 0.002), rel=1e-9)
+    assert saved["stop_reason_learned"] == m["stop_reason"] == "max_iter"
+    assert f"e_learned = {saved['e_learned']:.4g}" in line and "stop_reason_learned: max_iter" in line
 
 
 def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch):

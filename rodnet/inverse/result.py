@@ -109,6 +109,7 @@ class DesignResult:
     theta0_source: str = "given"
     chosen: str = "iterate"  # what was returned: the best "iterate", the "initial" design, "theory" or "direct"
     learned_converged: bool = False  # whether the optimiser's own best iterate converged (= converged for "iterate")
+    e_learned: float | None = None  # the optimiser's own best iterate's e (= e for "iterate"; None: no optimiser)
     strict_method: bool = False  # the optimiser's own result was returned, never a baseline
     continuation_stages: int = 0  # load levels below the full load the design walked through (0: none)
     surrogate: str = ""
@@ -195,7 +196,8 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
     initial = run.initial.state(everyone)
     candidates = _candidates(prep, prob, run, guess, baselines, init, keep_remainder, initial)
     chosen = ["iterate"] * b
-    pick, best_e = best, best.e.clone()  # the pick starts as the best iterate (a copy of run.best's rows)
+    # the pick starts as the best iterate (a copy of run.best's rows, which _assign overwrites: keep its own e)
+    pick, best_e, best_ok = best, best.e.clone(), best.ok.clone()
     key = "loss" if prob.q > 1 else "e"  # robust designs compare their expected loss, others e
     learned = _verdicts(prep, prob, run, best, [True] * b)
     meets = [v[0] for v in learned]  # does the design picked so far meet its verdict?
@@ -264,6 +266,7 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
             loss=float(pick.loss[i]) * length**2, iterations=h["iteration"][-1] if h["iteration"] else 0,
             best_iteration=run.best_iteration[i], converged=converged[i][0] and not failed,
             learned_converged=learned[i][0] and not failed, stop_reason=run.reason[i],
+            e_learned=float(best_e[i]) if bool(best_ok[i]) and not failed else math.nan,
             message=run.message[i], wall_time_s=time.perf_counter() - t_start, interrupted=interrupted,
             placement=p.placement, reached=v["reached_by_loading"],
             reach_distance=None if reach is None else reach * length, stable=v["stable"],
