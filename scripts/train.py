@@ -505,7 +505,9 @@ def _task(cfg: DictConfig, out_dir: Path) -> int:
     m = train(cfg, out_dir, name=run_name(list(hc.overrides.task)))
     if "results" in m:
         return _many_status(m, out_dir)
-    print(summary_line(m))
+    line = summary_line(m)
+    print(line)
+    _to_log_file(line)
     print(f"outputs in {out_dir}")
     if m.get("interrupted"):
         return 130
@@ -514,6 +516,15 @@ def _task(cfg: DictConfig, out_dir: Path) -> int:
         print(f"NOT CONVERGED: {why}", file=sys.stderr)
         return 2
     return 0
+
+
+def _to_log_file(text: str) -> None:
+    """text into the run's train.log alone (the root logger's file handlers): the summary line, with its WARNING,
+    is printed once on the console and kept in the log, where the design recorded its warning only at DEBUG."""
+    record = logging.LogRecord(__name__, logging.INFO, __file__, 0, text, None, None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)
 
 
 def _many_status(m: dict, out_dir: Path) -> int:

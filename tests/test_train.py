@@ -312,3 +312,21 @@ def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch)
     assert train(cfg, tmp_path / "b", progress=False)["converged"]
     monkeypatch.setattr(result, "resolution", lambda prob, st, rows: torch.zeros(rows.numel(), dtype=st.rss.dtype))
     assert not train(cfg, tmp_path / "c", progress=False)["converged"]
+
+
+def test_the_coarse_grid_warning_is_printed_once_by_the_summary_line(tmp_path, caplog):
+    """A design too sharp for its grid (from zero, 3 iterations, N = 101: max|kappa0| ~ 1.8e3) is warned about
+    once: in the result's warning, which the summary line prints; not as a UserWarning from the design's
+    internals as well, nor as an INFO log line beside it."""
+    import logging
+
+    cfg = cfg_for("init=zero", "noise.sigma=0.002", "seed=0", "tensorboard.enabled=false", "strict_method=true",
+                  "figures=false")
+    with warnings.catch_warnings(record=True) as caught, caplog.at_level(logging.INFO):
+        warnings.simplefilter("always")
+        m = train(cfg, tmp_path / "run", progress=False)
+    assert "the grid is too coarse" in (m["warning"] or "")
+    assert not [w for w in caught if "the grid is too coarse" in str(w.message)], [str(w.message) for w in caught]
+    assert not [r for r in caplog.records if r.levelno >= logging.INFO and "too coarse" in r.getMessage()]
+    assert summary_line(m).count("the grid is too coarse") == 1
+    assert any("too coarse" in e for e in m["events"])  # the record keeps it

@@ -160,9 +160,11 @@ def design(
     events = [[] for _ in range(b)]
 
     def noter(i):
-        def note(msg: str) -> None:
+        def note(msg: str, echo: bool = True) -> None:
+            """Record msg in rod i's events and log it (echo=False: at DEBUG, for a verdict that the result's
+            `warning` carries and scripts/train.py's summary line prints: once on the console, not twice)."""
             events[i].append(msg)
-            log.info("%s%s", f"rod {i}: " if b > 1 else "", msg)
+            log.log(logging.INFO if echo else logging.DEBUG, "%s%s", f"rod {i}: " if b > 1 else "", msg)
         return note
 
     notes = [noter(i) for i in range(b)]

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -242,13 +241,12 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
                  if k != "warning"}
             v["warning"] = warnings_of.get(row)
             if v["warning"]:
-                run.notes[i](f"warning: {v['warning']}")
+                run.notes[i](f"warning: {v['warning']}", echo=False)
         coarse = check_resolution(float(pick.kappa[i].abs().max()) / length, length, prob.s_nodes.numel(),
                                   prob.options.method)
         if coarse and ok:
             v["warning"] = coarse if not v["warning"] else f"{v['warning']}; {coarse}"
-            run.notes[i](f"warning: {coarse}")
-            warnings.warn(coarse, UserWarning, stacklevel=4)
+            run.notes[i](f"warning: {coarse}", echo=False)  # in the result's warning: no UserWarning as well
         n = p.target.n
         sol = _physical(take(nominal, torch.tensor([i])), length)
         s_points = prob.nominal(pick.stations[i:i + 1])[0, :n] * length
