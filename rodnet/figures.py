@@ -65,47 +65,76 @@ def pixels(fig, dpi: int = 80) -> np.ndarray:
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray | None = None, title: str = ""):
-    """Measured points against the designed rod's deformed shape (both (m, 2)).
+LEGEND_IN = 0.3  # inches below the axes' x label for a one-row legend (outside the axes: it never hides the rod)
+TITLE_LINE_IN = 0.17  # inches per line of a 9-point title
+
+
+def _title_top(title: str) -> float:
+    """The top margin (inches) of a title of that many lines."""
+    return 0.15 + TITLE_LINE_IN * (title.count("\n") + 1) if title else 0.15
+
+
+def _labels(unit: str) -> tuple[str, str]:
+    """('(m)', '(1/m)'), ('(px)', '(1/px)') or ('(file units)', '(1/file unit)'): a length's and a curvature's
+    axis units, for the user's unit (`rodnet.targets.Frame.unit`): metres only when the lengths are metres."""
+    one = {"m": "m", "px": "px", "file units": "file unit"}.get(unit, unit)
+    return f"({unit})", f"(1/{one})"
+
+
+def shape_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray | None = None, title: str = "",
+                 unit: str = "m"):
+    """Measured points against the designed rod's deformed shape (both (m, 2)), axes in `unit`.
 
     clean: the noise-free points (n, 2) when they are known and differ from the measured ones (a generated
-    target, or points before the noise a run added); otherwise no clean curve is drawn.
+    target, or points before the noise a run added); otherwise no clean curve is drawn. The legend sits below
+    the axes, where it cannot cover the clamp or the ends (a U's ends are at its top).
     """
-    fig = _figure((5.5, 4.8), top=0.5 if "\n" in title else 0.35 if title else 0.15)
+    fig = _figure((5.5, 4.8 + LEGEND_IN), top=_title_top(title), bottom=0.55 + LEGEND_IN)
     ax = fig.subplots()
     ax.plot(measured[:, 0], measured[:, 1], ".", color="k", ms=3, label="measured")
     if clean is not None and not (clean.shape == measured.shape and np.array_equal(clean, measured)):
         ax.plot(clean[:, 0], clean[:, 1], "-", color="0.6", lw=1, label="clean target (before noise)")
     ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", lw=1.5, label="designed, deformed")
-    _shape_axes(ax, deformed[0])
+    _shape_axes(ax, deformed[0], unit)
     ax.set_title(title, fontsize=9)
     return fig
 
 
-def natural_figure(natural: np.ndarray, deformed: np.ndarray):
-    fig = _figure((5.5, 4.5))
+def natural_figure(natural: np.ndarray, deformed: np.ndarray, unit: str = "m"):
+    fig = _figure((5.5, 4.5 + LEGEND_IN), bottom=0.55 + LEGEND_IN)
     ax = fig.subplots()
     ax.plot(natural[:, 0], natural[:, 1], "--", color="tab:blue", label="natural shape (unloaded)")
     ax.plot(deformed[:, 0], deformed[:, 1], "-", color="tab:green", alpha=0.6, label="deformed under its loads")
-    _shape_axes(ax, natural[0])
+    _shape_axes(ax, natural[0], unit)
     return fig
 
 
-def _shape_axes(ax, clamp) -> None:
-    """Clamp marker, equal axes in metres, legend."""
+def outside_legend(ax, fontsize: int = 8):
+    """The axes' legend in one row at the figure's foot, below the x label (in the LEGEND_IN the figure keeps
+    for it): outside the axes, so that it covers none of the data, whatever the shape."""
+    n = len(ax.get_legend_handles_labels()[1])
+    return ax.legend(loc="lower center", bbox_to_anchor=(0.5, 0.0), bbox_transform=ax.figure.transFigure,
+                     ncol=max(n, 1), fontsize=fontsize, frameon=False, borderaxespad=0.2, handlelength=1.6,
+                     columnspacing=1.2)
+
+
+def _shape_axes(ax, clamp, unit: str = "m") -> None:
+    """Clamp marker, equal axes in the user's unit, the legend below them."""
     ax.plot([clamp[0]], [clamp[1]], "ks", ms=6)
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.legend(loc="best", fontsize=8)
+    length, _ = _labels(unit)
+    ax.set_xlabel(f"x {length}")
+    ax.set_ylabel(f"y {length}")
+    outside_legend(ax)
 
 
-def kappa_figure(s: np.ndarray, kappa: np.ndarray):
+def kappa_figure(s: np.ndarray, kappa: np.ndarray, unit: str = "m"):
     fig = _figure((5.5, 3.5))
     ax = fig.subplots()
     ax.plot(s, kappa, color="tab:red")
-    ax.set_xlabel("s (m)")
-    ax.set_ylabel("natural curvature kappa0 (1/m)")
+    length, curvature = _labels(unit)
+    ax.set_xlabel(f"s {length}")
+    ax.set_ylabel(f"natural curvature kappa0 {curvature}")
     ax.grid(alpha=0.3)
     return fig
 
@@ -115,11 +144,13 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
 
     The floors are what the true curve scores on points with Gaussian noise of sigma per axis at their
     true arc length: 2 sigma^2 for the loss and 1.2533 sigma / S for e (docs/physics.md §6.2). A run of few
-    iterations (0 included) is drawn with markers, so one point still shows.
+    iterations (0 included) is drawn with markers, so one point still shows. history["level"], when given (one
+    continuation level t per entry, 1: the problem asked; docs/design.md §8): a grey line where each level
+    starts, labelled with its t, which explains the sawtooth (each level's loss is against its own shape).
     """
     from matplotlib.ticker import LogFormatter, MaxNLocator
 
-    fig = _figure((5.5, 3.6), top=0.35 if title else 0.15)
+    fig = _figure((5.5, 3.6), top=_title_top(title))
     ax = fig.subplots()
     it = np.asarray(history["iteration"], dtype=float)
     style = dict(marker="o", ms=4) if len(it) <= 30 else {}
@@ -130,6 +161,7 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
         ax.axhline(2 * sigma**2, color="tab:purple", ls=":", lw=1, label=f"loss floor 2 sigma^2 = {2 * sigma**2:.2g}")
         e_floor = FLOOR * sigma / length
         ax.axhline(e_floor, color="tab:orange", ls="--", lw=1, label=f"e floor 1.2533 sigma / S = {e_floor:.2g}")
+    _mark_levels(ax, it, history.get("level"))
     if len(it) <= 1:
         ax.set_xlim(-1.0, 1.0)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
@@ -143,6 +175,21 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
     ax.grid(alpha=0.3)
     return fig
 
+
+
+def _mark_levels(ax, iteration: np.ndarray, level) -> None:
+    """A vertical line at the first iteration of each continuation level after the first, labelled t = level."""
+    if level is None or len(level) != len(iteration) or len(iteration) < 2:
+        return
+    level = np.asarray(level, dtype=float)
+    starts = [k for k in range(len(level)) if k == 0 or level[k] != level[k - 1]]
+    if len(starts) < 2:  # one level: no continuation to mark
+        return
+    for k in starts:
+        if k:
+            ax.axvline(iteration[k], color="0.6", ls="-", lw=0.6, zorder=0)
+        ax.text(iteration[k], 1.0, f" t={level[k]:.2g}", transform=ax.get_xaxis_transform(), rotation=90,
+                va="top", ha="left", fontsize=6, color="0.4")
 
 
 # -- drawing here or in the worker -------------------------------------------------------------------------

@@ -31,4 +31,20 @@ def read_natural_curvature(path: str | Path, s: np.ndarray) -> np.ndarray:
     return CubicSpline(ss, kk)(s) if len(ss) >= 4 else np.interp(s, ss, kk)
 
 
-__all__ = ["read_natural_curvature"]
+def read_natural_theta0(path: str | Path) -> float | None:
+    """The clamp angle theta0 (rad) of a natural-shape CSV with a `theta0` column (train.py's
+    natural_shape.csv: the same value on every row), or None when the file has no such column."""
+    try:
+        table = np.genfromtxt(Path(path), delimiter=",", names=True)
+    except OSError as err:
+        raise ValueError(f"cannot read natural-curvature file {str(path)!r}: {err}") from None
+    if table.dtype.names is None or "theta0" not in table.dtype.names:
+        return None
+    values = np.atleast_1d(table["theta0"])
+    if not (np.isfinite(values).all() and np.ptp(values) <= 1e-12 * max(1.0, float(np.abs(values).max()))):
+        raise ValueError(f"{str(path)!r}: theta0 must be one finite clamp angle on every row, got "
+                         f"{values.min():g} to {values.max():g}")
+    return float(values[0])
+
+
+__all__ = ["read_natural_curvature", "read_natural_theta0"]

@@ -124,11 +124,12 @@ def _learned(result: DesignResult, to_user, sigma: float | None) -> dict:
 
 def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, figures: bool = True,
                   drawings: list | None = None, **extra) -> dict:
-    """Write metrics.json, natural_shape.csv (s, kappa0, x, y), deformed_shape.csv (s, x, y, x_measured,
-    y_measured; s the points' placed arc lengths, x, y the designed positions there, x_measured, y_measured
-    the measured points exactly as given), deformed_curve.csv (s, x, y, theta: the designed rod's deformed
-    curve, densely, for scoring it: `rodnet.score`) and the FIGURES (figures=False: none) into out_dir, all in
-    the user's frame. Returns the metrics dict.
+    """Write metrics.json, natural_shape.csv (s, kappa0, x, y, theta0: the clamp angle, the same on every row,
+    so that `simulate.py natural.kind=csv` reproduces the design from this file alone), deformed_shape.csv (s,
+    x, y, x_measured, y_measured; s the points' placed arc lengths, x, y the designed positions there,
+    x_measured, y_measured the measured points exactly as given), deformed_curve.csv (s, x, y, theta: the
+    designed rod's deformed curve, densely, for scoring it: `rodnet.score`) and the FIGURES (figures=False:
+    none) into out_dir, all in the user's frame. Returns the metrics dict.
 
     drawings: the figures already submitted by `draw_figures` for this result (a caller with more to compute
     starts them first, so that the figure worker draws while it computes); None: submitted here."""
@@ -180,8 +181,9 @@ def _shapes(result: DesignResult, target: Target):
 
 def _write_tables(result: DesignResult, target: Target, out: Path) -> None:
     frame, s, kappa, _, natural, measured = _shapes(result, target)
+    theta0 = np.full(len(s), float(result.solution.theta[0, 0]))  # the clamp angle: the file alone is the design
     write_csv(out / "natural_shape.csv", {"s": s / frame.factor, "kappa0": kappa * frame.factor,
-                                          "x": natural[:, 0], "y": natural[:, 1]})
+                                          "x": natural[:, 0], "y": natural[:, 1], "theta0": theta0})
     curve = frame.to_user(result.curve.numpy())
     write_csv(out / "deformed_shape.csv", {"s": result.s_points.numpy() / frame.factor, "x": curve[:, 0],
                                            "y": curve[:, 1], "x_measured": measured[:, 0],
@@ -193,52 +195,104 @@ def _write_tables(result: DesignResult, target: Target, out: Path) -> None:
 
 
 def draw_figures(result: DesignResult, target: Target, out_dir: str | Path,
-                 tensorboard: TensorBoardCallback | None = None) -> list:
+                 tensorboard: TensorBoardCallback | None = None, effects=None) -> list:
     """Submit the four FIGURES of a design into out_dir (`rodnet.figures.submit`: drawn in the figure worker
     when one runs, else here and now); returns their `Drawing`s, for `write_outputs(drawings=...)` to wait on.
 
     tensorboard: the run's callback, made with final_figures=False: its final shape and kappa0 images are
-    then these PNGs' pixels, from the same rendering."""
+    then these PNGs' pixels, from the same rendering. effects: the scene's loads, named with their values in
+    the shape figure's title (`loads_text`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     frame, s, kappa, deformed, natural, measured = _shapes(result, target)
     clean = None if target.clean is None else frame.to_user(target.clean)
     history = {k: np.asarray(result.history[k], dtype=float) for k in ("iteration", "loss", "e")}
+    if "level" in result.history:
+        history["level"] = np.asarray(result.history["level"], dtype=float)
     keep = tensorboard is not None
     drawings = [
         submit("shape", out / "deformed_shape.png", keep=keep, deformed=deformed, measured=measured, clean=clean,
-               title=shape_title(result, target.name, frame)),
-        submit("natural", out / "natural_shape.png", natural=natural, deformed=deformed),
-        submit("kappa", out / "kappa0.png", keep=keep, s=s / frame.factor, kappa=kappa * frame.factor),
+               title=shape_title(result, target.name, frame, effects), unit=frame.unit),
+        submit("natural", out / "natural_shape.png", natural=natural, deformed=deformed, unit=frame.unit),
+        submit("kappa", out / "kappa0.png", keep=keep, s=s / frame.factor, kappa=kappa * frame.factor,
+               unit=frame.unit),
         submit("loss", out / "loss.png", history=history, sigma=_sigma(result), length=result.length,
-               title=_loss_title(result))]
+               title=_loss_title(result, frame))]
     if keep:
         tensorboard.final_images(drawings[0], drawings[2])
     return drawings
 
 
 # -- figures -----------------------------------------------------------------------------------------------
-def shape_title(result: DesignResult, name: str, frame: Frame | None = None) -> str:
-    """'name: eta = 10, sigma = 0.001 (given); e = ..., e/floor = ...' for the shape figure (user's units)."""
+TITLE_NAME_CHARS = 30  # a target name longer than this is shortened to its file's name in a figure title
+
+
+def short_name(name: str) -> str:
+    """A target's name for a figure title: 'file:/long/dir/scan_017.txt' -> 'scan_017.txt' (also an image's)
+    when the whole would not fit on the title's line; other names as they are, cut to TITLE_NAME_CHARS."""
+    kind, sep, path = name.partition(":")
+    if sep and kind in ("file", "image") and len(name) > TITLE_NAME_CHARS:
+        name = Path(path).name
+    return name if len(name) <= TITLE_NAME_CHARS else name[:TITLE_NAME_CHARS - 3] + "..."
+
+
+def loads_record(effects) -> list[dict]:
+    """metrics.json's `loads`: each effect's name and values, e.g. [{name: gravity, weight: 1.0},
+    {name: tip_force, fx: 0.0, fy: -0.5}] (in units of rho A g, as configured)."""
+    from dataclasses import asdict
+
+    return [dict(name=e.name, **{k: float(v) for k, v in asdict(e).items()}) for e in effects or ()]
+
+
+def loads_text(effects) -> str:
+    """'gravity, tip_force (fx = 0, fy = -0.5)': the loads with their values, for titles (gravity of weight 1
+    is written 'gravity')."""
+    parts = []
+    for rec in loads_record(effects):
+        name, values = rec.pop("name"), rec
+        if name == "gravity" and values.get("weight") == 1.0:
+            values = {}
+        parts.append(name + (" (" + ", ".join(f"{k} = {v:g}" for k, v in values.items()) + ")" if values else ""))
+    return ", ".join(parts)
+
+
+def shape_title(result: DesignResult, name: str, frame: Frame | None = None, effects=None) -> str:
+    """'name: eta = 10, sigma = 0.001 (given)\ne = ..., e/floor = ...' for the shape figure (user's units), and
+    a third line with the loads and their values when they are more than gravity. A long file name is
+    shortened to the file's (`short_name`), so that sigma and e are never cut off."""
     frame = frame or Frame()
     sigma = _sigma(result)
     source = "estimated" if result.sigma_estimated is not None else "given"
     sig = "unknown" if sigma is None else (f"{frame.length(sigma):.3g} ({source})" if sigma else "0 (no noise)")
     floor = f", e/floor = {result.e * result.length / (FLOOR * sigma):.2f}" if sigma else ""
-    return (f"{name}: eta = {result.eta:g}, sigma = {sig}\ne = {frame.length(result.e * result.length):.3g}{floor}"
-            + (" (interrupted)" if result.interrupted else ""))
+    loads = loads_text(effects)
+    stopped = " (interrupted)" if result.interrupted else ""
+    return (f"{short_name(name)}: eta = {result.eta:g}, sigma = {sig}\n"
+            f"e = {frame.length(result.e * result.length):.3g}{floor}{stopped}"
+            + (f"\nloads: {loads}" if loads and loads != "gravity" else ""))
 
 
-def _loss_title(result: DesignResult) -> str:
+def _loss_title(result: DesignResult, frame: Frame | None = None) -> str:
+    """How the run stopped, and, when a baseline was returned, that it was (the curves are the optimiser's)."""
     if result.iterations == 0 and result.optimizer in ("", "none"):
         return f"{result.stop_reason}: scored as is, no iterations"
     if result.iterations == 0 and result.converged:
         return f"0 iterations: the initial design already meets the {result.stop_reason} stop"
-    return f"{result.iterations} iterations, stop: {result.stop_reason}"
+    title = f"{result.iterations} iterations, stop: {result.stop_reason}"
+    if result.chosen not in ("iterate", None):
+        e = (frame or Frame()).length(result.e * result.length)
+        title += f"\nreturned the {result.chosen} design instead (e = {e:.3g}), not the optimiser's"
+    return title
 
 
 def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", measured=None) -> Path:
-    """Natural (dashed) and deformed (solid) shape, and kappa0(s), side by side, saved to path."""
+    """Natural (dashed) and deformed (solid) shape, and kappa0(s), side by side (`rod_figure`), saved to path."""
+    return save_figure(rod_figure(s, kappa0, x, y, theta0, title, measured), path, dpi=120)
+
+
+def rod_figure(s, kappa0, x, y, theta0: float, title: str = "", measured=None):
+    """simulate.py's figure: the natural and deformed shapes (the legend below them, clear of the clamp and the
+    tick labels) and kappa0(s)."""
     nat = natural_shape(s, kappa0, theta0, (x[0], y[0]))
     fig = _figure((10, 4.2), constrained=True)  # simulate's one figure: its title is the caller's
     ax, bx = fig.subplots(1, 2)
@@ -250,13 +304,13 @@ def plot_rod(path: str | Path, s, kappa0, x, y, theta0: float, title: str = "", 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, fontsize=8, frameon=False)  # below the axes
     ax.set_title(title)
     bx.plot(s, kappa0, color="tab:red")
     bx.set_xlabel("s (m)")
     bx.set_ylabel("natural curvature kappa0 (1/m)")
     bx.grid(alpha=0.3)
-    return save_figure(fig, path, dpi=120)
+    return fig
 
 
 # -- TensorBoard -------------------------------------------------------------------------------------------
@@ -353,9 +407,9 @@ class TensorBoardCallback(Callback):
         self._drawings += [
             ("shape/deformed", step, submit("shape", deformed=f.to_user(np.asarray(curve)),
                                             measured=f.to_user(np.asarray(points)), clean=None,
-                                            title=f"iteration {step}: e = {e:.3g}")),
+                                            title=f"iteration {step}: e = {e:.3g}", unit=f.unit)),
             ("shape/kappa0", step, submit("kappa", s=np.asarray(s_nodes) / f.factor,
-                                          kappa=np.asarray(kappa0) * f.factor))]
+                                          kappa=np.asarray(kappa0) * f.factor, unit=f.unit))]
         self._write_images(wait=False)
 
     def _write_images(self, wait: bool) -> None:
@@ -407,6 +461,6 @@ class TensorBoardCallback(Callback):
                 self._writer.close()
 
 
-__all__ = ["FIGURES", "FLOOR", "METRIC_KEYS", "TensorBoardCallback", "draw_figures", "kappa_figure", "loss_figure",
-           "metrics", "natural_figure", "natural_shape", "plot_rod", "save_figure", "shape_figure", "write_csv",
-           "write_outputs"]
+__all__ = ["FIGURES", "FLOOR", "METRIC_KEYS", "TensorBoardCallback", "draw_figures", "kappa_figure", "loads_record",
+           "loads_text", "loss_figure", "metrics", "natural_figure", "natural_shape", "plot_rod", "rod_figure",
+           "save_figure", "shape_figure", "write_csv", "write_outputs"]

@@ -77,7 +77,7 @@ from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
 from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
 from rodnet.inverse.settings import CONTINUATION_AUTO_INITS, Continuation  # noqa: E402
-from rodnet.report import TensorBoardCallback, draw_figures, write_outputs  # noqa: E402
+from rodnet.report import TensorBoardCallback, draw_figures, loads_record, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
 from rodnet.surrogates import SURROGATES  # noqa: E402
 from rodnet.targets import frame_of, make_target, measure  # noqa: E402
@@ -252,13 +252,13 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
             if tb is not None:
                 tb.on_start(dict(optimizer=cfg.method, points=target.points))
                 tb.on_end(result)
-        drawings = draw_figures(result, target, out_dir, tb) if figures else None  # drawn during the sensitivity
+        drawings = draw_figures(result, target, out_dir, tb, effects) if figures else None  # drawn meanwhile
         material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
         fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options,
                                              material)
         return write_outputs(result, target, out_dir, figures=figures, drawings=drawings, method=cfg.method,
                              seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
-                             **fabrication)
+                             loads=loads_record(effects), **fabrication)
     finally:
         if tb is not None:
             tb.close()
@@ -397,14 +397,14 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
             where.mkdir(parents=True, exist_ok=True)
             (where / "config.yaml").write_text(config_text.replace(PATH_SLOT, json.dumps(files[k])))
             figures = bool(cfg.get("figures", True))
-            drawings = draw_figures(result, target, where) if figures else None  # drawn during the sensitivity
+            drawings = draw_figures(result, target, where, effects=effects) if figures else None  # drawn meanwhile
             fabrication = dict(sensitivity=None)  # rod.eta_uncertainty=null skips its solves (~ a design's each)
             if uncertainty > 0 or exports:
                 fabrication = sensitivity_and_export(result, target, where, uncertainty, exports, effects, options,
                                                      material)
             m = write_outputs(result, target, where, figures=figures, drawings=drawings, method=cfg.method,
                               seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
-                              **fabrication)
+                              loads=loads_record(effects), **fabrication)
             seconds[k] += time.perf_counter() - t0 + design_s / len(order)
         rows.append(result_row(files[k], folders[k], m, errors.get(k), seconds[k]))
         bar.update(1)

@@ -128,7 +128,7 @@ def test_train_end_to_end_writes_every_output(tmp_path):
     assert metrics["e"] <= metrics["e_init"] + 1e-15 and metrics["e_clean"] is not None
     with (tmp_path / "natural_shape.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 101 and set(rows[0]) == {"s", "kappa0", "x", "y"}
+    assert len(rows) == 101 and set(rows[0]) == {"s", "kappa0", "x", "y", "theta0"}
     with (tmp_path / "deformed_shape.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 101 and set(rows[0]) == {"s", "x", "y", "x_measured", "y_measured"}

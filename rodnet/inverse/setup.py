@@ -23,6 +23,7 @@ from ..surrogates import SURROGATES
 from ..targets.base import Target
 from ..targets.curvefit import fit_target, fit_targets, fit_thetas
 from ..targets.fit import fit_theta_tangent, fit_theta_tangents
+from ..targets.frame import frame_of
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
 
@@ -195,15 +196,16 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     if needs_placement or not target.theta0_known:
         curve_fit = cache.get(("curve", key)) or cache.setdefault(("curve", key), fit_target(target))
         updates = {}
+        frame = frame_of(target)  # the log speaks the user's units, as the summary line and metrics.json do
         if not target.length_known:
             updates.update(length=curve_fit.length, length_known=True)
-            note(f"rod length estimated from the points: {curve_fit.length:.6g} (the polyline is "
-                 f"{float(target.s[-1]):.6g} long); give the length to fix it")
+            note(f"rod length estimated from the points: {frame.label(curve_fit.length)} (the polyline is "
+                 f"{frame.label(float(target.s[-1]))} long); give the length to fix it")
         if not target.theta0_known:
             updates.update(theta0=curve_fit.theta0, theta0_known=True)
         if target.sigma is None:
             sigma_estimated = curve_fit.sigma
-            note(f"sigma estimated from the fit residuals: {sigma_estimated:.3g}")
+            note(f"sigma estimated from the fit residuals: {frame.length(sigma_estimated):.3g} {frame.unit}")
         if placement == "project":
             updates.update(s=np.minimum(np.maximum.accumulate(curve_fit.stations), curve_fit.length))
         target = replace(target, **updates)

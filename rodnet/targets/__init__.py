@@ -62,8 +62,10 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
                     placement="project" if probe.needs_placement else "fixed", origin=clamp)
     origin = fit.origin
     factor = 1.0 / fit.length if units == "unit" else 1.0
+    # a file's coordinates are in metres when the user says so: units="physical" or a scale (m per file unit)
+    unit = "m" if units == "physical" or scale != 1.0 else "file units"
     frame = Frame(origin=origin, factor=factor, units=units, scale=float(scale),
-                  clamp_source="estimated" if clamp is None else "given", points=user)
+                  clamp_source="estimated" if clamp is None else "given", points=user, unit=unit)
     target = Target(points=frame.to_internal(user), s=None if s is None else s * factor,
                     length=fit.length * factor, theta0=fit.theta0, sigma=None if sigma is None else sigma * factor,
                     eta=eta, name=name, meta={"units": {"units": units, "factor": factor}, "frame": frame},
@@ -119,7 +121,8 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     per_px = float(px_to_m) if physical else 1.0  # the user's units per pixel: metres, or pixels
     info.update(units="physical" if physical else "unit", per_px=per_px,
                 traced_length=info["traced_length_px"] * per_px)
-    return dataclasses.replace(target, meta={**target.meta, "trace": info})
+    frame = dataclasses.replace(target.meta["frame"], unit="m" if physical else "px")  # pixels without px_to_m
+    return dataclasses.replace(target, meta={**target.meta, "trace": info, "frame": frame})
 
 
 KINDS = {"random": random_target, **PATTERNS, "file": from_file, "image": from_image}

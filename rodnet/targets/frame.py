@@ -25,7 +25,9 @@ class Frame:
     origin: (2,) the clamp in the user's frame; factor: internal units per user unit; units, scale: how the
     user's frame was made from the file ("unit" | "physical", the file units' size); clamp_source: "given",
     "estimated" (by the fit) or "frame" (the target's own origin, for generated targets); points: (n, 2) the
-    user's points exactly as measured (None when a later measurement changed them).
+    user's points exactly as measured (None when a later measurement changed them); unit: what the user's
+    lengths are in, for labels and the log: "m" (generated targets, units="physical" or a scale to metres, an
+    image with px_to_m), "file units" (a points file as given) or "px" (an image without px_to_m).
     """
 
     origin: tuple = (0.0, 0.0)
@@ -34,6 +36,7 @@ class Frame:
     scale: float = 1.0
     clamp_source: str = "frame"
     points: np.ndarray | None = None
+    unit: str = "m"
 
     @property
     def is_identity(self) -> bool:
@@ -51,10 +54,14 @@ class Frame:
         """A length (arc length, distance, sigma) in the user's units; None stays None."""
         return None if value is None else value / self.factor
 
+    def label(self, value) -> str:
+        """'0.35 m', '299 file units': a length in the user's units, with them (for the log)."""
+        return f"{self.length(value):.6g} {self.unit}"
+
     def as_dict(self) -> dict:
         """What metrics.json records under `frame:`."""
         return dict(origin=[float(v) for v in self.origin], factor=float(self.factor), units=self.units,
-                    scale=float(self.scale), clamp_source=self.clamp_source,
+                    scale=float(self.scale), clamp_source=self.clamp_source, unit=self.unit,
                     transform="internal = (user - origin) * factor; user = file * scale")
 
 
