@@ -16,7 +16,7 @@ length in mm over the design's length.
 - DXF (R2010, through ezdxf): $INSUNITS = millimetres; layer ROD holds one LWPOLYLINE whose bulges are the arcs
   (bulge = tan(turn / 4)); layer CLAMP marks the clamped end (a bar across the rod and a circle at s = 0, and the
   word CLAMP); layer INFO has the rod's length, eta and the smallest bend radius as text; the same values are in
-  the header's custom properties (rodnet_length_mm, rodnet_eta, ...).
+  the header's custom properties (rodnet_length_mm, rodnet_eta, ...); $EXTMIN/$EXTMAX are the drawing's extents.
 - SVG: width and height in mm, the viewBox in mm (1 user unit = 1 mm), y up turned to SVG's y down; the path
   id="rod" uses A (arc) commands; the clamp is marked; title, desc and metadata carry the length and eta.
 - tolerance.md / tolerance.json: `rodnet.sensitivity.tolerance` in mm.
@@ -151,10 +151,19 @@ def _info(length_mm: float, eta: float | None, eta_l3: float | None, radius_mm: 
 def write_dxf(path, chain: ArcChain, eta: float | None = None, eta_l3: float | None = None,
               min_bend_radius_mm: float | None = None) -> Path:
     """The arc chain as a DXF in mm (see the module docstring for layers and metadata)."""
-    import ezdxf
-    from ezdxf import units
+    quiet = logging.getLogger("ezdxf")
+    level = quiet.level
+    quiet.setLevel(max(level, logging.WARNING))  # ezdxf logs at INFO every dictionary it creates, every header
+    try:                                         # variable it skips: a dozen lines per export
+        return _write_dxf(Path(path), chain, eta, eta_l3, min_bend_radius_mm)
+    finally:
+        quiet.setLevel(level)
 
-    path = Path(path)
+
+def _write_dxf(path: Path, chain: ArcChain, eta, eta_l3, min_bend_radius_mm) -> Path:
+    import ezdxf
+    from ezdxf import appsettings, units
+
     doc = ezdxf.new("R2010", setup=True)
     doc.units = units.MM
     doc.header["$MEASUREMENT"] = 1
@@ -180,13 +189,10 @@ def write_dxf(path, chain: ArcChain, eta: float | None = None, eta_l3: float | N
                        ("rodnet_min_bend_radius_mm", min_bend_radius_mm), ("rodnet_units", "mm")):
         if value is not None:
             doc.header.custom_vars.append(key, value if isinstance(value, str) else f"{value:.12g}")
-    quiet = logging.getLogger("ezdxf")
-    level = quiet.level
-    quiet.setLevel(max(level, logging.WARNING))  # ezdxf logs every header variable it skips at INFO
-    try:
-        doc.saveas(path)
-    finally:
-        quiet.setLevel(level)
+    # $EXTMIN/$EXTMAX: the drawing's extents, which a CAD viewer's zoom-to-fit reads (unset, they stay +-1e20;
+    # set in the model space too, where saving copies them from into the header)
+    appsettings.update_extents(doc)
+    doc.saveas(path)
     return path
 
 

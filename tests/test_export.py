@@ -265,3 +265,26 @@ def test_train_writes_the_sensitivity_and_the_fabrication_files(tmp_path, monkey
         bad = compose(config_name="train", overrides=["export=[dxf,step]"])
     with pytest.raises(ValueError, match="export must be a list from"):
         train(bad, tmp_path / "bad", progress=False)
+
+
+def test_the_dxf_header_holds_the_drawing_extents(exported):
+    """$EXTMIN/$EXTMAX (a CAD viewer's zoom-to-fit) enclose every vertex of the rod and the clamp marker, and
+    are the drawing's own extents, not ezdxf's unset +-1e20."""
+    out, _ = exported
+    doc = ezdxf.readfile(out / "natural_shape.dxf")
+    lo, hi = np.array(doc.header["$EXTMIN"])[:2], np.array(doc.header["$EXTMAX"])[:2]
+    rod = np.array([p[:2] for p in next(iter(doc.modelspace().query("LWPOLYLINE"))).get_points("xy")])
+    _, reference = natural_reference()  # the natural shape in mm, independently integrated
+    assert np.all(lo <= rod.min(0) + 1e-9) and np.all(hi >= rod.max(0) - 1e-9)
+    assert np.all(lo <= reference.min(0) + 0.01) and np.all(hi >= reference.max(0) - 0.01)
+    assert np.all(hi - lo < 3 * np.ptp(reference, axis=0).max())  # the drawing, with its labels: not 2e20
+
+
+def test_export_prints_no_ezdxf_info_lines(tmp_path, caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO):
+        rodnet.export_design(design_like(), tmp_path, formats=("dxf", "svg"), eta_uncertainty=0.0)
+    assert (tmp_path / "natural_shape.dxf").is_file()
+    assert not [r.getMessage() for r in caplog.records if r.name.startswith("ezdxf")]
+    assert logging.getLogger("ezdxf").level == logging.NOTSET  # the quieting is undone
