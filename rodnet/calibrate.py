@@ -669,8 +669,11 @@ def lack_of_fit(result: CalibrationResult, sigma_data: float, floor: float = 0.0
     sigma_data = max(float(sigma_data), floor)
     if result.sigma_estimated <= floor:
         return None
-    causes = ("the clamp angle (give rod.theta0=null to estimate it), the natural shape (natural.path), loads "
-              "other than gravity, or points that are not on the rod (a fixture traced as rod)")
+    # the clamp angle is a likely cause only when it was given: an estimated one already fits the points
+    clamp = "" if getattr(result, "theta0_source", "given") == "estimated" else \
+        "the clamp angle (give rod.theta0=null to estimate it), "
+    causes = (f"{clamp}the natural shape (natural.path), loads other than gravity, or points that are not on the "
+              "rod (a fixture traced as rod)")
     ratio = result.sigma_estimated / sigma_data
     if ratio > LACK_OF_FIT_RATIO:
         return (f"lack of fit: the residual sigma {result.sigma_estimated:.3g} is {ratio:.1f} x the data's own "

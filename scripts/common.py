@@ -298,7 +298,28 @@ class RunDirGuard(Callback):
 
 
 SUMMARY_COLUMNS = ("job", "overrides", "status", "converged", "stop_reason", "iterations", "e", "e_over_floor",
-                   "e_clean", "stable", "wall_time_s")
+                   "e_clean", "stable", "reached_by_loading", "wall_time_s")
+
+
+def _all_of(values: list[str]) -> bool | None:
+    """A many-target job's verdict from its rows' 'True'/'False'/'' cells: False if any is False, True if all
+    are True, None (unknown) otherwise."""
+    if "False" in values:
+        return False
+    return True if values and all(v == "True" for v in values) else None
+
+
+def _many_target_row(path: Path) -> dict:
+    """A many-target job's (a shard's) summary from its results.csv: status and converged over its targets,
+    e the median over the targets designed, stable and reached_by_loading over them all (`_all_of`)."""
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    bad = sum(r["status"] != "converged" for r in rows)
+    es = [float(r["e"]) for r in rows if r.get("e")]
+    return dict(status="converged" if not bad else f"not converged ({bad} of {len(rows)} targets)",
+                converged=not bad, e=float(np.median(es)) if es else None,
+                stable=_all_of([r.get("stable", "") for r in rows]),
+                reached_by_loading=_all_of([r.get("reached_by_loading", "") for r in rows]))
 
 
 def _sweep_rows(sweep: Path) -> list[dict]:
@@ -308,10 +329,7 @@ def _sweep_rows(sweep: Path) -> list[dict]:
         overrides = " ".join(OmegaConf.load(job / ".hydra" / "overrides.yaml"))
         row = dict(job=job.name, overrides=overrides)
         if (job / "results.csv").is_file():  # a many-target job (a shard): its verdict over its targets
-            with (job / "results.csv").open(newline="") as fh:
-                statuses = [r["status"] for r in csv.DictReader(fh)]
-            bad = sum(st != "converged" for st in statuses)
-            row["status"] = "converged" if not bad else f"not converged ({bad} of {len(statuses)} targets)"
+            row.update(_many_target_row(job / "results.csv"))
         elif (job / "metrics.json").is_file():
             m = json.loads((job / "metrics.json").read_text())
             row.update({k: m.get(k) for k in SUMMARY_COLUMNS if k in m})
@@ -365,9 +383,11 @@ def _short(v: str | None) -> str:
 
 class SweepSummary(Callback):
     """After a multirun, write summary.csv and summary.md (one row per job: its overrides, status, stop,
-    iterations, e, e/floor, e_clean, stability verdict, wall time) into the sweep directory, print the table,
-    and exit with the worst status of the jobs (0 all converged, 1 a bad config, 2 not converged). Jobs over
-    many targets (shards: target.shard=i/N) also gather, row by row, into one results.csv and results.md."""
+    iterations, e, e/floor, e_clean, the verdicts stable and reached_by_loading, wall time) into the sweep
+    directory, print the table, and exit with the worst status of the jobs (0 all converged, 1 a bad config, 2
+    not converged). A job over many targets (a shard: target.shard=i/N) fills converged (all of its targets),
+    e (their median), stable and reached_by_loading (all of them); the jobs' targets also gather, row by row,
+    into one results.csv and results.md."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         sweep = Path(config.hydra.sweep.dir)

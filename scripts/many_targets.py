@@ -24,7 +24,7 @@ from rodnet import Callback
 GLOB_CHARS = re.compile(r"[*?\[]")
 # one row per target; e, truth (e_clean), sigma, length and the clamp in the user's units (metrics.json's)
 RESULT_COLUMNS = ("path", "folder", "status", "e", "truth", "sigma", "sigma_source", "length", "clamp_x", "clamp_y",
-                  "converged", "stable", "iterations", "time_s")
+                  "converged", "stable", "reached_by_loading", "iterations", "time_s")
 RESULTS_CSV, RESULTS_MD = "results.csv", "results.md"
 
 
@@ -104,7 +104,8 @@ def result_row(path: str, folder: str, m: dict | None, error: str | None, time_s
     row.update(status="interrupted" if m.get("interrupted") else "converged" if m["converged"] else "not converged",
                e=m.get("e"), truth=m.get("e_clean"), sigma=given if given is not None else m.get("sigma_estimated"),
                sigma_source=m.get("sigma_source"), length=m.get("length"), clamp_x=clamp[0], clamp_y=clamp[1],
-               converged=bool(m["converged"]), stable=m.get("stable"), iterations=m.get("iterations"))
+               converged=bool(m["converged"]), stable=m.get("stable"), reached_by_loading=m.get("reached_by_loading"),
+               iterations=m.get("iterations"))
     return row
 
 
@@ -153,6 +154,10 @@ class TargetsBar(Callback):
 
     def update(self, n: int = 1) -> None:
         self.bar.update(n)
+
+    def refused(self, n: int) -> None:
+        """n files refused so far (the read phase counts only the files read; the postfix says the rest)."""
+        self.bar.set_postfix(refused=n)
 
     def on_start(self, info: dict) -> None:
         if self.iterating:  # a new batch (the engine runs one per optimiser or tip-loaded length)

@@ -342,8 +342,10 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
         except (ValueError, OSError) as err:  # this file alone: report it, design the others
             errors[k] = str(err)
             log.warning(f"{files[k]}: {err}")
+            bar.refused(len(errors))
+        else:
+            bar.update(1)  # the bars count the files read: a refused one is named in the postfix and the log
         seconds[k] = time.perf_counter() - t0
-        bar.update(1)
     if chosen and not targets:
         bar.close()
         first = next(iter(errors))
@@ -384,7 +386,7 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
         quiet.setLevel(level)
         for tb in tbs.values():
             tb.close()
-    bar.phase("write", len(chosen))
+    bar.phase("write", len(results))
     t_write = time.perf_counter()
     material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
     config_text = _one_target_cfg(OmegaConf.to_container(cfg, resolve=True))
@@ -406,8 +408,8 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
                               seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
                               loads=loads_record(effects), **fabrication)
             seconds[k] += time.perf_counter() - t0 + design_s / len(order)
+            bar.update(1)
         rows.append(result_row(files[k], folders[k], m, errors.get(k), seconds[k]))
-        bar.update(1)
     bar.close()
     write_table(out_dir, rows)
     failed = [r["path"] for r in rows if r["status"] != "converged"]

@@ -117,7 +117,7 @@ def test_a_directory_with_an_unreadable_file_designs_the_others_and_exits_2(tmp_
     run = tmp_path / "run"
     out = run_cli(*CHEAP, f"target.path={tmp_path / 'scans'}", "max_iter=4", f"hydra.run.dir={run}")
     assert out.returncode == 2, out.stderr
-    assert f"{bad}: error: unreadable points file '{bad}': data row 2 is not numeric: '1 one'" in out.stderr
+    assert f"{bad}: error: unreadable points file '{bad}': line 2 is not numeric: '1 one'" in out.stderr
     assert "Traceback" not in out.stderr
     rows = {r["path"]: r for r in read_rows(run / "results.csv")}
     assert len(rows) == 4 and rows[str(bad)]["status"].startswith("error: unreadable points file")

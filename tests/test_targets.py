@@ -180,7 +180,7 @@ def test_too_few_points_is_refused(tmp_path):
 def test_nan_rows_are_named(tmp_path):
     path = tmp_path / "nan.txt"
     path.write_text("0 0\n1 0\n2 nan\n3 0\n4 0\n5 0\n")
-    with pytest.raises(ValueError, match=r"NaN or inf in rows \[2\]"):
+    with pytest.raises(ValueError, match=r"NaN or inf on line 3 of"):  # the file's line, 1-based
         load_points(path)
 
 

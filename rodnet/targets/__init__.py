@@ -7,6 +7,7 @@ Measurement effects (noise, quantisation, rotation, units) are applied separatel
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -23,6 +24,23 @@ from .patterns import PATTERNS, circle, cross, letter_a, letter_c, letter_l, let
 from .random import random_target
 
 UNITS = ("unit", "physical")
+log = logging.getLogger(__name__)
+UPSIDE_DOWN = 0.02  # of the points' height: a first point this near the bottom, a last this near the top
+
+
+def warn_if_tip_first(points: np.ndarray, name: str = "points") -> str | None:
+    """The warning (also logged) when the first point, where the rod is clamped, is the lowest of the points
+    and the last the highest: a hanging rod listed from its free end. Such a file is designed as given, clamped
+    at its bottom end; the warning says so and how to turn it round. None when the points hang from the first."""
+    y = np.asarray(points, dtype=np.float64)[:, 1]
+    height = float(np.ptp(y))
+    if height <= 0 or y[0] > y.min() + UPSIDE_DOWN * height or y[-1] < y.max() - UPSIDE_DOWN * height:
+        return None
+    text = (f"{name}: the first point, where the rod is clamped, is the lowest and the last the highest: the rod "
+            f"is designed clamped at its bottom end. If the points run from the free end (tip first), reverse "
+            f"their order so that the clamped end comes first")
+    log.warning(text)
+    return text
 
 
 def from_points(points, s=None, length: float | None = None, theta0: float | None = None,
@@ -48,6 +66,7 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
         raise ValueError(f"length must be None or a finite number > 0 (the rod length), got {length!r}")
     pts, s = check_points(points, s=s, name=name)
     check_order(pts, name=name)
+    upside_down = warn_if_tip_first(pts, name)
     user = pts * scale
     s = None if s is None else s * scale
     sigma = None if sigma is None else float(sigma) * scale
@@ -68,7 +87,8 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
                   clamp_source="estimated" if clamp is None else "given", points=user, unit=unit)
     target = Target(points=frame.to_internal(user), s=None if s is None else s * factor,
                     length=fit.length * factor, theta0=fit.theta0, sigma=None if sigma is None else sigma * factor,
-                    eta=eta, name=name, meta={"units": {"units": units, "factor": factor}, "frame": frame},
+                    eta=eta, name=name, meta={"units": {"units": units, "factor": factor}, "frame": frame,
+                                              **({"warning": upside_down} if upside_down else {})},
                     length_known=length is not None, theta0_known=theta0 is not None)
     cache_fit(target, fit.scaled(factor))
     return target

@@ -47,29 +47,41 @@ def save_points(path, points, s=None, fmt: str | None = None) -> Path:
     return path
 
 
-def _read_lines(path: Path) -> list[str]:
+def _read_lines(path: Path) -> list[tuple[int, str]]:
+    """The file's data lines as (1-based line number in the file, text), blank and # comment lines left out."""
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"cannot read points file {str(path)!r}: {exc}") from None
-    lines = [ln.strip() for ln in text.splitlines()]
-    return [ln for ln in lines if ln and not ln.startswith("#")]
+    lines = [(k, ln.strip()) for k, ln in enumerate(text.splitlines(), start=1)]
+    return [(k, ln) for k, ln in lines if ln and not ln.startswith("#")]
 
 
-def _parse(rows: list[str], delimiter: str | None, path: Path, first_line: int) -> np.ndarray:
+def _parse(rows: list[tuple[int, str]], delimiter: str | None, path: Path) -> np.ndarray:
+    """(n, columns) floats of the rows (line number, text); a row that is not numeric is named by its line."""
     values = []
-    for i, row in enumerate(rows):
+    for line, row in rows:
         fields = row.split(delimiter) if delimiter else row.split()
         try:
             values.append([float(f) for f in fields])
         except ValueError:
-            raise ValueError(f"unreadable points file {str(path)!r}: data row {first_line + i} is not "
-                             f"numeric: {row[:60]!r}") from None
+            raise ValueError(f"unreadable points file {str(path)!r}: line {line} is not numeric: "
+                             f"{row[:60]!r}") from None
     widths = {len(v) for v in values}
     if len(widths) > 1:
         raise ValueError(f"unreadable points file {str(path)!r}: rows have different numbers of columns "
                          f"{sorted(widths)}")
     return np.array(values, dtype=np.float64).reshape(len(values), -1)
+
+
+def _finite_rows(data: np.ndarray, lines: list[int], path: Path) -> None:
+    """Refuse NaN or inf, naming the file's (1-based) lines that hold them."""
+    bad = np.flatnonzero(~np.isfinite(data).all(axis=1))
+    if bad.size:
+        more = " ..." if bad.size > 10 else ""
+        where = ", ".join(str(lines[i]) for i in bad[:10])
+        raise ValueError(f"points in {path.name} have NaN or inf on line{'s' if bad.size > 1 else ''} "
+                         f"{where}{more} of {str(path)!r}")
 
 
 def _is_numeric(line: str) -> bool:
@@ -91,20 +103,25 @@ def load_points(path) -> tuple[np.ndarray, np.ndarray | None]:
     if not lines:
         raise ValueError(f"points file {str(path)!r} holds no data")
     s = None
-    if not _is_numeric(lines[0]):
-        delimiter = "," if "," in lines[0] else None
-        names = [n.strip().lower() for n in (lines[0].split(delimiter) if delimiter else lines[0].split())]
+    head = lines[0][1]
+    if not _is_numeric(head):
+        delimiter = "," if "," in head else None
+        names = [n.strip().lower() for n in (head.split(delimiter) if delimiter else head.split())]
         if "x" not in names or "y" not in names:
             raise ValueError(f"csv header of {str(path)!r} must name columns x and y, got {names}")
-        data = _parse(lines[1:], delimiter, path, 2)
+        lines = lines[1:]
+        data = _parse(lines, delimiter, path)
         if data.shape[1] != len(names):
             raise ValueError(f"{str(path)!r}: header has {len(names)} columns but rows have {data.shape[1]}")
-        points = data[:, [names.index("x"), names.index("y")]]
+        columns = [names.index("x"), names.index("y")] + ([names.index("s")] if "s" in names else [])
+        _finite_rows(data[:, columns], [k for k, _ in lines], path)
+        points = data[:, columns[:2]]
         if "s" in names:
             s = data[:, names.index("s")]
     else:
-        delimiter = "," if "," in lines[0] else None
-        data = _parse(lines, delimiter, path, 1)
+        delimiter = "," if "," in head else None
+        data = _parse(lines, delimiter, path)
+        _finite_rows(data[:, :2], [k for k, _ in lines], path)
         if data.shape[1] not in (2, 3):
             raise ValueError(f"{str(path)!r}: expected 2 columns (x y) or 3 (x y 0), got {data.shape[1]}")
         if data.shape[1] == 3:
