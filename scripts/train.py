@@ -464,9 +464,11 @@ def summary_line(m: dict) -> str:
     """The run at a glance: target, eta, sigma, what ran, how it stopped, e against the noise floor, verdict."""
     floor = f", e/(1.2533 sigma) = {m['e_over_floor']:.2f}" if m.get("e_over_floor") else ""
     sig = m.get("sigma")
-    sigma = "unknown" if sig is None else f"{sig:.3g}" + (" (estimated)" if m.get("sigma_source") == "estimated"
-                                                         else "")
-    rod = f", length {m['length']:.4g} ({m['length_source']})" if m.get("length") is not None else ""
+    unit = (m.get("frame") or {}).get("unit", "m")
+    unit = "" if unit == "m" else f" {unit}"  # a file's own units, or pixels, are named; metres go unsaid
+    sigma = "unknown" if sig is None else f"{sig:.3g}{unit}" + (" (estimated)" if m.get("sigma_source") ==
+                                                                "estimated" else "")
+    rod = f", length {m['length']:.4g}{unit} ({m['length_source']})" if m.get("length") is not None else ""
     baseline = m.get("chosen") not in (None, "iterate")
     chosen = (f"; chosen: {m['chosen']} (the optimiser's own design scored worse), learned_converged: "
               f"{str(bool(m.get('learned_converged'))).lower()}" if baseline else "")

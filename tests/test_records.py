@@ -18,7 +18,7 @@ CONFIGS = ROOT / "configs"
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from simulate import simulate  # noqa: E402
-from train import train  # noqa: E402
+from train import summary_line, train  # noqa: E402
 
 from rodnet.figures import kappa_figure, loss_figure, natural_figure, shape_figure  # noqa: E402
 from rodnet.report import _loss_title, loads_text, rod_figure, shape_title  # noqa: E402
@@ -99,6 +99,8 @@ def test_a_points_file_is_in_file_units_in_the_log_and_the_figures(tmp_path, cap
     assert f"rod length estimated from the points: {m['length']:.6g} file units" in text
     assert f"sigma estimated from the fit residuals: {m['sigma_estimated']:.3g} file units" in text
     assert 0.1 < m["sigma_estimated"] < 1.0  # 300 x 0.001: the file's units, not the design's (~1e-3)
+    line = summary_line(m)
+    assert f"length {m['length']:.4g} file units (estimated)" in line and "file units (estimated)" in line
     target = from_points(pts)
     assert target.meta["frame"].unit == "file units"
     assert from_points(pts, units="physical", scale=0.001).meta["frame"].unit == "m"
