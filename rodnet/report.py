@@ -101,7 +101,9 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
              chosen=result.chosen, learned_converged=getattr(result, "learned_converged", result.converged),
              **_learned(result, to_user, sigma),
              strict_method=getattr(result, "strict_method", False),
-             continuation_stages=getattr(result, "continuation_stages", 0), events=list(result.events),
+             continuation_stages=getattr(result, "continuation_stages", 0),
+             events=[*([target.meta["warning"]] if target is not None and target.meta.get("warning") else []),
+                     *result.events],
              frame=frame.as_dict())
     trace = {} if target is None else target.meta.get("trace") or {}
     if trace:  # an image: how it was traced (the traced clamp in pixels, clamp_px, among it)

@@ -62,6 +62,16 @@ def test_points_given_tip_first_are_accepted_with_a_warning_that_says_so(caplog)
     assert np.allclose(reversed_.meta["frame"].points[0], pts[-1])  # accepted as given: clamped at the bottom
 
 
+def test_a_run_on_points_given_tip_first_records_the_warning(tmp_path):
+    path = save_points(tmp_path / "tip_first.txt", hanging()[::-1])
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[
+            "target=file", f"target.path={path}", "figures=false", "tensorboard.enabled=false", "threads=1",
+            "max_iter=3", "solver.n_nodes=101", "rod.eta_uncertainty=null"])
+    m = train_script.train(cfg, tmp_path / "run", progress=False)
+    assert "clamped at its bottom end" in m["events"][0] and np.isfinite(m["e"])
+
+
 def test_the_lack_of_fit_hint_does_not_suggest_estimating_an_estimated_clamp_angle():
     result = SimpleNamespace(sigma_estimated=0.01, length=1.0, theta0_source="estimated")
     estimated = lack_of_fit(result, sigma_data=0.001)
