@@ -185,6 +185,8 @@ def _mark_levels(ax, iteration: np.ndarray, level) -> None:
     starts = [k for k in range(len(level)) if k == 0 or level[k] != level[k - 1]]
     if len(starts) < 2:  # one level: no continuation to mark
         return
+    if starts[1] == 1:  # the initial design's one entry, scored on the problem asked before the walk began
+        starts = starts[1:]
     for k in starts:
         if k:
             ax.axvline(iteration[k], color="0.6", ls="-", lw=0.6, zorder=0)

@@ -169,6 +169,8 @@ def test_loss_png_marks_the_continuation_levels_and_says_when_a_baseline_was_ret
                     and len(ln.get_xdata()) == 2 and ln.get_xdata()[0] == ln.get_xdata()[1])
     assert starts == [4, 7, 10]
     assert [t.get_text().strip() for t in ax.texts] == ["t=0.1", "t=0.2", "t=0.3", "t=1"]
+    walk = dict(history, level=[1.0] + level[1:])  # iteration 0: the initial design, scored before the walk
+    assert [t.get_text().strip() for t in loss_figure(walk).axes[0].texts] == ["t=0.1", "t=0.2", "t=0.3", "t=1"]
     plain = loss_figure({k: v for k, v in history.items() if k != "level"}).axes[0]
     assert not plain.texts
     base = SimpleNamespace(iterations=3, optimizer="gauss_newton", converged=True, stop_reason="max_iter",
