@@ -77,7 +77,7 @@ from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
 from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
 from rodnet.inverse.settings import CONTINUATION_AUTO_INITS, Continuation  # noqa: E402
-from rodnet.report import TensorBoardCallback, draw_figures, write_outputs  # noqa: E402
+from rodnet.report import TensorBoardCallback, draw_figures, loads_record, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
 from rodnet.surrogates import SURROGATES  # noqa: E402
 from rodnet.targets import frame_of, make_target, measure  # noqa: E402
@@ -252,13 +252,13 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
             if tb is not None:
                 tb.on_start(dict(optimizer=cfg.method, points=target.points))
                 tb.on_end(result)
-        drawings = draw_figures(result, target, out_dir, tb) if figures else None  # drawn during the sensitivity
+        drawings = draw_figures(result, target, out_dir, tb, effects) if figures else None  # drawn meanwhile
         material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
         fabrication = sensitivity_and_export(result, target, out_dir, uncertainty, exports, effects, options,
                                              material)
         return write_outputs(result, target, out_dir, figures=figures, drawings=drawings, method=cfg.method,
                              seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
-                             **fabrication)
+                             loads=loads_record(effects), **fabrication)
     finally:
         if tb is not None:
             tb.close()
@@ -342,8 +342,10 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
         except (ValueError, OSError) as err:  # this file alone: report it, design the others
             errors[k] = str(err)
             log.warning(f"{files[k]}: {err}")
+            bar.refused(len(errors))
+        else:
+            bar.update(1)  # the bars count the files read: a refused one is named in the postfix and the log
         seconds[k] = time.perf_counter() - t0
-        bar.update(1)
     if chosen and not targets:
         bar.close()
         first = next(iter(errors))
@@ -384,7 +386,7 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
         quiet.setLevel(level)
         for tb in tbs.values():
             tb.close()
-    bar.phase("write", len(chosen))
+    bar.phase("write", len(results))
     t_write = time.perf_counter()
     material = OmegaConf.to_container(cfg.rod.si, resolve=True) if cfg.rod.get("si") else None
     config_text = _one_target_cfg(OmegaConf.to_container(cfg, resolve=True))
@@ -397,17 +399,17 @@ def train_many(cfg: DictConfig, out_dir: str | Path, files: list[str], progress:
             where.mkdir(parents=True, exist_ok=True)
             (where / "config.yaml").write_text(config_text.replace(PATH_SLOT, json.dumps(files[k])))
             figures = bool(cfg.get("figures", True))
-            drawings = draw_figures(result, target, where) if figures else None  # drawn during the sensitivity
+            drawings = draw_figures(result, target, where, effects=effects) if figures else None  # drawn meanwhile
             fabrication = dict(sensitivity=None)  # rod.eta_uncertainty=null skips its solves (~ a design's each)
             if uncertainty > 0 or exports:
                 fabrication = sensitivity_and_export(result, target, where, uncertainty, exports, effects, options,
                                                      material)
             m = write_outputs(result, target, where, figures=figures, drawings=drawings, method=cfg.method,
                               seed=int(cfg.seed), scene=target.name, init=cfg.init if learn else cfg.method,
-                              **fabrication)
+                              loads=loads_record(effects), **fabrication)
             seconds[k] += time.perf_counter() - t0 + design_s / len(order)
+            bar.update(1)
         rows.append(result_row(files[k], folders[k], m, errors.get(k), seconds[k]))
-        bar.update(1)
     bar.close()
     write_table(out_dir, rows)
     failed = [r["path"] for r in rows if r["status"] != "converged"]
@@ -462,9 +464,11 @@ def summary_line(m: dict) -> str:
     """The run at a glance: target, eta, sigma, what ran, how it stopped, e against the noise floor, verdict."""
     floor = f", e/(1.2533 sigma) = {m['e_over_floor']:.2f}" if m.get("e_over_floor") else ""
     sig = m.get("sigma")
-    sigma = "unknown" if sig is None else f"{sig:.3g}" + (" (estimated)" if m.get("sigma_source") == "estimated"
-                                                         else "")
-    rod = f", length {m['length']:.4g} ({m['length_source']})" if m.get("length") is not None else ""
+    unit = (m.get("frame") or {}).get("unit", "m")
+    unit = "" if unit == "m" else f" {unit}"  # a file's own units, or pixels, are named; metres go unsaid
+    sigma = "unknown" if sig is None else f"{sig:.3g}{unit}" + (" (estimated)" if m.get("sigma_source") ==
+                                                                "estimated" else "")
+    rod = f", length {m['length']:.4g}{unit} ({m['length_source']})" if m.get("length") is not None else ""
     baseline = m.get("chosen") not in (None, "iterate")
     chosen = (f"; chosen: {m['chosen']} (the optimiser's own design scored worse), learned_converged: "
               f"{str(bool(m.get('learned_converged'))).lower()}" if baseline else "")
@@ -479,8 +483,11 @@ def summary_line(m: dict) -> str:
                f"{STOPS_AT_START[m['stop_reason']]} stop; no iterations needed {took}")
     elif baseline:
         learned = "converged" if m.get("learned_converged") else "NOT converged"
-        how = (f"learn {m['surrogate']}/{m['optimizer']} {learned} ({m['stop_reason']}) after {m['iterations']} "
-               f"iterations{walked} {took}; returned the {m['chosen']} design instead ({state})")
+        own = (f", e_learned = {m['e_learned']:.4g}" if m.get("e_learned") is not None else "") + (
+            f", e_over_floor_learned = {m['e_over_floor_learned']:.2f}" if m.get("e_over_floor_learned") else "")
+        how = (f"learn {m['surrogate']}/{m['optimizer']} {learned} "
+               f"(stop_reason_learned: {m.get('stop_reason_learned') or m['stop_reason']}{own}) after "
+               f"{m['iterations']} iterations{walked} {took}; returned the {m['chosen']} design instead ({state})")
     else:
         how = (f"learn {m['surrogate']}/{m['optimizer']} {state} ({m['stop_reason']}) after {m['iterations']} "
                f"iterations{walked} {took}")
@@ -502,7 +509,9 @@ def _task(cfg: DictConfig, out_dir: Path) -> int:
     m = train(cfg, out_dir, name=run_name(list(hc.overrides.task)))
     if "results" in m:
         return _many_status(m, out_dir)
-    print(summary_line(m))
+    line = summary_line(m)
+    print(line)
+    _to_log_file(line)
     print(f"outputs in {out_dir}")
     if m.get("interrupted"):
         return 130
@@ -511,6 +520,15 @@ def _task(cfg: DictConfig, out_dir: Path) -> int:
         print(f"NOT CONVERGED: {why}", file=sys.stderr)
         return 2
     return 0
+
+
+def _to_log_file(text: str) -> None:
+    """text into the run's train.log alone (the root logger's file handlers): the summary line, with its WARNING,
+    is printed once on the console and kept in the log, where the design recorded its warning only at DEBUG."""
+    record = logging.LogRecord(__name__, logging.INFO, __file__, 0, text, None, None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)
 
 
 def _many_status(m: dict, out_dir: Path) -> int:

@@ -128,7 +128,7 @@ def test_train_end_to_end_writes_every_output(tmp_path):
     assert metrics["e"] <= metrics["e_init"] + 1e-15 and metrics["e_clean"] is not None
     with (tmp_path / "natural_shape.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 101 and set(rows[0]) == {"s", "kappa0", "x", "y"}
+    assert len(rows) == 101 and set(rows[0]) == {"s", "kappa0", "x", "y", "theta0"}
     with (tmp_path / "deformed_shape.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 101 and set(rows[0]) == {"s", "x", "y", "x_measured", "y_measured"}
@@ -287,6 +287,13 @@ def test_the_result_says_whose_it_is_and_strict_method_never_returns_a_baseline(
     m = train(cfg_for(*args, "strict_method=true"), tmp_path / "strict", progress=False)
     assert m["chosen"] == "iterate" and m["converged"] is False and m["learned_converged"] is False
     assert m["strict_method"] is True and m["e"] > 2 * m["e_direct"]
+    # the learned design's own numbers, in metrics.json and the summary line of the run that returned a baseline,
+    # are those of the strict run, which returned that very design (the same seeded optimisation)
+    assert saved["e_learned"] == pytest.approx(m["e"], rel=1e-9) and saved["e_learned"] > saved["e"]
+    assert saved["e_over_floor_learned"] == pytest.approx(m["e_over_floor"], rel=1e-9)
+    assert saved["e_over_floor_learned"] == pytest.approx(saved["e_learned"] / (1.2533141373155 * 0.002), rel=1e-9)
+    assert saved["stop_reason_learned"] == m["stop_reason"] == "max_iter"
+    assert f"e_learned = {saved['e_learned']:.4g}" in line and "stop_reason_learned: max_iter" in line
 
 
 def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch):
@@ -305,3 +312,21 @@ def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch)
     assert train(cfg, tmp_path / "b", progress=False)["converged"]
     monkeypatch.setattr(result, "resolution", lambda prob, st, rows: torch.zeros(rows.numel(), dtype=st.rss.dtype))
     assert not train(cfg, tmp_path / "c", progress=False)["converged"]
+
+
+def test_the_coarse_grid_warning_is_printed_once_by_the_summary_line(tmp_path, caplog):
+    """A design too sharp for its grid (from zero, 3 iterations, N = 101: max|kappa0| ~ 1.8e3) is warned about
+    once: in the result's warning, which the summary line prints; not as a UserWarning from the design's
+    internals as well, nor as an INFO log line beside it."""
+    import logging
+
+    cfg = cfg_for("init=zero", "noise.sigma=0.002", "seed=0", "tensorboard.enabled=false", "strict_method=true",
+                  "figures=false")
+    with warnings.catch_warnings(record=True) as caught, caplog.at_level(logging.INFO):
+        warnings.simplefilter("always")
+        m = train(cfg, tmp_path / "run", progress=False)
+    assert "the grid is too coarse" in (m["warning"] or "")
+    assert not [w for w in caught if "the grid is too coarse" in str(w.message)], [str(w.message) for w in caught]
+    assert not [r for r in caplog.records if r.levelno >= logging.INFO and "too coarse" in r.getMessage()]
+    assert summary_line(m).count("the grid is too coarse") == 1
+    assert any("too coarse" in e for e in m["events"])  # the record keeps it
