@@ -333,6 +333,210 @@ def _clamp_at_fixture(c, path: np.ndarray, k_out: int, hw: float, reach: float):
     return path[k_out] + t * u, t
 
 
+def _check_args(px_to_m, n_points, threshold, method, work_scale, clamp):
+    """ValueError for a bad argument of `trace_image`; the clamp pixel as a (2,) array, or None."""
+    if not (np.isfinite(px_to_m) and px_to_m > 0):
+        raise ValueError(f"px_to_m must be a finite number > 0, got {px_to_m!r}")
+    if n_points < 5:
+        raise ValueError(f"n_points must be >= 5, got {n_points!r}")
+    if threshold is None and method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if threshold is not None and not (np.isfinite(threshold) and 0 < threshold < 1):
+        raise ValueError(f"threshold must be a grey level in (0, 1), got {threshold!r}")
+    if work_scale is not None and (isinstance(work_scale, bool) or not isinstance(work_scale, (int, np.integer))
+                                   or work_scale < 1):
+        raise ValueError(f"work_scale must be None or an integer >= 1, got {work_scale!r}")
+    if clamp is None:
+        return None
+    cl = np.asarray(clamp, dtype=np.float64)
+    if cl.shape != (2,) or not np.isfinite(cl).all():
+        raise ValueError(f"clamp must be None or a pixel (row, col), got {clamp!r}")
+    return cl
+
+
+def _read_grey(image):
+    """(grey (H, W), unit): uint8 (unit 1/255) for a large 8-bit image, else float; checks its size and contrast."""
+    pixels = _pixels_of(image)
+    img = _grey_u8(image) if pixels > WORK_PIXELS else None
+    if img is None:
+        img = _grey(image, np.float32 if pixels > WORK_PIXELS else np.float64)
+    unit = 1.0 / 255.0 if img.dtype == np.uint8 else 1.0
+    rows, cols = img.shape
+    if min(rows, cols) < MIN_SIDE_PX:
+        raise ValueError(f"image too small to hold a stroke: {rows} x {cols} px (each side needs at least "
+                         f"{MIN_SIDE_PX} px, and the stroke a light margin around it)")
+    if float(img.max() - img.min()) * unit < 0.05:
+        raise ValueError("image has no curve: its grey levels are uniform")
+    return img, unit
+
+
+def _reduced(img: np.ndarray, unit: float, f: int, denoise_px: float) -> np.ndarray:
+    """Step 1: the grey image averaged over f x f blocks (float, [0, 1]) and denoised."""
+    from scipy.ndimage import gaussian_filter
+
+    rows, cols = img.shape
+    if f == 1:
+        g = img * unit if unit != 1.0 else img
+    elif img.dtype == np.uint8:  # Pillow's box reduction, in C; the same blocks as _block_mean
+        from PIL import Image
+
+        g = np.asarray(Image.fromarray(img).reduce(f), dtype=np.float64)[:rows // f, :cols // f] * unit
+    else:
+        g = _block_mean(img, f)
+    blur = denoise_px / f
+    return gaussian_filter(g, blur, mode="reflect") if blur >= 0.25 else g
+
+
+def _dark_mask(g: np.ndarray, method: str, threshold, background_px):
+    """Step 2 and the closing of step 3: (field, level, method used, background, mask of the dark pixels)."""
+    from scipy.ndimage import binary_closing
+
+    field, level, used, background = _field(g, method, threshold, background_px)
+    mask = field < level
+    dark = float(mask.mean())
+    if dark > 0.5:
+        raise ValueError(f"image has no dark curve on light paper: {dark:.0%} of it is below the threshold "
+                         f"({used}); is it light ink on dark paper, or is `threshold` too high?")
+    mask = binary_closing(mask, structure=np.ones((3, 3), bool), border_value=0)
+    return field, level, used, background, mask
+
+
+def _the_stroke(mask: np.ndarray, field: np.ndarray, used: str, min_area_fraction: float, f: int):
+    """Step 3: (the stroke's mask, number of specks ignored) from the connected dark components."""
+    from skimage.measure import label
+
+    labels = label(mask, connectivity=2)
+    areas = np.bincount(labels.ravel())[1:]
+    if areas.size == 0 or areas.max() < 5:
+        raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
+                         f"the {used} threshold)")
+    strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
+    if strokes.size > 1:
+        raise ValueError(f"image has {strokes.size} disconnected strokes; expected one (areas "
+                         f"{sorted((f * f * areas[strokes - 1]).tolist(), reverse=True)[:5]} px): crop the "
+                         f"image to one stroke, join a broken stroke, or raise min_area_fraction "
+                         f"({min_area_fraction})")
+    stroke = labels == strokes[0]
+    paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
+    if not ink < 0.85 * paper:
+        raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
+                         f"{1 - ink / paper:.0%} darker than the paper")
+    return _filled(stroke), int(areas.size - 1)
+
+
+def _filled(stroke: np.ndarray) -> np.ndarray:
+    """The stroke with its small holes filled: a hole that noise leaves would make a loop in the skeleton."""
+    from scipy.ndimage import label
+
+    hole = max(32, stroke.size // 1000)
+    holes, _ = label(~stroke)  # 4-connected background pieces
+    hole_areas = np.bincount(holes.ravel())
+    edge = np.unique(np.concatenate((holes[0], holes[-1], holes[:, 0], holes[:, -1])))
+    small = hole_areas <= hole
+    small[0], small[edge] = False, False
+    return stroke | small[holes]
+
+
+def _longest_path(stroke: np.ndarray, f: int) -> np.ndarray:
+    """Step 4: the skeleton's longest geodesic path between two free ends, (n, 2) working pixels (row, col)."""
+    from scipy.sparse.csgraph import dijkstra
+    from skimage.morphology import skeletonize
+
+    graph, rc = _pixel_graph(skeletonize(stroke))
+    ends = np.flatnonzero(np.diff(graph.indptr) == 1)
+    if ends.size < 2:
+        if rc.shape[0] <= 2:
+            raise ValueError(f"the dark mark is a dot ({int(stroke.sum()) * f * f} px), not a stroke")
+        raise ValueError("the stroke has no free ends (a closed loop); cannot tell where the clamp is")
+    far = dijkstra(graph, indices=ends[0])
+    a = ends[np.argmax(np.where(np.isfinite(far[ends]), far[ends], -1))]
+    dist, pred = dijkstra(graph, indices=a, return_predecessors=True)
+    b = ends[np.argmax(np.where(np.isfinite(dist[ends]), dist[ends], -1))]
+    order = [b]
+    while order[-1] != a:
+        order.append(pred[order[-1]])
+    return rc[np.array(order[::-1])]
+
+
+class _Work:
+    """Steps 1-4 on the working image, 1/f of the full one: its field (c < 0 on the curve), threshold, stroke
+    mask, skeleton path (working pixels) and the stroke's half-width there."""
+
+    def __init__(self, f, c, level, used, background, stroke, specks, path_rc, hw):
+        self.f, self.c, self.level, self.used, self.background = f, c, level, used, background
+        self.stroke, self.specks, self.path_rc, self.hw = stroke, specks, path_rc, hw
+
+
+def _working_image(img, unit, f, fixed_scale, method, threshold, background_px, denoise_px, min_area_fraction,
+                   bar) -> _Work:
+    """Steps 1-4 at 1/f, on a finer working image where the stroke is under MIN_WORK_WIDTH_PX wide at f."""
+    while True:
+        bar.set_description(f"trace: threshold at 1/{f}" if f > 1 else "trace: threshold")
+        g = _reduced(img, unit, f, denoise_px)
+        field, level, used, background, mask = _dark_mask(g, method, threshold,
+                                                          None if background_px is None else background_px / f)
+        stroke, specks = _the_stroke(mask, field, used, min_area_fraction, f)
+        bar.update(1)
+        bar.set_description("trace: skeleton")
+        path_rc = _longest_path(stroke, f)
+        c = field - level
+        at_1px = _at_1px(path_rc)
+        at = np.unique(np.linspace(0, len(at_1px) - 1, min(len(at_1px), 41)).round().astype(int))
+        hw = float(np.median(_half_widths(_Field(c.shape, c=c), at_1px, at, 0.5 * min(c.shape))))
+        if f == 1 or fixed_scale or 2 * hw >= MIN_WORK_WIDTH_PX:
+            return _Work(f, c, level, used, background, stroke, specks, path_rc, hw)
+        f = max(1, int(f * 2 * hw / (MIN_WORK_WIDTH_PX + 1)))  # too thin here: a finer working image
+
+
+def _oriented(work: _Work, clamp):
+    """The path from its clamped end (a fixture's, else `clamp`'s or the top-most), with whether it starts in a
+    fixture and the working-path index from which it is outside the fixture's junction."""
+    path_rc, f = work.path_rc, work.f
+    fixture, inside = _fixture(work.stroke, path_rc, work.hw)
+    if clamp is None:
+        if fixture[0] != fixture[1]:
+            start_first = fixture[0]
+        else:
+            start_first = (path_rc[0, 0], path_rc[0, 1]) <= (path_rc[-1, 0], path_rc[-1, 1])
+    else:
+        ends_full = path_rc[[0, -1]] * f + 0.5 * (f - 1)
+        start_first = np.linalg.norm(ends_full[0] - clamp) <= np.linalg.norm(ends_full[1] - clamp)
+    if not start_first:
+        path_rc, fixture, inside = path_rc[::-1], fixture[::-1], inside[::-1]
+    in_fixture = fixture[0]
+    k_work = inside[0] + int(np.ceil(2 * work.hw + 2)) if in_fixture else 0  # outside the junction from here
+    if in_fixture and k_work >= len(path_rc) - 4:
+        in_fixture, k_work = False, 0
+    return path_rc, in_fixture, k_work
+
+
+def _full_field(work: _Work, img: np.ndarray):
+    """(c at full resolution (a `_Field`), the longest ray worth casting across the stroke there)."""
+    rows, cols = img.shape
+    f = work.f
+    if f == 1:
+        return _Field(work.c.shape, c=work.c), 0.5 * min(rows, cols)
+    level = work.level if isinstance(work.level, np.ndarray) else float(work.level)
+    full = _Field((rows, cols), grey=img, f=f, background=work.background, level=level)
+    return full, min(0.5 * min(rows, cols), 8.0 * work.hw * f + 4.0 * f + 16.0)
+
+
+def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_max: float):
+    """Step 5 at the clamped end, path[0]: cut where the rod leaves the fixture (out_px: a full-resolution pixel
+    outside it; None: no fixture) or else rebuilt as a free end. Returns (path, extension, clamp source)."""
+    if out_px is not None:
+        k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
+        found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
+        if found is not None:
+            point, t = found
+            steps = np.arange(1.0, t, 1.0)
+            u = _unit(path[k_out] - point)
+            head = np.concatenate((point[None], point + steps[:, None] * u))
+            return np.concatenate((head, path[k_out:])), float(t - chord_length(path[:k_out + 1])[-1]), "fixture"
+    rebuilt, ext, _ = _rebuild_end(full, path[::-1], hw, t_max)
+    return rebuilt[::-1], ext, "stroke end"
+
+
 def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
                 smooth_px: float = 2.5, min_area_fraction: float = 0.05, method: str = "flatten",
                 denoise_px: float = 1.0, background_px: float | None = None, work_scale: int | None = None,
@@ -373,186 +577,57 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     (uniform, or no dark minority), several disconnected strokes, a closed stroke without free ends, or a
     stroke too short to trace.
     """
-    from scipy.ndimage import binary_closing, gaussian_filter
-    from scipy.ndimage import label as label_holes
-    from scipy.sparse.csgraph import dijkstra
-    from skimage.measure import label
-    from skimage.morphology import skeletonize
     from tqdm import tqdm
 
-    if not (np.isfinite(px_to_m) and px_to_m > 0):
-        raise ValueError(f"px_to_m must be a finite number > 0, got {px_to_m!r}")
-    if n_points < 5:
-        raise ValueError(f"n_points must be >= 5, got {n_points!r}")
-    if threshold is None and method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if threshold is not None and not (np.isfinite(threshold) and 0 < threshold < 1):
-        raise ValueError(f"threshold must be a grey level in (0, 1), got {threshold!r}")
-    if work_scale is not None and (isinstance(work_scale, bool) or not isinstance(work_scale, (int, np.integer))
-                                   or work_scale < 1):
-        raise ValueError(f"work_scale must be None or an integer >= 1, got {work_scale!r}")
-    if clamp is not None:
-        cl = np.asarray(clamp, dtype=np.float64)
-        if cl.shape != (2,) or not np.isfinite(cl).all():
-            raise ValueError(f"clamp must be None or a pixel (row, col), got {clamp!r}")
-    pixels = _pixels_of(image)
-    shown = pixels > PROGRESS_PIXELS if progress is None else bool(progress)
+    cl = _check_args(px_to_m, n_points, threshold, method, work_scale, clamp)
+    shown = _pixels_of(image) > PROGRESS_PIXELS if progress is None else bool(progress)
     bar = tqdm(total=6, desc="trace: read", unit="step", disable=not shown, leave=False)
-    img = _grey_u8(image) if pixels > WORK_PIXELS else None
-    if img is None:
-        img = _grey(image, np.float32 if pixels > WORK_PIXELS else np.float64)
-    unit = 1.0 / 255.0 if img.dtype == np.uint8 else 1.0
+    img, unit = _read_grey(image)
     del image
     rows, cols = img.shape
     bar.update(1)
-    if min(rows, cols) < MIN_SIDE_PX:
-        raise ValueError(f"image too small to hold a stroke: {rows} x {cols} px (each side needs at least "
-                         f"{MIN_SIDE_PX} px, and the stroke a light margin around it)")
-    if float(img.max() - img.min()) * unit < 0.05:
-        raise ValueError("image has no curve: its grey levels are uniform")
     f = int(work_scale) if work_scale is not None else max(1, int(math.sqrt(rows * cols / WORK_PIXELS)))
     f = max(1, min(f, min(rows, cols) // MIN_SIDE_PX))
-    while True:
-        bar.set_description(f"trace: threshold at 1/{f}" if f > 1 else "trace: threshold")
-        if f == 1:
-            g = img * unit if unit != 1.0 else img
-        elif img.dtype == np.uint8:  # Pillow's box reduction, in C; the same blocks as _block_mean
-            from PIL import Image
-
-            g = np.asarray(Image.fromarray(img).reduce(f), dtype=np.float64)[:rows // f, :cols // f] * unit
-        else:
-            g = _block_mean(img, f)
-        blur = denoise_px / f
-        g = gaussian_filter(g, blur, mode="reflect") if blur >= 0.25 else g
-        field, level, used, background = _field(g, method, threshold, None if background_px is None
-                                                else background_px / f)
-        c = field - level  # < 0 on the curve
-        mask = c < 0
-        dark = float(mask.mean())
-        if dark > 0.5:
-            raise ValueError(f"image has no dark curve on light paper: {dark:.0%} of it is below the threshold "
-                             f"({used}); is it light ink on dark paper, or is `threshold` too high?")
-        mask = binary_closing(mask, structure=np.ones((3, 3), bool), border_value=0)
-        labels = label(mask, connectivity=2)
-        areas = np.bincount(labels.ravel())[1:]
-        if areas.size == 0 or areas.max() < 5:
-            raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
-                             f"the {used} threshold)")
-        strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
-        if strokes.size > 1:
-            raise ValueError(f"image has {strokes.size} disconnected strokes; expected one (areas "
-                             f"{sorted((f * f * areas[strokes - 1]).tolist(), reverse=True)[:5]} px): crop the "
-                             f"image to one stroke, join a broken stroke, or raise min_area_fraction "
-                             f"({min_area_fraction})")
-        stroke = labels == strokes[0]
-        paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
-        if not ink < 0.85 * paper:
-            raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
-                             f"{1 - ink / paper:.0%} darker than the paper")
-        hole = max(32, stroke.size // 1000)
-        holes, _ = label_holes(~stroke)  # 4-connected background pieces; noise holes would make skeleton loops
-        hole_areas = np.bincount(holes.ravel())
-        edge = np.unique(np.concatenate((holes[0], holes[-1], holes[:, 0], holes[:, -1])))
-        small = hole_areas <= hole
-        small[0], small[edge] = False, False
-        stroke = stroke | small[holes]
-        bar.update(1)
-        bar.set_description("trace: skeleton")
-        skel = skeletonize(stroke)
-        graph, rc = _pixel_graph(skel)
-        degree = np.diff(graph.indptr)
-        ends = np.flatnonzero(degree == 1)
-        if ends.size < 2:
-            if rc.shape[0] <= 2:
-                raise ValueError(f"the dark mark is a dot ({int(stroke.sum()) * f * f} px), not a stroke")
-            raise ValueError("the stroke has no free ends (a closed loop); cannot tell where the clamp is")
-        far = dijkstra(graph, indices=ends[0])
-        a = ends[np.argmax(np.where(np.isfinite(far[ends]), far[ends], -1))]
-        dist, pred = dijkstra(graph, indices=a, return_predecessors=True)
-        b = ends[np.argmax(np.where(np.isfinite(dist[ends]), dist[ends], -1))]
-        order = [b]
-        while order[-1] != a:
-            order.append(pred[order[-1]])
-        path_rc = rc[np.array(order[::-1])]
-        work = _Field(c.shape, c=c)
-        at_1px = _at_1px(path_rc)
-        at = np.unique(np.linspace(0, len(at_1px) - 1, min(len(at_1px), 41)).round().astype(int))
-        hw_work = float(np.median(_half_widths(work, at_1px, at, 0.5 * min(c.shape))))
-        if f == 1 or work_scale is not None or 2 * hw_work >= MIN_WORK_WIDTH_PX:
-            break
-        f = max(1, int(f * 2 * hw_work / (MIN_WORK_WIDTH_PX + 1)))  # too thin here: a finer working image
+    work = _working_image(img, unit, f, work_scale is not None, method, threshold, background_px, denoise_px,
+                          min_area_fraction, bar)
+    f = work.f
     bar.update(1)
-    fixture, inside = _fixture(stroke, path_rc, hw_work)
-    if clamp is None:
-        if fixture[0] != fixture[1]:
-            start_first = fixture[0]
-        else:
-            start_first = (path_rc[0, 0], path_rc[0, 1]) <= (path_rc[-1, 0], path_rc[-1, 1])
-    else:
-        ends_full = path_rc[[0, -1]] * f + 0.5 * (f - 1)
-        start_first = np.linalg.norm(ends_full[0] - cl) <= np.linalg.norm(ends_full[1] - cl)
-    if not start_first:
-        path_rc, fixture, inside = path_rc[::-1], fixture[::-1], inside[::-1]
-    in_fixture = fixture[0]
-    k_work = inside[0] + int(np.ceil(2 * hw_work + 2)) if in_fixture else 0  # outside the junction from here
-    if in_fixture and k_work >= len(path_rc) - 4:
-        in_fixture, k_work = False, 0
-    out_px = path_rc[k_work] * f + 0.5 * (f - 1)
+    path_rc, in_fixture, k_work = _oriented(work, cl)
+    out_px = path_rc[k_work] * f + 0.5 * (f - 1) if in_fixture else None
     path = path_rc * f + 0.5 * (f - 1)  # working pixel centres in full-resolution pixels
     skeleton_px = float(chord_length(path)[-1])
-    if f == 1:
-        full = work
-        t_max = 0.5 * min(rows, cols)
-    else:
-        full = _Field((rows, cols), grey=img, f=f, background=background,
-                      level=level if isinstance(level, np.ndarray) else float(level))
-        t_max = min(0.5 * min(rows, cols), 8.0 * hw_work * f + 4.0 * f + 16.0)
+    full, t_max = _full_field(work, img)
     bar.set_description("trace: centreline")
     path = _at_1px(path)
     if f > 1 or in_fixture:  # a skeleton bends towards a fixture's medial axis: centred, it runs straight on
-        path = _centre(full, path, hw_work * f, f)
+        path = _centre(full, path, work.hw * f, f)
     path = _smooth(path, smooth_px)
     bar.update(1)
     stations = np.unique(np.linspace(0, len(path) - 1, min(len(path), 41)).round().astype(int))
     hw = float(np.median(_half_widths(full, path, stations, t_max)))
     if skeleton_px < max(4.0, 2.0 * hw):
-        r, cc = np.nonzero(stroke)
-        raise ValueError(f"the dark mark is too short to trace: it covers {int(stroke.sum()) * f * f} px in a "
+        r, cc = np.nonzero(work.stroke)
+        raise ValueError(f"the dark mark is too short to trace: it covers {int(work.stroke.sum()) * f * f} px in a "
                          f"{(np.ptp(r) + 1) * f} x {(np.ptp(cc) + 1) * f} px box, so its centreline "
                          f"({skeleton_px:.1f} px) is no longer than the stroke is wide ({2 * hw:.1f} px); a stroke "
                          f"must be several widths long")
     bar.set_description("trace: ends")
     path, ext_end, _ = _rebuild_end(full, path, hw, t_max)
-    source = "stroke end"
-    if in_fixture:
-        k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
-        found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
-        if found is not None:
-            point, t = found
-            steps = np.arange(1.0, t, 1.0)
-            u = _unit(path[k_out] - point)
-            head = np.concatenate((point[None], point + steps[:, None] * u))
-            ext_start = float(t - chord_length(path[:k_out + 1])[-1])
-            path = np.concatenate((head, path[k_out:]))
-            source = "fixture"
-    if source != "fixture":
-        path, ext_start, _ = _rebuild_end(full, path[::-1], hw, t_max)
-        path = path[::-1]
+    path, ext_start, source = _clamp_end(full, path, out_px, hw, f, t_max)
     bar.update(1)
     bar.close()
     length_px = float(chord_length(path)[-1])
-    xy = np.column_stack((path[:, 1], -path[:, 0])) * px_to_m
-    points = resample_uniform(xy, n_points)
+    points = resample_uniform(np.column_stack((path[:, 1], -path[:, 0])) * px_to_m, n_points)
     if not return_info:
         return points
-    info = {
+    return points, {
         "traced_length_px": length_px,
         "traced_length": length_px * float(px_to_m),
         "n_points": int(n_points),
         "stroke_width_px": 2.0 * hw,
-        "threshold": used,
-        "threshold_level": float(np.median(level)),
-        "specks_ignored": int(areas.size - 1),
+        "threshold": work.used,
+        "threshold_level": float(np.median(work.level)),
+        "specks_ignored": work.specks,
         "end_extension_px": [ext_start, ext_end],
         "clamp_px": [float(path[0, 0]), float(path[0, 1])],
         "clamp": [float(points[0, 0]), float(points[0, 1])],
@@ -561,4 +636,3 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "px_to_m": float(px_to_m),
         "image_shape": [int(rows), int(cols)],
     }
-    return points, info
