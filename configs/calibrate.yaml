@@ -26,6 +26,7 @@ target:                   # what was measured (rodnet.targets.make_target); keys
   denoise_px: 1.0
   smooth_px: 2.5
   min_area_fraction: 0.05
+  ends: auto              # image: the free ends, flat (a rod cut square) | round (a pen's cap) | auto (told apart)
 
 natural:
   path: null              # CSV with columns s,kappa0: the rod's known natural curvature (1/m); null: straight

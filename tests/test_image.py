@@ -348,3 +348,44 @@ def test_a_sag_photo_with_its_fixture_calibrates_eta(tmp_path):
     res = rodnet.calibrate(target, theta0=None)  # theta0 estimated
     assert res.converged, res.message
     assert abs(res.eta / eta - 1) <= 0.01 or res.eta_ci95[0] <= eta <= res.eta_ci95[1], (res.eta, res.eta_ci95)
+
+
+# -- flat-cut ends (issue 32 §5) ---------------------------------------------------------------------------
+
+LINE = np.stack((np.linspace(0.0, 1.0, 400), -0.25 * np.linspace(0.0, 1.0, 400) ** 2), axis=1)
+
+
+@pytest.mark.parametrize("width", [8.0, 12.0, 16.0])
+def test_a_flat_cut_rod_is_traced_to_its_end_faces(width):
+    """A rod cut square ends at its faces: before, the tracer took every end for a pen's round cap and pulled
+    each in by half the width (542 px against 550 px drawn, 1.4 % short at 12 px)."""
+    img, truth = render_stroke(LINE, shape=(600, 700), width_px=width, margin_px=75, caps="flat", seed=1,
+                               jpeg_quality=70)
+    length = chord_length(truth)[-1]
+    pts, info = trace_image(img, n_points=401, return_info=True)
+    assert info["end_caps"] == ["flat", "flat"]
+    # within a pixel and a half at each end (the threshold sits a little outside the drawn edge, and at a flat
+    # face nothing cancels that, as the half-width does at a round cap)
+    assert abs(info["traced_length_px"] / length - 1) <= 2.5e-3, info["traced_length_px"] / length
+    assert np.linalg.norm(pts[0] - truth[0]) <= 1.5 and np.linalg.norm(pts[-1] - truth[-1]) <= 1.5
+    # the same photo drawn with round caps still ends at the caps' centres
+    img, truth = render_stroke(LINE, shape=(600, 700), width_px=width, margin_px=75, seed=1, jpeg_quality=70)
+    pts, info = trace_image(img, n_points=401, return_info=True)
+    assert info["end_caps"] == ["round", "round"]
+    assert abs(info["traced_length_px"] / length - 1) <= 2.5e-3
+    assert np.linalg.norm(pts[0] - truth[0]) <= 1.5 and np.linalg.norm(pts[-1] - truth[-1]) <= 1.5
+
+
+def test_a_thin_flat_rod_is_traced_to_its_faces_when_told_so():
+    img, truth = render_stroke(LINE, shape=(600, 700), width_px=6.0, margin_px=75, caps="flat", seed=1,
+                               jpeg_quality=70)
+    length = chord_length(truth)[-1]
+    _, told = trace_image(img, ends="flat", return_info=True)
+    assert told["end_caps"] == ["flat", "flat"]
+    assert abs(told["traced_length_px"] / length - 1) <= 2.5e-3
+    _, pen = trace_image(img, ends="round", return_info=True)
+    assert pen["traced_length_px"] < told["traced_length_px"] - 4.0  # each end a half-width (3 px) shorter
+    with pytest.raises(ValueError, match="ends must be one of"):
+        trace_image(img, ends="square")
+    with pytest.raises(ValueError, match="caps must be"):
+        render_stroke(LINE, caps="square")

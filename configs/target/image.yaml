@@ -1,6 +1,6 @@
 # @package _global_
 # A photo or scan of one dark stroke on light paper (rodnet.targets.trace_image): denoise, threshold,
-# clean-up, skeleton, longest path, ends rebuilt to the stroke's cap centres, resampled.
+# clean-up, skeleton, longest path, ends rebuilt (a flat face, or a round cap's centre), resampled.
 # px_to_m: metres per pixel. Given, the target is in metres (pixels * px_to_m) whatever units says; null
 #   with units: unit scales the curve to unit length; null with units: physical is refused.
 # clamp: null takes the top-most (then left-most) end as the clamp; or give a pixel [row, col] near it.
@@ -26,6 +26,7 @@ target:
   denoise_px: 1.0
   smooth_px: 2.5
   min_area_fraction: 0.05
+  ends: auto  # the free ends: flat (a rod cut square), round (a pen's cap) or auto (told apart, from ~8 px wide)
   units: unit
   theta0: null
   sigma: null

@@ -82,7 +82,7 @@ def from_file(path, **params) -> Target:
 def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 101,
                threshold: float | None = None, method: str = "flatten", smooth_px: float = 2.5,
                denoise_px: float = 1.0, background_px: float | None = None, min_area_fraction: float = 0.05,
-               units: str = "unit", **params) -> Target:
+               ends: str = "auto", units: str = "unit", **params) -> Target:
     """A `Target` from a photo or scan of one dark stroke (`trace_image`, which takes the tracing params).
 
     Scale: with px_to_m (metres per pixel) the target is in metres, points = pixels * px_to_m, whatever
@@ -110,7 +110,7 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     points, info = trace_image(path, px_to_m=1.0 if px_to_m is None else px_to_m, clamp=clamp,
                                n_points=n_points, threshold=threshold, method=method, smooth_px=smooth_px,
                                denoise_px=denoise_px, background_px=background_px,
-                               min_area_fraction=min_area_fraction, return_info=True)
+                               min_area_fraction=min_area_fraction, ends=ends, return_info=True)
     params.setdefault("name", f"image:{path}")
     physical = px_to_m is not None
     if info.get("clamp_source") == "fixture" and "clamp" not in params:

@@ -20,13 +20,14 @@ sensor noise, JPEG), at any size up to a phone's 36 megapixels:
    is kept, which prunes the spurs that bumps and noise leave. A clamp's fixture in view (a dark block at
    one end, much wider than the stroke) is what survives an opening of the mask by a disc of twice the
    stroke's half-width; its end of the stroke is the clamped one.
-5. At full resolution: the path is resampled at 1 px and, when f > 1, moved onto the centre between the
+5. At full resolution: the path is resampled at 1 px and moved onto the centre between the
    stroke's two edges (threshold crossings along the normal, twice), then smoothed along its length by a
    Gaussian of `smooth_px` (it removes the pixel staircase; the ends are padded by point reflection so they do
-   not shrink). A free end is rebuilt: its last half-width is dropped (thinning is unreliable in the cap),
+   not shrink). A free end is rebuilt: its last 1.5 half-widths are dropped (thinning is unreliable there),
    then it is extended along the end tangent to where the image crosses the threshold (the tip of the
-   stroke) less the local half-width (measured across the stroke near that end), i.e. to the centre of a
-   round pen cap: the traced length is the drawn centreline's. An end in a fixture is cut where the rod
+   stroke): a rod cut flat ends there; a pen's round cap (told by two rays beside the centre one,
+   `_cap_is_round`, or `ends=`) ends the local half-width before it, at the cap's centre. Either way the
+   traced length is the drawn centreline's. An end in a fixture is cut where the rod
    leaves it instead: the centreline, extended from outside the fixture, meets the fixture's face, found by
    two rays that run alongside the stroke, just outside its edges, until they reach the dark block.
 6. Uniform resampling in chord length, x to the right and y up (image rows grow downwards), times `px_to_m`.
@@ -48,6 +49,7 @@ from .pixels import _grey, _grey_u8, _pixels_of
 from .render import fixture_corners, inside_polygon, render_stroke  # noqa: F401 - their home before render.py
 
 METHODS = ("flatten", "sauvola", "otsu")
+ENDS = ("auto", "flat", "round")
 MIN_SIDE_PX = 16  # an image smaller than this on a side cannot hold a stroke with two free ends
 WORK_PIXELS = 1.2e6  # steps 2-4 run on about this many pixels (the image averaged down by an integer factor)
 MIN_WORK_WIDTH_PX = 3.0  # ... unless the stroke is thinner than this there: then on a finer working image
@@ -225,12 +227,31 @@ def _centre(c, path: np.ndarray, hw: float, f: int, passes: int = 2) -> np.ndarr
     return path
 
 
-def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarray, float, float]:
-    """Rebuild the end at path[-1] (1 px spacing): drop the last half-width, go along the end tangent to the
-    stroke's tip, back off by the local half-width. Returns (path, extension beyond the skeleton end, local
-    half-width)."""
+CAP_OFFSET = 0.7  # the cap's shape is read by rays along the end tangent at +-0.7 half-widths off the centreline
+
+
+def _cap_is_round(c, end: np.ndarray, u: np.ndarray, tip: float, local: float, t_max: float) -> bool:
+    """Whether the stroke's end beyond `end` (along unit u, its tip `tip` px on) is a pen's round cap rather
+    than a rod's flat face. Two rays parallel to u at +-CAP_OFFSET local half-widths from the centreline leave
+    a round cap sqrt(1 - CAP_OFFSET^2) local from its centre, (1 - 0.714) local = 0.29 local before the
+    centre ray does; at a flat face all three leave together, less the corners that blur rounds off. Round
+    when the shortfall is over 0.75 of the round cap's: on rendered photos (blur 1 px, denoise 1 px) round
+    caps give 1.0-1.3 of it at every width, flat faces 0.0-0.4 from 9 px across but 0.6-0.9 at 6 px, where
+    the blurred corners are most of the cap: there `ends="flat"` says what the cap is."""
+    n = np.array((-u[1], u[0]))
+    starts = np.stack((end + CAP_OFFSET * local * n, end - CAP_OFFSET * local * n))
+    side = _exits(c, starts, np.stack((u, u)), t_max)
+    round_sag = (1.0 - math.sqrt(1.0 - CAP_OFFSET**2)) * local
+    return bool(tip - float(np.mean(side)) > 0.75 * round_sag)
+
+
+def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float, ends: str = "auto") -> tuple[np.ndarray, float, str]:
+    """Rebuild the end at path[-1] (1 px spacing): drop the last 1.5 half-widths, go along the end tangent to
+    the stroke's tip, and there end a flat-cut rod; a round pen cap's end is its centre, the local half-width
+    back (`_cap_is_round`, or `ends` "flat" | "round" when known). Returns (path, extension beyond the
+    skeleton end, the cap: "flat" | "round" | "border")."""
     n = len(path)
-    cut = int(min(round(hw), max(n // 4, 0)))
+    cut = int(min(round(1.5 * hw), max(n // 4, 0)))  # a flat end's skeleton turns into a corner from hw before it
     body = path[:n - cut] if cut > 0 else path
     near = np.arange(max(len(body) - 1 - int(round(4 * hw)), 0), max(len(body) - 1 - int(round(hw)), 1))
     local = float(np.median(_half_widths(c, body, near, t_max))) if near.size else hw
@@ -239,9 +260,11 @@ def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarr
     tip = float(_exits(c, body[-1:], u[None], t_max)[0])
     at = body[-1] + tip * u
     if min(at[0], at[1], c.shape[0] - 1 - at[0], c.shape[1] - 1 - at[1]) < 1.0:
-        reach = tip  # the stroke runs off the image: end at the border
+        reach, cap = tip, "border"  # the stroke runs off the image: end at the border
+    elif ends == "round" or (ends == "auto" and _cap_is_round(c, body[-1], u, tip, local, t_max)):
+        reach, cap = min(tip - local, 3.0 * local + 2.0), "round"  # to the cap centre (a blob at the end: bounded)
     else:
-        reach = min(tip - local, 3.0 * local + 2.0)  # to the cap centre along u (a blob at the end: bounded)
+        reach, cap = min(tip, 4.0 * local + 2.0), "flat"  # to the face, where a rod cut square ends
     if reach >= 0:
         steps = np.arange(1.0, reach, 1.0)
         new = np.concatenate((body, body[-1] + steps[:, None] * u, (body[-1] + reach * u)[None]))
@@ -252,7 +275,7 @@ def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarr
             keep[:2] = True
         new = body[keep]
     old_end = chord_length(path)[-1]
-    return new, float(chord_length(new)[-1] - old_end), local
+    return new, float(chord_length(new)[-1] - old_end), cap
 
 
 def _pixel_graph(skel: np.ndarray):
@@ -521,9 +544,9 @@ def _full_field(work: _Work, img: np.ndarray):
     return full, min(0.5 * min(rows, cols), 8.0 * work.hw * f + 4.0 * f + 16.0)
 
 
-def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_max: float):
+def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_max: float, ends: str):
     """Step 5 at the clamped end, path[0]: cut where the rod leaves the fixture (out_px: a full-resolution pixel
-    outside it; None: no fixture) or else rebuilt as a free end. Returns (path, extension, clamp source)."""
+    outside it; None: no fixture) or else rebuilt as a free end. Returns (path, extension, clamp source, cap)."""
     if out_px is not None:
         k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
         found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
@@ -532,15 +555,16 @@ def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_
             steps = np.arange(1.0, t, 1.0)
             u = _unit(path[k_out] - point)
             head = np.concatenate((point[None], point + steps[:, None] * u))
-            return np.concatenate((head, path[k_out:])), float(t - chord_length(path[:k_out + 1])[-1]), "fixture"
-    rebuilt, ext, _ = _rebuild_end(full, path[::-1], hw, t_max)
-    return rebuilt[::-1], ext, "stroke end"
+            ext = float(t - chord_length(path[:k_out + 1])[-1])
+            return np.concatenate((head, path[k_out:])), ext, "fixture", "fixture"
+    rebuilt, ext, cap = _rebuild_end(full, path[::-1], hw, t_max, ends)
+    return rebuilt[::-1], ext, "stroke end", cap
 
 
 def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
                 smooth_px: float = 2.5, min_area_fraction: float = 0.05, method: str = "flatten",
                 denoise_px: float = 1.0, background_px: float | None = None, work_scale: int | None = None,
-                progress: bool | None = None, return_info: bool = False):
+                progress: bool | None = None, ends: str = "auto", return_info: bool = False):
     """Trace the single dark stroke in `image`; returns (n_points, 2) float64 points from the clamped end.
 
     Args:
@@ -564,14 +588,19 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
             integer >= 1), then centre the path at full resolution; None: about WORK_PIXELS pixels, finer
             where the stroke would be under MIN_WORK_WIDTH_PX wide.
         progress: show a progress bar on stderr while tracing; None: for images over PROGRESS_PIXELS.
+        ends: the stroke's free ends: "flat" (a rod cut square: the centreline ends at the end face), "round" (a
+            pen's cap: it ends at the cap's centre) or "auto" (told apart by the cap's shape, `_cap_is_round`;
+            reliable from about 8 px across).
         return_info: also return a dict: traced_length_px (the traced centreline's length in pixels),
             traced_length (times px_to_m), n_points, stroke_width_px (median width across the stroke),
             threshold (the method used: flatten, sauvola, otsu or fixed), threshold_level (the level; for
             flatten relative to the paper, for sauvola its median), specks_ignored, end_extension_px
-            (how far each end was moved beyond the skeleton's, clamp end first), clamp_px (the clamp, the
-            first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m, the frame of the
-            points), clamp_source ("fixture": where the rod leaves the fixture in view; "stroke end": the
-            centre of the stroke's round end), work_scale, px_to_m and image_shape.
+            (how far each end was moved beyond the skeleton's, clamp end first), end_caps (each end, clamp
+            end first: "flat", "round", "border" where the stroke runs off the image, or "fixture"), clamp_px
+            (the clamp, the first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m,
+            the frame of the points), clamp_source ("fixture": where the rod leaves the fixture in view;
+            "stroke end": the end of the stroke, its flat face or its round cap's centre), work_scale,
+            px_to_m and image_shape.
 
     Raises ValueError for an unreadable file, an image too small to hold a stroke, an image with no curve
     (uniform, or no dark minority), several disconnected strokes, a closed stroke without free ends, or a
@@ -580,6 +609,8 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     from tqdm import tqdm
 
     cl = _check_args(px_to_m, n_points, threshold, method, work_scale, clamp)
+    if ends not in ENDS:
+        raise ValueError(f"ends must be one of {ENDS}, got {ends!r}")
     shown = _pixels_of(image) > PROGRESS_PIXELS if progress is None else bool(progress)
     bar = tqdm(total=6, desc="trace: read", unit="step", disable=not shown, leave=False)
     img, unit = _read_grey(image)
@@ -599,8 +630,10 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     full, t_max = _full_field(work, img)
     bar.set_description("trace: centreline")
     path = _at_1px(path)
-    if f > 1 or in_fixture:  # a skeleton bends towards a fixture's medial axis: centred, it runs straight on
-        path = _centre(full, path, work.hw * f, f)
+    # Centred between the stroke's edges at every scale: the skeleton alone is a pixel staircase up to half a
+    # pixel off the centre (more where it bends towards a fixture's medial axis), and an end extended along a
+    # tangent taken there swings by it (1.5 px at the end of a 12 px stroke at f = 1; 0.3 px centred).
+    path = _centre(full, path, work.hw * f, f)
     path = _smooth(path, smooth_px)
     bar.update(1)
     stations = np.unique(np.linspace(0, len(path) - 1, min(len(path), 41)).round().astype(int))
@@ -612,8 +645,8 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
                          f"({skeleton_px:.1f} px) is no longer than the stroke is wide ({2 * hw:.1f} px); a stroke "
                          f"must be several widths long")
     bar.set_description("trace: ends")
-    path, ext_end, _ = _rebuild_end(full, path, hw, t_max)
-    path, ext_start, source = _clamp_end(full, path, out_px, hw, f, t_max)
+    path, ext_end, cap_end = _rebuild_end(full, path, hw, t_max, ends)
+    path, ext_start, source, cap_start = _clamp_end(full, path, out_px, hw, f, t_max, ends)
     bar.update(1)
     bar.close()
     length_px = float(chord_length(path)[-1])
@@ -629,6 +662,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "threshold_level": float(np.median(work.level)),
         "specks_ignored": work.specks,
         "end_extension_px": [ext_start, ext_end],
+        "end_caps": [cap_start, cap_end],
         "clamp_px": [float(path[0, 0]), float(path[0, 1])],
         "clamp": [float(points[0, 0]), float(points[0, 1])],
         "clamp_source": source,

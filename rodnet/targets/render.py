@@ -16,7 +16,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: float = 60.0, camera: bool = True,
                   blur_px: float = 1.0, light=(0.55, 1.0), vignette: float = 0.3, noise: float = 0.04,
-                  jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, fixture=None, seed: int = 0):
+                  jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, fixture=None, seed: int = 0,
+                  caps: str = "round"):
     """Draw a curve as a dark pen stroke on paper, optionally as a phone camera would see it (tests, demos).
 
     Args:
@@ -24,7 +25,9 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
             is scaled to fit `shape` less `margin_px` on each side (aspect kept). Give it densely sampled: the
             stroke follows the polyline through these points.
         shape: (rows, cols) of the page.
-        width_px: stroke width; the ends are round, as a pen leaves them. Edges are anti-aliased.
+        width_px: stroke width. Edges are anti-aliased.
+        caps: "round" (a pen's ends: half-discs around the first and last points) or "flat" (a rod cut square:
+            the ends are the straight faces through the first and last points, perpendicular to the curve).
         camera: add the camera effects below; False gives the clean grey drawing (uint8 (H, W)).
         blur_px: Gaussian blur (focus, motion), in pixels.
         light: brightness (min, max) of a linear illumination gradient across the page, in a random direction.
@@ -47,6 +50,8 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
     from scipy.ndimage import distance_transform_edt, gaussian_filter
     from scipy.spatial import cKDTree
 
+    if caps not in ("round", "flat"):
+        raise ValueError(f"caps must be 'round' or 'flat', got {caps!r}")
     rng = np.random.default_rng(seed)
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
@@ -96,7 +101,14 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
             if len(band):
                 near = samples[(samples[:, 0] > r0 - reach - 1) & (samples[:, 0] < r1 + reach + 1)]
                 dist, _ = cKDTree(near).query(band.astype(np.float64) + (r0, 0))
-                coverage[band[:, 0], band[:, 1]] = np.clip(half + 0.5 - dist, 0.0, 1.0)
+                cover = np.clip(half + 0.5 - dist, 0.0, 1.0)
+                if caps == "flat":  # cut square: nothing beyond the planes through the ends, normal to the curve
+                    q = band.astype(np.float64) + (r0, 0)
+                    for end, inner in ((dense[0], dense[min(10, n_dense - 1)]), (dense[-1], dense[max(-11, -n_dense)])):
+                        beyond = np.clip(0.5 - (q - end) @ _unit(end - inner), 0.0, 1.0)
+                        cap = np.linalg.norm(q - end, axis=1) <= half + 2.5  # the cap's pixels, not the curve's
+                        cover = np.where(cap, np.minimum(cover, beyond), cover)
+                coverage[band[:, 0], band[:, 1]] = cover
         if block is not None:
             coverage = np.maximum(coverage, _polygon_coverage(block, r0, r1, cols))
         grey[r0:r1] = paper - (paper - pen) * coverage
