@@ -389,3 +389,43 @@ def test_a_thin_flat_rod_is_traced_to_its_faces_when_told_so():
         trace_image(img, ends="square")
     with pytest.raises(ValueError, match="caps must be"):
         render_stroke(LINE, caps="square")
+
+
+# -- the clamp angle at a fixture (issue 32 §2) ----------------------------------------------------------------
+
+THETA0 = -0.4
+
+
+def curved_clamp_photo(width: float, seed: int):
+    """A rod that curves near its clamp (eta = 10, kappa0 = 3 sin 4s - 1, theta0 = -0.4) leaving a clamp block,
+    lit unevenly, noised and JPEG'd: (image, drawn centreline from the clamp)."""
+    key = ("curved clamp", width, seed)
+    if key not in _CACHE:
+        q = bvp_oracle(lambda s: 3.0 * np.sin(4.0 * s) - 1.0, 10.0, theta0=THETA0, n_eta=12, tol=1e-8)(
+            np.linspace(0.0, 1.0, 2001))
+        _CACHE[key] = render_stroke(np.stack((q[4], q[5]), axis=1), shape=(720, 960), width_px=width, margin_px=90,
+                                    fixture=(70.0, 110.0), specks=4, seed=seed, jpeg_quality=75)
+    return _CACHE[key]
+
+
+def check_clamp_angle(tmp_path, width: float, seed: int):
+    img, truth = curved_clamp_photo(width, seed)
+    target = make_target("image", path=str(save_jpeg(tmp_path / f"clamp_{width}_{seed}.jpg", img, quality=95)))
+    trace = target.meta["trace"]
+    assert trace["clamp_source"] == "fixture"
+    clamp_error = np.linalg.norm(np.array(trace["clamp_px"]) - (-truth[0, 1], truth[0, 0]))
+    # Before: at 12 px, theta0 -0.559 (9 degrees off) and the clamp 2.1 px off, from a straight extension
+    # along the tangent 2 hw + 2 px out of the block, where the rod had already turned.
+    assert abs(np.degrees(target.theta0 - THETA0)) <= 2.0, (width, seed, target.theta0)
+    assert clamp_error <= 1.0, (width, seed, clamp_error)
+
+
+def test_the_clamp_angle_at_a_fixture_holds_on_a_rod_that_curves_there(tmp_path):
+    check_clamp_angle(tmp_path, 12.0, 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("width", [6.0, 9.0, 12.0, 16.0])
+def test_the_clamp_angle_at_a_fixture_over_stroke_widths(tmp_path, width, seed):
+    check_clamp_angle(tmp_path, width, seed)

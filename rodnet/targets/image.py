@@ -339,21 +339,62 @@ def _fixture(stroke: np.ndarray, path_rc: np.ndarray, hw: float):
     return (counts[0] > 0, counts[1] > 0), tuple(counts)
 
 
+def _quadratic(seg: np.ndarray, deg: int = 2):
+    """(row, col) coefficients (deg + 1, 2), highest power first, of a polynomial in arc length from seg[0]
+    through the points seg (k, 2) (a line for fewer than 9), and its unit tangent at seg[0] pointing backwards
+    (away from seg[1:])."""
+    coef = np.polyfit(chord_length(seg), seg, deg if len(seg) >= 9 else 1)
+    return coef, -_unit(coef[-2])
+
+
+def _along(coef: np.ndarray, s: np.ndarray) -> np.ndarray:
+    return np.stack((np.polyval(coef[:, 0], s), np.polyval(coef[:, 1], s)), axis=1)
+
+
 def _clamp_at_fixture(c, path: np.ndarray, k_out: int, hw: float, reach: float):
-    """The point where the rod leaves a fixture: path (1 px, from the fixture end) is outside it from index
-    k_out on. Two rays parallel to the end tangent, at hw + margin either side of the centreline, run from
-    path[k_out] towards the fixture until they reach ink (its face); the centreline line meets the line
-    through those two face points midway, there. Returns (clamp (2,), distance from path[k_out]) or None."""
-    span = int(min(max(round(2 * hw), 3), len(path) - 1 - k_out))
-    u = _unit(path[k_out] - path[k_out + span])
+    """The rod from where it leaves a fixture (docs/calibration.md §4): path (1 px, from the fixture end) is
+    outside it from index k_out on, beyond the junction where the skeleton bends towards the block's medial
+    axis. The face: two rays parallel to the tangent at k_out, at hw + margin either side of the centreline,
+    run towards the fixture until they reach ink; the face is the line through those two points. The rod
+    near the face: the centred path from hw + 2 px off the face on (the centring holds it there), over 6
+    half-widths, fitted by a quadratic in arc length, so that a rod that curves at the clamp keeps its
+    curvature, and continued back to the face. (A straight extension along the tangent at k_out, 2 hw + 2 px
+    further out, was 8 degrees off at a 12 px stroke's clamp on a curved rod, and its end 2 px off.)
+    Returns (head (h, 2): the rod from the clamp to the fit's first point at 1 px, the clamp first; the
+    index of that point in path) or None."""
+    m = int(min(len(path) - 1 - k_out, max(round(6 * hw), 24)))
+    coef, u = _quadratic(path[k_out:k_out + m + 1])
     n = np.array((-u[1], u[0]))
     off = hw + max(2.0, 0.5 * hw)
-    starts = np.stack((path[k_out] + off * n, path[k_out] - off * n))
+    origin = _along(coef, np.zeros(1))[0]
+    starts = np.stack((origin + off * n, origin - off * n))
     dark = _exits(lambda q: -c(q), starts, np.stack((u, u)), reach)  # first crossing into ink
     if not (dark < reach).all():
         return None
-    t = float(dark.mean())
-    return path[k_out] + t * u, t
+    p1, p2 = starts[0] + dark[0] * u, starts[1] + dark[1] * u
+    face = _unit(p2 - p1)
+    if abs(float(face @ u)) > 0.5:
+        return None  # no face across the rod there
+
+    v = np.array((-face[1], face[0]))
+    v = -v if v @ u > 0 else v  # the face's normal on the rod's side (u points into the fixture)
+
+    def beyond(q):  # distance of points q (k, 2) from the face, positive on the rod's side
+        return (q - p1) @ v
+
+    d = beyond(path)
+    first = int(np.argmax((d >= 1.5 * hw + 2.0) & (np.arange(len(path)) >= np.argmax(d > 0))))
+    if first >= len(path) - 4:
+        return None
+    coef, _ = _quadratic(path[first:first + m + 1])  # a cubic: 5-8 degrees off at 6-9 px, the noise amplified
+    along = np.linspace(0.0, -float(d[first]) - 2.0 * hw - 2.0, 4 * int(d[first] + 2.0 * hw + 2.0) + 8)
+    side = beyond(_along(coef, along))
+    cross = np.flatnonzero((side[1:] <= 0) & (side[:-1] > 0))
+    if cross.size == 0:
+        return None
+    i = int(cross[0])
+    s_face = along[i] + (along[i + 1] - along[i]) * side[i] / (side[i] - side[i + 1])
+    return _along(coef, np.append(np.arange(s_face, 0.0, 1.0), 0.0)), first
 
 
 def _check_args(px_to_m, n_points, threshold, method, work_scale, clamp):
@@ -551,12 +592,9 @@ def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_
         k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
         found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
         if found is not None:
-            point, t = found
-            steps = np.arange(1.0, t, 1.0)
-            u = _unit(path[k_out] - point)
-            head = np.concatenate((point[None], point + steps[:, None] * u))
-            ext = float(t - chord_length(path[:k_out + 1])[-1])
-            return np.concatenate((head, path[k_out:])), ext, "fixture", "fixture"
+            head, first = found
+            ext = float(chord_length(head)[-1] - chord_length(path[:first + 1])[-1])
+            return np.concatenate((head[:-1], path[first:])), ext, "fixture", "fixture"
     rebuilt, ext, cap = _rebuild_end(full, path[::-1], hw, t_max, ends)
     return rebuilt[::-1], ext, "stroke end", cap
 
