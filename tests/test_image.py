@@ -19,7 +19,7 @@ from rodnet.reference import bvp_reference as bvp_oracle
 from rodnet.targets import make_target
 from rodnet.targets.geometry import chord_length, distance_to_polyline
 from rodnet.targets.image import trace_image
-from rodnet.targets.render import fixture_corners, inside_polygon, render_stroke
+from rodnet.targets.render import disc_shape, fixture_corners, inside_polygon, render_stroke, ruler_shapes, stand_shapes
 
 SHAPE = (720, 720)
 CURVES = {  # C- and U-shaped, a near-corner, a random smooth curve
@@ -221,7 +221,7 @@ def test_a_photo_of_a_blank_page_has_no_curve():
 def test_two_comparable_strokes_are_refused_but_specks_are_not():
     img, _, _ = photo("letter_u")
     two = np.concatenate((img, img[:, ::-1]), axis=1)
-    with pytest.raises(ValueError, match="2 disconnected strokes"):
+    with pytest.raises(ValueError, match="2 disconnected strokes and none of them leaves a fixture"):
         trace_image(two)
     _, info = trace_image(img, return_info=True)  # the five specks are far smaller: ignored
     assert info["specks_ignored"] >= 5
@@ -429,3 +429,55 @@ def test_the_clamp_angle_at_a_fixture_holds_on_a_rod_that_curves_there(tmp_path)
 @pytest.mark.parametrize("width", [6.0, 9.0, 12.0, 16.0])
 def test_the_clamp_angle_at_a_fixture_over_stroke_widths(tmp_path, width, seed):
     check_clamp_angle(tmp_path, width, seed)
+
+
+# -- a ruler, a stand and clutter in view (issue 32 §2) -------------------------------------------------------
+
+def rod_among_things(fixture=FIXTURE):
+    """(image, drawn centreline, the things' boxes): the curved rod of `clamped_rod_photo` on a 1000 px page
+    with a ruler (ticks every 10 px) to its right, a lab stand to its left, a coin and a lens cap."""
+    key = ("among things", fixture)
+    if key not in _CACHE:
+        kappa0, theta0 = RODS["curved"]
+        q = bvp_oracle(kappa0, 10.0, theta0=theta0, n_eta=12, tol=1e-8)(np.linspace(0.0, 1.0, 2001))
+        kw = dict(shape=(1000, 1000), width_px=9.0, margin_px=200, specks=4, seed=4, jpeg_quality=80)
+        shapes = (ruler_shapes((850.0, -900.0), np.pi / 2, 600.0) + stand_shapes((100.0, -960.0), 600.0)
+                  + [disc_shape((880.0, -150.0), 22.0), disc_shape((500.0, -850.0), 15.0)])
+        img, truth = render_stroke(np.stack((q[4], q[5]), axis=1), fixture=fixture, shapes=shapes, **kw)
+        assert truth[:, 0].min() > 180 and truth[:, 0].max() < 820  # the things are clear of the rod
+        _CACHE[key] = img, truth
+    return _CACHE[key]
+
+
+def test_a_ruler_a_stand_and_clutter_in_view_are_named_and_ignored():
+    """Refused before: "image has 5 disconnected strokes". The rod is the stroke that leaves the fixture."""
+    img, truth = rod_among_things()
+    pts, info = trace_image(img, n_points=201, return_info=True)
+    length = chord_length(truth)[-1]
+    assert info["clamp_source"] == "fixture" and np.linalg.norm(pts[0] - truth[0]) <= 2.0
+    assert rms_over_length(pts, truth, length) <= 1e-3
+    assert info["traced_length_px"] == pytest.approx(length, rel=3e-3)
+    others = info["objects_ignored"]
+    assert sorted(o["kind"] for o in others) == ["blob", "blob", "stroke", "stroke"]
+    ruler = next(o for o in others if o["box_px"][1] > 800 and o["kind"] == "stroke")
+    assert ruler["box_px"][0] == pytest.approx(300, abs=4) and ruler["box_px"][2] == pytest.approx(900, abs=4)
+    assert 600 <= ruler["length_px"] <= 700  # its edge, and a long tick at one or both ends
+    stand = next(o for o in others if o["box_px"][3] < 200)
+    assert stand["kind"] == "stroke" and stand["box_px"][2] == pytest.approx(960, abs=4)
+    assert info["specks_ignored"] >= 3  # 4 without the things: one of them lands on a thing
+
+
+def test_without_a_fixture_the_clamp_says_which_stroke_is_the_rod():
+    img, truth = rod_among_things(fixture=None)
+    with pytest.raises(ValueError, match=r"5 disconnected strokes and none of them leaves a fixture \(blob of") as e:
+        trace_image(img)
+    assert "target.clamp" in str(e.value)
+    clamp = (-truth[0, 1], truth[0, 0])  # (row, col)
+    pts, info = trace_image(img, n_points=201, clamp=clamp, return_info=True)
+    assert info["clamp_source"] == "stroke end" and len(info["objects_ignored"]) == 4
+    assert np.linalg.norm(pts[0] - truth[0]) <= 2.0 and np.linalg.norm(pts[-1] - truth[-1]) <= 2.0
+    assert rms_over_length(pts, truth, chord_length(truth)[-1]) <= 1e-3
+    ruler_foot = (890.0, 851.0)  # the clamp near the ruler: the ruler is traced, and the rod is named instead
+    along, info = trace_image(img, clamp=ruler_foot, return_info=True)
+    assert 600 <= info["traced_length_px"] <= 640 and np.abs(along[:, 0] - 851.0).max() <= 20.0
+    assert any(o["box_px"][1] < 210 and o["box_px"][3] > 790 for o in info["objects_ignored"])

@@ -465,8 +465,10 @@ def _dark_mask(g: np.ndarray, method: str, threshold, background_px):
     return field, level, used, background, mask
 
 
-def _the_stroke(mask: np.ndarray, field: np.ndarray, used: str, min_area_fraction: float, f: int):
-    """Step 3: (the stroke's mask, number of specks ignored) from the connected dark components."""
+def _the_stroke(mask: np.ndarray, field: np.ndarray, used: str, min_area_fraction: float, f: int, clamp=None):
+    """Step 3: (the stroke's mask, number of specks ignored, the other dark objects ignored) from the connected
+    dark components. Of several comparable ones (a ruler, a stand, clutter in view) the stroke is the one at
+    `clamp` (a full-resolution pixel), else the only one that leaves a fixture (`_candidates`)."""
     from skimage.measure import label
 
     labels = label(mask, connectivity=2)
@@ -475,17 +477,62 @@ def _the_stroke(mask: np.ndarray, field: np.ndarray, used: str, min_area_fractio
         raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
                          f"the {used} threshold)")
     strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
+    others = []
     if strokes.size > 1:
-        raise ValueError(f"image has {strokes.size} disconnected strokes; expected one (areas "
-                         f"{sorted((f * f * areas[strokes - 1]).tolist(), reverse=True)[:5]} px): crop the "
-                         f"image to one stroke, join a broken stroke, or raise min_area_fraction "
-                         f"({min_area_fraction})")
+        found = _candidates(labels, strokes, f)
+        if clamp is not None:
+            near = [float(np.min(np.linalg.norm(np.argwhere(labels == k) * f + 0.5 * (f - 1) - clamp, axis=1)))
+                    for k in strokes]
+            pick = int(np.argmin(near))
+        else:
+            leaving = [i for i, o in enumerate(found) if o["kind"] == "stroke leaving a fixture"]
+            if len(leaving) != 1:
+                listed = "; ".join(f"{o['kind']} of {o['area_px']} px in rows {o['box_px'][0]}-{o['box_px'][2]}, "
+                                   f"columns {o['box_px'][1]}-{o['box_px'][3]}" for o in found[:6])
+                raise ValueError(f"image has {strokes.size} disconnected strokes and {len(leaving) or 'none'} of "
+                                 f"them leaves a fixture ({listed}): give the clamp's pixel (target.clamp=[row, "
+                                 f"col]) to say which is the rod, crop the image, join a broken stroke, or raise "
+                                 f"min_area_fraction ({min_area_fraction})")
+            pick = leaving[0]
+        others = [o for i, o in enumerate(found) if i != pick]
+        strokes = strokes[pick:pick + 1]
     stroke = labels == strokes[0]
     paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
     if not ink < 0.85 * paper:
         raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
                          f"{1 - ink / paper:.0%} darker than the paper")
-    return _filled(stroke), int(areas.size - 1)
+    return _filled(stroke), int(areas.size - strokes.size - len(others)), others
+
+
+def _candidates(labels: np.ndarray, strokes: np.ndarray, f: int) -> list[dict]:
+    """What each of several comparable dark components is: kind ("stroke leaving a fixture", "stroke": a
+    path several widths long with free ends, "blob": anything else, such as a coin or a closed outline),
+    area_px, box_px (row0, col0, row1, col1) and length_px, all in full-resolution pixels. Each is
+    skeletonised in its own box, and a fixture is what `_fixture` finds at one end of its longest path."""
+    from scipy.ndimage import distance_transform_edt, find_objects
+
+    out = []
+    boxes = find_objects(labels)
+    for k in strokes:
+        box = boxes[k - 1]
+        r0, c0 = max(box[0].start - 2, 0), max(box[1].start - 2, 0)
+        crop = _filled(labels[r0:box[0].stop + 2, c0:box[1].stop + 2] == k)
+        kind, length = "blob", 0.0
+        try:
+            path = _longest_path(crop, f)
+        except ValueError:  # a dot or a closed loop: no stroke
+            path = None
+        if path is not None:
+            length = float(chord_length(path)[-1]) if len(path) > 1 else 0.0
+            ii = np.round(path).astype(int)
+            hw = float(np.median(distance_transform_edt(crop)[ii[:, 0], ii[:, 1]]))
+            if length >= 4.0 * max(hw, 1.0):
+                fixture, _ = _fixture(crop, path, hw)
+                kind = "stroke leaving a fixture" if fixture[0] != fixture[1] else "stroke"
+        out.append({"kind": kind, "area_px": int(crop.sum()) * f * f,
+                    "box_px": [int(r0 + 2) * f, int(c0 + 2) * f, int(box[0].stop) * f, int(box[1].stop) * f],
+                    "length_px": round(length * f, 1)})
+    return out
 
 
 def _filled(stroke: np.ndarray) -> np.ndarray:
@@ -526,20 +573,20 @@ class _Work:
     """Steps 1-4 on the working image, 1/f of the full one: its field (c < 0 on the curve), threshold, stroke
     mask, skeleton path (working pixels) and the stroke's half-width there."""
 
-    def __init__(self, f, c, level, used, background, stroke, specks, path_rc, hw):
+    def __init__(self, f, c, level, used, background, stroke, specks, others, path_rc, hw):
         self.f, self.c, self.level, self.used, self.background = f, c, level, used, background
-        self.stroke, self.specks, self.path_rc, self.hw = stroke, specks, path_rc, hw
+        self.stroke, self.specks, self.others, self.path_rc, self.hw = stroke, specks, others, path_rc, hw
 
 
 def _working_image(img, unit, f, fixed_scale, method, threshold, background_px, denoise_px, min_area_fraction,
-                   bar) -> _Work:
+                   clamp, bar) -> _Work:
     """Steps 1-4 at 1/f, on a finer working image where the stroke is under MIN_WORK_WIDTH_PX wide at f."""
     while True:
         bar.set_description(f"trace: threshold at 1/{f}" if f > 1 else "trace: threshold")
         g = _reduced(img, unit, f, denoise_px)
         field, level, used, background, mask = _dark_mask(g, method, threshold,
                                                           None if background_px is None else background_px / f)
-        stroke, specks = _the_stroke(mask, field, used, min_area_fraction, f)
+        stroke, specks, others = _the_stroke(mask, field, used, min_area_fraction, f, clamp)
         bar.update(1)
         bar.set_description("trace: skeleton")
         path_rc = _longest_path(stroke, f)
@@ -548,7 +595,7 @@ def _working_image(img, unit, f, fixed_scale, method, threshold, background_px, 
         at = np.unique(np.linspace(0, len(at_1px) - 1, min(len(at_1px), 41)).round().astype(int))
         hw = float(np.median(_half_widths(_Field(c.shape, c=c), at_1px, at, 0.5 * min(c.shape))))
         if f == 1 or fixed_scale or 2 * hw >= MIN_WORK_WIDTH_PX:
-            return _Work(f, c, level, used, background, stroke, specks, path_rc, hw)
+            return _Work(f, c, level, used, background, stroke, specks, others, path_rc, hw)
         f = max(1, int(f * 2 * hw / (MIN_WORK_WIDTH_PX + 1)))  # too thin here: a finer working image
 
 
@@ -658,7 +705,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     f = int(work_scale) if work_scale is not None else max(1, int(math.sqrt(rows * cols / WORK_PIXELS)))
     f = max(1, min(f, min(rows, cols) // MIN_SIDE_PX))
     work = _working_image(img, unit, f, work_scale is not None, method, threshold, background_px, denoise_px,
-                          min_area_fraction, bar)
+                          min_area_fraction, cl, bar)
     f = work.f
     bar.update(1)
     path_rc, in_fixture, k_work = _oriented(work, cl)
@@ -699,6 +746,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "threshold": work.used,
         "threshold_level": float(np.median(work.level)),
         "specks_ignored": work.specks,
+        "objects_ignored": work.others,
         "end_extension_px": [ext_start, ext_end],
         "end_caps": [cap_start, cap_end],
         "clamp_px": [float(path[0, 0]), float(path[0, 1])],

@@ -17,7 +17,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: float = 60.0, camera: bool = True,
                   blur_px: float = 1.0, light=(0.55, 1.0), vignette: float = 0.3, noise: float = 0.04,
                   jpeg_quality: int | None = 70, specks: int = 0, spur_px: float = 0.0, fixture=None, seed: int = 0,
-                  caps: str = "round"):
+                  caps: str = "round", shapes=()):
     """Draw a curve as a dark pen stroke on paper, optionally as a phone camera would see it (tests, demos).
 
     Args:
@@ -40,6 +40,9 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
             rectangle whose face, height_px across, passes through the curve's first point perpendicular to its
             first tangent, and which reaches depth_px behind it (`fixture_corners`); margin_px must leave room.
         seed: seed of the random direction, noise and specks.
+        shapes: further dark objects in view, each a convex polygon (k, 2) in the returned curve's frame
+            (x = column, y = -row), drawn in ink: a ruler (`ruler_shapes`), a stand (`stand_shapes`), clutter
+            (`disc_shape`).
 
     A page of many megapixels is drawn in strips of rows, so its memory stays near that of the uint8 image.
 
@@ -109,8 +112,8 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
                         cap = np.linalg.norm(q - end, axis=1) <= half + 2.5  # the cap's pixels, not the curve's
                         cover = np.where(cap, np.minimum(cover, beyond), cover)
                 coverage[band[:, 0], band[:, 1]] = cover
-        if block is not None:
-            coverage = np.maximum(coverage, _polygon_coverage(block, r0, r1, cols))
+        for polygon in ([] if block is None else [block]) + [np.asarray(p, dtype=np.float64) for p in shapes]:
+            coverage = np.maximum(coverage, _polygon_coverage(polygon, r0, r1, cols))
         grey[r0:r1] = paper - (paper - pen) * coverage
     truth = np.stack((dense[:, 1], -dense[:, 0]), axis=1)
     if not camera:
@@ -141,6 +144,43 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
         Image.fromarray(img).save(buf, format="JPEG", quality=int(jpeg_quality))
         img = np.asarray(Image.open(_io.BytesIO(buf.getvalue())).convert("RGB"))
     return img, truth
+
+
+def _box(start, direction, length: float, width: float) -> np.ndarray:
+    """(4, 2) corners of a rectangle from `start` along unit `direction` for `length`, `width` across."""
+    d = _unit(np.asarray(direction, dtype=np.float64))
+    n = 0.5 * width * np.array((-d[1], d[0]))
+    a, b = np.asarray(start, dtype=np.float64), np.asarray(start, dtype=np.float64) + length * d
+    return np.array((a + n, b + n, b - n, a - n))
+
+
+def ruler_shapes(start, angle: float, length_px: float, tick_px: float = 10.0, edge_px: float = 3.0):
+    """A ruler as a camera sees its dark marks (for `render_stroke`'s shapes): an edge line from `start` (x, y)
+    at `angle` (rad from +x) of length_px, with ticks every tick_px on one side, 8 px long (every fifth 16
+    px), 2 px wide."""
+    d = np.array((np.cos(angle), np.sin(angle)))
+    n = np.array((-d[1], d[0]))
+    start = np.asarray(start, dtype=np.float64)
+    shapes = [_box(start, d, length_px, edge_px)]
+    for k in range(int(length_px // tick_px) + 1):
+        foot = start + k * tick_px * d + 0.5 * edge_px * n
+        shapes.append(_box(foot - 0.1 * n, n, (16.0 if k % 5 == 0 else 8.0) + 0.1, 2.0))
+    return shapes
+
+
+def stand_shapes(foot, height_px: float, post_px: float = 14.0, base_px: float = 140.0):
+    """A lab stand (for `render_stroke`'s shapes): an upright post of width post_px standing height_px tall on a
+    flat base plate base_px long and as thick as the post, its foot (x, y) the plate's middle bottom."""
+    foot = np.asarray(foot, dtype=np.float64)
+    plate = _box(foot + (-0.5 * base_px, 0.5 * post_px), (1.0, 0.0), base_px, post_px)
+    post = _box(foot + (0.0, post_px - 0.5), (0.0, 1.0), height_px, post_px)
+    return [plate, post]
+
+
+def disc_shape(centre, radius_px: float) -> np.ndarray:
+    """A dark disc (a coin, a lens cap) as a 48-gon, for `render_stroke`'s shapes."""
+    a = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
+    return np.asarray(centre, dtype=np.float64) + radius_px * np.stack((np.cos(a), np.sin(a)), axis=1)
 
 
 def fixture_corners(curve, depth_px: float, height_px: float) -> np.ndarray:
