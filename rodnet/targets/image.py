@@ -14,8 +14,11 @@ sensor noise, JPEG), at any size up to a phone's 36 megapixels:
    local (adaptive) threshold; "otsu" one global Otsu level, as a flat scan needs. `threshold=` fixes the
    grey level instead (curve = pixels darker than it, on the denoised grey image).
 3. Clean-up of the dark mask: a closing by a 3x3 square, holes inside the stroke filled (a hole would make a
-   loop in the skeleton), then connected components: the largest is the stroke, others under
-   `min_area_fraction` of its area are specks (ignored), larger ones are a second stroke (refused).
+   loop in the skeleton), then connected components: those under `min_area_fraction` of the largest's area
+   are specks (ignored). Of several larger ones (a ruler, a stand, a coin in view) the stroke is the one
+   nearest to `clamp`, else the only one whose longest skeleton path leaves a fixture (step 4's test, on each
+   in its own box); the others are named in the report (`objects_ignored`), and without a fixture or a
+   clamp they are refused, named.
 4. Skeleton (scikit-image) and its 8-connected pixel graph; the longest geodesic path between two free ends
    is kept, which prunes the spurs that bumps and noise leave. A clamp's fixture in view (a dark block at
    one end, much wider than the stroke) is what survives an opening of the mask by a disc of twice the
@@ -657,13 +660,14 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         px_to_m: metres (or any unit) per pixel; the points are pixels times px_to_m.
         clamp: which end of the stroke is clamped: None for the end in a fixture when one is in view (a dark
             block at one end), else the top-most end (ties: the left-most); or a pixel (row, col): the end
-            nearest to it.
+            nearest to it, of the dark object nearest to it when there are several.
         n_points: points in the returned polyline, uniform in chord length.
         threshold: grey level in [0, 1] below which a pixel is curve (on the denoised grey image); None for
             `method`'s.
         smooth_px: Gaussian smoothing along the traced path, in pixels (0: none).
         min_area_fraction: dark components smaller than this fraction of the largest are specks, ignored;
-            larger ones count as further strokes, which are refused.
+            of larger ones, the one at `clamp` or else the one leaving a fixture is the stroke, and the others
+            are ignored and named (objects_ignored); with neither, several are refused.
         method: the threshold without `threshold`: "flatten" (divide by the paper background, then Otsu),
             "sauvola" (local) or "otsu" (global); see the module's doc.
         denoise_px: Gaussian denoising before the threshold, in pixels (0: none).
@@ -679,7 +683,9 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         return_info: also return a dict: traced_length_px (the traced centreline's length in pixels),
             traced_length (times px_to_m), n_points, stroke_width_px (median width across the stroke),
             threshold (the method used: flatten, sauvola, otsu or fixed), threshold_level (the level; for
-            flatten relative to the paper, for sauvola its median), specks_ignored, end_extension_px
+            flatten relative to the paper, for sauvola its median), specks_ignored, objects_ignored (the other
+            dark objects: kind "stroke", "stroke leaving a fixture" or "blob", area_px, box_px (row0, col0,
+            row1, col1) and length_px of its skeleton's longest path), end_extension_px
             (how far each end was moved beyond the skeleton's, clamp end first), end_caps (each end, clamp
             end first: "flat", "round", "border" where the stroke runs off the image, or "fixture"), clamp_px
             (the clamp, the first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m,
@@ -688,7 +694,8 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
             px_to_m and image_shape.
 
     Raises ValueError for an unreadable file, an image too small to hold a stroke, an image with no curve
-    (uniform, or no dark minority), several disconnected strokes, a closed stroke without free ends, or a
+    (uniform, or no dark minority), several disconnected strokes none of which is at `clamp` or alone leaves a
+    fixture, a closed stroke without free ends, or a
     stroke too short to trace.
     """
     from tqdm import tqdm
