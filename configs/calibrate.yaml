@@ -17,7 +17,12 @@ target:                   # what was measured (rodnet.targets.make_target); keys
   units: physical         # file: physical (coordinates times scale, in metres) | unit (scaled to unit length)
   scale: 1.0              # file: metres per file unit (1000 mm per m: 0.001)
   sigma: null             # the sensor's noise level when known (file units); null: estimated from the residuals
-  px_to_m: null           # image: metres per pixel; null leaves the image in unit length (eta then per unit^3)
+  px_to_m: null           # image: metres per pixel; null leaves the image in unit length (eta then per unit^3);
+                          #   auto: from the marker below, which also undoes the camera's tilt (the photo extra)
+  marker:                 # image, px_to_m: auto: a printed marker in the rod's plane
+    kind: null            #   checkerboard | aruco (DICT_4X4_50)
+    size_mm: null         #   a square's side, or the ArUco marker's
+    pattern: null         #   the checkerboard's inner corners [columns, rows]
   clamp: null             # image: pixel [row, col] near the clamped end; null: the top-most end
   n_points: 101           # image: points traced along the stroke
   method: flatten         # image: flatten | sauvola | otsu thresholding

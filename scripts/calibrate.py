@@ -38,7 +38,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".gif", ".we
 LOADER_KEYS = {  # what each loader takes from cfg.target; the rest of the node belongs to the other one
     "file": ("path", "units", "scale", "sigma", "name"),
     "image": ("path", "px_to_m", "clamp", "n_points", "method", "threshold", "background_px", "denoise_px",
-              "smooth_px", "min_area_fraction", "ends", "units", "sigma", "name"),
+              "smooth_px", "min_area_fraction", "ends", "marker", "units", "sigma", "name"),
 }
 
 

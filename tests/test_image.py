@@ -481,3 +481,110 @@ def test_without_a_fixture_the_clamp_says_which_stroke_is_the_rod():
     along, info = trace_image(img, clamp=ruler_foot, return_info=True)
     assert 600 <= info["traced_length_px"] <= 640 and np.abs(along[:, 0] - 851.0).max() <= 20.0
     assert any(o["box_px"][1] < 210 and o["box_px"][3] > 790 for o in info["objects_ignored"])
+
+
+# -- the scale and the perspective from a printed marker (issue 32 §2) ------------------------------------------
+
+MARKERS = {"checkerboard": (36, 25.0), "aruco": (200, 60.0)}  # square (or marker) side in plane px, and in mm
+
+
+def tilted_photo(kind: str, seed: int = 1, tilt: float = 20.0):
+    """(photo, drawn centreline in the plane's pixels, plane -> photo homography, true length in mm): the
+    curved rod with its fixture on a plane seen by a camera tilted by `tilt` degrees, a marker in the plane
+    (a checkerboard of 7 x 5 inner corners, 25 mm squares; or an ArUco marker of 60 mm)."""
+    pytest.importorskip("cv2")
+    from rodnet.targets.render import render_tilted
+
+    key = ("tilted", kind, seed, tilt)
+    if key not in _CACHE:
+        if "curved rod" not in _CACHE:
+            kappa0, theta0 = RODS["curved"]
+            _CACHE["curved rod"] = bvp_oracle(kappa0, 10.0, theta0=theta0, n_eta=12, tol=1e-8)(
+                np.linspace(0.0, 1.0, 2001))
+        q = _CACHE["curved rod"]
+        square_px, size_mm = MARKERS[kind]
+        img, truth, h = render_tilted(np.stack((q[4], q[5]), axis=1), tilt_deg=tilt, marker=kind,
+                                      square_px=square_px, pattern=(7, 5), fixture=FIXTURE, seed=seed)
+        _CACHE[key] = img, truth, h, float(chord_length(truth)[-1]) * size_mm / square_px
+    return _CACHE[key]
+
+
+def marker_of(kind: str) -> dict:
+    return {"kind": kind, "size_mm": MARKERS[kind][1], "pattern": [7, 5] if kind == "checkerboard" else None}
+
+
+def check_marker_photo(kind: str, seed: int):
+    import cv2
+
+    img, truth, h, length_mm = tilted_photo(kind, seed)
+    pts, info = trace_image(img, px_to_m="auto", marker=marker_of(kind), n_points=201, return_info=True)
+    assert abs(info["traced_length"] * 1e3 / length_mm - 1) <= 5e-3, (kind, seed, info["traced_length"], length_mm)
+    assert chord_length(pts)[-1] * 1e3 == pytest.approx(length_mm, rel=5e-3)
+    assert info["clamp_source"] == "fixture" and info["marker"]["kind"] == kind
+    clamp = cv2.perspectiveTransform(np.array(((truth[0, 0], -truth[0, 1]),))[None], h)[0, 0]  # photo (x, y)
+    assert np.linalg.norm(np.array(info["clamp_px_photo"]) - clamp[::-1]) <= 2.0
+    return img, info, length_mm
+
+
+def test_a_checkerboard_gives_the_scale_and_undoes_a_20_degree_tilt():
+    _, info, _ = check_marker_photo("checkerboard", 1)
+    assert info["marker"]["corners"] == 35 and info["marker"]["reprojection_rms_px"] < 0.3
+
+
+@pytest.mark.slow
+def test_the_marker_scale_alone_does_not_undo_the_tilt():
+    """The marker's scale alone, on the tilted photo, is 4-5 % off: the homography is what undoes the tilt."""
+    img, info, length_mm = check_marker_photo("checkerboard", 1)
+    _, naive = trace_image(img, px_to_m=info["marker"]["mm_per_px"] / 1e3, return_info=True)
+    assert abs(naive["traced_length"] * 1e3 / length_mm - 1) > 0.02
+
+
+def test_an_aruco_marker_gives_the_scale_and_undoes_a_20_degree_tilt():
+    _, info, _ = check_marker_photo("aruco", 1)
+    assert info["marker"]["corners"] == 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 3, 4])
+@pytest.mark.parametrize("kind", sorted(MARKERS))
+def test_a_marker_undoes_a_20_degree_tilt_over_seeds(kind, seed):
+    check_marker_photo(kind, seed)
+
+
+def test_an_image_target_reads_px_to_m_auto_from_its_marker(tmp_path):
+    img, truth, h, length_mm = tilted_photo("checkerboard")
+    path = save_jpeg(tmp_path / "tilted.jpg", img, quality=92)
+    target = make_target("image", path=str(path), px_to_m="auto", marker=marker_of("checkerboard"))
+    trace = target.meta["trace"]
+    assert trace["units"] == "physical" and trace["per_px"] == pytest.approx(trace["marker"]["mm_per_px"] / 1e3)
+    assert trace["traced_length"] * 1e3 == pytest.approx(length_mm, rel=5e-3)
+    assert target.length * 1e3 == pytest.approx(length_mm, rel=1e-2)  # the fit's own length, in metres
+    # an empty marker node (the config's default) is no marker
+    _, info = trace_image(img, px_to_m=1.0, marker={"kind": None, "size_mm": None, "pattern": None},
+                          return_info=True)
+    assert "marker" not in info
+
+
+def test_marker_settings_and_a_missing_opencv_are_named(monkeypatch):
+    from rodnet.targets.marker import MarkerError
+
+    img, _, _, _ = tilted_photo("checkerboard")
+    with pytest.raises(MarkerError, match=r"marker.kind must be one of \('checkerboard', 'aruco'\), got 'qr'"):
+        trace_image(img, px_to_m="auto", marker={"kind": "qr", "size_mm": 20.0})
+    with pytest.raises(MarkerError, match="marker.size_mm must be a number > 0"):
+        trace_image(img, px_to_m="auto", marker={"kind": "aruco", "size_mm": 0})
+    with pytest.raises(MarkerError, match=r"marker.pattern must be the checkerboard's inner corners"):
+        trace_image(img, px_to_m="auto", marker={"kind": "checkerboard", "size_mm": 25.0})
+    with pytest.raises(MarkerError, match="needs marker="):
+        trace_image(img, px_to_m="auto")
+    with pytest.raises(MarkerError, match="no checkerboard of 9 x 6 inner corners found"):
+        trace_image(img, px_to_m="auto", marker={"kind": "checkerboard", "size_mm": 25.0, "pattern": [9, 6]})
+    with pytest.raises(MarkerError, match="no ArUco marker"):
+        trace_image(img, px_to_m="auto", marker={"kind": "aruco", "size_mm": 60.0})
+    with pytest.raises(ValueError, match="marker is read with px_to_m='auto' only"):
+        trace_image(img, px_to_m=1e-3, marker=marker_of("checkerboard"))
+    with pytest.raises(ValueError, match="px_to_m must be a finite number > 0 or 'auto'"):
+        trace_image(img, px_to_m="metres")
+    monkeypatch.setitem(__import__("sys").modules, "cv2", None)  # OpenCV not installed
+    with pytest.raises(MarkerError, match=r"pip install 'rodnet\[photo\]'"):
+        trace_image(img, px_to_m="auto", marker=marker_of("checkerboard"))

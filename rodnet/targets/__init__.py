@@ -82,12 +82,14 @@ def from_file(path, **params) -> Target:
 def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 101,
                threshold: float | None = None, method: str = "flatten", smooth_px: float = 2.5,
                denoise_px: float = 1.0, background_px: float | None = None, min_area_fraction: float = 0.05,
-               ends: str = "auto", units: str = "unit", **params) -> Target:
+               ends: str = "auto", marker=None, units: str = "unit", **params) -> Target:
     """A `Target` from a photo or scan of one dark stroke (`trace_image`, which takes the tracing params).
 
     Scale: with px_to_m (metres per pixel) the target is in metres, points = pixels * px_to_m, whatever
     `units` says; without it (None), units="unit" scales the curve to unit length and units="physical" is
-    refused (an image alone has no physical size). Other params (theta0, sigma, eta, length, name) are as
+    refused (an image alone has no physical size). px_to_m="auto" reads metres per pixel from the printed
+    `marker` in view ({kind, size_mm, pattern}), whose homography also undoes the camera's tilt
+    (`rodnet.targets.marker`; the `photo` extra). Other params (theta0, sigma, eta, length, name) are as
     for `from_points`; `scale` is refused (px_to_m is the image's scale).
 
     The clamp: where the rod leaves the clamp's fixture when one is in view (trace info clamp_source "fixture";
@@ -110,13 +112,13 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     points, info = trace_image(path, px_to_m=1.0 if px_to_m is None else px_to_m, clamp=clamp,
                                n_points=n_points, threshold=threshold, method=method, smooth_px=smooth_px,
                                denoise_px=denoise_px, background_px=background_px,
-                               min_area_fraction=min_area_fraction, ends=ends, return_info=True)
+                               min_area_fraction=min_area_fraction, ends=ends, marker=marker, return_info=True)
     params.setdefault("name", f"image:{path}")
     physical = px_to_m is not None
     if info.get("clamp_source") == "fixture" and "clamp" not in params:
         params["clamp"] = info["clamp"]  # where the rod leaves the fixture in view: the clamp is seen, not guessed
     target = from_points(points, units="physical" if physical else "unit", scale=1.0, **params)
-    per_px = float(px_to_m) if physical else 1.0  # the user's units per pixel: metres, or pixels
+    per_px = float(info["px_to_m"]) if physical else 1.0  # the user's units per pixel: metres, or pixels
     info.update(units="physical" if physical else "unit", per_px=per_px,
                 traced_length=info["traced_length_px"] * per_px)
     return dataclasses.replace(target, meta={**target.meta, "trace": info})

@@ -402,8 +402,8 @@ def _clamp_at_fixture(c, path: np.ndarray, k_out: int, hw: float, reach: float):
 
 def _check_args(px_to_m, n_points, threshold, method, work_scale, clamp):
     """ValueError for a bad argument of `trace_image`; the clamp pixel as a (2,) array, or None."""
-    if not (np.isfinite(px_to_m) and px_to_m > 0):
-        raise ValueError(f"px_to_m must be a finite number > 0, got {px_to_m!r}")
+    if isinstance(px_to_m, str) or not (np.isfinite(px_to_m) and px_to_m > 0):
+        raise ValueError(f"px_to_m must be a finite number > 0 or 'auto' (with a marker), got {px_to_m!r}")
     if n_points < 5:
         raise ValueError(f"n_points must be >= 5, got {n_points!r}")
     if threshold is None and method not in METHODS:
@@ -419,6 +419,22 @@ def _check_args(px_to_m, n_points, threshold, method, work_scale, clamp):
     if cl.shape != (2,) or not np.isfinite(cl).all():
         raise ValueError(f"clamp must be None or a pixel (row, col), got {clamp!r}")
     return cl
+
+
+def _rectified(image, marker, clamp):
+    """(the photo rectified onto the rod's plane (uint8 grey), px_to_m, the clamp pixel there or None, the
+    marker's report) for px_to_m="auto" (rodnet.targets.marker)."""
+    from .marker import check_marker, rectify
+
+    marker = check_marker(marker)
+    grey = _grey_u8(image)
+    if grey is None:
+        grey = np.round(255.0 * _grey(image)).astype(np.uint8)
+    flat, px_to_m, report = rectify(grey, marker)
+    if clamp is not None:
+        q = np.asarray(report["homography"]) @ np.array((clamp[1], clamp[0], 1.0))
+        clamp = np.array((q[1] / q[2], q[0] / q[2]))
+    return flat, px_to_m, clamp, report
 
 
 def _read_grey(image):
@@ -652,12 +668,14 @@ def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_
 def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
                 smooth_px: float = 2.5, min_area_fraction: float = 0.05, method: str = "flatten",
                 denoise_px: float = 1.0, background_px: float | None = None, work_scale: int | None = None,
-                progress: bool | None = None, ends: str = "auto", return_info: bool = False):
+                progress: bool | None = None, ends: str = "auto", marker=None, return_info: bool = False):
     """Trace the single dark stroke in `image`; returns (n_points, 2) float64 points from the clamped end.
 
     Args:
         image: a file path, or an array (H, W) grey or (H, W, 3|4) colour.
-        px_to_m: metres (or any unit) per pixel; the points are pixels times px_to_m.
+        px_to_m: metres (or any unit) per pixel; the points are pixels times px_to_m. "auto": metres, read from
+            the printed `marker` in view, whose homography also undoes the camera's tilt: the photo is traced
+            rectified onto the rod's plane (rodnet.targets.marker; needs the `photo` extra, OpenCV).
         clamp: which end of the stroke is clamped: None for the end in a fixture when one is in view (a dark
             block at one end), else the top-most end (ties: the left-most); or a pixel (row, col): the end
             nearest to it, of the dark object nearest to it when there are several.
@@ -680,6 +698,9 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         ends: the stroke's free ends: "flat" (a rod cut square: the centreline ends at the end face), "round" (a
             pen's cap: it ends at the cap's centre) or "auto" (told apart by the cap's shape, `_cap_is_round`;
             reliable from about 8 px across).
+        marker: with px_to_m="auto", {kind: "checkerboard" | "aruco", size_mm: a square's side or the ArUco
+            marker's, pattern: the checkerboard's inner corners [columns, rows]}; it must lie in the rod's
+            plane. `clamp` is then a pixel of the photo.
         return_info: also return a dict: traced_length_px (the traced centreline's length in pixels),
             traced_length (times px_to_m), n_points, stroke_width_px (median width across the stroke),
             threshold (the method used: flatten, sauvola, otsu or fixed), threshold_level (the level; for
@@ -691,7 +712,8 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
             (the clamp, the first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m,
             the frame of the points), clamp_source ("fixture": where the rod leaves the fixture in view;
             "stroke end": the end of the stroke, its flat face or its round cap's centre), work_scale,
-            px_to_m and image_shape.
+            px_to_m and image_shape; with a marker, marker (`rodnet.targets.marker.rectify`'s report) and
+            clamp_px_photo (the clamp in the photo's pixels; the other *_px figures are the rectified image's).
 
     Raises ValueError for an unreadable file, an image too small to hold a stroke, an image with no curve
     (uniform, or no dark minority), several disconnected strokes none of which is at `clamp` or alone leaves a
@@ -700,6 +722,14 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     """
     from tqdm import tqdm
 
+    report = None
+    if marker is not None and hasattr(marker, "values") and all(v is None for v in marker.values()):
+        marker = None  # the config's empty marker node
+    if isinstance(px_to_m, str) and px_to_m == "auto":
+        _check_args(1.0, n_points, threshold, method, work_scale, clamp)
+        image, px_to_m, clamp, report = _rectified(image, marker, clamp)
+    elif marker is not None:
+        raise ValueError(f"marker is read with px_to_m='auto' only, got px_to_m={px_to_m!r}")
     cl = _check_args(px_to_m, n_points, threshold, method, work_scale, clamp)
     if ends not in ENDS:
         raise ValueError(f"ends must be one of {ENDS}, got {ends!r}")
@@ -745,7 +775,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     points = resample_uniform(np.column_stack((path[:, 1], -path[:, 0])) * px_to_m, n_points)
     if not return_info:
         return points
-    return points, {
+    info = {
         "traced_length_px": length_px,
         "traced_length": length_px * float(px_to_m),
         "n_points": int(n_points),
@@ -763,3 +793,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "px_to_m": float(px_to_m),
         "image_shape": [int(rows), int(cols)],
     }
+    if report is not None:
+        q = np.linalg.solve(np.asarray(report["homography"]), np.array((path[0, 1], path[0, 0], 1.0)))
+        info.update(marker=report, clamp_px_photo=[float(q[1] / q[2]), float(q[0] / q[2])])
+    return points, info

@@ -50,7 +50,7 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
     drawn centreline as (m', 2) points in pixels in `trace_image`'s frame (x = column, y = -row), so that
     ``trace_image(image)`` should match ``curve`` with px_to_m = 1.
     """
-    from scipy.ndimage import distance_transform_edt, gaussian_filter
+    from scipy.ndimage import distance_transform_edt
     from scipy.spatial import cKDTree
 
     if caps not in ("round", "flat"):
@@ -118,6 +118,15 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
     truth = np.stack((dense[:, 1], -dense[:, 0]), axis=1)
     if not camera:
         return np.round(255 * grey).astype(np.uint8), truth
+    return _camera(grey, rng, blur_px, light, vignette, noise, jpeg_quality), truth
+
+
+def _camera(grey: np.ndarray, rng, blur_px: float, light, vignette: float, noise: float, jpeg_quality) -> np.ndarray:
+    """A grey page (H, W) in [0, 1] as a phone camera sees it: blur, a linear light gradient in a random
+    direction, a vignette, a warm tint, sensor noise and JPEG; uint8 (H, W, 3)."""
+    from scipy.ndimage import gaussian_filter
+
+    rows, cols = grey.shape
     if blur_px > 0:
         grey = gaussian_filter(grey, blur_px)
     angle = rng.uniform(0.0, 2 * np.pi)
@@ -143,7 +152,7 @@ def render_stroke(points, shape=(800, 800), width_px: float = 7.0, margin_px: fl
         buf = _io.BytesIO()
         Image.fromarray(img).save(buf, format="JPEG", quality=int(jpeg_quality))
         img = np.asarray(Image.open(_io.BytesIO(buf.getvalue())).convert("RGB"))
-    return img, truth
+    return img
 
 
 def _box(start, direction, length: float, width: float) -> np.ndarray:
@@ -217,3 +226,72 @@ def _polygon_coverage(corners, r0: int, r1: int, cols: int) -> np.ndarray:
     d = inside_polygon(np.stack((cc.ravel(), -rr.ravel()), axis=1).astype(np.float64), corners)
     out[lo - r0:hi - r0, c_lo:c_hi] = np.clip(d + 0.5, 0.0, 1.0).reshape(rr.shape)
     return out
+
+
+def marker_bitmap(kind: str, square_px: int, pattern=(7, 5), aruco_id: int = 7) -> np.ndarray:
+    """A printed marker, uint8 (0 ink, 255 paper) with a white quiet zone of one square around it: a
+    checkerboard of (columns + 1) x (rows + 1) squares of square_px, `pattern` its inner corners (as
+    `rodnet.targets.marker` counts them), or ArUco `aruco_id` of DICT_4X4_50, square_px on a side (needs
+    OpenCV, the `photo` extra)."""
+    q = int(square_px)
+    if kind == "checkerboard":
+        cols, rows = int(pattern[0]) + 1, int(pattern[1]) + 1
+        jj, ii = np.mgrid[0:rows * q, 0:cols * q] // q
+        board = np.where((ii + jj) % 2 == 0, 0, 255).astype(np.uint8)
+    elif kind == "aruco":
+        from .marker import ARUCO_DICTIONARY, _cv2
+
+        cv2 = _cv2()
+        board = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICTIONARY)),
+                                              int(aruco_id), q)
+    else:
+        raise ValueError(f"kind must be 'checkerboard' or 'aruco', got {kind!r}")
+    pad = q if kind == "checkerboard" else max(q // 4, 4)
+    return np.pad(board, pad, constant_values=255)
+
+
+def tilt_homography(shape, tilt_deg: float, distance: float | None = None) -> np.ndarray:
+    """(3, 3) homography from a page's pixels (x = column, y = row, 1) to a pinhole camera's that looks at the
+    page's centre from `distance` px (default twice its longer side), tilted by tilt_deg about the page's
+    horizontal axis (focal length = distance, so that the centre keeps its scale)."""
+    rows, cols = shape
+    d = float(distance if distance is not None else 2.0 * max(rows, cols))
+    t = np.radians(tilt_deg)
+    cx, cy = 0.5 * (cols - 1), 0.5 * (rows - 1)
+    k = np.array(((d, 0.0, cx), (0.0, d, cy), (0.0, 0.0, 1.0)))
+    pose = np.array(((1.0, 0.0, 0.0), (0.0, np.cos(t), 0.0), (0.0, np.sin(t), d)))  # [r1 r2 t] of the camera
+    centre = np.array(((1.0, 0.0, -cx), (0.0, 1.0, -cy), (0.0, 0.0, 1.0)))
+    return k @ pose @ centre
+
+
+def render_tilted(points, tilt_deg: float = 20.0, marker: str = "checkerboard", square_px: int = 24,
+                  pattern=(7, 5), marker_at=(40, 40), shape=(900, 1200), width_px: float = 9.0,
+                  margin_px: float = 150.0, fixture=None, caps: str = "round", seed: int = 0, **camera):
+    """A photo of the rod's plane taken by a camera tilted by tilt_deg (`tilt_homography`), with a printed
+    marker in that plane: the curve drawn as `render_stroke` does (camera=False), the marker (`marker_bitmap`)
+    pasted with its top-left corner at plane pixel marker_at (row, col), the plane warped into the camera,
+    then the camera's effects (`render_stroke`'s blur_px, light, vignette, noise, jpeg_quality in **camera).
+
+    Returns (image uint8 (H, W, 3), the drawn centreline (m, 2) in the plane's pixels (x = column, y = -row),
+    the homography (3, 3) plane pixel -> photo pixel). A square of the marker is square_px plane pixels:
+    a marker of size_mm makes the plane size_mm / square_px mm per pixel."""
+    from scipy.ndimage import map_coordinates
+
+    rng = np.random.default_rng(seed)
+    page, truth = render_stroke(points, shape=shape, width_px=width_px, margin_px=margin_px, camera=False,
+                                fixture=fixture, caps=caps)
+    bitmap = marker_bitmap(marker, square_px, pattern)
+    r0, c0 = int(marker_at[0]), int(marker_at[1])
+    if r0 < 0 or c0 < 0 or r0 + bitmap.shape[0] > shape[0] or c0 + bitmap.shape[1] > shape[1]:
+        raise ValueError(f"marker_at {marker_at!r} puts the {bitmap.shape} px marker off the {shape} page")
+    plane = page.astype(np.float64) / 255.0
+    region = plane[r0:r0 + bitmap.shape[0], c0:c0 + bitmap.shape[1]]
+    plane[r0:r0 + bitmap.shape[0], c0:c0 + bitmap.shape[1]] = np.minimum(region, 0.12 + 0.8 * bitmap / 255.0)
+    h = tilt_homography(shape, tilt_deg)
+    rr, cc = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
+    q = np.linalg.solve(h, np.stack((cc.ravel(), rr.ravel(), np.ones(rr.size))))
+    photo = map_coordinates(plane, (q[1] / q[2], q[0] / q[2]), order=1, mode="nearest").reshape(shape)
+    args = dict(blur_px=1.0, light=(0.55, 1.0), vignette=0.3, noise=0.04, jpeg_quality=70)
+    args.update(camera)
+    return _camera(photo, rng, args["blur_px"], args["light"], args["vignette"], args["noise"],
+                   args["jpeg_quality"]), truth, h
