@@ -523,6 +523,10 @@ def check_marker_photo(kind: str, seed: int):
     assert info["clamp_source"] == "fixture" and info["marker"]["kind"] == kind
     clamp = cv2.perspectiveTransform(np.array(((truth[0, 0], -truth[0, 1]),))[None], h)[0, 0]  # photo (x, y)
     assert np.linalg.norm(np.array(info["clamp_px_photo"]) - clamp[::-1]) <= 2.0
+    # Gravity stays where it was: the chord from the clamp to the tip keeps its direction in the plane (with
+    # the photo's vertical taken at the marker, in a corner, it turned by 3.7 degrees and eta moved by 5 %).
+    turn = np.arctan2(*(pts[-1] - pts[0])[::-1]) - np.arctan2(*(truth[-1] - truth[0])[::-1])
+    assert abs(np.degrees(turn)) <= 0.3, np.degrees(turn)
     return img, info, length_mm
 
 
@@ -588,3 +592,21 @@ def test_marker_settings_and_a_missing_opencv_are_named(monkeypatch):
     monkeypatch.setitem(__import__("sys").modules, "cv2", None)  # OpenCV not installed
     with pytest.raises(MarkerError, match=r"pip install 'rodnet\[photo\]'"):
         trace_image(img, px_to_m="auto", marker=marker_of("checkerboard"))
+
+
+@pytest.mark.slow
+def test_a_tilted_photo_with_a_marker_calibrates_eta(tmp_path):
+    """A straight rod, eta L^3 = 8, seen at 20 degrees with a checkerboard in its plane (not at the photo's
+    centre): calibrated from the photo alone (px_to_m=auto), eta L^3 and the length come back within 0.5 %."""
+    import rodnet
+    from rodnet.targets.render import render_tilted
+
+    q = bvp_oracle(None, 8.0, n_eta=12, tol=1e-8)(np.linspace(0.0, 1.0, 2001))
+    img, truth, _ = render_tilted(np.stack((q[4], q[5]), axis=1), marker="checkerboard", square_px=36,
+                                  fixture=FIXTURE, seed=1, caps="flat", marker_at=(560, 60))
+    length_m = chord_length(truth)[-1] * 25.0 / 36.0 / 1e3
+    target = make_target("image", path=str(save_jpeg(tmp_path / "rod.jpg", img, quality=92)), px_to_m="auto",
+                         marker=marker_of("checkerboard"))
+    res = rodnet.calibrate(target, theta0=None)
+    assert res.converged, res.message
+    assert res.eta_L3 == pytest.approx(8.0, rel=5e-3) and res.length == pytest.approx(length_m, rel=5e-3)

@@ -5,10 +5,12 @@ inner corners (`cv2.findChessboardCornersSB`, [columns, rows] of them, squares `
 ArUco marker's four corners (`cv2.aruco`, dictionary DICT_4X4_50, `size_mm` on a side). Their known positions
 on the marker give the homography from the photo to the rod's plane (`cv2.findHomography`), which undoes
 the camera's tilt as long as the marker lies in that plane (docs/calibration.md §6). `rectify` warps the
-photo onto that plane at about the marker's own resolution, turned so that the photo's vertical at the
-marker stays vertical (gravity is where the camera saw it) and never mirrored; the marker itself is painted
-over with the paper around it, so that it is not taken for a dark object. The rectified image is traced as
-any other, with px_to_m = the plane's millimetres per pixel / 1000.
+photo onto that plane at about the marker's own resolution, turned so that the photo's vertical at its
+centre stays vertical (gravity is where the camera saw it: a camera tilted but not rolled) and never
+mirrored; the marker itself is painted over with the paper around it, so that it is not taken for a dark
+object. The rectified image is traced as any other, with px_to_m = the plane's millimetres per pixel / 1000.
+The accuracy of the scale far from the marker depends on the marker's size: four ArUco corners 0.1 px off
+moved the scale 1.9 % a thousand pixels away from a 120 px marker, 0.2 % from a 200 px one.
 
 OpenCV is an optional extra: ``pip install 'rodnet[photo]'`` (opencv-python-headless, whose cv2.aruco the
 ArUco kind needs); without it `px_to_m="auto"` raises `MarkerError` naming the extra.
@@ -146,7 +148,7 @@ def _refined_outline(grey_u8: np.ndarray, quad: np.ndarray, cells: int = 6) -> n
 
 
 def _upright(h: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """A similarity S (3, 3) such that S h keeps the photo's downward direction at `at` (x, y) downward and is
+    """A rotation S (3, 3) such that S h keeps the photo's downward direction at `at` (x, y) downward and is
     not mirrored: the marker's own axes may be turned any way on the wall, gravity is the photo's."""
     def apply(p):
         q = h @ np.array((p[0], p[1], 1.0))
@@ -174,7 +176,11 @@ def rectify(grey_u8: np.ndarray, marker: dict):
     h0, _ = cv2.findHomography(found, plane, 0)
     if h0 is None:
         raise MarkerError(f"the {marker['kind']} marker's corners give no homography (degenerate)")
-    h = _upright(h0, found.mean(axis=0)) @ h0
+    # Gravity: the photo's vertical at its centre. A camera tilted up or down (and not rolled) keeps plane
+    # verticals vertical on its centre column only; at a marker in a corner they lean (3.7 degrees at 450 px off
+    # centre and 20 degrees of tilt, which moved a calibrated eta by 5 %).
+    upright = _upright(h0, 0.5 * (np.array(grey_u8.shape[::-1], dtype=np.float64) - 1.0))
+    h = upright @ h0
     back = np.linalg.inv(h0)
     proj = cv2.perspectiveTransform(plane[None], back)[0]
     rms = float(np.sqrt(np.mean(np.sum((proj - found) ** 2, axis=1))))
@@ -198,9 +204,9 @@ def rectify(grey_u8: np.ndarray, marker: dict):
     full = shift @ scale @ h
     out = cv2.warpPerspective(grey_u8, full, (shape[1], shape[0]), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_REPLICATE)
-    painted = cv2.perspectiveTransform(outline[None], shift @ scale @ _upright(h0, found.mean(axis=0)))[0]
+    painted = cv2.perspectiveTransform(outline[None], shift @ scale @ upright)[0]
     ring = cv2.perspectiveTransform(((outline - outline.mean(axis=0)) * 1.3 + outline.mean(axis=0))[None],
-                                    shift @ scale @ _upright(h0, found.mean(axis=0)))[0]
+                                    shift @ scale @ upright)[0]
     inner, outer = np.zeros(shape, np.uint8), np.zeros(shape, np.uint8)
     cv2.fillConvexPoly(inner, np.round(painted).astype(np.int32), 1)
     cv2.fillConvexPoly(outer, np.round(ring).astype(np.int32), 1)
