@@ -355,7 +355,7 @@ def _along(coef: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def _clamp_at_fixture(c, path: np.ndarray, k_out: int, hw: float, reach: float):
-    """The rod from where it leaves a fixture (docs/calibration.md §4): path (1 px, from the fixture end) is
+    """The rod from where it leaves a fixture (docs/calibration.md §6): path (1 px, from the fixture end) is
     outside it from index k_out on, beyond the junction where the skeleton bends towards the block's medial
     axis. The face: two rays parallel to the tangent at k_out, at hw + margin either side of the centreline,
     run towards the fixture until they reach ink; the face is the line through those two points. The rod
