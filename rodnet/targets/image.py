@@ -14,19 +14,23 @@ sensor noise, JPEG), at any size up to a phone's 36 megapixels:
    local (adaptive) threshold; "otsu" one global Otsu level, as a flat scan needs. `threshold=` fixes the
    grey level instead (curve = pixels darker than it, on the denoised grey image).
 3. Clean-up of the dark mask: a closing by a 3x3 square, holes inside the stroke filled (a hole would make a
-   loop in the skeleton), then connected components: the largest is the stroke, others under
-   `min_area_fraction` of its area are specks (ignored), larger ones are a second stroke (refused).
+   loop in the skeleton), then connected components: those under `min_area_fraction` of the largest's area
+   are specks (ignored). Of several larger ones (a ruler, a stand, a coin in view) the stroke is the one
+   nearest to `clamp`, else the only one whose longest skeleton path leaves a fixture (step 4's test, on each
+   in its own box); the others are named in the report (`objects_ignored`), and without a fixture or a
+   clamp they are refused, named.
 4. Skeleton (scikit-image) and its 8-connected pixel graph; the longest geodesic path between two free ends
    is kept, which prunes the spurs that bumps and noise leave. A clamp's fixture in view (a dark block at
    one end, much wider than the stroke) is what survives an opening of the mask by a disc of twice the
    stroke's half-width; its end of the stroke is the clamped one.
-5. At full resolution: the path is resampled at 1 px and, when f > 1, moved onto the centre between the
+5. At full resolution: the path is resampled at 1 px and moved onto the centre between the
    stroke's two edges (threshold crossings along the normal, twice), then smoothed along its length by a
    Gaussian of `smooth_px` (it removes the pixel staircase; the ends are padded by point reflection so they do
-   not shrink). A free end is rebuilt: its last half-width is dropped (thinning is unreliable in the cap),
+   not shrink). A free end is rebuilt: its last 1.5 half-widths are dropped (thinning is unreliable there),
    then it is extended along the end tangent to where the image crosses the threshold (the tip of the
-   stroke) less the local half-width (measured across the stroke near that end), i.e. to the centre of a
-   round pen cap: the traced length is the drawn centreline's. An end in a fixture is cut where the rod
+   stroke): a rod cut flat ends there; a pen's round cap (told by two rays beside the centre one,
+   `_cap_is_round`, or `ends=`) ends the local half-width before it, at the cap's centre. Either way the
+   traced length is the drawn centreline's. An end in a fixture is cut where the rod
    leaves it instead: the centreline, extended from outside the fixture, meets the fixture's face, found by
    two rays that run alongside the stroke, just outside its edges, until they reach the dark block.
 6. Uniform resampling in chord length, x to the right and y up (image rows grow downwards), times `px_to_m`.
@@ -48,6 +52,7 @@ from .pixels import _grey, _grey_u8, _pixels_of
 from .render import fixture_corners, inside_polygon, render_stroke  # noqa: F401 - their home before render.py
 
 METHODS = ("flatten", "sauvola", "otsu")
+ENDS = ("auto", "flat", "round")
 MIN_SIDE_PX = 16  # an image smaller than this on a side cannot hold a stroke with two free ends
 WORK_PIXELS = 1.2e6  # steps 2-4 run on about this many pixels (the image averaged down by an integer factor)
 MIN_WORK_WIDTH_PX = 3.0  # ... unless the stroke is thinner than this there: then on a finer working image
@@ -225,12 +230,31 @@ def _centre(c, path: np.ndarray, hw: float, f: int, passes: int = 2) -> np.ndarr
     return path
 
 
-def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarray, float, float]:
-    """Rebuild the end at path[-1] (1 px spacing): drop the last half-width, go along the end tangent to the
-    stroke's tip, back off by the local half-width. Returns (path, extension beyond the skeleton end, local
-    half-width)."""
+CAP_OFFSET = 0.7  # the cap's shape is read by rays along the end tangent at +-0.7 half-widths off the centreline
+
+
+def _cap_is_round(c, end: np.ndarray, u: np.ndarray, tip: float, local: float, t_max: float) -> bool:
+    """Whether the stroke's end beyond `end` (along unit u, its tip `tip` px on) is a pen's round cap rather
+    than a rod's flat face. Two rays parallel to u at +-CAP_OFFSET local half-widths from the centreline leave
+    a round cap sqrt(1 - CAP_OFFSET^2) local from its centre, (1 - 0.714) local = 0.29 local before the
+    centre ray does; at a flat face all three leave together, less the corners that blur rounds off. Round
+    when the shortfall is over 0.75 of the round cap's: on rendered photos (blur 1 px, denoise 1 px) round
+    caps give 1.0-1.3 of it at every width, flat faces 0.0-0.4 from 9 px across but 0.6-0.9 at 6 px, where
+    the blurred corners are most of the cap: there `ends="flat"` says what the cap is."""
+    n = np.array((-u[1], u[0]))
+    starts = np.stack((end + CAP_OFFSET * local * n, end - CAP_OFFSET * local * n))
+    side = _exits(c, starts, np.stack((u, u)), t_max)
+    round_sag = (1.0 - math.sqrt(1.0 - CAP_OFFSET**2)) * local
+    return bool(tip - float(np.mean(side)) > 0.75 * round_sag)
+
+
+def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float, ends: str = "auto") -> tuple[np.ndarray, float, str]:
+    """Rebuild the end at path[-1] (1 px spacing): drop the last 1.5 half-widths, go along the end tangent to
+    the stroke's tip, and there end a flat-cut rod; a round pen cap's end is its centre, the local half-width
+    back (`_cap_is_round`, or `ends` "flat" | "round" when known). Returns (path, extension beyond the
+    skeleton end, the cap: "flat" | "round" | "border")."""
     n = len(path)
-    cut = int(min(round(hw), max(n // 4, 0)))
+    cut = int(min(round(1.5 * hw), max(n // 4, 0)))  # a flat end's skeleton turns into a corner from hw before it
     body = path[:n - cut] if cut > 0 else path
     near = np.arange(max(len(body) - 1 - int(round(4 * hw)), 0), max(len(body) - 1 - int(round(hw)), 1))
     local = float(np.median(_half_widths(c, body, near, t_max))) if near.size else hw
@@ -239,9 +263,11 @@ def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarr
     tip = float(_exits(c, body[-1:], u[None], t_max)[0])
     at = body[-1] + tip * u
     if min(at[0], at[1], c.shape[0] - 1 - at[0], c.shape[1] - 1 - at[1]) < 1.0:
-        reach = tip  # the stroke runs off the image: end at the border
+        reach, cap = tip, "border"  # the stroke runs off the image: end at the border
+    elif ends == "round" or (ends == "auto" and _cap_is_round(c, body[-1], u, tip, local, t_max)):
+        reach, cap = min(tip - local, 3.0 * local + 2.0), "round"  # to the cap centre (a blob at the end: bounded)
     else:
-        reach = min(tip - local, 3.0 * local + 2.0)  # to the cap centre along u (a blob at the end: bounded)
+        reach, cap = min(tip, 4.0 * local + 2.0), "flat"  # to the face, where a rod cut square ends
     if reach >= 0:
         steps = np.arange(1.0, reach, 1.0)
         new = np.concatenate((body, body[-1] + steps[:, None] * u, (body[-1] + reach * u)[None]))
@@ -252,7 +278,7 @@ def _rebuild_end(c, path: np.ndarray, hw: float, t_max: float) -> tuple[np.ndarr
             keep[:2] = True
         new = body[keep]
     old_end = chord_length(path)[-1]
-    return new, float(chord_length(new)[-1] - old_end), local
+    return new, float(chord_length(new)[-1] - old_end), cap
 
 
 def _pixel_graph(skel: np.ndarray):
@@ -316,72 +342,68 @@ def _fixture(stroke: np.ndarray, path_rc: np.ndarray, hw: float):
     return (counts[0] > 0, counts[1] > 0), tuple(counts)
 
 
+def _quadratic(seg: np.ndarray, deg: int = 2):
+    """(row, col) coefficients (deg + 1, 2), highest power first, of a polynomial in arc length from seg[0]
+    through the points seg (k, 2) (a line for fewer than 9), and its unit tangent at seg[0] pointing backwards
+    (away from seg[1:])."""
+    coef = np.polyfit(chord_length(seg), seg, deg if len(seg) >= 9 else 1)
+    return coef, -_unit(coef[-2])
+
+
+def _along(coef: np.ndarray, s: np.ndarray) -> np.ndarray:
+    return np.stack((np.polyval(coef[:, 0], s), np.polyval(coef[:, 1], s)), axis=1)
+
+
 def _clamp_at_fixture(c, path: np.ndarray, k_out: int, hw: float, reach: float):
-    """The point where the rod leaves a fixture: path (1 px, from the fixture end) is outside it from index
-    k_out on. Two rays parallel to the end tangent, at hw + margin either side of the centreline, run from
-    path[k_out] towards the fixture until they reach ink (its face); the centreline line meets the line
-    through those two face points midway, there. Returns (clamp (2,), distance from path[k_out]) or None."""
-    span = int(min(max(round(2 * hw), 3), len(path) - 1 - k_out))
-    u = _unit(path[k_out] - path[k_out + span])
+    """The rod from where it leaves a fixture (docs/calibration.md §6): path (1 px, from the fixture end) is
+    outside it from index k_out on, beyond the junction where the skeleton bends towards the block's medial
+    axis. The face: two rays parallel to the tangent at k_out, at hw + margin either side of the centreline,
+    run towards the fixture until they reach ink; the face is the line through those two points. The rod
+    near the face: the centred path from hw + 2 px off the face on (the centring holds it there), over 6
+    half-widths, fitted by a quadratic in arc length, so that a rod that curves at the clamp keeps its
+    curvature, and continued back to the face. (A straight extension along the tangent at k_out, 2 hw + 2 px
+    further out, was 8 degrees off at a 12 px stroke's clamp on a curved rod, and its end 2 px off.)
+    Returns (head (h, 2): the rod from the clamp to the fit's first point at 1 px, the clamp first; the
+    index of that point in path) or None."""
+    m = int(min(len(path) - 1 - k_out, max(round(6 * hw), 24)))
+    coef, u = _quadratic(path[k_out:k_out + m + 1])
     n = np.array((-u[1], u[0]))
     off = hw + max(2.0, 0.5 * hw)
-    starts = np.stack((path[k_out] + off * n, path[k_out] - off * n))
+    origin = _along(coef, np.zeros(1))[0]
+    starts = np.stack((origin + off * n, origin - off * n))
     dark = _exits(lambda q: -c(q), starts, np.stack((u, u)), reach)  # first crossing into ink
     if not (dark < reach).all():
         return None
-    t = float(dark.mean())
-    return path[k_out] + t * u, t
+    p1, p2 = starts[0] + dark[0] * u, starts[1] + dark[1] * u
+    face = _unit(p2 - p1)
+    if abs(float(face @ u)) > 0.5:
+        return None  # no face across the rod there
+
+    v = np.array((-face[1], face[0]))
+    v = -v if v @ u > 0 else v  # the face's normal on the rod's side (u points into the fixture)
+
+    def beyond(q):  # distance of points q (k, 2) from the face, positive on the rod's side
+        return (q - p1) @ v
+
+    d = beyond(path)
+    first = int(np.argmax((d >= 1.5 * hw + 2.0) & (np.arange(len(path)) >= np.argmax(d > 0))))
+    if first >= len(path) - 4:
+        return None
+    coef, _ = _quadratic(path[first:first + m + 1])  # a cubic: 5-8 degrees off at 6-9 px, the noise amplified
+    along = np.linspace(0.0, -float(d[first]) - 2.0 * hw - 2.0, 4 * int(d[first] + 2.0 * hw + 2.0) + 8)
+    side = beyond(_along(coef, along))
+    cross = np.flatnonzero((side[1:] <= 0) & (side[:-1] > 0))
+    if cross.size == 0:
+        return None
+    i = int(cross[0])
+    s_face = along[i] + (along[i + 1] - along[i]) * side[i] / (side[i] - side[i + 1])
+    return _along(coef, np.append(np.arange(s_face, 0.0, 1.0), 0.0)), first
 
 
-def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
-                smooth_px: float = 2.5, min_area_fraction: float = 0.05, method: str = "flatten",
-                denoise_px: float = 1.0, background_px: float | None = None, work_scale: int | None = None,
-                progress: bool | None = None, return_info: bool = False):
-    """Trace the single dark stroke in `image`; returns (n_points, 2) float64 points from the clamped end.
-
-    Args:
-        image: a file path, or an array (H, W) grey or (H, W, 3|4) colour.
-        px_to_m: metres (or any unit) per pixel; the points are pixels times px_to_m.
-        clamp: which end of the stroke is clamped: None for the end in a fixture when one is in view (a dark
-            block at one end), else the top-most end (ties: the left-most); or a pixel (row, col): the end
-            nearest to it.
-        n_points: points in the returned polyline, uniform in chord length.
-        threshold: grey level in [0, 1] below which a pixel is curve (on the denoised grey image); None for
-            `method`'s.
-        smooth_px: Gaussian smoothing along the traced path, in pixels (0: none).
-        min_area_fraction: dark components smaller than this fraction of the largest are specks, ignored;
-            larger ones count as further strokes, which are refused.
-        method: the threshold without `threshold`: "flatten" (divide by the paper background, then Otsu),
-            "sauvola" (local) or "otsu" (global); see the module's doc.
-        denoise_px: Gaussian denoising before the threshold, in pixels (0: none).
-        background_px: window of the paper background ("flatten") or of the local threshold ("sauvola"), in
-            pixels; it must exceed about three stroke widths. None: a tenth of the shorter side, >= 31.
-        work_scale: threshold and skeletonise on the image averaged over work_scale x work_scale blocks (an
-            integer >= 1), then centre the path at full resolution; None: about WORK_PIXELS pixels, finer
-            where the stroke would be under MIN_WORK_WIDTH_PX wide.
-        progress: show a progress bar on stderr while tracing; None: for images over PROGRESS_PIXELS.
-        return_info: also return a dict: traced_length_px (the traced centreline's length in pixels),
-            traced_length (times px_to_m), n_points, stroke_width_px (median width across the stroke),
-            threshold (the method used: flatten, sauvola, otsu or fixed), threshold_level (the level; for
-            flatten relative to the paper, for sauvola its median), specks_ignored, end_extension_px
-            (how far each end was moved beyond the skeleton's, clamp end first), clamp_px (the clamp, the
-            first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m, the frame of the
-            points), clamp_source ("fixture": where the rod leaves the fixture in view; "stroke end": the
-            centre of the stroke's round end), work_scale, px_to_m and image_shape.
-
-    Raises ValueError for an unreadable file, an image too small to hold a stroke, an image with no curve
-    (uniform, or no dark minority), several disconnected strokes, a closed stroke without free ends, or a
-    stroke too short to trace.
-    """
-    from scipy.ndimage import binary_closing, gaussian_filter
-    from scipy.ndimage import label as label_holes
-    from scipy.sparse.csgraph import dijkstra
-    from skimage.measure import label
-    from skimage.morphology import skeletonize
-    from tqdm import tqdm
-
-    if not (np.isfinite(px_to_m) and px_to_m > 0):
-        raise ValueError(f"px_to_m must be a finite number > 0, got {px_to_m!r}")
+def _check_args(px_to_m, n_points, threshold, method, work_scale, clamp):
+    """ValueError for a bad argument of `trace_image`; the clamp pixel as a (2,) array, or None."""
+    if isinstance(px_to_m, str) or not (np.isfinite(px_to_m) and px_to_m > 0):
+        raise ValueError(f"px_to_m must be a finite number > 0 or 'auto' (with a marker), got {px_to_m!r}")
     if n_points < 5:
         raise ValueError(f"n_points must be >= 5, got {n_points!r}")
     if threshold is None and method not in METHODS:
@@ -391,98 +413,216 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
     if work_scale is not None and (isinstance(work_scale, bool) or not isinstance(work_scale, (int, np.integer))
                                    or work_scale < 1):
         raise ValueError(f"work_scale must be None or an integer >= 1, got {work_scale!r}")
+    if clamp is None:
+        return None
+    cl = np.asarray(clamp, dtype=np.float64)
+    if cl.shape != (2,) or not np.isfinite(cl).all():
+        raise ValueError(f"clamp must be None or a pixel (row, col), got {clamp!r}")
+    return cl
+
+
+def _rectified(image, marker, clamp):
+    """(the photo rectified onto the rod's plane (uint8 grey), px_to_m, the clamp pixel there or None, the
+    marker's report) for px_to_m="auto" (rodnet.targets.marker)."""
+    from .marker import check_marker, rectify
+
+    marker = check_marker(marker)
+    grey = _grey_u8(image)
+    if grey is None:
+        grey = np.round(255.0 * _grey(image)).astype(np.uint8)
+    flat, px_to_m, report = rectify(grey, marker)
     if clamp is not None:
-        cl = np.asarray(clamp, dtype=np.float64)
-        if cl.shape != (2,) or not np.isfinite(cl).all():
-            raise ValueError(f"clamp must be None or a pixel (row, col), got {clamp!r}")
+        q = np.asarray(report["homography"]) @ np.array((clamp[1], clamp[0], 1.0))
+        clamp = np.array((q[1] / q[2], q[0] / q[2]))
+    return flat, px_to_m, clamp, report
+
+
+def _read_grey(image):
+    """(grey (H, W), unit): uint8 (unit 1/255) for a large 8-bit image, else float; checks its size and contrast."""
     pixels = _pixels_of(image)
-    shown = pixels > PROGRESS_PIXELS if progress is None else bool(progress)
-    bar = tqdm(total=6, desc="trace: read", unit="step", disable=not shown, leave=False)
     img = _grey_u8(image) if pixels > WORK_PIXELS else None
     if img is None:
         img = _grey(image, np.float32 if pixels > WORK_PIXELS else np.float64)
     unit = 1.0 / 255.0 if img.dtype == np.uint8 else 1.0
-    del image
     rows, cols = img.shape
-    bar.update(1)
     if min(rows, cols) < MIN_SIDE_PX:
         raise ValueError(f"image too small to hold a stroke: {rows} x {cols} px (each side needs at least "
                          f"{MIN_SIDE_PX} px, and the stroke a light margin around it)")
     if float(img.max() - img.min()) * unit < 0.05:
         raise ValueError("image has no curve: its grey levels are uniform")
-    f = int(work_scale) if work_scale is not None else max(1, int(math.sqrt(rows * cols / WORK_PIXELS)))
-    f = max(1, min(f, min(rows, cols) // MIN_SIDE_PX))
+    return img, unit
+
+
+def _reduced(img: np.ndarray, unit: float, f: int, denoise_px: float) -> np.ndarray:
+    """Step 1: the grey image averaged over f x f blocks (float, [0, 1]) and denoised."""
+    from scipy.ndimage import gaussian_filter
+
+    rows, cols = img.shape
+    if f == 1:
+        g = img * unit if unit != 1.0 else img
+    elif img.dtype == np.uint8:  # Pillow's box reduction, in C; the same blocks as _block_mean
+        from PIL import Image
+
+        g = np.asarray(Image.fromarray(img).reduce(f), dtype=np.float64)[:rows // f, :cols // f] * unit
+    else:
+        g = _block_mean(img, f)
+    blur = denoise_px / f
+    return gaussian_filter(g, blur, mode="reflect") if blur >= 0.25 else g
+
+
+def _dark_mask(g: np.ndarray, method: str, threshold, background_px):
+    """Step 2 and the closing of step 3: (field, level, method used, background, mask of the dark pixels)."""
+    from scipy.ndimage import binary_closing
+
+    field, level, used, background = _field(g, method, threshold, background_px)
+    mask = field < level
+    dark = float(mask.mean())
+    if dark > 0.5:
+        raise ValueError(f"image has no dark curve on light paper: {dark:.0%} of it is below the threshold "
+                         f"({used}); is it light ink on dark paper, or is `threshold` too high?")
+    mask = binary_closing(mask, structure=np.ones((3, 3), bool), border_value=0)
+    return field, level, used, background, mask
+
+
+def _the_stroke(mask: np.ndarray, field: np.ndarray, used: str, min_area_fraction: float, f: int, clamp=None):
+    """Step 3: (the stroke's mask, number of specks ignored, the other dark objects ignored) from the connected
+    dark components. Of several comparable ones (a ruler, a stand, clutter in view) the stroke is the one at
+    `clamp` (a full-resolution pixel), else the only one that leaves a fixture (`_candidates`)."""
+    from skimage.measure import label
+
+    labels = label(mask, connectivity=2)
+    areas = np.bincount(labels.ravel())[1:]
+    if areas.size == 0 or areas.max() < 5:
+        raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
+                         f"the {used} threshold)")
+    strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
+    others = []
+    if strokes.size > 1:
+        found = _candidates(labels, strokes, f)
+        if clamp is not None:
+            near = [float(np.min(np.linalg.norm(np.argwhere(labels == k) * f + 0.5 * (f - 1) - clamp, axis=1)))
+                    for k in strokes]
+            pick = int(np.argmin(near))
+        else:
+            leaving = [i for i, o in enumerate(found) if o["kind"] == "stroke leaving a fixture"]
+            if len(leaving) != 1:
+                listed = "; ".join(f"{o['kind']} of {o['area_px']} px in rows {o['box_px'][0]}-{o['box_px'][2]}, "
+                                   f"columns {o['box_px'][1]}-{o['box_px'][3]}" for o in found[:6])
+                raise ValueError(f"image has {strokes.size} disconnected strokes and {len(leaving) or 'none'} of "
+                                 f"them leaves a fixture ({listed}): give the clamp's pixel (target.clamp=[row, "
+                                 f"col]) to say which is the rod, crop the image, join a broken stroke, or raise "
+                                 f"min_area_fraction ({min_area_fraction})")
+            pick = leaving[0]
+        others = [o for i, o in enumerate(found) if i != pick]
+        strokes = strokes[pick:pick + 1]
+    stroke = labels == strokes[0]
+    paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
+    if not ink < 0.85 * paper:
+        raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
+                         f"{1 - ink / paper:.0%} darker than the paper")
+    return _filled(stroke), int(areas.size - strokes.size - len(others)), others
+
+
+def _candidates(labels: np.ndarray, strokes: np.ndarray, f: int) -> list[dict]:
+    """What each of several comparable dark components is: kind ("stroke leaving a fixture", "stroke": a
+    path several widths long with free ends, "blob": anything else, such as a coin or a closed outline),
+    area_px, box_px (row0, col0, row1, col1) and length_px, all in full-resolution pixels. Each is
+    skeletonised in its own box, and a fixture is what `_fixture` finds at one end of its longest path."""
+    from scipy.ndimage import distance_transform_edt, find_objects
+
+    out = []
+    boxes = find_objects(labels)
+    for k in strokes:
+        box = boxes[k - 1]
+        r0, c0 = max(box[0].start - 2, 0), max(box[1].start - 2, 0)
+        crop = _filled(labels[r0:box[0].stop + 2, c0:box[1].stop + 2] == k)
+        kind, length = "blob", 0.0
+        try:
+            path = _longest_path(crop, f)
+        except ValueError:  # a dot or a closed loop: no stroke
+            path = None
+        if path is not None:
+            length = float(chord_length(path)[-1]) if len(path) > 1 else 0.0
+            ii = np.round(path).astype(int)
+            hw = float(np.median(distance_transform_edt(crop)[ii[:, 0], ii[:, 1]]))
+            if length >= 4.0 * max(hw, 1.0):
+                fixture, _ = _fixture(crop, path, hw)
+                kind = "stroke leaving a fixture" if fixture[0] != fixture[1] else "stroke"
+        out.append({"kind": kind, "area_px": int(crop.sum()) * f * f,
+                    "box_px": [int(r0 + 2) * f, int(c0 + 2) * f, int(box[0].stop) * f, int(box[1].stop) * f],
+                    "length_px": round(length * f, 1)})
+    return out
+
+
+def _filled(stroke: np.ndarray) -> np.ndarray:
+    """The stroke with its small holes filled: a hole that noise leaves would make a loop in the skeleton."""
+    from scipy.ndimage import label
+
+    hole = max(32, stroke.size // 1000)
+    holes, _ = label(~stroke)  # 4-connected background pieces
+    hole_areas = np.bincount(holes.ravel())
+    edge = np.unique(np.concatenate((holes[0], holes[-1], holes[:, 0], holes[:, -1])))
+    small = hole_areas <= hole
+    small[0], small[edge] = False, False
+    return stroke | small[holes]
+
+
+def _longest_path(stroke: np.ndarray, f: int) -> np.ndarray:
+    """Step 4: the skeleton's longest geodesic path between two free ends, (n, 2) working pixels (row, col)."""
+    from scipy.sparse.csgraph import dijkstra
+    from skimage.morphology import skeletonize
+
+    graph, rc = _pixel_graph(skeletonize(stroke))
+    ends = np.flatnonzero(np.diff(graph.indptr) == 1)
+    if ends.size < 2:
+        if rc.shape[0] <= 2:
+            raise ValueError(f"the dark mark is a dot ({int(stroke.sum()) * f * f} px), not a stroke")
+        raise ValueError("the stroke has no free ends (a closed loop); cannot tell where the clamp is")
+    far = dijkstra(graph, indices=ends[0])
+    a = ends[np.argmax(np.where(np.isfinite(far[ends]), far[ends], -1))]
+    dist, pred = dijkstra(graph, indices=a, return_predecessors=True)
+    b = ends[np.argmax(np.where(np.isfinite(dist[ends]), dist[ends], -1))]
+    order = [b]
+    while order[-1] != a:
+        order.append(pred[order[-1]])
+    return rc[np.array(order[::-1])]
+
+
+class _Work:
+    """Steps 1-4 on the working image, 1/f of the full one: its field (c < 0 on the curve), threshold, stroke
+    mask, skeleton path (working pixels) and the stroke's half-width there."""
+
+    def __init__(self, f, c, level, used, background, stroke, specks, others, path_rc, hw):
+        self.f, self.c, self.level, self.used, self.background = f, c, level, used, background
+        self.stroke, self.specks, self.others, self.path_rc, self.hw = stroke, specks, others, path_rc, hw
+
+
+def _working_image(img, unit, f, fixed_scale, method, threshold, background_px, denoise_px, min_area_fraction,
+                   clamp, bar) -> _Work:
+    """Steps 1-4 at 1/f, on a finer working image where the stroke is under MIN_WORK_WIDTH_PX wide at f."""
     while True:
         bar.set_description(f"trace: threshold at 1/{f}" if f > 1 else "trace: threshold")
-        if f == 1:
-            g = img * unit if unit != 1.0 else img
-        elif img.dtype == np.uint8:  # Pillow's box reduction, in C; the same blocks as _block_mean
-            from PIL import Image
-
-            g = np.asarray(Image.fromarray(img).reduce(f), dtype=np.float64)[:rows // f, :cols // f] * unit
-        else:
-            g = _block_mean(img, f)
-        blur = denoise_px / f
-        g = gaussian_filter(g, blur, mode="reflect") if blur >= 0.25 else g
-        field, level, used, background = _field(g, method, threshold, None if background_px is None
-                                                else background_px / f)
-        c = field - level  # < 0 on the curve
-        mask = c < 0
-        dark = float(mask.mean())
-        if dark > 0.5:
-            raise ValueError(f"image has no dark curve on light paper: {dark:.0%} of it is below the threshold "
-                             f"({used}); is it light ink on dark paper, or is `threshold` too high?")
-        mask = binary_closing(mask, structure=np.ones((3, 3), bool), border_value=0)
-        labels = label(mask, connectivity=2)
-        areas = np.bincount(labels.ravel())[1:]
-        if areas.size == 0 or areas.max() < 5:
-            raise ValueError(f"image has no dark curve on light paper (no dark mark larger than a few pixels at "
-                             f"the {used} threshold)")
-        strokes = np.flatnonzero(areas >= min_area_fraction * areas.max()) + 1
-        if strokes.size > 1:
-            raise ValueError(f"image has {strokes.size} disconnected strokes; expected one (areas "
-                             f"{sorted((f * f * areas[strokes - 1]).tolist(), reverse=True)[:5]} px): crop the "
-                             f"image to one stroke, join a broken stroke, or raise min_area_fraction "
-                             f"({min_area_fraction})")
-        stroke = labels == strokes[0]
-        paper, ink = float(np.median(field[~mask])), float(np.median(field[stroke]))
-        if not ink < 0.85 * paper:
-            raise ValueError(f"image has no dark curve on light paper: its darkest mark is only "
-                             f"{1 - ink / paper:.0%} darker than the paper")
-        hole = max(32, stroke.size // 1000)
-        holes, _ = label_holes(~stroke)  # 4-connected background pieces; noise holes would make skeleton loops
-        hole_areas = np.bincount(holes.ravel())
-        edge = np.unique(np.concatenate((holes[0], holes[-1], holes[:, 0], holes[:, -1])))
-        small = hole_areas <= hole
-        small[0], small[edge] = False, False
-        stroke = stroke | small[holes]
+        g = _reduced(img, unit, f, denoise_px)
+        field, level, used, background, mask = _dark_mask(g, method, threshold,
+                                                          None if background_px is None else background_px / f)
+        stroke, specks, others = _the_stroke(mask, field, used, min_area_fraction, f, clamp)
         bar.update(1)
         bar.set_description("trace: skeleton")
-        skel = skeletonize(stroke)
-        graph, rc = _pixel_graph(skel)
-        degree = np.diff(graph.indptr)
-        ends = np.flatnonzero(degree == 1)
-        if ends.size < 2:
-            if rc.shape[0] <= 2:
-                raise ValueError(f"the dark mark is a dot ({int(stroke.sum()) * f * f} px), not a stroke")
-            raise ValueError("the stroke has no free ends (a closed loop); cannot tell where the clamp is")
-        far = dijkstra(graph, indices=ends[0])
-        a = ends[np.argmax(np.where(np.isfinite(far[ends]), far[ends], -1))]
-        dist, pred = dijkstra(graph, indices=a, return_predecessors=True)
-        b = ends[np.argmax(np.where(np.isfinite(dist[ends]), dist[ends], -1))]
-        order = [b]
-        while order[-1] != a:
-            order.append(pred[order[-1]])
-        path_rc = rc[np.array(order[::-1])]
-        work = _Field(c.shape, c=c)
+        path_rc = _longest_path(stroke, f)
+        c = field - level
         at_1px = _at_1px(path_rc)
         at = np.unique(np.linspace(0, len(at_1px) - 1, min(len(at_1px), 41)).round().astype(int))
-        hw_work = float(np.median(_half_widths(work, at_1px, at, 0.5 * min(c.shape))))
-        if f == 1 or work_scale is not None or 2 * hw_work >= MIN_WORK_WIDTH_PX:
-            break
-        f = max(1, int(f * 2 * hw_work / (MIN_WORK_WIDTH_PX + 1)))  # too thin here: a finer working image
-    bar.update(1)
-    fixture, inside = _fixture(stroke, path_rc, hw_work)
+        hw = float(np.median(_half_widths(_Field(c.shape, c=c), at_1px, at, 0.5 * min(c.shape))))
+        if f == 1 or fixed_scale or 2 * hw >= MIN_WORK_WIDTH_PX:
+            return _Work(f, c, level, used, background, stroke, specks, others, path_rc, hw)
+        f = max(1, int(f * 2 * hw / (MIN_WORK_WIDTH_PX + 1)))  # too thin here: a finer working image
+
+
+def _oriented(work: _Work, clamp):
+    """The path from its clamped end (a fixture's, else `clamp`'s or the top-most), with whether it starts in a
+    fixture and the working-path index from which it is outside the fixture's junction."""
+    path_rc, f = work.path_rc, work.f
+    fixture, inside = _fixture(work.stroke, path_rc, work.hw)
     if clamp is None:
         if fixture[0] != fixture[1]:
             start_first = fixture[0]
@@ -490,59 +630,149 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
             start_first = (path_rc[0, 0], path_rc[0, 1]) <= (path_rc[-1, 0], path_rc[-1, 1])
     else:
         ends_full = path_rc[[0, -1]] * f + 0.5 * (f - 1)
-        start_first = np.linalg.norm(ends_full[0] - cl) <= np.linalg.norm(ends_full[1] - cl)
+        start_first = np.linalg.norm(ends_full[0] - clamp) <= np.linalg.norm(ends_full[1] - clamp)
     if not start_first:
         path_rc, fixture, inside = path_rc[::-1], fixture[::-1], inside[::-1]
     in_fixture = fixture[0]
-    k_work = inside[0] + int(np.ceil(2 * hw_work + 2)) if in_fixture else 0  # outside the junction from here
+    k_work = inside[0] + int(np.ceil(2 * work.hw + 2)) if in_fixture else 0  # outside the junction from here
     if in_fixture and k_work >= len(path_rc) - 4:
         in_fixture, k_work = False, 0
-    out_px = path_rc[k_work] * f + 0.5 * (f - 1)
+    return path_rc, in_fixture, k_work
+
+
+def _full_field(work: _Work, img: np.ndarray):
+    """(c at full resolution (a `_Field`), the longest ray worth casting across the stroke there)."""
+    rows, cols = img.shape
+    f = work.f
+    if f == 1:
+        return _Field(work.c.shape, c=work.c), 0.5 * min(rows, cols)
+    level = work.level if isinstance(work.level, np.ndarray) else float(work.level)
+    full = _Field((rows, cols), grey=img, f=f, background=work.background, level=level)
+    return full, min(0.5 * min(rows, cols), 8.0 * work.hw * f + 4.0 * f + 16.0)
+
+
+def _clamp_end(full, path: np.ndarray, out_px: np.ndarray, hw: float, f: int, t_max: float, ends: str):
+    """Step 5 at the clamped end, path[0]: cut where the rod leaves the fixture (out_px: a full-resolution pixel
+    outside it; None: no fixture) or else rebuilt as a free end. Returns (path, extension, clamp source, cap)."""
+    if out_px is not None:
+        k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
+        found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
+        if found is not None:
+            head, first = found
+            ext = float(chord_length(head)[-1] - chord_length(path[:first + 1])[-1])
+            return np.concatenate((head[:-1], path[first:])), ext, "fixture", "fixture"
+    rebuilt, ext, cap = _rebuild_end(full, path[::-1], hw, t_max, ends)
+    return rebuilt[::-1], ext, "stroke end", cap
+
+
+def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, threshold: float | None = None,
+                smooth_px: float = 2.5, min_area_fraction: float = 0.05, method: str = "flatten",
+                denoise_px: float = 1.0, background_px: float | None = None, work_scale: int | None = None,
+                progress: bool | None = None, ends: str = "auto", marker=None, return_info: bool = False):
+    """Trace the single dark stroke in `image`; returns (n_points, 2) float64 points from the clamped end.
+
+    Args:
+        image: a file path, or an array (H, W) grey or (H, W, 3|4) colour.
+        px_to_m: metres (or any unit) per pixel; the points are pixels times px_to_m. "auto": metres, read from
+            the printed `marker` in view, whose homography also undoes the camera's tilt: the photo is traced
+            rectified onto the rod's plane (rodnet.targets.marker; needs the `photo` extra, OpenCV).
+        clamp: which end of the stroke is clamped: None for the end in a fixture when one is in view (a dark
+            block at one end), else the top-most end (ties: the left-most); or a pixel (row, col): the end
+            nearest to it, of the dark object nearest to it when there are several.
+        n_points: points in the returned polyline, uniform in chord length.
+        threshold: grey level in [0, 1] below which a pixel is curve (on the denoised grey image); None for
+            `method`'s.
+        smooth_px: Gaussian smoothing along the traced path, in pixels (0: none).
+        min_area_fraction: dark components smaller than this fraction of the largest are specks, ignored;
+            of larger ones, the one at `clamp` or else the one leaving a fixture is the stroke, and the others
+            are ignored and named (objects_ignored); with neither, several are refused.
+        method: the threshold without `threshold`: "flatten" (divide by the paper background, then Otsu),
+            "sauvola" (local) or "otsu" (global); see the module's doc.
+        denoise_px: Gaussian denoising before the threshold, in pixels (0: none).
+        background_px: window of the paper background ("flatten") or of the local threshold ("sauvola"), in
+            pixels; it must exceed about three stroke widths. None: a tenth of the shorter side, >= 31.
+        work_scale: threshold and skeletonise on the image averaged over work_scale x work_scale blocks (an
+            integer >= 1), then centre the path at full resolution; None: about WORK_PIXELS pixels, finer
+            where the stroke would be under MIN_WORK_WIDTH_PX wide.
+        progress: show a progress bar on stderr while tracing; None: for images over PROGRESS_PIXELS.
+        ends: the stroke's free ends: "flat" (a rod cut square: the centreline ends at the end face), "round" (a
+            pen's cap: it ends at the cap's centre) or "auto" (told apart by the cap's shape, `_cap_is_round`;
+            reliable from about 8 px across).
+        marker: with px_to_m="auto", {kind: "checkerboard" | "aruco", size_mm: a square's side or the ArUco
+            marker's, pattern: the checkerboard's inner corners [columns, rows]}; it must lie in the rod's
+            plane. `clamp` is then a pixel of the photo.
+        return_info: also return a dict: traced_length_px (the traced centreline's length in pixels),
+            traced_length (times px_to_m), n_points, stroke_width_px (median width across the stroke),
+            threshold (the method used: flatten, sauvola, otsu or fixed), threshold_level (the level; for
+            flatten relative to the paper, for sauvola its median), specks_ignored, objects_ignored (the other
+            dark objects: kind "stroke", "stroke leaving a fixture" or "blob", area_px, box_px (row0, col0,
+            row1, col1) and length_px of its skeleton's longest path), end_extension_px
+            (how far each end was moved beyond the skeleton's, clamp end first), end_caps (each end, clamp
+            end first: "flat", "round", "border" where the stroke runs off the image, or "fixture"), clamp_px
+            (the clamp, the first traced point, as a pixel (row, col)), clamp (the same as x, y times px_to_m,
+            the frame of the points), clamp_source ("fixture": where the rod leaves the fixture in view;
+            "stroke end": the end of the stroke, its flat face or its round cap's centre), work_scale,
+            px_to_m and image_shape; with a marker, marker (`rodnet.targets.marker.rectify`'s report) and
+            clamp_px_photo (the clamp in the photo's pixels; the other *_px figures are the rectified image's).
+
+    Raises ValueError for an unreadable file, an image too small to hold a stroke, an image with no curve
+    (uniform, or no dark minority), several disconnected strokes none of which is at `clamp` or alone leaves a
+    fixture, a closed stroke without free ends, or a
+    stroke too short to trace.
+    """
+    from tqdm import tqdm
+
+    report = None
+    if marker is not None and hasattr(marker, "values") and all(v is None for v in marker.values()):
+        marker = None  # the config's empty marker node
+    if isinstance(px_to_m, str) and px_to_m == "auto":
+        _check_args(1.0, n_points, threshold, method, work_scale, clamp)
+        image, px_to_m, clamp, report = _rectified(image, marker, clamp)
+    elif marker is not None:
+        raise ValueError(f"marker is read with px_to_m='auto' only, got px_to_m={px_to_m!r}")
+    cl = _check_args(px_to_m, n_points, threshold, method, work_scale, clamp)
+    if ends not in ENDS:
+        raise ValueError(f"ends must be one of {ENDS}, got {ends!r}")
+    shown = _pixels_of(image) > PROGRESS_PIXELS if progress is None else bool(progress)
+    bar = tqdm(total=6, desc="trace: read", unit="step", disable=not shown, leave=False)
+    img, unit = _read_grey(image)
+    del image
+    rows, cols = img.shape
+    bar.update(1)
+    f = int(work_scale) if work_scale is not None else max(1, int(math.sqrt(rows * cols / WORK_PIXELS)))
+    f = max(1, min(f, min(rows, cols) // MIN_SIDE_PX))
+    work = _working_image(img, unit, f, work_scale is not None, method, threshold, background_px, denoise_px,
+                          min_area_fraction, cl, bar)
+    f = work.f
+    bar.update(1)
+    path_rc, in_fixture, k_work = _oriented(work, cl)
+    out_px = path_rc[k_work] * f + 0.5 * (f - 1) if in_fixture else None
     path = path_rc * f + 0.5 * (f - 1)  # working pixel centres in full-resolution pixels
     skeleton_px = float(chord_length(path)[-1])
-    if f == 1:
-        full = work
-        t_max = 0.5 * min(rows, cols)
-    else:
-        full = _Field((rows, cols), grey=img, f=f, background=background,
-                      level=level if isinstance(level, np.ndarray) else float(level))
-        t_max = min(0.5 * min(rows, cols), 8.0 * hw_work * f + 4.0 * f + 16.0)
+    full, t_max = _full_field(work, img)
     bar.set_description("trace: centreline")
     path = _at_1px(path)
-    if f > 1 or in_fixture:  # a skeleton bends towards a fixture's medial axis: centred, it runs straight on
-        path = _centre(full, path, hw_work * f, f)
+    # Centred between the stroke's edges at every scale: the skeleton alone is a pixel staircase up to half a
+    # pixel off the centre (more where it bends towards a fixture's medial axis), and an end extended along a
+    # tangent taken there swings by it (1.5 px at the end of a 12 px stroke at f = 1; 0.3 px centred).
+    path = _centre(full, path, work.hw * f, f)
     path = _smooth(path, smooth_px)
     bar.update(1)
     stations = np.unique(np.linspace(0, len(path) - 1, min(len(path), 41)).round().astype(int))
     hw = float(np.median(_half_widths(full, path, stations, t_max)))
     if skeleton_px < max(4.0, 2.0 * hw):
-        r, cc = np.nonzero(stroke)
-        raise ValueError(f"the dark mark is too short to trace: it covers {int(stroke.sum()) * f * f} px in a "
+        r, cc = np.nonzero(work.stroke)
+        raise ValueError(f"the dark mark is too short to trace: it covers {int(work.stroke.sum()) * f * f} px in a "
                          f"{(np.ptp(r) + 1) * f} x {(np.ptp(cc) + 1) * f} px box, so its centreline "
                          f"({skeleton_px:.1f} px) is no longer than the stroke is wide ({2 * hw:.1f} px); a stroke "
                          f"must be several widths long")
     bar.set_description("trace: ends")
-    path, ext_end, _ = _rebuild_end(full, path, hw, t_max)
-    source = "stroke end"
-    if in_fixture:
-        k_out = int(np.argmin(np.linalg.norm(path - out_px, axis=1)))
-        found = _clamp_at_fixture(full, path, k_out, hw, reach=float(k_out) + 4.0 * hw + 4.0 * f + 8.0)
-        if found is not None:
-            point, t = found
-            steps = np.arange(1.0, t, 1.0)
-            u = _unit(path[k_out] - point)
-            head = np.concatenate((point[None], point + steps[:, None] * u))
-            ext_start = float(t - chord_length(path[:k_out + 1])[-1])
-            path = np.concatenate((head, path[k_out:]))
-            source = "fixture"
-    if source != "fixture":
-        path, ext_start, _ = _rebuild_end(full, path[::-1], hw, t_max)
-        path = path[::-1]
+    path, ext_end, cap_end = _rebuild_end(full, path, hw, t_max, ends)
+    path, ext_start, source, cap_start = _clamp_end(full, path, out_px, hw, f, t_max, ends)
     bar.update(1)
     bar.close()
     length_px = float(chord_length(path)[-1])
-    xy = np.column_stack((path[:, 1], -path[:, 0])) * px_to_m
-    points = resample_uniform(xy, n_points)
+    points = resample_uniform(np.column_stack((path[:, 1], -path[:, 0])) * px_to_m, n_points)
     if not return_info:
         return points
     info = {
@@ -550,10 +780,12 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "traced_length": length_px * float(px_to_m),
         "n_points": int(n_points),
         "stroke_width_px": 2.0 * hw,
-        "threshold": used,
-        "threshold_level": float(np.median(level)),
-        "specks_ignored": int(areas.size - 1),
+        "threshold": work.used,
+        "threshold_level": float(np.median(work.level)),
+        "specks_ignored": work.specks,
+        "objects_ignored": work.others,
         "end_extension_px": [ext_start, ext_end],
+        "end_caps": [cap_start, cap_end],
         "clamp_px": [float(path[0, 0]), float(path[0, 1])],
         "clamp": [float(points[0, 0]), float(points[0, 1])],
         "clamp_source": source,
@@ -561,4 +793,7 @@ def trace_image(image, px_to_m: float = 1.0, clamp=None, n_points: int = 101, th
         "px_to_m": float(px_to_m),
         "image_shape": [int(rows), int(cols)],
     }
+    if report is not None:
+        q = np.linalg.solve(np.asarray(report["homography"]), np.array((path[0, 1], path[0, 0], 1.0)))
+        info.update(marker=report, clamp_px_photo=[float(q[1] / q[2]), float(q[0] / q[2])])
     return points, info
