@@ -21,7 +21,7 @@ from ..gradients import GRADIENTS
 from ..scene import Gravity
 from ..surrogates import SURROGATES
 from ..targets.base import Target
-from ..targets.curvefit import fit_target, fit_targets, fit_thetas
+from ..targets.curvefit import fit_target, fit_targets, fit_thetas, in_order
 from ..targets.fit import fit_theta_tangent, fit_theta_tangents
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
 
@@ -204,8 +204,9 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
         if target.sigma is None:
             sigma_estimated = curve_fit.sigma
             note(f"sigma estimated from the fit residuals: {sigma_estimated:.3g}")
-        if placement == "project":
-            updates.update(s=np.minimum(np.maximum.accumulate(curve_fit.stations), curve_fit.length))
+        if placement == "project":  # the feet in the points' order (`in_order`: a jumped foot held every later one)
+            stations = in_order(curve_fit.stations / curve_fit.length) * curve_fit.length
+            updates.update(s=np.minimum(np.maximum.accumulate(stations), curve_fit.length))
         target = replace(target, **updates)
     length = float(target.length)
     if point_sigma is None:

@@ -342,6 +342,35 @@ def _project(basis, grid: _Grid, g, coef, length, points, u, steps: int = 3):
     return u
 
 
+OUT_OF_ORDER = 3.0  # a foot this many point spacings from its neighbours' running median is on another stretch
+
+
+def in_order(u: np.ndarray, half_window: int = 3) -> np.ndarray:
+    """Stations u (n,) of ordered points with every foot that jumped to another stretch of the curve put back
+    between its neighbours (linear interpolation of the feet kept).
+
+    Why: where a curve passes close to itself (a curled tip at sigma = 0.003 and 100 points), a noisy point's
+    nearest foot can lie on the other stretch, a few tenths of the length away; its distance is small, but a
+    rod measured in order has its points in order along it. A design that starts from such feet cannot move
+    them back (its Newton steps are local) and stalls far above the noise level with every point after the
+    jump held at it (docs/results/noisiest.md). A foot is out of order when it is more than OUT_OF_ORDER mean
+    spacings from the running median of its 2 half_window + 1 neighbours."""
+    u = np.asarray(u, dtype=np.float64)
+    n = len(u)
+    if n < 2 * half_window + 2:
+        return u
+    pad = np.pad(u, half_window, mode="edge")
+    med = np.median(np.lib.stride_tricks.sliding_window_view(pad, 2 * half_window + 1), axis=1)
+    spacing = (float(u.max()) - float(u.min())) / (n - 1)
+    bad = np.abs(u - med) > OUT_OF_ORDER * max(spacing, 1e-300)
+    if not bad.any() or bad.all():
+        return u
+    idx = np.arange(n)
+    out = u.copy()
+    out[bad] = np.interp(idx[bad], idx[~bad], u[~bad])
+    return out
+
+
 def default_knots(n_points: int) -> int:
     """Uniform knot intervals for n points: dense enough for a near-corner, never more than half the points."""
     return int(min(120, max(8, n_points // 2)))
@@ -457,9 +486,12 @@ def fit_curve(points, s=None, length: float | None = None, theta0: float | None 
             "bspline", default_knots(n) if knots is None else int(knots))
         if n > 400:  # dense points: one start, from a running mean (below)
             return _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin)
+        # the basis is the user's when given; else the P-spline competes with short Legendre series (`_best_fit`)
+        keys = [key] if knots is not None or degree is not None else [key, *(
+            ("legendre", d) for d in PROJECTED_DEGREES if d < n // 3)]
         polyline = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum() + np.linalg.norm(pts[0]))
-        return _better_start(*(_fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol,
-                                              free_origin, start) for start in PROJECTED_STARTS), polyline)
+        return _best_fit([_fit_projected(pts, s, length, theta0, sigma, rule, k, max_iter, panels, tol,
+                                         free_origin, start) for k in keys for start in PROJECTED_STARTS], polyline)
     if s is None or length is None:
         raise ValueError("placement='fixed' needs the points' arc lengths s and the rod length")
     s = np.asarray(s, dtype=np.float64)
@@ -728,34 +760,38 @@ def _fit_fixed(pts, s, big_l, theta0, sigma, rule, key, max_iter, panels, tol, f
 PROJECTED_STARTS = ("segments", "smooth")
 SAME_SIGMA = 1.15  # two fits whose sigma estimates are within this factor explain the points equally well
 LONGER_THAN_POLYLINE = 0.02  # a fitted length past the points' polyline by more than this fraction loops
+PROJECTED_DEGREES = (8, 12)  # the Legendre series that compete with the P-spline in a projected fit (`_best_fit`)
 
 
-def _better_start(a: CurveFit, b: CurveFit, polyline: float) -> CurveFit:
-    """Of two projected fits from different starts, the one that explains the points (the lower sigma) unless
-    both do about equally well (within SAME_SIGMA): then the shorter curve. A curve longer than the points'
-    own polyline (which noise only lengthens; `polyline`, plus LONGER_THAN_POLYLINE) loops between points that
-    are close together, and loses to one that does not.
+def _best_fit(fits: list[CurveFit], polyline: float) -> CurveFit:
+    """Of projected fits from different starts and bases, the one that explains the points (the lowest sigma)
+    unless several do about equally well (within SAME_SIGMA of the lowest): then the shortest curve. A curve
+    longer than the points' own polyline (which noise only lengthens; `polyline`, plus LONGER_THAN_POLYLINE)
+    loops between points that are close together, and loses to any that does not.
 
     Why two starts: with noise a good fraction of the point spacing (sigma = 0.003 at 100 points) the
     polyline's segment angles are noisy by ~ sigma sqrt(2) / h, and Gauss-Newton from them can settle in a
     curve with a small spurious loop (its feet jump along the loop; the length comes out ~15 % long); the
     angles of a smooth curve through the points (`smooth_tangent_angles`) avoid that but now and then cut a
-    tight bend and stall far from the points. Why the shorter of two equal fits: a loop that the points do not
-    ask for adds length while it lowers sigma a little by fitting noise."""
-    plausible = [f for f in (a, b) if f.length <= (1.0 + LONGER_THAN_POLYLINE) * polyline]
-    if len(plausible) == 1:
-        return plausible[0]
-    lo, hi = sorted((a, b), key=lambda f: f.sigma)
-    if hi.sigma <= SAME_SIGMA * lo.sigma:
-        return min(a, b, key=lambda f: f.length)
-    return lo
+    tight bend and stall far from the points. Why more than one basis: the P-spline's one smoothing weight is
+    set by the whole curve, and on a curve whose bending grows steeply towards the tip (the paper's random
+    paths at sigma = 0.003, 100 points) the choice smooths the tip away: sigma comes out 1.6-2.6x the noise
+    and the clean points lie 0.5-1σ from the fit, from any start, the true curve's included
+    (docs/results/noisiest.md); a Legendre series of low degree, whose fourth-derivative penalty costs a
+    smooth steep bend little, follows it, and the P-spline keeps the near-corners of handwriting. Why the
+    shortest of equal fits: a loop that the points do not ask for adds length while it lowers sigma a little
+    by fitting noise."""
+    plausible = [f for f in fits if f.length <= (1.0 + LONGER_THAN_POLYLINE) * polyline] or fits
+    lo = min(f.sigma for f in plausible)
+    return min((f for f in plausible if f.sigma <= SAME_SIGMA * lo), key=lambda f: f.length)
 
 
 def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, tol, free_origin=False,
-                   start: str = "segments") -> CurveFit:
+                   start: str = "segments", ordered: bool = True) -> CurveFit:
     """Placement "project": every point at its foot, normal residuals; the length is fitted when not given,
     the clamp's position Gamma(0) = c when free_origin (the first point then stays at s = 0 with both residual
-    components: the clamp's counterpart of the tip, which pins c along the rod)."""
+    components: the clamp's counterpart of the tip, which pins c along the rod). ordered: every foot kept in
+    the points' order along the curve (`in_order`)."""
     n = len(pts)
     # chord length from the clamp (the first point need not be on it)
     chord = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))) + \
@@ -780,7 +816,7 @@ def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, t
     q_c = pen_c.shape[0]
 
     # start: the penalised spline through the polyline's segment angles (robust GCV on that linear problem), or
-    # through the tangent angles of a smooth curve through the points (`_better_start` says why two)
+    # through the tangent angles of a smooth curve through the points (`_best_fit` says why two)
     seg = np.diff(smooth, axis=0)
     ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
     if theta0 is not None:
@@ -801,6 +837,8 @@ def _fit_projected(pts, s, length, theta0, sigma, rule, key, max_iter, panels, t
         coef, lx, c = unpack(x)
         g, dg = grid.integrate(coef)
         u = _project(basis, grid, g, coef, lx, pts - c, u)
+        if ordered:
+            u = _project(basis, grid, g, coef, lx, pts - c, in_order(u))
         if free_length:
             u[-1] = 1.0
         if free_origin:
