@@ -291,16 +291,16 @@ def test_the_result_says_whose_it_is_and_strict_method_never_returns_a_baseline(
 
 def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch):
     """A clean generated target (noise=none, seed 3) with a first-order test tighter than round-off (gtol 1e-12;
-    the default 1e-6 passes it, at iteration 6): Levenberg-Marquardt stalls (no_decrease) at an RMS residual of
-    about 2e-10, with no noise level to meet. That is the model's own resolution, so the design is converged:
-    by the documented floor EXACT_RMS, and by the re-solve at 2N - 1 alone (docs/design.md §5); without either
-    it would not be."""
+    the default 1e-6 passes it, at iteration 6): Levenberg-Marquardt stalls at an RMS residual of about 2e-10,
+    with no noise level to meet. That is the model's own resolution, so the design is converged: its stall is
+    stationary within it (`stationary`, where it stopped with no_decrease before), by the documented floor
+    EXACT_RMS, and by the re-solve at 2N - 1 alone (docs/design.md §5); without either it would not be."""
     import rodnet.inverse.result as result
 
     cfg = cfg_for("noise=none", "seed=3", "solver.n_nodes=201", "max_iter=100", "tensorboard.enabled=false",
                   "+optimizer.gtol=1e-12")
     m = train(cfg, tmp_path / "a", progress=False)
-    assert m["converged"] and m["stop_reason"] == "no_decrease" and m["e"] < 1e-9, (m["stop_reason"], m["e"])
+    assert m["converged"] and m["stop_reason"] == "stationary" and m["e"] < 1e-9, (m["stop_reason"], m["e"])
     monkeypatch.setattr(result, "EXACT_RMS", 1e-16)  # the re-solve at 2N - 1 alone
     assert train(cfg, tmp_path / "b", progress=False)["converged"]
     monkeypatch.setattr(result, "resolution", lambda prob, st, rows: torch.zeros(rows.numel(), dtype=st.rss.dtype))

@@ -347,7 +347,8 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
                    _scaled_effects(effects, float(lengths[0])), opts, gradient, offset, guess, *quadrature)
     target_rms = torch.tensor([p.target_rms / p.length for p in prep], **kw)
     run = Run(prob, settings, lengths, target_rms, max_iter, loss_threshold, rel_tol, discrepancy, callbacks,
-              [p.target.points for p in prep], notes)
+              [p.target.points for p in prep], notes,
+              sigma=torch.tensor([(p.sigma or 0.0) / p.length for p in prep], **kw))
     for i, p in enumerate(prep):
         info = dict(target=p.target.name, eta=p.eta, sigma=p.sigma, n_points=p.target.n, surrogate=sur_name,
                     optimizer=settings.name, n_parameters=n_params, init=init, gradient=gradient,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import torch
 
+from . import result
 from .problem import Problem
 from .run import Run
 from .schedules import Schedule
@@ -100,6 +101,9 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
             else:
                 cache[rod] = (jac[row], g[row], float(cos[row]), dz[row])
         still = idx[run.active[idx]]
+        for rod in [r for r in still.tolist() if run.stalled(r)]:
+            stationary(prob, run, rod, cache[rod][0], cache[rod][1], it)
+        still = idx[run.active[idx]]
         if still.numel():
             run.check(it, run.cur.state(still, solution=False), rules="stall")
 
@@ -142,6 +146,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
                 pending[pj[sel]] = False
         for row in pending.nonzero().flatten().tolist():
             rod = int(idx[row])
+            stationary(prob, run, rod, cache[rod][0], cache[rod][1], it)
             run.stop([rod], "no_decrease", f"iteration {it}: no step decreased the loss with damping up to "
                                            f"{float(lam[rod]):.3g}; gradient cosine {cache[rod][2]:.2g} > gtol "
                                            f"{settings.gtol:g}, so this is a stall, not a first-order optimum")
@@ -151,6 +156,37 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
             run.emit(done[~run.active[done]])
             linearise(it, done[run.active[done]])
     return it
+
+
+def stationary(prob: Problem, run: Run, rod: int, jac: torch.Tensor, g: torch.Tensor, it: int) -> bool:
+    """Stop `rod`, which has stalled (rel_tol or no_decrease), with "stationary" when its design is a stationary
+    point within the model's resolution: the full Gauss-Newton step of its Jacobian jac (2n, P) and weighted
+    gradient g = J^T W r (P,) would lower the RMS residual by no more than the model's own resolution
+    (`result.resolution`: the forward discretisation error at the points, or EXACT_RMS). Returns whether it did.
+
+    Why: the first-order test asks every Jacobian column's cosine with the residual to be below gtol = 1e-6; a
+    design whose best linearised step can buy less than the solver's own error at the points is as good as the
+    model can tell, whatever the cosines, and stopping there is convergence, reported with its RMS over sigma
+    (docs/design.md §5). A stall with a step still worth more than the resolution is not stationary, and stays
+    a stall (not converged)."""
+    st = run.cur.state(torch.tensor([rod]))
+    w = prob.residual_weights(st.idx).repeat_interleave(2, dim=1)[0]
+    hess = jac.T @ (jac * w[:, None])
+    step = torch.linalg.lstsq(hess, g[:, None], driver="gelsd").solution[:, 0]
+    predicted = float(g @ step)  # the decrease of rss the full Gauss-Newton step predicts
+    rss, rms = float(st.rss[0]), float(run.rms(st)[0])
+    gain = rms * (1.0 - max(1.0 - predicted / max(rss, 1e-300), 0.0) ** 0.5)
+    full = run.cur.state(torch.arange(run.b))
+    floor = float(result.resolution(prob, full, torch.tensor([rod]))[0])  # the one definition (result.py)
+    if gain > floor:
+        return False
+    length = float(run.lengths[rod])
+    sigma = float(run.sigma[rod])
+    versus = f" = {rms / sigma:.3g} x sigma {sigma * length:.3g}" if sigma > 0 else ""
+    run.stop([rod], "stationary", f"stationary within the model's resolution at iteration {it}: the full "
+                                  f"Gauss-Newton step would lower the RMS residual by {gain * length:.2g} <= the "
+                                  f"resolution {floor * length:.2g}; RMS residual {rms * length:.3g}{versus}")
+    return True
 
 
 class AdamMemory:

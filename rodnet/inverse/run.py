@@ -60,14 +60,17 @@ class Run:
     """Verdicts and records of B rods.
 
     lengths: (B,) rod lengths S (physical = unit frame x S); target_rms: (B,) the discrepancy level per
-    residual component in the unit frame (0: none); points: per rod (n_b, 2) numpy in the target's units.
+    residual component in the unit frame (0: none); points: per rod (n_b, 2) numpy in the target's units;
+    sigma: (B,) the noise level per component in the unit frame, given or estimated (0: none; default none).
     """
 
     def __init__(self, prob: Problem, settings, lengths: torch.Tensor, target_rms: torch.Tensor, max_iter: int,
-                 loss_threshold: float, rel_tol: float, discrepancy: float | None, callbacks, points, notes):
+                 loss_threshold: float, rel_tol: float, discrepancy: float | None, callbacks, points, notes,
+                 sigma: torch.Tensor | None = None):
         self.prob, self.settings = prob, settings
         self.b = lengths.numel()
         self.lengths, self.target_rms = lengths, target_rms
+        self.sigma = torch.zeros_like(target_rms) if sigma is None else sigma
         self.max_iter, self.loss_threshold, self.rel_tol = max_iter, loss_threshold, rel_tol
         self.discrepancy = discrepancy
         self.all_callbacks = list(callbacks)
@@ -211,13 +214,14 @@ class Run:
                 self.stop([rod], "paper_threshold", f"0.5 sum |r|^2 = {0.5 * rss:.3g} < "
                                                     f"{self.settings.half_sse_threshold:g} after {it} iterations "
                                                     "(Algorithm 1)")
-            elif stalls and self._stalled(rod):
+            elif stalls and self.stalled(rod):
                 self.stop([rod], "rel_tol", f"best loss improved by less than rel_tol={self.rel_tol:g} over "
                                             f"{self.settings.patience} iteration(s)")
             elif stalls and it >= self.max_iter:
                 self.stop([rod], "max_iter", f"max_iter={self.max_iter} iterations reached")
 
-    def _stalled(self, rod: int) -> bool:
+    def stalled(self, rod: int) -> bool:
+        """Whether rod's best loss has improved by at most rel_tol over the last `patience` iterations."""
         window = self.settings.patience
         losses = [self.stage_loss[rod], *self.history[rod]["loss"][self.stage_start[rod]:]]
         if self.stage_start[rod] == 0:

@@ -14,9 +14,11 @@ from typing import ClassVar
 # the baseline kappa0 the surrogate is regressed onto first; "random": none, the surrogate's own seeded start
 INITS = ("theory", "direct", "zero", "random")
 PLACEMENTS = ("auto", "fixed", "project")
-# stops that are convergence: the discrepancy level, the user's loss threshold or the paper's, or a first-order
-# optimum (Levenberg-Marquardt's gradient test). A stall (rel_tol, no_decrease, max_iter) is not.
-CONVERGED_STOPS = ("discrepancy", "loss_threshold", "paper_threshold", "first_order")
+# stops that are convergence: the discrepancy level, the user's loss threshold or the paper's, a first-order
+# optimum (Levenberg-Marquardt's gradient test), or a stall at a point that is stationary within the model's
+# resolution (Levenberg-Marquardt's "stationary", docs/design.md §5). A stall (rel_tol, no_decrease, max_iter)
+# that is not stationary is not.
+CONVERGED_STOPS = ("discrepancy", "loss_threshold", "paper_threshold", "first_order", "stationary")
 
 
 SCHEDULES = ("constant", "cosine", "plateau")
