@@ -176,8 +176,7 @@ def stationary(prob: Problem, run: Run, rod: int, jac: torch.Tensor, g: torch.Te
     predicted = float(g @ step)  # the decrease of rss the full Gauss-Newton step predicts
     rss, rms = float(st.rss[0]), float(run.rms(st)[0])
     gain = rms * (1.0 - max(1.0 - predicted / max(rss, 1e-300), 0.0) ** 0.5)
-    full = run.cur.state(torch.arange(run.b))
-    floor = float(result.resolution(prob, full, torch.tensor([rod]))[0])  # the one definition (result.py)
+    floor = float(result.resolution(prob, st, st.idx)[0])  # the one definition (result.py)
     if gain > floor:
         return False
     length = float(run.lengths[rod])

@@ -351,11 +351,14 @@ def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool],
 def resolution(prob: Problem, st: State, rows: torch.Tensor) -> torch.Tensor:
     """(r,) the model's own resolution for the designs of rows (unit frame): EXACT_RMS, or twice the RMS
     difference at the points between the design's solve on N nodes and a re-solve of the same kappa0 on 2N - 1
-    (the forward discretisation error; RK4's error on 2N - 1 nodes is a sixteenth of it), whichever is larger."""
+    (the forward discretisation error; RK4's error on 2N - 1 nodes is a sixteenth of it), whichever is larger.
+    rows: rod indices, each among st.idx (st may hold the whole batch or a few rods)."""
     n = prob.s_nodes.numel()
     fine = 2 * n - 1
-    kappa = st.kappa[rows]
-    sol = take(st.solution, solve_rows(rows, st.q))
+    at = {rod: k for k, rod in enumerate(st.idx.tolist())}
+    pos = torch.tensor([at[rod] for rod in rows.tolist()], dtype=torch.long, device=st.idx.device)
+    kappa = st.kappa[pos]
+    sol = take(st.solution, solve_rows(pos, st.q))
     u = torch.linspace(0.0, 1.0, fine, dtype=kappa.dtype)
     guess = torch.stack([torch.from_numpy(np.interp(u.numpy(), prob.s_nodes.cpu().numpy(), th.cpu().numpy()))
                          for th in sol.theta]).to(kappa)
@@ -363,10 +366,10 @@ def resolution(prob: Problem, st: State, rows: torch.Tensor) -> torch.Tensor:
     with quiet_grid():
         again = solve(GridCurvature(prob.expand(kappa), 1.0), scene, n_nodes=fine,
                       options=replace(prob.options, segments=None), init=guess)
-    stations = st.stations[rows].reshape(rows.numel() * st.q, -1)
+    stations = st.stations[pos].reshape(rows.numel() * st.q, -1)
     curve = hermite_curve(1.0 / (fine - 1), again.x, again.y, again.theta, stations).reshape(rows.numel(), -1, 2)
     w = prob.residual_weights(rows) > 0
-    diff = ((curve - st.curve[rows]).square().sum(-1) * w).sum(1) / (2.0 * w.sum(1))
+    diff = ((curve - st.curve[pos]).square().sum(-1) * w).sum(1) / (2.0 * w.sum(1))
     res = 2.0 * diff.sqrt()
     return torch.where(again.converged.view(rows.numel(), -1).all(1), res.clamp(min=EXACT_RMS),
                        torch.full_like(res, EXACT_RMS))
