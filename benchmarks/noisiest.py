@@ -55,6 +55,47 @@ from rodnet.targets import random_target  # noqa: E402
 
 PAGE = ROOT / "docs" / "results" / "noisiest.md"
 MUST = dict(exit0=29 / 30, sigma=(0.9, 1.15), median_truth=0.4, worst_truth=0.7)
+# What was wrong before (commit 99decd2) and what changed; the figures are that commit's, measured with this
+# script on a copy of its tree (`git archive 99decd2`), so they are text here, not recomputed.
+DIAGNOSIS = """## What was wrong, and what changed
+
+Before (commit 99decd2, `python benchmarks/noisiest.py --seeds 10` on a copy of that commit's tree): 5 of 10
+copies exit 2 (no_decrease 4, rel_tol 1); median σ̂/σ 1.198 (0.885-2.401); median truth 0.410σ, worst 1.709σ.
+Two causes, both in the smooth fit that places the points and estimates σ (`rodnet/targets/curvefit.py`):
+
+1. **Feet on the wrong stretch.** The path's tip curls back past the rod (its bending grows to 75 per unit
+   length). On copy 4 the fit put the feet of points 75-77 at s = 0.88, 0.887, 0.999 while their neighbours sit
+   at 0.76-0.80: each is near some point of the curve, but on the other stretch. The design started from these
+   stations made monotone, so points 78-88 were held at s >= 0.898-0.999; its feet move only by local Newton
+   steps (`project_feet`), so they never came back. The design's RMS residual was 0.0102 against a level of
+   0.0037, while the same written curve lies at an RMS distance of 0.0032 from the points (rodnet.score): its
+   residuals were up to 11σ at points the curve passes within 1σ of. No Levenberg-Marquardt step decreased the
+   loss (gradient cosine 0.19): a stall, and not a stationary one. Now the fit keeps every foot in the points'
+   order (`in_order`: a foot more than 3 spacings from its neighbours' running median is put back between
+   them, then re-projected), and the design starts from ordered feet too.
+2. **The smoothing smooths the tip away.** The P-spline's one smoothing weight (robust GCV) is set by the whole
+   curve; where the bending grows steeply towards the tip it oversmooths the tip: σ̂ = 2.29σ and 2.40σ on
+   copies 5 and 9, with the design then stopping at once at that level, 1.0-1.7σ from the clean curve. It is
+   the selection, not the start: started from the true curve's own angles the P-spline fit still ends at
+   σ̂ = 1.6σ and 1.76σ on two such copies (path 12 copy 1, path 9 copy 9). Now short Legendre series
+   (degrees 8 and 12, fourth-derivative penalty, which costs a smooth steep bend little) compete with the
+   P-spline in every projected fit, from both starts, by the rule that already chose between the starts
+   (`_best_fit`: the lowest σ̂, the shortest of those within 15 % of it, never a curve longer than the points'
+   polyline); the P-spline keeps the near-corners of handwriting.
+
+And one rule in the engine (`rodnet/inverse/optimizers.py`, docs/design.md §5): a Levenberg-Marquardt stall
+(rel_tol, no_decrease) whose full Gauss-Newton step would lower the RMS residual by no more than the model's
+resolution stops as `stationary`, converged, with its RMS residual over σ in the message; a stall that is not
+stationary stays a stall and exits 2. No copy below stops there: 29 meet the discrepancy level, and copy 29's
+stall is not stationary. What is left, copy 29: the feet of points 90-95 jumped as a block of six to the curled
+tip (s = 1.002-1.005 of 1.005, against 0.894 for point 89 and 0.978-1.004 for points 96-99); a block that long
+beside the tip's own points passes `in_order`'s running median of 7, so the design's RMS residual is 0.00571
+against a level of 0.00404, while the curve it wrote lies at an RMS distance of 0.00327 from the points. A rule
+on the order itself (a foot ahead of a later one by more than two spacings) would catch it; not done here.
+
+The paper's released file of its noise figure is not in this repository; this page runs the paper's protocol on
+the generator's path 9 instead. `--points F --clean C` runs any file.
+"""
 
 
 def run_train(points_file: Path, run_dir: Path, eta: float, extra: list[str]) -> int:
@@ -164,7 +205,7 @@ def main(argv=None) -> int:
              "by `rodnet.score` from the deformed_curve.csv that train.py wrote, in the file's coordinates). "
              f"Measured on this project's 2-core CPU, one thread; {what}, η = {args.eta:g}, σ = {args.sigma:g}; "
              f"{time.perf_counter() - t0:.0f} s in all.", "", "## Must hold", "", *summary(rows), "",
-             "## Each copy", "", table(rows), ""]
+             DIAGNOSIS, "## Each copy", "", table(rows), ""]
     text = "\n".join(lines)
     print(text)
     if not args.no_write and not args.points:
