@@ -57,7 +57,8 @@ def test_fit_keeps_the_feet_of_a_curled_tip_in_order_and_estimates_sigma():
 
 
 def test_design_of_the_curled_tip_meets_the_discrepancy_level():
-    """Copy 4 stopped at no_decrease, RMS 0.0102 against a level of 0.0037, before the feet were kept in order."""
+    """Copy 4 stopped at no_decrease, RMS 0.0102 against a level of 0.0037, at commit 99decd2 (before both fixes;
+    either alone lets it through here, so the mechanisms are pinned by the tests above and below)."""
     pts, clean = noisy_copy(4)
     import rodnet
 
