@@ -510,7 +510,8 @@ def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_
 
 
 # -- the verdict -------------------------------------------------------------------------------------------
-def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: float = 0.0) -> dict:
+def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: float = 0.0, b2=None,
+                  twist_ratio=None) -> dict:
     """Will the designed rod really hang in its designed equilibrium? For metrics.json and the summary.
 
     Args:
@@ -518,15 +519,27 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
         scene: the design's `Scene`.
         solution: the `rodnet.Solution` of the designed rod (its theta on N nodes is the equilibrium judged).
         tol, margin: as in `reached_by_loading` and `stability`.
+        b2, twist_ratio: the rod's out-of-plane bending and twisting stiffness over its in-plane one, float or
+            (B,), in place of the scene's. With either given, or a scene that has b2, the out-of-plane modes are
+            checked too (a planar Scene without b2 given one of them: b2 = 1, twist_ratio = 1 / (1 + 0.5)).
 
     Returns:
-        dict(stable, reached_by_loading, min_eigenvalue, loading_distance, morse_index, warning): plain Python
-        values for one rod, lists for B > 1; warning is None when both checks pass, else a sentence that says
-        what fails and what a real rod would do.
+        dict(stable, stable_in_plane, reached_by_loading, min_eigenvalue, min_eigenvalue_space, lowest_mode,
+        loading_distance, morse_index, morse_index_space, warning): plain Python values for one rod, lists for
+        B > 1. min_eigenvalue and morse_index are the in-plane modes' (`stability`), the *_space ones all modes'
+        (docs/physics.md "Rods in space: stability": the out-of-plane ones by `rodnet.stability_space`), and
+        lowest_mode says which family is lowest ("in-plane" | "out-of-plane"); stable is all modes' verdict and
+        stable_in_plane the in-plane one. Without the out-of-plane check the *_space fields and lowest_mode are
+        None and stable is the in-plane verdict. warning is None when every check passes, else a sentence that
+        says what fails and what a real rod would do.
     """
+    from .stability_space import out_of_plane  # the spatial check builds on this module's inputs
+
     kappa0 = solution.kappa0 if kappa0 is None else kappa0
     theta = solution.theta
     st = stability(kappa0, scene, theta, margin=margin)
+    known = b2 is not None or twist_ratio is not None or getattr(scene, "b2", None) is not None
+    side = out_of_plane(theta, scene, margin=margin, b2=b2, twist_ratio=twist_ratio) if known else None
     ld = reached_by_loading(kappa0, scene, theta, tol=tol)
     warnings = []
     for r in range(theta.shape[0]):
@@ -537,6 +550,11 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
             parts.append(f"the designed equilibrium is unstable (lowest second-variation eigenvalue "
                          f"{float(st.min_eigenvalue[r]):.3g} <= {margin:g}, {int(st.morse_index[r])} unstable "
                          "direction(s)): the slightest disturbance moves the rod out of it")
+        if side is not None and not bool(side.stable[r]):
+            parts.append(f"the designed equilibrium is unstable out of its plane (lowest out-of-plane "
+                         f"eigenvalue {float(side.min_eigenvalue[r]):.3g} <= {margin:g}, mostly {side.family[r]}, "
+                         f"{int(side.morse_index[r])} unstable direction(s)): a real rod of this section would "
+                         "fall out of its plane")
         if not bool(ld.reached[r]):
             parts.append(f"loading the rod quasi-statically from eta = 0 ends {float(ld.distance[r]):.3g} away "
                          f"from the designed shape (tolerance {tol * float(scene.length):.3g}): a real rod would "
@@ -545,13 +563,20 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
         warnings.append(prefix + "; ".join(parts) if parts else None)
 
     def plain(values):
-        out = [v.item() for v in values]
+        out = [v.item() if isinstance(v, torch.Tensor) else v for v in values]
         return out[0] if len(out) == 1 else out
 
     text = [w for w in warnings if w]
-    return dict(stable=plain(st.stable), reached_by_loading=plain(ld.reached),
-                min_eigenvalue=plain(st.min_eigenvalue), loading_distance=plain(ld.distance),
-                morse_index=plain(st.morse_index), warning=" | ".join(text) if text else None)
+    out = dict(stable=plain(st.stable), stable_in_plane=plain(st.stable), reached_by_loading=plain(ld.reached),
+               min_eigenvalue=plain(st.min_eigenvalue), min_eigenvalue_space=None, lowest_mode=None,
+               loading_distance=plain(ld.distance), morse_index=plain(st.morse_index), morse_index_space=None,
+               warning=" | ".join(text) if text else None)
+    if side is not None:
+        family = ["in-plane" if a <= b else "out-of-plane" for a, b in zip(st.min_eigenvalue, side.min_eigenvalue)]
+        out.update(stable=plain(st.stable & side.stable),
+                   min_eigenvalue_space=plain(torch.minimum(st.min_eigenvalue, side.min_eigenvalue)),
+                   lowest_mode=plain(family), morse_index_space=plain(st.morse_index + side.morse_index))
+    return out
 
 
 __all__ = ["LoadingReport", "StabilityReport", "reached_by_loading", "stability", "verify_design"]
