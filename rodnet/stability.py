@@ -525,15 +525,19 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
 
     Returns:
         dict(stable, stable_in_plane, reached_by_loading, min_eigenvalue, min_eigenvalue_space, lowest_mode,
-        loading_distance, morse_index, morse_index_space, warning): plain Python values for one rod, lists for
-        B > 1. min_eigenvalue and morse_index are the in-plane modes' (`stability`), the *_space ones all modes'
-        (docs/physics.md "Rods in space: stability": the out-of-plane ones by `rodnet.stability_space`), and
-        lowest_mode says which family is lowest ("in-plane" | "out-of-plane"); stable is all modes' verdict and
-        stable_in_plane the in-plane one. Without the out-of-plane check the *_space fields and lowest_mode are
-        None and stable is the in-plane verdict. warning is None when every check passes, else a sentence that
-        says what fails and what a real rod would do.
+        loading_distance, loading_distance_space, out_of_plane_distance, morse_index, morse_index_space, warning):
+        plain Python values for one rod, lists for B > 1. min_eigenvalue and morse_index are the in-plane modes'
+        (`stability`), the *_space ones all modes' (docs/physics.md "Rods in space: stability": the out-of-plane
+        ones by `rodnet.stability_space`), and lowest_mode says which family is lowest ("in-plane" |
+        "out-of-plane"); stable is all modes' verdict and stable_in_plane the in-plane one. loading_distance is
+        the planar path's (`reached_by_loading`), loading_distance_space and out_of_plane_distance (max |z|) the
+        path in space with an out-of-plane imperfection (`rodnet.loading_space`); reached_by_loading needs both.
+        Without the out-of-plane check the spatial fields are None and stable, reached_by_loading are the planar
+        verdicts. warning is None when every check passes, else a sentence that says what fails and what a real
+        rod would do.
     """
-    from .stability_space import out_of_plane  # the spatial check builds on this module's inputs
+    from .loading_space import planar_loading_space  # the spatial checks build on this module's inputs
+    from .stability_space import out_of_plane
 
     kappa0 = solution.kappa0 if kappa0 is None else kappa0
     theta = solution.theta
@@ -541,6 +545,7 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
     known = b2 is not None or twist_ratio is not None or getattr(scene, "b2", None) is not None
     side = out_of_plane(theta, scene, margin=margin, b2=b2, twist_ratio=twist_ratio) if known else None
     ld = reached_by_loading(kappa0, scene, theta, tol=tol)
+    lds = planar_loading_space(kappa0, scene, theta, tol=tol, b2=b2, twist_ratio=twist_ratio) if known else None
     warnings = []
     for r in range(theta.shape[0]):
         parts = []
@@ -559,6 +564,10 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
             parts.append(f"loading the rod quasi-statically from eta = 0 ends {float(ld.distance[r]):.3g} away "
                          f"from the designed shape (tolerance {tol * float(scene.length):.3g}): a real rod would "
                          "hang differently")
+        if lds is not None and bool(ld.reached[r]) and not bool(lds.reached[r]):
+            parts.append(f"loading the rod in space from eta = 0, with {1e-3:g} of out-of-plane rest curvature, ends "
+                         f"{float(lds.distance[r]):.3g} away from the designed shape ({float(lds.out_of_plane[r]):.3g} "
+                         "out of its plane): a real rod would fall out of its plane")
         prefix = f"rod {r}: " if theta.shape[0] > 1 else ""
         warnings.append(prefix + "; ".join(parts) if parts else None)
 
@@ -569,13 +578,15 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
     text = [w for w in warnings if w]
     out = dict(stable=plain(st.stable), stable_in_plane=plain(st.stable), reached_by_loading=plain(ld.reached),
                min_eigenvalue=plain(st.min_eigenvalue), min_eigenvalue_space=None, lowest_mode=None,
-               loading_distance=plain(ld.distance), morse_index=plain(st.morse_index), morse_index_space=None,
-               warning=" | ".join(text) if text else None)
+               loading_distance=plain(ld.distance), loading_distance_space=None, out_of_plane_distance=None,
+               morse_index=plain(st.morse_index), morse_index_space=None, warning=" | ".join(text) if text else None)
     if side is not None:
         family = ["in-plane" if a <= b else "out-of-plane" for a, b in zip(st.min_eigenvalue, side.min_eigenvalue)]
         out.update(stable=plain(st.stable & side.stable),
                    min_eigenvalue_space=plain(torch.minimum(st.min_eigenvalue, side.min_eigenvalue)),
-                   lowest_mode=plain(family), morse_index_space=plain(st.morse_index + side.morse_index))
+                   lowest_mode=plain(family), morse_index_space=plain(st.morse_index + side.morse_index),
+                   reached_by_loading=plain(ld.reached & lds.reached), loading_distance_space=plain(lds.distance),
+                   out_of_plane_distance=plain(lds.out_of_plane))
     return out
 
 

@@ -20,7 +20,8 @@ from scipy.special import jv
 
 import rodnet
 from rodnet import Scene, blockband, stability
-from rodnet.stability import _operator
+from rodnet.loading_space import _natural_frames, _Path, _turn, planar_loading_space, spatial_loading
+from rodnet.stability import _operator, reached_by_loading
 from rodnet.stability_space import operator, out_of_plane, planar_frame, space_loads, stability_space
 
 UP = math.pi / 2
@@ -76,6 +77,9 @@ def test_soft_ribbon_column_falls_out_of_the_plane_the_planar_check_cannot_see()
     assert verdict["min_eigenvalue"] == pytest.approx(float(planar.min_eigenvalue[0]), rel=1e-12)
     assert verdict["min_eigenvalue_space"] < 0 and verdict["lowest_mode"] == "out-of-plane"
     assert "out of its plane" in verdict["warning"]
+    # the independent loading path in space: in the plane it stands, in space it falls over sideways
+    assert verdict["loading_distance"] < 1e-6 and verdict["reached_by_loading"] is False
+    assert verdict["out_of_plane_distance"] > 0.3
 
 
 def test_unloaded_rod_has_pi_squared_over_four_in_every_family():
@@ -260,3 +264,78 @@ def test_block_band_algebra_against_dense(k):
         ref = np.linalg.eigh(dense[r])[1][:, 0]
         assert abs(abs(ref @ vectors[r].reshape(-1)) - 1) < 1e-8
     assert blockband.count_below(d, u, np.zeros(b)).tolist() == (eig < 0).sum(axis=1).tolist()
+
+
+# -- the loading path in space (rodnet/loading_space.py) ---------------------------------------------------------
+def test_discrete_energy_derivatives_match_finite_differences():
+    # the loading path's exact gradient and Hessian of eta E_h at a random frame, against central differences of
+    # eta E_h itself along exp([psi]) (5e-9 and 1e-4 absolute: the differences' rounding at eps = 1e-5)
+    rng = np.random.default_rng(0)
+    n = 8
+    h = 1 / (n - 1)
+    frame = _natural_frames(np.eye(3)[None], rng.normal(size=(1, n - 1, 3)), h)
+    path = _Path(rng.normal(size=(1, n - 1, 3)), np.array([[1.0, 0.5, 0.7]]), rng.normal(size=(n, 3)), h)
+    eta, rows = np.array([3.0]), np.array([0])
+    grad, diag, up = path.derivatives(frame, eta, rows)
+    m = 3 * (n - 1)
+
+    def energy(x):
+        return path.energy(_turn(frame, x.reshape(1, n - 1, 3)), eta, rows)[0]
+
+    eps, eye = 1e-5, np.eye(m)
+    fd = np.array([(energy(eps * e) - energy(-eps * e)) / (2 * eps) for e in eye])
+    np.testing.assert_allclose(grad.reshape(-1), fd, atol=5e-9)
+    hess = np.array([[(energy(eps * (a + b)) - energy(eps * (a - b)) - energy(eps * (b - a)) + energy(-eps * (a + b)))
+                      / (4 * eps**2) for b in eye] for a in eye])
+    dense = np.zeros((m, m))
+    for i in range(n - 1):
+        dense[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = diag[0, i]
+        if i < n - 2:
+            dense[3 * i : 3 * i + 3, 3 * i + 3 : 3 * i + 6] = up[0, i]
+            dense[3 * i + 3 : 3 * i + 6, 3 * i : 3 * i + 3] = up[0, i].T
+    np.testing.assert_allclose(dense, hess, atol=1e-4)
+
+
+def test_loading_the_column_leaves_the_plane_past_7_837_b2():
+    # the independent path with 1e-3 of out-of-plane imperfection: below the out-of-plane load it stands (the
+    # imperfection amplified, < 1e-2), above it it falls over sideways; b2 = 0.5 buckles at 3.92, b2 = 1 at 7.84
+    n = 51
+    scene = Scene(eta=torch.tensor([3.0, 5.0, 7.0, 8.7]), theta0=UP)
+    b2 = torch.tensor([0.5, 0.5, 1.0, 1.0])
+    report = planar_loading_space(torch.zeros(4, n), scene, torch.full((4, n), UP), b2=b2, n_nodes=201)
+    assert report.reached.tolist() == [True, False, True, False]
+    assert (report.out_of_plane[[0, 2]] < 1e-2).all() and (report.out_of_plane[[1, 3]] > 0.3).all()
+
+
+def test_loading_in_space_agrees_with_the_planar_path_and_with_the_second_variation():
+    # a planar design hung as four sections: where the out-of-plane family is stable (second variation) the rod
+    # loaded in space reaches its target; where it is not, it falls out of its plane (as Fact 8's letter U). Without
+    # imperfection, in space it ends where the planar path ends (1e-4: two discretisations, O(h^2))
+    n = 101
+    scene = Scene(eta=15.0, theta0=0.3)
+    sol = rodnet.solve(4.0 - 6.0 * torch.linspace(0, 1, n), scene, n_nodes=n)
+    sections = torch.tensor([[1.0, 2 / 3], [0.5, 2 / 3], [1.0, 0.4], [2.0, 1.0]])
+    kappa, theta = sol.kappa0.expand(4, n), sol.theta.expand(4, n)
+    side = out_of_plane(theta, scene, b2=sections[:, 0], twist_ratio=sections[:, 1])
+    loaded = planar_loading_space(kappa, scene, theta, b2=sections[:, 0], twist_ratio=sections[:, 1], n_nodes=201)
+    assert side.stable.tolist() == loaded.reached.tolist() == [True, False, False, True]
+    assert (loaded.out_of_plane[[1, 2]] > 0.3).all()
+    flat = planar_loading_space(sol.kappa0[0], scene, sol.theta[0], imperfection=0.0)
+    planar = reached_by_loading(sol.kappa0, scene, sol.theta)
+    xy = np.stack(_positions_planar(planar.theta[0].numpy(), float(planar.s[1])), -1)
+    assert np.abs(flat.positions[0, :, :2].numpy() - xy).max() < 1e-4 and flat.out_of_plane[0] < 1e-12
+
+
+def _positions_planar(theta, h):
+    x = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.cos(theta[1:]) + np.cos(theta[:-1])))))
+    y = np.concatenate(([0.0], np.cumsum(0.5 * h * (np.sin(theta[1:]) + np.sin(theta[:-1])))))
+    return x, y
+
+
+def test_a_spatial_design_is_reached_by_loading():
+    # the direct-inverse equilibrium in space with a tip force: stable, and loading from eta = 0 ends on it (7e-5
+    # without imperfection: the target's N = 101 grid against the path's 401; 1.2e-4 with it)
+    frame, u0, scene = spatial_equilibrium(8.0, 101, 0.7, 0.5)
+    report = spatial_loading(u0, frame, scene, b2=0.7, twist_ratio=0.5)
+    assert bool(report.reached[0]) and report.distance[0] < 1e-3
+    assert bool(stability_space(frame, scene, u0=u0, b2=0.7, twist_ratio=0.5).stable[0])
