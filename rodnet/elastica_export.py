@@ -74,9 +74,9 @@ def _loads(effects) -> tuple[np.ndarray, np.ndarray, float]:
     q, tip, follower = np.zeros(2), np.zeros(2), 0.0
     for e in effects:
         if hasattr(e, "distributed"):
-            q += e.distributed()
+            q += e.distributed()[:2]  # the exporter's rods are planar (x-y)
         if hasattr(e, "tip_dead"):
-            tip += e.tip_dead()
+            tip += e.tip_dead()[:2]
         if hasattr(e, "tip_follower"):
             follower += e.tip_follower()
     return q, tip, follower

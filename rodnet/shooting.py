@@ -15,6 +15,7 @@ natural shape.
 
 from __future__ import annotations
 
+import logging
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -22,11 +23,15 @@ from dataclasses import dataclass, field
 import torch
 from torchdiffeq import odeint, odeint_adjoint
 
-from .curvature import CallableCurvature, GridCurvature
-from .models import build_model
+from . import rotations as so3
+from .curvature import CallableCurvature, DarbouxCurvature, GridCurvature, is_spatial_rest
+from .models import build_model, choose_model
 from .scene import Scene
 
 METHODS = ("rk4", "dopri5")
+MODEL_CHOICES = ("auto", "planar", "spatial")
+log = logging.getLogger("rodnet.shooting")
+_LOGGED: set = set()  # the model choices already logged in this process (a design loop solves thousands of times)
 
 
 @dataclass(frozen=True)
@@ -42,10 +47,13 @@ class SolverOptions:
     max_turn: float = 1.0  # rad: a load step whose answer turns further from its predictor is refused
     min_load_step: float = 1e-4  # smallest load-factor step before a rod is declared not converged
     max_load_steps: int = 400  # cap on continuation steps
+    model: str = "auto"  # "auto": what the scene and rest shape call for; "planar" or "spatial" forces one
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.model not in MODEL_CHOICES:
+            raise ValueError(f"model must be one of {MODEL_CHOICES}, got {self.model!r}")
         if self.segments is not None and self.segments < 1:
             raise ValueError(f"segments must be >= 1, got {self.segments!r}")
         for name in ("rtol", "atol", "max_turn", "min_load_step"):
@@ -55,7 +63,14 @@ class SolverOptions:
 
 @dataclass
 class Solution:
-    """Equilibria of B rods on N nodes. Profiles have shape (B, N); s has shape (N,)."""
+    """Equilibria of B rods on N nodes. Profiles have shape (B, N); s has shape (N,).
+
+    A spatial rod (docs/physics.md "Rods in space: the model") also has z (B, N), frame (B, N, 3, 3) (rows d1,
+    d2, d3 at each node, as `Scene.clamp_frame`), m and n (B, N, 3) (moment and internal force in space); its
+    theta is the angle of d3 in the x-y plane (unwrapped), M = m . d1, V = n . d2, T = n . d3, which are the
+    planar fields when the rod stays in its plane, and kappa0 is u0 (B, N, 3). A planar rod has them None
+    (z is z0 when the scene's origin has three components).
+    """
 
     s: torch.Tensor
     theta: torch.Tensor
@@ -71,11 +86,24 @@ class Solution:
     kappa0: torch.Tensor  # (B, N) natural curvature on the nodes
     starts: torch.Tensor = field(repr=False)  # (B, K, d) segment start states, for warm starts
     newton_matrix: torch.Tensor = field(repr=False)  # (B, Kd, Kd) shooting Jacobian at the answer (adjoint)
+    z: torch.Tensor | None = None
+    frame: torch.Tensor | None = field(default=None, repr=False)
+    m: torch.Tensor | None = field(default=None, repr=False)
+    n: torch.Tensor | None = field(default=None, repr=False)
 
     @property
     def positions(self) -> torch.Tensor:
-        """(B, N, 2) centre-line points."""
-        return torch.stack((self.x, self.y), dim=-1)
+        """(B, N, 2) centre-line points of a planar rod, (B, N, 3) of a spatial one (or a planar one given z0)."""
+        return torch.stack((self.x, self.y) if self.z is None else (self.x, self.y, self.z), dim=-1)
+
+    @property
+    def model(self) -> str:
+        """"spatial" when the spatial model solved it, else "planar"."""
+        return "planar" if self.frame is None else "spatial"
+
+    def rows(self, idx) -> Solution:
+        """The rods idx of a batched Solution (s is shared; absent fields stay absent)."""
+        return Solution(**{k: (v if k == "s" or v is None else v[idx]) for k, v in vars(self).items()})
 
 
 @dataclass
@@ -117,6 +145,8 @@ class Shooter:
                  cache: bool = True):
         self.model, self.opts, self.length = model, opts, length
         self.d = model.n_state
+        self.c, self.p = model.n_clamp, model.n_pos  # clamp conditions, position components
+        self.width = self.d + self.d * self.d + self.p  # ODE state: model state, Phi, position increments
         self.n = n_nodes
         self.h = length / (n_nodes - 1)
         intervals = n_nodes - 1
@@ -130,7 +160,7 @@ class Shooter:
         self.tau = torch.arange(self.m + 1, **kw) * self.h
         self.seg_start = torch.arange(self.k, **kw) * (self.m * self.h)
         self.theta0, self.eta = loads["theta0"], loads["eta"]
-        self.origin = loads["origin"]
+        self.origin = loads["origin3"] if model.dim == "spatial" else loads["origin"]
         self.dtype, self.device = dtype, device
         self._cache = {} if cache else None
         self.use_odeint_adjoint = False  # integrate with torchdiffeq's adjoint (for gradient="odeint_adjoint")
@@ -159,17 +189,18 @@ class Shooter:
 
         Returns the residual and the exact Jacobian of the multiple-shooting equations.
         """
-        b, k, d = z.shape
+        b, k = z.shape[:2]
+        d, c, model = self.d, self.c, self.model
+        state0, ctx = model.start(z)
         eye = torch.eye(d, dtype=z.dtype, device=z.device).expand(b, k, d, d)
-        y0 = torch.cat((z, eye.flatten(-2), z.new_zeros(b, k, 2)), dim=-1)
+        y0 = torch.cat((state0, eye.flatten(-2), z.new_zeros(b, k, self.p)), dim=-1)
         eta_col = eta[:, None]
 
         def func(tau, y):
-            f, a = self.model.rhs(self.coefficients(tau, rods), y[..., :d], eta_col)
+            state = y[..., :d]
+            f, a = model.rhs(self.coefficients(tau, rods), state, eta_col, ctx)
             phi = y[..., d:d + d * d].unflatten(-1, (d, d))
-            theta = y[..., 0]
-            return torch.cat((f, (a @ phi).flatten(-2), torch.cos(theta)[..., None],
-                              torch.sin(theta)[..., None]), dim=-1)
+            return torch.cat((f, (a @ phi).flatten(-2), model.position_rate(state, ctx)), dim=-1)
 
         kw = dict(method="rk4") if self.opts.method == "rk4" else dict(
             method="dopri5", rtol=self.opts.rtol, atol=self.opts.atol)
@@ -181,16 +212,19 @@ class Shooter:
 
         end = out[self.m, :, :-1]  # (R, K-1, D) ends of all but the last segment
         last = out[self.m - self.pad, :, -1]  # (R, D) the last segment at s = S
-        g, dg = self.model.tip_residual(last[:, :d])
-        clamp = z[:, 0, 0] - self.theta0[rods]
-        residual = torch.cat((end[..., :d] - z[:, 1:], torch.cat((clamp[:, None], g), -1)[:, None]), 1)
+        g, dg = model.tip_residual(last[:, :d])
+        clamp, dclamp = model.clamp(z, rods)
+        cont, left, right = model.continuity(end[..., :d], z, ctx)
+        residual = torch.cat((cont, torch.cat((clamp, g), -1)[:, None]), 1)
 
         jac = z.new_zeros(b, k, d, k, d)
         ar = torch.arange(k - 1, device=z.device)
-        jac[:, ar, :, ar, :] = end[..., d:d + d * d].unflatten(-1, (d, d)).transpose(0, 1)
-        jac[:, ar, :, ar + 1, :] = -torch.eye(d, dtype=z.dtype, device=z.device)
-        jac[:, k - 1, 0, 0, 0] = 1.0
-        jac[:, k - 1, 1:, k - 1, :] = dg @ last[:, d:d + d * d].unflatten(-1, (d, d))
+        phi_end = end[..., d:d + d * d].unflatten(-1, (d, d))
+        jac[:, ar, :, ar, :] = (phi_end if left is None else left @ phi_end).transpose(0, 1)
+        jac[:, ar, :, ar + 1, :] = (-torch.eye(d, dtype=z.dtype, device=z.device) if right is None
+                                    else right.transpose(0, 1))
+        jac[:, k - 1, :c, 0, :] = dclamp
+        jac[:, k - 1, c:, k - 1, :] = dg @ last[:, d:d + d * d].unflatten(-1, (d, d))
         return _Evaluation(residual.flatten(1), jac.reshape(b, k * d, k * d), out)
 
     # -- damped Newton ---------------------------------------------------------------------------
@@ -201,10 +235,11 @@ class Shooter:
         zero), converged (B,), iterations (B,). With a `reference` (B, K, d), an iterate whose angles leave
         it by more than `max_turn` is stopped as not converged: it is heading for another branch.
         """
-        b, k, d = z.shape
+        b, k = z.shape[:2]
+        d = self.d
         z = z.clone()
         ev = _Evaluation(z.new_zeros(b, k * d), z.new_zeros(b, k * d, k * d),
-                         z.new_zeros(self.m + 1, b, k, 2 + d + d * d))
+                         z.new_zeros(self.m + 1, b, k, self.width))
         iters = torch.zeros(b, dtype=torch.long, device=z.device)
         failed = ~active
         rods = active.nonzero().squeeze(-1)
@@ -227,7 +262,7 @@ class Shooter:
             for _ in range(12):
                 if not len(rods):
                     break
-                trial = z[rods] + alpha[:, None, None] * step
+                trial = self.model.advance(z[rods], alpha[:, None, None] * step)
                 ev_t = self.evaluate(trial, eta[rods], rods)
                 merit_t = ev_t.residual.square().sum(-1)
                 ok = torch.isfinite(merit_t) & (merit_t <= (1 - 1e-4 * alpha) * merit)
@@ -237,7 +272,7 @@ class Shooter:
                 rods, step, merit, alpha = rods[keep], step[keep], merit[keep], alpha[keep] * 0.5
             failed[rods] = True  # no decrease along the Newton direction: stalled
             if reference is not None:
-                turn = (z[..., 0] - reference[..., 0]).abs().amax(-1)
+                turn = self.model.turn(z, reference)
                 failed = failed | (active & (turn > self.opts.max_turn))
         rnorm = ev.residual.abs().amax(-1)
         converged = (rnorm <= self.tol) & torch.isfinite(rnorm) & ~failed
@@ -261,8 +296,9 @@ class Shooter:
                 break
             target = torch.where(active, torch.clamp(lam + step, max=1.0), lam)
             gap = (lam - lam_prev).clamp(min=1e-300)
-            slope = torch.where((lam > lam_prev)[:, None, None], (z - z_prev) / gap[:, None, None], 0.0)
-            pred = torch.where(active[:, None, None], z + slope * (target - lam)[:, None, None], z)
+            slope = torch.where((lam > lam_prev)[:, None, None],
+                                self.model.displacement(z, z_prev) / gap[:, None, None], 0.0)
+            pred = torch.where(active[:, None, None], self.model.advance(z, slope * (target - lam)[:, None, None]), z)
             z_new, ev_new, ok, it = self.newton(pred, target * self.eta, active, reference=pred)
             iters += it
             ok = ok & active
@@ -290,6 +326,8 @@ class Shooter:
         tip force plus a follower's along the guess's own tip tangent (the closed form along a given shape,
         docs/physics.md §2.2): a guess for Newton that starts it on the guessed shape's branch.
         """
+        if self.model.dim == "spatial":
+            raise ValueError("init as a shape guess theta (B, N) is planar; a spatial rod takes a Solution as init")
         q, h = self.model.q, self.h
         follower = getattr(self.model, "follower", None)
         tip = [self.model.tip[0] + (0.0 if follower is None else follower * torch.cos(theta[:, -1:])),
@@ -311,7 +349,13 @@ class Shooter:
 
     # -- results ---------------------------------------------------------------------------------
     def natural_starts(self, kappa0, batch: int) -> torch.Tensor:
-        """Segment start states of the unloaded rod: theta = theta0 + int kappa0, forces zero."""
+        """Segment start states of the unloaded rod: theta = theta0 + int kappa0, forces zero.
+
+        Spatial: the frames chained over the segments, F_{k+1} = F_k exp(psi_k), where psi_k is the segment's
+        rotation at eta = 0 (it does not depend on the frame it starts from), and m = 0.
+        """
+        if self.model.dim == "spatial":
+            return self._natural_frames(batch)
         s = torch.arange(self.n, dtype=self.dtype, device=self.device) * self.h
         kap = kappa0(s).expand(batch, self.n)
         theta = self.theta0[:, None] + torch.cat(
@@ -320,18 +364,39 @@ class Shooter:
         z[..., 0] = theta[:, :: self.m][:, : self.k]
         return z
 
-    def profiles(self, ev: _Evaluation):
-        """(B, N, D) states at the nodes and (B, N) x, y, stitched from the segments."""
+    def _natural_frames(self, batch: int) -> torch.Tensor:
+        z = self.model.initial(batch).expand(batch, self.k, -1).clone()
+        rods = torch.arange(batch, device=self.device)
+        ev = self.evaluate(z, torch.zeros(batch, dtype=self.dtype, device=self.device), rods)
+        turns = so3.exp(ev.out[self.m, :, :, :3])  # (B, K, 3, 3)
+        frames = [self.model.frames(z[:, 0])]
+        for j in range(1, self.k):
+            frames.append(frames[-1] @ turns[:, j - 1])
+        z[..., :9] = torch.stack(frames, 1).flatten(-2)
+        return z
+
+    def node_states(self, ev: _Evaluation):
+        """(B, N, d) states at the nodes and (B, N, P) positions, stitched from the segments."""
         out = ev.out
-        b = out.shape[1]
+        b, p = out.shape[1], self.p
         body = out[: self.m].permute(1, 2, 0, 3).reshape(b, self.k * self.m, -1)
         full = torch.cat((body, out[self.m, :, -1:]), 1)[:, : self.n]
-        seg_dx = out[self.m, :, :-1, -2:]  # (B, K-1, 2) increments across whole segments
-        offsets = torch.cat((seg_dx.new_zeros(b, 1, 2), torch.cumsum(seg_dx, 1)), 1)  # (B, K, 2)
+        seg_dx = out[self.m, :, :-1, -p:]  # (B, K-1, P) increments across whole segments
+        offsets = torch.cat((seg_dx.new_zeros(b, 1, p), torch.cumsum(seg_dx, 1)), 1)  # (B, K, P)
         offsets = offsets.repeat_interleave(self.m, dim=1)
         offsets = torch.cat((offsets, offsets[:, -1:]), 1)[:, : self.n]
-        xy = full[..., -2:] + offsets + self.origin
-        return full[..., : self.d], xy[..., 0], xy[..., 1]
+        pos = full[..., -p:] + offsets + self.origin
+        return full[..., : self.d], pos
+
+    def profiles(self, ev: _Evaluation):
+        """(B, N, D) states at the nodes and (B, N) x, y, stitched from the segments."""
+        states, pos = self.node_states(ev)
+        return states, pos[..., 0], pos[..., 1]
+
+    def node_frames(self, z: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """Spatial: the frames (B, N, 3, 3) (columns d1, d2, d3) at the nodes, F_k exp(psi) on each node's segment."""
+        seg = (torch.arange(self.n, device=z.device) // self.m).clamp(max=self.k - 1)
+        return self.model.frames(z)[:, seg] @ so3.exp(states[..., :3])
 
 
 class _Field(torch.nn.Module):
@@ -365,23 +430,45 @@ def _merge(mask, new: _Evaluation, old: _Evaluation) -> _Evaluation:
 
 
 def _as_curvature(kappa0, scene: Scene, n_nodes: int | None, dtype, device):
+    """The curvature object, N, and whether the rest shape leaves the plane (kappa2 or tau non-zero)."""
     length = float(scene.length)
     if isinstance(kappa0, torch.Tensor):
         values = kappa0.to(device=device)
         if values.ndim == 1:
             values = values[None]
+        if values.ndim == 3 and values.shape[-1] == 3:
+            if n_nodes is not None and values.shape[1] != n_nodes:
+                raise ValueError(f"the rest curvature has N={values.shape[1]} nodes but n_nodes={n_nodes}")
+            if not torch.isfinite(values).all():
+                raise ValueError("the rest curvature (kappa1, kappa2, tau) contains non-finite values (NaN or inf)")
+            return DarbouxCurvature(values, length), values.shape[1], is_spatial_rest(values)
         if values.ndim != 2:
-            raise ValueError(f"kappa0 must have shape (B, N) or (N,), got {tuple(kappa0.shape)}")
+            raise ValueError(f"kappa0 must have shape (B, N) or (N,), or (B, N, 3) for (kappa1, kappa2, tau), got "
+                             f"{tuple(kappa0.shape)}")
         if n_nodes is not None and values.shape[1] != n_nodes:
             raise ValueError(f"kappa0 has N={values.shape[1]} nodes but n_nodes={n_nodes}")
-        return GridCurvature(values, length), values.shape[1]
+        return GridCurvature(values, length), values.shape[1], False
     if callable(kappa0):
         n = 101 if n_nodes is None else n_nodes
         if n < 2:
             raise ValueError(f"n_nodes must be >= 2, got {n}")
         nodes = torch.linspace(0.0, length, n, dtype=dtype, device=device)
-        return CallableCurvature(kappa0, length, nodes), n
+        with torch.no_grad():
+            sample = torch.as_tensor(kappa0(nodes))
+        if sample.ndim in (2, 3) and sample.shape[-2:] == (n, 3) and n != 3:
+            curv = DarbouxCurvature(kappa0, length, nodes)
+            return curv, n, is_spatial_rest(curv(nodes))
+        return CallableCurvature(kappa0, length, nodes), n, False
     raise ValueError(f"kappa0 must be a tensor of shape (B, N) or a callable of s, got {type(kappa0).__name__}")
+
+
+def _planar_part(curvature, length: float, nodes: torch.Tensor):
+    """The kappa1 component of an in-plane rest Darboux vector, as the planar models' curvature."""
+    if not isinstance(curvature, DarbouxCurvature):
+        return curvature
+    if curvature.values is not None:
+        return GridCurvature(curvature.values[..., 0], length)
+    return CallableCurvature(lambda s: curvature(s)[..., 0], length, nodes)
 
 
 DTYPES = (torch.float64, torch.float32)
@@ -446,12 +533,21 @@ def prepare(kappa0, scene: Scene, options: SolverOptions | None = None, n_nodes:
         kappa0 = kappa0.to(dtype)
     dtype = dtype or torch.float64
     device = device if device is not None else torch.device("cpu")
-    curvature, n = _as_curvature(kappa0, scene, n_nodes, dtype, device)
+    curvature, n, spatial_rest = _as_curvature(kappa0, scene, n_nodes, dtype, device)
     b = max(curvature.batch_size, scene.batch_size)
     if scene.batch_size not in (1, b) or curvature.batch_size not in (1, b):
         raise ValueError(f"batch sizes disagree: kappa0 has {curvature.batch_size}, scene has {scene.batch_size}")
+    choice = choose_model(scene, spatial_rest, opts.model)
+    if choice not in _LOGGED:
+        _LOGGED.add(choice)
+        log.info("rod model: %s (solver model %r, scene model %r)", choice, opts.model, scene.model)
+    if choice == "spatial" and not isinstance(curvature, DarbouxCurvature):
+        curvature = DarbouxCurvature(curvature, float(scene.length))
+    elif choice == "planar":
+        curvature = _planar_part(curvature, float(scene.length),
+                                 torch.linspace(0.0, float(scene.length), n, dtype=dtype, device=device))
     loads = scene.load_tensors(b, dtype, device)
-    model = build_model(scene, loads, curvature)
+    model = build_model(scene, loads, curvature, choice)
     shooter = Shooter(model, loads, float(scene.length), n, opts, dtype, device, cache=cache)
     return model, loads, shooter
 
@@ -494,7 +590,8 @@ def solve(
             values = getattr(curvature, "values", None)
             if values is None:
                 values = curvature(torch.arange(n, dtype=shooter.dtype, device=shooter.device) * shooter.h)
-            warning = check_resolution(float(values.abs().max()), float(scene.length), n, shooter.opts.method)
+            kmax = values.norm(dim=-1) if model.dim == "spatial" else values.abs()
+            warning = check_resolution(float(kmax.max()), float(scene.length), n, shooter.opts.method)
         if warning:
             warnings.warn(warning, UserWarning, stacklevel=2)
     dtype, device = shooter.dtype, shooter.device
@@ -510,7 +607,7 @@ def solve(
             start = shooter.guess_starts(init.to(natural).expand(b, n))
         elif init is not None and init.starts.shape == natural.shape:
             start = init.starts.to(natural)
-        elif init is not None and init.theta.shape[-1] == n and init.theta.shape[0] in (1, b):
+        elif init is not None and model.dim == "planar" and init.theta.shape[-1] == n and init.theta.shape[0] in (1, b):
             # other segments (another batch size or eta): restart Newton from the previous shape itself
             start = shooter.guess_starts(init.theta.to(natural).expand(b, n))
         if start is not None:
@@ -526,12 +623,33 @@ def solve(
             z = torch.where(retry[:, None, None], z_c, z)
             ev = ev_c if ev is None else _merge(retry, ev_c, ev)
             conv = torch.where(retry, conv_c, conv)
-        states, x, y = shooter.profiles(ev)
         s = torch.arange(n, dtype=dtype, device=device) * shooter.h
+        residual = ev.residual.abs().amax(-1)
+        common = dict(s=s, residual=residual, iterations=iters, converged=conv & torch.isfinite(residual),
+                      load_steps=steps, starts=z, newton_matrix=ev.jacobian)
+        if model.dim == "spatial":
+            return _spatial_solution(shooter, scene, ev, z, common, curvature(s).expand(b, n, 3))
+        states, x, y = shooter.profiles(ev)
         theta = states[..., 0]
         shear, tension = model.forces(s, theta, states)
-        residual = ev.residual.abs().amax(-1)
         kap_nodes = curvature(s).expand(b, n)
-    return Solution(s=s, theta=theta, M=states[..., 1], V=shear, T=tension, x=x, y=y,
-                    residual=residual, iterations=iters, converged=conv & torch.isfinite(residual),
-                    load_steps=steps, kappa0=kap_nodes, starts=z, newton_matrix=ev.jacobian)
+        z0 = None if len(scene.origin) == 2 else torch.full_like(x, float(scene.origin[2]))
+    return Solution(theta=theta, M=states[..., 1], V=shear, T=tension, x=x, y=y, kappa0=kap_nodes, z=z0, **common)
+
+
+def _spatial_solution(shooter: Shooter, scene: Scene, ev: _Evaluation, z: torch.Tensor, common: dict,
+                      u0: torch.Tensor) -> Solution:
+    """The Solution of spatial rods: positions (B, N, 3), frames, m, n, and the planar fields read off them."""
+    states, pos = shooter.node_states(ev)
+    frames = shooter.node_frames(z, states)  # columns d1, d2, d3
+    d1, d2, d3 = frames.unbind(-1)
+    m = states[..., 3:]
+    n_force = shooter.model.hanging_force(common["s"]).expand_as(m)
+    # theta: the in-plane angle of d3, unwrapped along s and started at the scene's theta0 (mod 2 pi)
+    raw = torch.atan2(d3[..., 1], d3[..., 0])
+    step = torch.remainder(raw.diff(dim=-1) + math.pi, 2 * math.pi) - math.pi
+    theta = torch.cat((raw[:, :1], raw[:, :1] + torch.cumsum(step, -1)), -1)
+    theta = theta + 2 * math.pi * torch.round((shooter.theta0[:, None] - theta[:, :1]) / (2 * math.pi))
+    return Solution(theta=theta, M=(m * d1).sum(-1), V=(n_force * d2).sum(-1), T=(n_force * d3).sum(-1),
+                    x=pos[..., 0], y=pos[..., 1], z=pos[..., 2], kappa0=u0, frame=frames.transpose(-1, -2),
+                    m=m, n=n_force, **common)
