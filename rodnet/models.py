@@ -207,25 +207,33 @@ class SpatialRod:
         With R = F exp(psi), w = R^T m and u = u0 + eta K^-1 w (K = diag(1, b2, c)), using
         dR = R [J_r d psi]x: dw = [w]x J_r d psi + R^T dm and d d3 = -R [e3]x J_r d psi, so
         A_psi,psi = J_r^-1 eta K^-1 [w]x J_r + d(J_r^-1 u)/d psi, A_psi,m = J_r^-1 eta K^-1 R^T,
-        A_m,psi = -[n]x R [e3]x J_r, A_m,m = 0 (checked against forward-mode AD in tests/test_spatial.py).
+        A_m,psi = -[n]x R [e3]x J_r, A_m,m = 0 (checked by finite differences in tests/test_spatial.py).
         """
         u1, u2, u3, nx, ny, nz = coef
         psi, m = state[..., :3], state[..., 3:]
-        rot = ctx @ so3.exp(psi)
-        w = (rot * m[..., :, None]).sum(-2)  # R^T m: m on d1, d2, d3
+        k_psi, expo, jr, jri, dd, ee = so3.kinematics(psi)
+        rot = ctx @ expo
+        d1, d2, d3 = rot.unbind(-1)
+        w = torch.stack(((d1 * m).sum(-1), (d2 * m).sum(-1), (d3 * m).sum(-1)), -1)  # R^T m
         k = self.stiffness
         u = torch.stack((u1 + eta * w[..., 0] / k[0], u2 + eta * w[..., 1] / k[1], u3 + eta * w[..., 2] / k[2]), -1)
-        d3 = rot[..., :, 2]
         n = torch.stack(torch.broadcast_tensors(nx, ny, nz), -1)
-        f = torch.cat((so3.right_jacobian_inv_apply(psi, u), -so3.cross(d3, n)), -1)
-        jr, jri = so3.right_jacobian(psi), so3.right_jacobian_inv(psi)
+        # J_r^-1 u written with cross products: exact (psi' = u) when u is parallel to psi, i.e. in the plane
+        pu = so3.cross(psi, u)
+        ppu = so3.cross(psi, pu)
+        f = torch.cat((u + 0.5 * pu + dd[..., None] * ppu, so3.cross(n, d3)), -1)
+        outer = lambda x, y: x[..., :, None] * y[..., None, :]  # noqa: E731
+        dot = (psi * u).sum(-1)[..., None, None]
+        eye = torch.eye(3, dtype=state.dtype, device=state.device)
+        grad_u = (-0.5 * so3.hat(u) + ee[..., None, None] * outer(ppu, psi)
+                  + dd[..., None, None] * (dot * eye + outer(psi, u) - 2 * outer(u, psi)))
         scale = (eta[..., None] / k)[..., :, None]  # (R, K or 1, 3, 1): eta K^-1 on rows
-        a_pp = jri @ (scale * (so3.hat(w) @ jr)) + so3.right_jacobian_inv_apply_grad(psi, u)
+        a_pp = jri @ (scale * (so3.hat(w) @ jr)) + grad_u
         a_pm = jri @ (scale * rot.transpose(-1, -2))
-        e3 = torch.zeros(3, dtype=state.dtype, device=state.device)
-        e3[2] = 1.0
-        a_mp = -so3.hat(n).expand_as(rot) @ rot @ so3.hat(e3) @ jr
+        # -[n]x R [e3]x = -[n]x (d2, -d1, 0) column by column
+        a_mp = torch.stack((so3.cross(d2, n), so3.cross(n, d1), torch.zeros_like(d1)), -1) @ jr
         a = torch.cat((torch.cat((a_pp, a_pm), -1), torch.cat((a_mp, torch.zeros_like(a_mp)), -1)), -2)
+        self._rate = (state, d3)
         return f, a
 
     def frames(self, z: torch.Tensor) -> torch.Tensor:
@@ -236,6 +244,10 @@ class SpatialRod:
         return torch.cat((torch.zeros_like(z[..., 9:]), z[..., 9:]), -1), self.frames(z)
 
     def position_rate(self, state: torch.Tensor, ctx) -> torch.Tensor:
+        """d3 (..., 3); the one `rhs` just computed for this very state is reused."""
+        last = getattr(self, "_rate", None)
+        if last is not None and last[0] is state:
+            return last[1]
         return (ctx @ so3.exp(state[..., :3]))[..., :, 2]
 
     def continuity(self, end: torch.Tensor, z: torch.Tensor, ctx):

@@ -121,3 +121,29 @@ def right_jacobian_inv_apply_grad(psi: torch.Tensor, w: torch.Tensor) -> torch.T
     dot = (psi * w).sum(-1)
     return (-0.5 * hat(w) + e[..., None, None] * outer(ppw, psi)
             + d[..., None, None] * (dot[..., None, None] * eye + outer(psi, w) - 2 * outer(w, psi)))
+
+
+def kinematics(psi: torch.Tensor):
+    """Everything the spatial model's right-hand side needs of psi (..., 3), from one evaluation of the ratios:
+    [psi]x, exp([psi]x), J_r, J_r^-1 (..., 3, 3) and the scalars d, d'/t (...,) of `right_jacobian_inv_apply_grad`.
+
+    Why fused: the right-hand side runs four times per RK4 step on small batches, where each torch call's
+    overhead, not its arithmetic, is the cost.
+    """
+    t2 = (psi * psi).sum(-1)
+    small = t2 < _SMALL**2
+    t2s = torch.where(small, torch.ones_like(t2), t2)
+    t = t2s.sqrt()
+    sh, ch = torch.sin(t / 2), torch.cos(t / 2)
+    ratio = sh / t  # sin(t/2)/t: sin t / t = 2 ratio ch, (1 - cos t)/t^2 = 2 ratio^2
+    cot = ch / sh
+    a = torch.where(small, 1 - t2 / 6, 2 * ratio * ch)
+    b = torch.where(small, 0.5 - t2 / 24, 2 * ratio * ratio)
+    g = torch.where(small, 1 / 6 - t2 / 120, (1 - a) / t2s)
+    d = torch.where(small, 1 / 12 + t2 / 720, 1 / t2s - cot / (2 * t))
+    e = torch.where(small, 1 / 360 + t2 / 7560, (-2 / (t2s * t) + (t / (sh * sh) + 2 * cot) / (4 * t2s)) / t)
+    k = hat(psi)
+    k2 = k @ k
+    eye = torch.eye(3, dtype=psi.dtype, device=psi.device)
+    col = lambda v: v[..., None, None]  # noqa: E731
+    return (k, eye + col(a) * k + col(b) * k2, eye - col(b) * k + col(g) * k2, eye + 0.5 * k + col(d) * k2, d, e)

@@ -63,7 +63,7 @@ def curve_tangents(sol: Solution, scene, s: torch.Tensor, directions: torch.Tens
 
 
 def _rows(sol: Solution, sel) -> Solution:
-    return Solution(**{k: (v if k == "s" else v[sel]) for k, v in vars(sol).items()})
+    return sol.rows(sel)
 
 
 def _rows_scene(scene, sel, b: int):

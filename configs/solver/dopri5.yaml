@@ -6,3 +6,4 @@ atol: 1.0e-11
 segments: null
 tol: null
 max_newton: 30
+model: auto        # auto: the scene and rest shape choose (planar | spatial); spatial forces the spatial model

@@ -41,14 +41,13 @@ def solve_rows(idx: torch.Tensor, q: int) -> torch.Tensor:
 
 def take(sol: Solution, idx: torch.Tensor) -> Solution:
     """The rods idx of a batched Solution (s is shared)."""
-    return Solution(**{f.name: getattr(sol, f.name) if f.name == "s" else getattr(sol, f.name)[idx]
-                       for f in fields(sol)})
+    return sol.rows(idx)
 
 
 def put(sol: Solution, idx: torch.Tensor, sub: Solution, rows: torch.Tensor | None = None) -> None:
     """Rods idx of sol replaced, in place, by sub's rods (its rows `rows`, default all of them)."""
     for f in fields(sol):
-        if f.name != "s":
+        if f.name != "s" and getattr(sol, f.name) is not None:
             new = getattr(sub, f.name) if rows is None else getattr(sub, f.name)[rows]
             getattr(sol, f.name)[idx] = new.to(getattr(sol, f.name).dtype)
 

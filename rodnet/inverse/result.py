@@ -54,7 +54,7 @@ def curve_errors(sol: Solution, points: np.ndarray, s_points: torch.Tensor, clea
     e = float(np.linalg.norm(curve - points, axis=1).mean() / length)
     e_clean = None
     if clean is not None:
-        one = Solution(**{k: (v if k == "s" else v[rod:rod + 1]) for k, v in vars(sol).items()})
+        one = sol.rows(slice(rod, rod + 1))
         c = torch.as_tensor(clean, dtype=th.dtype, device=th.device)[None]
         e_clean = float(clean_distance(one, eta, c, torch.ones(c.shape[:2], dtype=torch.bool))[0]) / length
     return e, e_clean, curve
