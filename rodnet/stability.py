@@ -510,50 +510,97 @@ def reached_by_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, n_
 
 
 # -- the verdict -------------------------------------------------------------------------------------------
+def _plain(values):
+    out = [v.item() if isinstance(v, torch.Tensor) else v for v in values]
+    return out[0] if len(out) == 1 else out
+
+
+def _section_given(scene: Scene, b2, twist_ratio) -> bool:
+    """Whether the rod's section is known beyond the planar default: b2 or twist_ratio given, or a scene whose
+    section is not the default round rubber rod (b2 = 1, poisson = 0.5, no twist_ratio)."""
+    if b2 is not None or twist_ratio is not None:
+        return True
+    return (float(getattr(scene, "b2", 1.0)) != 1.0 or getattr(scene, "twist_ratio", None) is not None
+            or float(getattr(scene, "poisson", 0.5)) != 0.5)
+
+
 def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: float = 0.0, b2=None,
-                  twist_ratio=None) -> dict:
+                  twist_ratio=None, space: bool | None = None) -> dict:
     """Will the designed rod really hang in its designed equilibrium? For metrics.json and the summary.
 
     Args:
-        kappa0: (B, N) or (N,) the designed natural curvature on the solution's nodes (None: solution.kappa0).
+        kappa0: (B, N) or (N,) the designed natural curvature on the solution's nodes (None: solution.kappa0);
+            (B, N, 3) u0 for a spatial solution.
         scene: the design's `Scene`.
-        solution: the `rodnet.Solution` of the designed rod (its theta on N nodes is the equilibrium judged).
+        solution: the `rodnet.Solution` of the designed rod (its theta, or for a spatial rod its frame, on N nodes
+            is the equilibrium judged).
         tol, margin: as in `reached_by_loading` and `stability`.
-        b2, twist_ratio: the rod's out-of-plane bending and twisting stiffness over its in-plane one, float or
-            (B,), in place of the scene's. With either given, or a scene that has b2, the out-of-plane modes are
-            checked too (a planar Scene without b2 given one of them: b2 = 1, twist_ratio = 1 / (1 + 0.5)).
+        b2, twist_ratio: float or (B,), in place of the scene's.
+        space: check a planar design's out-of-plane modes too (docs/physics.md "Rods in space: stability").
+            None: when the section is given (b2 or twist_ratio here, or a scene whose section is not the default
+            round one). A spatial solution is always checked in space.
 
     Returns:
         dict(stable, stable_in_plane, reached_by_loading, min_eigenvalue, min_eigenvalue_space, lowest_mode,
         loading_distance, loading_distance_space, out_of_plane_distance, morse_index, morse_index_space, warning):
-        plain Python values for one rod, lists for B > 1. min_eigenvalue and morse_index are the in-plane modes'
-        (`stability`), the *_space ones all modes' (docs/physics.md "Rods in space: stability": the out-of-plane
-        ones by `rodnet.stability_space`), and lowest_mode says which family is lowest ("in-plane" |
+        plain Python values for one rod, lists for B > 1. For a planar design min_eigenvalue and morse_index are
+        the in-plane modes' (`stability`), the *_space ones all modes' (the out-of-plane ones by
+        `rodnet.stability_space.out_of_plane`), and lowest_mode says which family is lowest ("in-plane" |
         "out-of-plane"); stable is all modes' verdict and stable_in_plane the in-plane one. loading_distance is
         the planar path's (`reached_by_loading`), loading_distance_space and out_of_plane_distance (max |z|) the
         path in space with an out-of-plane imperfection (`rodnet.loading_space`); reached_by_loading needs both.
-        Without the out-of-plane check the spatial fields are None and stable, reached_by_loading are the planar
-        verdicts. warning is None when every check passes, else a sentence that says what fails and what a real
-        rod would do.
+        Without the check in space the spatial fields are None and stable, reached_by_loading are the planar
+        verdicts. For a spatial design the same keys: min_eigenvalue = min_eigenvalue_space over all modes,
+        lowest_mode the lowest mode's family ("bend-d1" | "bend-d2" | "twist"), stable_in_plane and
+        out_of_plane_distance None. warning is None when every check passes, else a sentence that says what fails
+        and what a real rod would do.
     """
-    from .loading_space import planar_loading_space  # the spatial checks build on this module's inputs
-    from .stability_space import out_of_plane
+    from .loading_space import planar_loading_space, spatial_loading  # they build on this module's inputs
+    from .stability_space import out_of_plane, stability_space
 
     kappa0 = solution.kappa0 if kappa0 is None else kappa0
+    if getattr(solution, "frame", None) is not None:
+        st = stability_space(solution.frame, scene, u0=kappa0, margin=margin, b2=b2, twist_ratio=twist_ratio)
+        ld = spatial_loading(kappa0, solution.frame, scene, tol=tol, b2=b2, twist_ratio=twist_ratio)
+        warnings = _warnings(solution, scene, st, None, ld, None, tol, margin)
+        return dict(stable=_plain(st.stable), stable_in_plane=None, reached_by_loading=_plain(ld.reached),
+                    min_eigenvalue=_plain(st.min_eigenvalue), min_eigenvalue_space=_plain(st.min_eigenvalue),
+                    lowest_mode=_plain(st.family), loading_distance=_plain(ld.distance),
+                    loading_distance_space=_plain(ld.distance), out_of_plane_distance=None,
+                    morse_index=_plain(st.morse_index), morse_index_space=_plain(st.morse_index), warning=warnings)
     theta = solution.theta
     st = stability(kappa0, scene, theta, margin=margin)
-    known = b2 is not None or twist_ratio is not None or getattr(scene, "b2", None) is not None
-    side = out_of_plane(theta, scene, margin=margin, b2=b2, twist_ratio=twist_ratio) if known else None
     ld = reached_by_loading(kappa0, scene, theta, tol=tol)
-    lds = planar_loading_space(kappa0, scene, theta, tol=tol, b2=b2, twist_ratio=twist_ratio) if known else None
+    out = dict(stable=_plain(st.stable), stable_in_plane=_plain(st.stable), reached_by_loading=_plain(ld.reached),
+               min_eigenvalue=_plain(st.min_eigenvalue), min_eigenvalue_space=None, lowest_mode=None,
+               loading_distance=_plain(ld.distance), loading_distance_space=None, out_of_plane_distance=None,
+               morse_index=_plain(st.morse_index), morse_index_space=None)
+    if not (_section_given(scene, b2, twist_ratio) if space is None else space):
+        return dict(out, warning=_warnings(solution, scene, st, None, ld, None, tol, margin))
+    side = out_of_plane(theta, scene, margin=margin, b2=b2, twist_ratio=twist_ratio)
+    lds = planar_loading_space(kappa0, scene, theta, tol=tol, b2=b2, twist_ratio=twist_ratio)
+    family = ["in-plane" if a <= b else "out-of-plane" for a, b in zip(st.min_eigenvalue, side.min_eigenvalue)]
+    out.update(stable=_plain(st.stable & side.stable),
+               min_eigenvalue_space=_plain(torch.minimum(st.min_eigenvalue, side.min_eigenvalue)),
+               lowest_mode=_plain(family), morse_index_space=_plain(st.morse_index + side.morse_index),
+               reached_by_loading=_plain(ld.reached & lds.reached), loading_distance_space=_plain(lds.distance),
+               out_of_plane_distance=_plain(lds.out_of_plane))
+    return dict(out, warning=_warnings(solution, scene, st, side, ld, lds, tol, margin))
+
+
+def _warnings(solution, scene, st, side, ld, lds, tol, margin) -> str | None:
+    """verify_design's warning: what fails, rod by rod ("rod r: ..." for B > 1), joined by " | "; None if nothing.
+    st, ld: the in-plane (or spatial) second variation and loading; side, lds: the out-of-plane ones, or None."""
+    rods = st.stable.shape[0]
     warnings = []
-    for r in range(theta.shape[0]):
+    for r in range(rods):
         parts = []
         if not bool(solution.converged[r]):
             parts.append(f"the forward solve did not converge (residual {float(solution.residual[r]):.3g})")
         if not bool(st.stable[r]):
+            mode = f", mostly {st.family[r]}" if hasattr(st, "family") else ""
             parts.append(f"the designed equilibrium is unstable (lowest second-variation eigenvalue "
-                         f"{float(st.min_eigenvalue[r]):.3g} <= {margin:g}, {int(st.morse_index[r])} unstable "
+                         f"{float(st.min_eigenvalue[r]):.3g} <= {margin:g}{mode}, {int(st.morse_index[r])} unstable "
                          "direction(s)): the slightest disturbance moves the rod out of it")
         if side is not None and not bool(side.stable[r]):
             parts.append(f"the designed equilibrium is unstable out of its plane (lowest out-of-plane "
@@ -564,30 +611,14 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
             parts.append(f"loading the rod quasi-statically from eta = 0 ends {float(ld.distance[r]):.3g} away "
                          f"from the designed shape (tolerance {tol * float(scene.length):.3g}): a real rod would "
                          "hang differently")
-        if lds is not None and bool(ld.reached[r]) and not bool(lds.reached[r]):
+        elif lds is not None and not bool(lds.reached[r]):
             parts.append(f"loading the rod in space from eta = 0, with {1e-3:g} of out-of-plane rest curvature, ends "
                          f"{float(lds.distance[r]):.3g} away from the designed shape ({float(lds.out_of_plane[r]):.3g} "
                          "out of its plane): a real rod would fall out of its plane")
-        prefix = f"rod {r}: " if theta.shape[0] > 1 else ""
+        prefix = f"rod {r}: " if rods > 1 else ""
         warnings.append(prefix + "; ".join(parts) if parts else None)
-
-    def plain(values):
-        out = [v.item() if isinstance(v, torch.Tensor) else v for v in values]
-        return out[0] if len(out) == 1 else out
-
     text = [w for w in warnings if w]
-    out = dict(stable=plain(st.stable), stable_in_plane=plain(st.stable), reached_by_loading=plain(ld.reached),
-               min_eigenvalue=plain(st.min_eigenvalue), min_eigenvalue_space=None, lowest_mode=None,
-               loading_distance=plain(ld.distance), loading_distance_space=None, out_of_plane_distance=None,
-               morse_index=plain(st.morse_index), morse_index_space=None, warning=" | ".join(text) if text else None)
-    if side is not None:
-        family = ["in-plane" if a <= b else "out-of-plane" for a, b in zip(st.min_eigenvalue, side.min_eigenvalue)]
-        out.update(stable=plain(st.stable & side.stable),
-                   min_eigenvalue_space=plain(torch.minimum(st.min_eigenvalue, side.min_eigenvalue)),
-                   lowest_mode=plain(family), morse_index_space=plain(st.morse_index + side.morse_index),
-                   reached_by_loading=plain(ld.reached & lds.reached), loading_distance_space=plain(lds.distance),
-                   out_of_plane_distance=plain(lds.out_of_plane))
-    return out
+    return " | ".join(text) if text else None
 
 
 __all__ = ["LoadingReport", "StabilityReport", "reached_by_loading", "stability", "verify_design"]

@@ -82,8 +82,8 @@ def _numbers(value, name: str, batch: int) -> np.ndarray:
 
 
 def space_loads(scene: Scene, batch: int, b2=None, twist_ratio=None) -> SpaceLoads:
-    """The scene's dead loads and stiffnesses for B rods. b2 and twist_ratio, when given, replace the scene's
-    (a planar Scene has neither: b2 = 1 and twist_ratio = 1 / (1 + poisson), poisson 0.5 by default)."""
+    """The scene's dead loads (gravity along `Scene.gravity`, the tip force's three components) and stiffnesses for
+    B rods; b2 and twist_ratio, when given, replace the scene's `b2` and `effective_twist_ratio`."""
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rodnet.Scene, got {type(scene).__name__}")
     if scene.needs_general_shooting:
@@ -91,18 +91,14 @@ def space_loads(scene: Scene, batch: int, b2=None, twist_ratio=None) -> SpaceLoa
     if scene.batch_size not in (1, batch):
         raise ValueError(f"scene has batch size {scene.batch_size} but the rods have B={batch}")
     t = scene.load_tensors(batch, torch.float64, "cpu")
-    pad = lambda v: np.concatenate((v.numpy(), np.zeros(3 - v.numel())))  # noqa: E731  a planar scene's (x, y)
-    b2 = getattr(scene, "b2", 1.0) if b2 is None else b2
-    if twist_ratio is None:
-        twist_ratio = getattr(scene, "twist_ratio", None)
-        if twist_ratio is None:
-            twist_ratio = 1.0 / (1.0 + getattr(scene, "poisson", 0.5))
+    b2 = scene.b2 if b2 is None else b2
+    twist_ratio = scene.effective_twist_ratio if twist_ratio is None else twist_ratio
     b2, twist = _numbers(b2, "b2", batch), _numbers(twist_ratio, "twist_ratio", batch)
     for name, v in (("b2", b2), ("twist_ratio", twist)):
         if (v <= 0).any():
             raise ValueError(f"{name} must be > 0, got {v.tolist()}")
     stiffness = np.stack((np.ones(batch), b2, twist), axis=1)
-    return SpaceLoads(eta=t["eta"].numpy(), length=float(scene.length), q=pad(t["q"]), tip=pad(t["tip"]),
+    return SpaceLoads(eta=t["eta"].numpy(), length=float(scene.length), q=t["q3"].numpy(), tip=t["tip3"].numpy(),
                       stiffness=stiffness)
 
 

@@ -339,3 +339,26 @@ def test_a_spatial_design_is_reached_by_loading():
     report = spatial_loading(u0, frame, scene, b2=0.7, twist_ratio=0.5)
     assert bool(report.reached[0]) and report.distance[0] < 1e-3
     assert bool(stability_space(frame, scene, u0=u0, b2=0.7, twist_ratio=0.5).stable[0])
+
+
+def test_a_spatial_design_is_verified_in_the_same_fields_as_a_planar_one():
+    # the column at eta S^3 = 6 as a b2 = 0.5 ribbon, solved by the spatial model (forced) and by the planar one:
+    # the same keys, and the same verdict in space (the eigenvalue to 1e-9: one operator, two frames' rounding);
+    # a non-planar rod hanging under gravity and a tip force is stable and reached
+    n = 101
+    scene = Scene(eta=6.0, theta0=UP, b2=0.5)
+    spatial = rodnet.solve(torch.zeros(1, n, 3), scene, options=rodnet.SolverOptions(model="spatial"))
+    planar = rodnet.solve(torch.zeros(1, n), scene)
+    assert spatial.model == "spatial" and planar.model == "planar"
+    vs, vp = rodnet.verify_design(None, scene, spatial), rodnet.verify_design(None, scene, planar)
+    assert vs.keys() == vp.keys()
+    assert vs["stable"] is vp["stable"] is False and vs["reached_by_loading"] is vp["reached_by_loading"] is False
+    assert vs["min_eigenvalue"] == pytest.approx(vp["min_eigenvalue_space"], abs=1e-9)
+    assert vs["lowest_mode"] == "bend-d2" and vp["lowest_mode"] == "out-of-plane" and vp["stable_in_plane"] is True
+    s = torch.linspace(0.0, 1.0, n)
+    u0 = torch.stack((1.0 + s, 2.0 * torch.sin(3 * s), 0.5 - s), -1)[None]
+    hanging = Scene(eta=8.0, tip_force=(0.1, 0.2, -0.3), b2=0.7, twist_ratio=0.5)
+    sol = rodnet.solve(u0, hanging)
+    verdict = rodnet.verify_design(None, hanging, sol)
+    assert sol.model == "spatial" and verdict["stable"] is True and verdict["reached_by_loading"] is True
+    assert verdict["warning"] is None and verdict["loading_distance"] < 1e-3
