@@ -6,11 +6,11 @@ defaults:
   - solver: rk4
   - override hydra/help: simulate
 
-natural:           # the rod's natural curvature kappa0(s)
+natural:           # the rod's rest shape: kappa0(s) in the plane, or u0(s) = (kappa1, kappa2, tau) in space
   kind: constant   # constant | poly | csv
-  value: 0.0       # kind=constant: kappa0 (1/m)
-  coeffs: []       # kind=poly: kappa0(s) = sum_k coeffs[k] * s^k
-  path: null       # kind=csv: a file with columns s,kappa0
+  value: 0.0       # kind=constant: kappa0 (1/m), or [kappa1, kappa2, tau]
+  coeffs: []       # kind=poly: kappa0(s) = sum_k coeffs[k] * s^k, or three lists [[kappa1's], [kappa2's], [tau's]]
+  path: null       # kind=csv: a file with columns s,kappa0 or s,kappa1,kappa2,tau
 
 device: cpu
 dtype: float64

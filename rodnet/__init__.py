@@ -18,7 +18,7 @@ from .inverse import (
     assess,
     design,
 )
-from .io_kappa import read_natural_curvature
+from .io_kappa import read_natural_curvature, read_rest_shape
 from .scene import Gravity, Scene, TipFollowerForce, TipForce, eta_from_si
 from .sensitivity import sensitivity
 from .shooting import Solution, SolverOptions, solve
@@ -53,6 +53,7 @@ __all__ = [
     "eta_from_si",
     "reached_by_loading",
     "read_natural_curvature",
+    "read_rest_shape",
     "solve",
     "stability",
     "verify_design",

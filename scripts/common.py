@@ -15,7 +15,7 @@ import math
 import os
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException, MissingConfigException
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 import rodnet
@@ -83,6 +83,13 @@ def scene_from_cfg(cfg: DictConfig) -> rodnet.Scene:
     effects = tuple(make_effect(**OmegaConf.to_container(e)) for e in cfg.effects)
     length = rod_length(cfg) or 1.0  # train: the target sets the length
     kw = dict(length=length, theta0=float(rod.theta0), origin=tuple(rod.origin), effects=effects)
+    # the rod in space (docs/physics.md "Rods in space"): absent keys keep the Scene's defaults
+    for key in ("gravity", "clamp_frame"):
+        if rod.get(key) is not None:
+            kw[key] = tuple(tuple(v) if isinstance(v, Sequence) else v for v in OmegaConf.to_container(rod[key]))
+    for key in ("b2", "poisson", "twist_ratio"):
+        if rod.get(key) is not None:
+            kw[key] = float(rod[key])
     if rod.get("si"):
         return rodnet.Scene.from_si(**{**OmegaConf.to_container(rod.si), "length": kw.pop("length")}, **kw)
     return rodnet.Scene(eta=float(rod.eta), **kw)
@@ -95,15 +102,28 @@ def solver_from_cfg(cfg: DictConfig) -> tuple[rodnet.SolverOptions, int]:
 
 
 def natural_from_cfg(cfg: DictConfig, length: float, n_nodes: int, dtype, device) -> torch.Tensor:
-    """kappa0 on the solver's n_nodes grid, shape (1, N)."""
+    """The rest shape on the solver's n_nodes grid: kappa0 (1, N) for a planar rod, or u0 = (kappa1, kappa2, tau)
+    (1, N, 3) when natural.value or natural.coeffs give three components or natural.path has those columns."""
     nat = cfg.natural
     s = np.linspace(0.0, length, n_nodes)
     if nat.kind == "constant":
-        kappa = np.full_like(s, float(nat.value))
+        value = OmegaConf.to_container(nat.value) if isinstance(nat.value, ListConfig) else nat.value
+        if isinstance(value, list):
+            if len(value) != 3:
+                raise ValueError(f"natural.value must be kappa0 or [kappa1, kappa2, tau], got {value!r}")
+            kappa = np.tile(np.asarray(value, dtype=float), (n_nodes, 1))
+        else:
+            kappa = np.full_like(s, float(value))
     elif nat.kind == "poly":
-        kappa = np.polynomial.polynomial.polyval(s, np.asarray(list(nat.coeffs), dtype=float))
+        coeffs = OmegaConf.to_container(nat.coeffs)
+        per = [c for c in coeffs if isinstance(c, list)]
+        if per and (len(per) != len(coeffs) or len(per) != 3):
+            raise ValueError(f"natural.coeffs must be kappa0's coefficients or three lists (kappa1, kappa2, tau), "
+                             f"got {coeffs!r}")
+        poly = lambda c: np.polynomial.polynomial.polyval(s, np.asarray(c, dtype=float))  # noqa: E731
+        kappa = np.stack([poly(c) for c in per], -1) if per else poly(coeffs)
     elif nat.kind == "csv":
-        kappa = rodnet.read_natural_curvature(nat.path, s)
+        kappa = rodnet.read_rest_shape(nat.path, s)
     else:
         raise ValueError(f"natural.kind must be constant, poly or csv, got {nat.kind!r}")
     return torch.as_tensor(kappa, dtype=dtype, device=device)[None]
