@@ -267,11 +267,14 @@ def loading_space(u0, clamp, scene: Scene, target_positions, loads: SpaceLoads, 
                   n_nodes: int | None = None, imperfection: float = 1e-3, max_turn: float = 0.3,
                   max_steps: int = 2000, planar: bool = False) -> SpaceLoadingReport:
     """Quasi-static loading in space of B rods (module docstring), against target positions (B, N, 3) relative to
-    the clamp. u0 (B, N, 3) rest Darboux vector on the N nodes, clamp (B, 3, 3) the clamp frames."""
+    the clamp. u0 (B, N, 3) rest Darboux vector on the N nodes, clamp (B, 3, 3) the clamp frames. n_nodes: the
+    path's fine grid, a multiple of N - 1 intervals (default: >= 400 intervals and at most about 0.1 rad of rest
+    curvature between neighbouring nodes); tol: reached when max |r_loaded - r_target| <= tol * S."""
     b, n = target_positions.shape[:2]
     length = loads.length
-    if n_nodes is None:
-        n_nodes = (n - 1) * math.ceil(400 / (n - 1)) + 1
+    if n_nodes is None:  # >= 400 intervals, and at most 0.1 rad of rest curvature between neighbouring nodes
+        turn = float(np.abs(np.asarray(u0)).max(initial=0.0)) * math.sqrt(3) * length
+        n_nodes = (n - 1) * math.ceil(max(400, turn / 0.1) / (n - 1)) + 1
     if not (isinstance(n_nodes, int) and n_nodes >= 3 and (n_nodes - 1) % (n - 1) == 0):
         raise ValueError(f"n_nodes must be an integer >= 3 with n_nodes - 1 a multiple of {n - 1}, got {n_nodes!r}")
     if not tol > 0:

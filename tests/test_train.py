@@ -51,8 +51,8 @@ def test_groups_compose_along_their_own_axes():
     assert circle.rod.eta == 15.0 and circle.noise.sigma == 0.002 and circle.noise.known_sigma is True
     letter = cfg_for("target=letter_a", "loads=tip_force", "noise=gaussian", "rod.eta=8")
     assert letter.target.kind == "letter_a" and letter.rod.eta == 8.0 and letter.noise.sigma == 0.001
-    assert [OmegaConf.to_container(e) for e in letter.effects] == [{"name": "gravity"},
-                                                                   {"name": "tip_force", "fx": 0.0, "fy": -0.3}]
+    tip = {"name": "tip_force", "fx": 0.0, "fy": -0.3, "fz": 0.0}
+    assert [OmegaConf.to_container(e) for e in letter.effects] == [{"name": "gravity"}, tip]
     assert cfg_for("target=file", "target.path=x.csv").noise.sigma == 0.0
     assert cfg_for("noise=unknown_sigma").noise.known_sigma is False
     assert cfg_for("rod=rubber").rod.si.youngs_modulus == 1.0e6
