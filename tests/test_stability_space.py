@@ -21,6 +21,7 @@ from scipy.special import jv
 import rodnet
 from rodnet import Scene, blockband, stability
 from rodnet.loading_space import _natural_frames, _Path, _turn, planar_loading_space, spatial_loading
+from rodnet.reference import bvp_reference_spatial
 from rodnet.stability import _operator, reached_by_loading
 from rodnet.stability_space import operator, out_of_plane, planar_frame, space_loads, stability_space
 
@@ -362,3 +363,18 @@ def test_a_spatial_design_is_verified_in_the_same_fields_as_a_planar_one():
     verdict = rodnet.verify_design(None, hanging, sol)
     assert sol.model == "spatial" and verdict["stable"] is True and verdict["reached_by_loading"] is True
     assert verdict["warning"] is None and verdict["loading_distance"] < 1e-3
+
+
+def test_the_collocation_reference_passes_the_bifurcation_where_the_verdict_flips():
+    # the independent 13-state collocation solve (rodnet.reference) of the b2 = 0.5 column with 1e-3 of
+    # out-of-plane rest curvature: its sideways tip response changes sign across the out-of-plane buckling load
+    # (notes, Fact 8: between 3.7 and 4.2), and the second variation's critical load, 3.919, lies in 3.85-4.0
+    frame = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))  # upward: d1 = ez, d2 = ex, d3 = ey
+    tip = []
+    for eta in (3.85, 4.0):
+        sol = bvp_reference_spatial(lambda s: np.stack((0 * s, 1e-3 + 0 * s, 0 * s)), eta, b2=0.5,
+                                    clamp_frame=frame, n_eta=8, n_mesh=101, tol=1e-8)
+        tip.append(float(sol(np.array([1.0]))["r"][2, 0]))
+    assert tip[0] > 0.01 and tip[1] < -0.01
+    crit = brentq(lambda e: float(column(e, 0.5, spatial=True).min_eigenvalue[0]), 3.85, 4.0, xtol=1e-10)
+    assert 3.85 < crit < 4.0
