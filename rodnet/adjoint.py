@@ -49,6 +49,7 @@ import numpy as np
 import torch
 from torchdiffeq import odeint
 
+from .blocks import solve_newton
 from .curvature import GridCurvature
 from .curve import check_query, converged_solution, hermite_basis, hermite_curve
 from .shooting import Solution, SolverOptions, prepare
@@ -167,9 +168,9 @@ def _adjoint_nodes(saved: _Saved, gx: torch.Tensor, gy: torch.Tensor, gth: torch
     node_out, gauss_out = out[: m + 1], out[m + 1:].unflatten(0, (m, 3))
 
     # multiple-shooting combination: lam = Psi nu + p on each segment; J^T xi = -p(start)
-    jac = sol.newton_matrix
     p_start = node_out[0, ..., d:]  # (B, K, d, C)
-    xi = torch.linalg.solve(jac.transpose(-1, -2), -p_start.reshape(b, k * d, c)).view(b, k, d, c)
+    xi = solve_newton(sol.newton_blocks, model.n_clamp, -p_start.reshape(b, k * d, c), transpose=True)[0]
+    xi = xi.view(b, k, d, c)
     _, dg = model.tip_residual(states[:, -1, :])
     nu = xi.clone()
     nu[:, -1] = dg.transpose(-1, -2) @ xi[:, -1, 1:]

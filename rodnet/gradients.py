@@ -20,6 +20,7 @@ from dataclasses import replace
 import torch
 
 from .adjoint import adjoint_curve
+from .blocks import solve_newton
 from .curve import NotConvergedError, check_query, converged_solution, hermite_curve
 from .shooting import Solution, SolverOptions, prepare, solve
 
@@ -65,8 +66,7 @@ def _implicit_curve(kappa0, scene, s, options, init, use_odeint_adjoint: bool, s
     rods = torch.arange(kappa0.shape[0], device=kappa0.device)
     z = sol.starts.to(kappa0)
     ev = shooter.evaluate(z, shooter.eta, rods)
-    jac, residual = ev.jacobian.detach(), ev.residual
-    z_implicit = z - torch.linalg.solve(jac, residual).view_as(z)
+    z_implicit = z - solve_newton(ev.blocks.detach(), shooter.c, ev.residual[..., None])[0][..., 0].view_as(z)
     states, x, y = shooter.profiles(shooter.evaluate(z_implicit, shooter.eta, rods))
     return hermite_curve(shooter.h, x, y, states[..., 0], s), sol
 
@@ -125,6 +125,9 @@ def deformed_curve(
     """
     if gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
+    if scene.model == "spatial" or (isinstance(kappa0, torch.Tensor) and kappa0.ndim == 3):
+        raise ValueError("deformed_curve is the planar curve; for a spatial rod use "
+                         "rodnet.spatial_derivatives.spatial_positions / spatial_tangents")
     s = check_query(kappa0, scene, s)
     if gradient == "adjoint":
         curve, sol = adjoint_curve(kappa0, scene, s, options, init, solution)

@@ -27,6 +27,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from .blocks import solve_newton
 from .gradients import hermite_curve, project_feet
 from .scene import Gravity, Scene
 from .shooting import Solution, SolverOptions, prepare, solve
@@ -82,7 +83,7 @@ def parameter_jacobian(kappa0: torch.Tensor, scene: Scene, s: torch.Tensor, solu
         if not res <= 1e3 * shooter.tol:
             raise ValueError(f"solution is not an equilibrium of these inputs (shooting residual {res:.3g}); "
                              "pass the kappa0, scene and options it was solved with")
-        z_implicit = z - torch.linalg.solve(ev.jacobian.detach(), ev.residual[..., None])[..., 0].view_as(z)
+        z_implicit = z - solve_newton(ev.blocks.detach(), shooter.c, ev.residual[..., None])[0][..., 0].view_as(z)
         states, x, y = shooter.profiles(shooter.evaluate(z_implicit, shooter.eta, rods))
         pos = hermite_curve(shooter.h, x, y, states[..., 0], s)
         v = torch.zeros_like(pos, requires_grad=True)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import torch
 from torchdiffeq import odeint, odeint_adjoint
 
+from . import blocks as shooting_blocks
 from . import rotations as so3
 from .curvature import CallableCurvature, DarbouxCurvature, GridCurvature, is_spatial_rest
 from .models import build_model, choose_model
@@ -85,7 +86,7 @@ class Solution:
     load_steps: torch.Tensor  # (B,) accepted continuation steps (0: warm start held)
     kappa0: torch.Tensor  # (B, N) natural curvature on the nodes
     starts: torch.Tensor = field(repr=False)  # (B, K, d) segment start states, for warm starts
-    newton_matrix: torch.Tensor = field(repr=False)  # (B, Kd, Kd) shooting Jacobian at the answer (adjoint)
+    newton_blocks: torch.Tensor = field(repr=False)  # (B, K, d, 2d) shooting Jacobian at the answer (rodnet/blocks.py)
     z: torch.Tensor | None = None
     frame: torch.Tensor | None = field(default=None, repr=False)
     m: torch.Tensor | None = field(default=None, repr=False)
@@ -95,6 +96,11 @@ class Solution:
     def positions(self) -> torch.Tensor:
         """(B, N, 2) centre-line points of a planar rod, (B, N, 3) of a spatial one (or a planar one given z0)."""
         return torch.stack((self.x, self.y) if self.z is None else (self.x, self.y, self.z), dim=-1)
+
+    @property
+    def newton_matrix(self) -> torch.Tensor:
+        """The shooting Jacobian at the answer as a dense (B, Kd, Kd) matrix (`newton_blocks` is what is kept)."""
+        return shooting_blocks.dense(self.newton_blocks)
 
     @property
     def model(self) -> str:
@@ -109,7 +115,7 @@ class Solution:
 @dataclass
 class _Evaluation:
     residual: torch.Tensor  # (B, K*d)
-    jacobian: torch.Tensor  # (B, K*d, K*d)
+    blocks: torch.Tensor  # (B, K, d, 2d) the Newton matrix in block form (rodnet/blocks.py)
     out: torch.Tensor  # (m+1, B, K, D) odeint output
 
 
@@ -217,15 +223,13 @@ class Shooter:
         cont, left, right = model.continuity(end[..., :d], z, ctx)
         residual = torch.cat((cont, torch.cat((clamp, g), -1)[:, None]), 1)
 
-        jac = z.new_zeros(b, k, d, k, d)
-        ar = torch.arange(k - 1, device=z.device)
+        blocks = z.new_zeros(b, k, d, 2 * d)  # row k < K-1: [d cont / d z_k | d cont / d z_k+1]; last: clamp, tip
         phi_end = end[..., d:d + d * d].unflatten(-1, (d, d))
-        jac[:, ar, :, ar, :] = (phi_end if left is None else left @ phi_end).transpose(0, 1)
-        jac[:, ar, :, ar + 1, :] = (-torch.eye(d, dtype=z.dtype, device=z.device) if right is None
-                                    else right.transpose(0, 1))
-        jac[:, k - 1, :c, 0, :] = dclamp
-        jac[:, k - 1, c:, k - 1, :] = dg @ last[:, d:d + d * d].unflatten(-1, (d, d))
-        return _Evaluation(residual.flatten(1), jac.reshape(b, k * d, k * d), out)
+        blocks[:, :-1, :, :d] = phi_end if left is None else left @ phi_end
+        blocks[:, :-1, :, d:] = -torch.eye(d, dtype=z.dtype, device=z.device) if right is None else right
+        blocks[:, -1, :c, :d] = dclamp
+        blocks[:, -1, c:, d:] = dg @ last[:, d:d + d * d].unflatten(-1, (d, d))
+        return _Evaluation(residual.flatten(1), blocks, out)
 
     # -- damped Newton ---------------------------------------------------------------------------
     def newton(self, z, eta, active, reference=None):
@@ -238,7 +242,7 @@ class Shooter:
         b, k = z.shape[:2]
         d = self.d
         z = z.clone()
-        ev = _Evaluation(z.new_zeros(b, k * d), z.new_zeros(b, k * d, k * d),
+        ev = _Evaluation(z.new_zeros(b, k * d), z.new_zeros(b, k, d, 2 * d),
                          z.new_zeros(self.m + 1, b, k, self.width))
         iters = torch.zeros(b, dtype=torch.long, device=z.device)
         failed = ~active
@@ -251,9 +255,10 @@ class Shooter:
             rods = (~done & ~failed).nonzero().squeeze(-1)
             if not len(rods):
                 break
-            res, jac = ev.residual[rods], ev.jacobian[rods]
-            step, info = torch.linalg.solve_ex(jac, -res)
-            bad = (info != 0) | ~torch.isfinite(step).all(-1)
+            res = ev.residual[rods]
+            step, ok = shooting_blocks.solve_newton(ev.blocks[rods], self.c, -res[..., None])
+            step = step[..., 0]
+            bad = ~ok | ~torch.isfinite(step).all(-1)
             failed[rods[bad]] = True
             rods, res, step = rods[~bad], res[~bad], step[~bad].view(-1, k, d)
             iters[rods] += 1
@@ -411,20 +416,20 @@ class _Field(torch.nn.Module):
 
 
 def _take(ev: _Evaluation, sel) -> _Evaluation:
-    return _Evaluation(ev.residual[sel], ev.jacobian[sel], ev.out[:, sel])
+    return _Evaluation(ev.residual[sel], ev.blocks[sel], ev.out[:, sel])
 
 
 def _put(ev: _Evaluation, rods: torch.Tensor, sub: _Evaluation) -> None:
     """Write the rows `rods` of ev in place from the evaluation `sub` of those rods."""
     ev.residual[rods] = sub.residual
-    ev.jacobian[rods] = sub.jacobian
+    ev.blocks[rods] = sub.blocks
     ev.out[:, rods] = sub.out
 
 
 def _merge(mask, new: _Evaluation, old: _Evaluation) -> _Evaluation:
     return _Evaluation(
         torch.where(mask[:, None], new.residual, old.residual),
-        torch.where(mask[:, None, None], new.jacobian, old.jacobian),
+        torch.where(mask[:, None, None, None], new.blocks, old.blocks),
         torch.where(mask[None, :, None, None], new.out, old.out),
     )
 
@@ -626,7 +631,7 @@ def solve(
         s = torch.arange(n, dtype=dtype, device=device) * shooter.h
         residual = ev.residual.abs().amax(-1)
         common = dict(s=s, residual=residual, iterations=iters, converged=conv & torch.isfinite(residual),
-                      load_steps=steps, starts=z, newton_matrix=ev.jacobian)
+                      load_steps=steps, starts=z, newton_blocks=ev.blocks)
         if model.dim == "spatial":
             return _spatial_solution(shooter, scene, ev, z, common, curvature(s).expand(b, n, 3))
         states, x, y = shooter.profiles(ev)

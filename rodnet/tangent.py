@@ -25,6 +25,7 @@ from dataclasses import replace
 import torch
 from torchdiffeq import odeint
 
+from .blocks import solve_newton
 from .curvature import GridCurvature
 from .curve import hermite_basis
 from .shooting import Solution, SolverOptions, prepare
@@ -115,7 +116,7 @@ def _tangents(sol: Solution, scene, s, directions, options) -> torch.Tensor:
         _, dgrad = model.tip_residual(out[m - sh.pad, :, -1, :d])
         tip = dgrad @ g[m - sh.pad, :, -1]  # (B, d - 1, P)
         rhs = torch.cat((g[m, :, :-1], torch.cat((tip.new_zeros(b, 1, p), tip), 1)[:, None]), 1)
-        dz = -torch.linalg.solve(sol.newton_matrix, rhs.reshape(b, k * d, p)).view(b, k, d, p)
+        dz = -solve_newton(sol.newton_blocks, model.n_clamp, rhs.reshape(b, k * d, p))[0].view(b, k, d, p)
 
         # node derivatives of theta and of the positions, stitched over segments as `Shooter.profiles`
         dth = (phi[..., 0:1, :] @ dz[None]).squeeze(-2) + g[..., 0, :]  # (m + 1, B, K, P)

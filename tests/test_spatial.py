@@ -228,3 +228,37 @@ def test_bad_model_requests():
         solve(torch.zeros(1, N), Scene(tip_follower_force=0.1), options=SolverOptions(model="spatial"))
     with pytest.raises(ValueError, match=r"\(B, N, 3\)"):
         solve(torch.zeros(1, N, 2), Scene())
+
+
+# -- derivatives --------------------------------------------------------------------------------------------------
+def _derivative_case():
+    n = 31
+    s = _grid(n)
+    u0 = _spatial_u0(s)
+    scene = Scene(eta=12.0, tip_force=(0.1, 0.2, -0.3), b2=1.5, twist_ratio=0.6)
+    dirs = torch.zeros(n, 3, 3)
+    for c in range(3):  # one smooth bump in each component of u0
+        dirs[:, c, c] = torch.exp(-(((s - 0.3 - 0.2 * c) / 0.15) ** 2))
+    sol = solve(u0, scene, options=SPATIAL)
+    eps = 1e-5
+    fd = torch.stack([(solve(u0 + eps * dirs[:, :, c], scene, options=SPATIAL, init=sol).positions
+                       - solve(u0 - eps * dirs[:, :, c], scene, options=SPATIAL, init=sol).positions) / (2 * eps)
+                      for c in range(3)], -1)  # (1, n, 3, 3): d positions / d (kappa1, kappa2, tau) bumps
+    return u0, scene, dirs, sol, fd
+
+
+def test_spatial_tangents_and_adjoint_match_central_differences():
+    from rodnet.spatial_derivatives import spatial_positions, spatial_tangents
+
+    u0, scene, dirs, sol, fd = _derivative_case()
+    tan = spatial_tangents(sol, scene, dirs, SPATIAL)
+    for c in range(3):
+        rel = (tan[..., c] - fd[..., c]).abs().max() / fd[..., c].abs().max()
+        assert rel <= 1e-6, f"tangent of u0 component {c}: relative error {rel:.2e}"
+    u = u0.clone().requires_grad_(True)
+    w = torch.randn(1, u0.shape[1], 3)
+    (grad,) = torch.autograd.grad((spatial_positions(u, scene, SPATIAL) * w).sum(), u)
+    for c in range(3):
+        got = (grad * dirs[:, :, c]).sum()
+        want = (fd[..., c] * w).sum()
+        assert abs(got - want) <= 1e-6 * abs(want), f"adjoint of u0 component {c}: {got:.10g} vs {want:.10g}"

@@ -378,7 +378,7 @@ def _assign(dst, i: int, src, j: int) -> None:
         getattr(dst, f)[i] = getattr(src, f)[j]
     di, sj = solve_rows(torch.tensor([i]), dst.q), solve_rows(torch.tensor([j]), src.q)
     for f in vars(dst.solution):
-        if f != "s":
+        if f != "s" and getattr(dst.solution, f) is not None:
             getattr(dst.solution, f)[di] = getattr(src.solution, f)[sj]
 
 
@@ -433,7 +433,7 @@ def _physical(sol: Solution, length: float) -> Solution:
     return Solution(s=sol.s * length, theta=sol.theta, M=sol.M * length**2, V=sol.V * length, T=sol.T * length,
                     x=sol.x * length, y=sol.y * length, residual=sol.residual, iterations=sol.iterations,
                     converged=sol.converged, load_steps=sol.load_steps, kappa0=sol.kappa0 / length, starts=starts,
-                    newton_matrix=sol.newton_matrix)
+                    newton_blocks=sol.newton_blocks)
 
 
 __all__ = ["DesignResult", "DesignResults", "EXACT_RMS", "assess", "clean_distance", "curve_errors", "finish",
