@@ -262,3 +262,23 @@ def test_spatial_tangents_and_adjoint_match_central_differences():
         got = (grad * dirs[:, :, c]).sum()
         want = (fd[..., c] * w).sum()
         assert abs(got - want) <= 1e-6 * abs(want), f"adjoint of u0 component {c}: {got:.10g} vs {want:.10g}"
+
+
+# -- Newton's linear algebra by blocks ----------------------------------------------------------------------------
+@pytest.mark.parametrize("options", [PLANAR, SPATIAL])
+def test_block_elimination_solves_the_shooting_matrix(options, monkeypatch):
+    from rodnet import blocks
+
+    scene = Scene(eta=(3.0, 40.0), theta0=(0.3, -1.2), tip_force=(0.1, -0.2))
+    kappa = torch.stack((2.0 + 0 * _grid(), 6 * _grid() - 2))
+    sol = solve(kappa, scene, options=options)
+    jac, c = sol.newton_matrix, (3 if sol.model == "spatial" else 1)
+    rhs = torch.randn(2, jac.shape[-1], 3)
+    f = blocks.factor(sol.newton_blocks, c)
+    assert f.ok.all()
+    for x, mat in ((blocks.solve(f, rhs), jac), (blocks.solve_transpose(f, rhs), jac.transpose(-1, -2))):
+        assert (mat @ x - rhs).abs().max() <= 1e-10 * (1 + mat.abs().max() * x.abs().max())
+    monkeypatch.setattr(blocks, "DENSE_MAX", -1)  # every Newton step by blocks
+    by_blocks = solve(kappa, scene, options=options)
+    assert by_blocks.converged.all()
+    assert (by_blocks.positions - sol.positions).abs().max() <= 1e-12
