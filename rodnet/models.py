@@ -50,8 +50,17 @@ class _PlanarShooting:
         return torch.cat((torch.cos(theta)[..., None], torch.sin(theta)[..., None]), -1)
 
     def continuity(self, end: torch.Tensor, z: torch.Tensor, ctx):
-        """Residual Y_k(end) - Z_{k+1} (R, K-1, d); None, None: d/dY is I and d/dZ_{k+1} is -I."""
-        return end - z[:, 1:], None, None
+        """Residual Y_k(end) - Z_{k+1} (R, K-1, d); None, None, None: d/dY is I, d/dZ_{k+1} is -I and Z_k enters
+        through Y_k alone."""
+        return end - z[:, 1:], None, None, None
+
+    def phi_start(self, eye: torch.Tensor) -> torch.Tensor:
+        """Phi at a segment's start: the start state is the unknown itself."""
+        return eye
+
+    def variational(self, state: torch.Tensor, a: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """Phi' = A Phi."""
+        return a @ phi
 
     def clamp(self, z: torch.Tensor, rods: torch.Tensor):
         """theta(0) - theta0 (R, 1) and its gradient (R, 1, d) in the first segment's start state."""
@@ -228,13 +237,37 @@ class SpatialRod:
         grad_u = (-0.5 * so3.hat(u) + ee[..., None, None] * outer(ppu, psi)
                   + dd[..., None, None] * (dot * eye + outer(psi, u) - 2 * outer(u, psi)))
         scale = (eta[..., None] / k)[..., :, None]  # (R, K or 1, 3, 1): eta K^-1 on rows
-        a_pp = jri @ (scale * (so3.hat(w) @ jr)) + grad_u
-        a_pm = jri @ (scale * rot.transpose(-1, -2))
+        # f's derivative in a turn eps of the frame on the body side, R -> R exp(eps): p_top (psi rows), p_bot (m rows);
         # -[n]x R [e3]x = -[n]x (d2, -d1, 0) column by column
-        a_mp = torch.stack((so3.cross(d2, n), so3.cross(n, d1), torch.zeros_like(d1)), -1) @ jr
+        p_top = jri @ (scale * so3.hat(w))
+        p_bot = torch.stack((so3.cross(d2, n), so3.cross(n, d1), torch.zeros_like(d1)), -1)
+        a_pp = p_top @ jr + grad_u
+        a_pm = jri @ (scale * rot.transpose(-1, -2))
+        a_mp = p_bot @ jr
         a = torch.cat((torch.cat((a_pp, a_pm), -1), torch.cat((a_mp, torch.zeros_like(a_mp)), -1)), -2)
         self._rate = (state, d3)
+        # a turn delta of the segment's start frame, F -> F exp(delta), turns R by exp(psi)^T delta on the body side
+        self._forcing = (state, torch.cat((p_top, p_bot), -2) @ expo.transpose(-1, -2))
         return f, a
+
+    def phi_start(self, eye: torch.Tensor) -> torch.Tensor:
+        """Phi at a segment's start for the unknowns (delta psi, delta m): psi(0) stays 0 (a step turns the frame F_k
+        instead), m(0) moves with delta m.
+
+        Why: a step moves F_k to F_k exp(delta), and RK4 is not invariant under moving that turn into psi(0), so the
+        Newton matrix is the exact derivative of the discrete map only in the chart the step uses.
+        """
+        out = eye.clone()
+        out[..., :3, :3] = 0.0
+        return out
+
+    def variational(self, state: torch.Tensor, a: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        """Phi' = A Phi + (df/d delta, 0): the start frame's turn delta is a parameter of the segment's ODE."""
+        out = a @ phi
+        forcing = self._forcing[1] if self._forcing[0] is state else None
+        if forcing is None:
+            raise RuntimeError("SpatialRod.variational must follow rhs on the same state")
+        return torch.cat((out[..., :3] + forcing, out[..., 3:]), -1)
 
     def frames(self, z: torch.Tensor) -> torch.Tensor:
         """The segment start frames (R, K, 3, 3) of unknowns z (R, K, 12)."""
@@ -253,8 +286,9 @@ class SpatialRod:
     def continuity(self, end: torch.Tensor, z: torch.Tensor, ctx):
         """Frame and moment continuity between segments.
 
-        rho = log(F_{k+1}^T F_k exp(psi_end)) and m_end - m_{k+1} (R, K-1, 6); d/dY_end (R, K-1, 6, 6) and
-        d/dZ_{k+1} (R, K-1, 6, 6) (Z_{k+1} moved by F exp(delta), so d rho = -J_l(rho)^-1 delta).
+        rho = log(F_{k+1}^T F_k exp(psi_end)) and m_end - m_{k+1} (R, K-1, 6); d/dY_end (R, K-1, 6, 6),
+        d/dZ_{k+1} (R, K-1, 6, 6) (Z_{k+1} moved by F exp(delta), so d rho = -J_l(rho)^-1 delta) and the direct
+        d/dZ_k (R, K-1, 6, 6) through F_k in rel (beside the one through Y_end).
         """
         frames = self.frames(z)
         psi = end[..., :3]
@@ -263,10 +297,13 @@ class SpatialRod:
         res = torch.cat((rho, end[..., 3:] - z[:, 1:, 9:]), -1)
         eye = torch.eye(3, dtype=z.dtype, device=z.device).expand(*rho.shape[:-1], 3, 3)
         zero = torch.zeros_like(eye)
-        left = torch.cat((torch.cat((so3.right_jacobian_inv(rho) @ so3.right_jacobian(psi), zero), -1),
-                          torch.cat((zero, eye), -1)), -2)
+        jri = so3.right_jacobian_inv(rho)
+        left = torch.cat((torch.cat((jri @ so3.right_jacobian(psi), zero), -1), torch.cat((zero, eye), -1)), -2)
         right = -torch.cat((torch.cat((so3.right_jacobian_inv(-rho), zero), -1), torch.cat((zero, eye), -1)), -2)
-        return res, left, right
+        # F_k itself enters rel: F_k exp(delta) exp(psi) = F_k exp(psi) exp(exp(psi)^T delta)
+        direct = torch.cat((torch.cat((jri @ so3.exp(psi).transpose(-1, -2), zero), -1),
+                            torch.cat((zero, zero), -1)), -2)
+        return res, left, right, direct
 
     def clamp(self, z: torch.Tensor, rods: torch.Tensor):
         """log(F_clamp^T F_0) (R, 3) and its gradient (R, 3, 6)."""

@@ -199,14 +199,15 @@ class Shooter:
         d, c, model = self.d, self.c, self.model
         state0, ctx = model.start(z)
         eye = torch.eye(d, dtype=z.dtype, device=z.device).expand(b, k, d, d)
-        y0 = torch.cat((state0, eye.flatten(-2), z.new_zeros(b, k, self.p)), dim=-1)
+        y0 = torch.cat((state0, model.phi_start(eye).flatten(-2), z.new_zeros(b, k, self.p)), dim=-1)
         eta_col = eta[:, None]
 
         def func(tau, y):
             state = y[..., :d]
             f, a = model.rhs(self.coefficients(tau, rods), state, eta_col, ctx)
             phi = y[..., d:d + d * d].unflatten(-1, (d, d))
-            return torch.cat((f, (a @ phi).flatten(-2), model.position_rate(state, ctx)), dim=-1)
+            return torch.cat((f, model.variational(state, a, phi).flatten(-2), model.position_rate(state, ctx)),
+                             dim=-1)
 
         kw = dict(method="rk4") if self.opts.method == "rk4" else dict(
             method="dopri5", rtol=self.opts.rtol, atol=self.opts.atol)
@@ -220,12 +221,14 @@ class Shooter:
         last = out[self.m - self.pad, :, -1]  # (R, D) the last segment at s = S
         g, dg = model.tip_residual(last[:, :d])
         clamp, dclamp = model.clamp(z, rods)
-        cont, left, right = model.continuity(end[..., :d], z, ctx)
+        cont, left, right, direct = model.continuity(end[..., :d], z, ctx)
         residual = torch.cat((cont, torch.cat((clamp, g), -1)[:, None]), 1)
 
         blocks = z.new_zeros(b, k, d, 2 * d)  # row k < K-1: [d cont / d z_k | d cont / d z_k+1]; last: clamp, tip
         phi_end = end[..., d:d + d * d].unflatten(-1, (d, d))
         blocks[:, :-1, :, :d] = phi_end if left is None else left @ phi_end
+        if direct is not None:
+            blocks[:, :-1, :, :d] += direct
         blocks[:, :-1, :, d:] = -torch.eye(d, dtype=z.dtype, device=z.device) if right is None else right
         blocks[:, -1, :c, :d] = dclamp
         blocks[:, -1, c:, d:] = dg @ last[:, d:d + d * d].unflatten(-1, (d, d))

@@ -64,7 +64,7 @@ def spatial_tangents(sol: Solution, scene, directions: torch.Tensor, options: So
     eta_col = sh.eta[:, None]
     sizes = (d, d * d, d * p, 3 * d, 3 * p)
     eye = torch.eye(d, dtype=dtype, device=device).expand(b, k, d, d)
-    y0 = torch.cat((state0, eye.flatten(-2), z.new_zeros(b, k, sum(sizes[2:]))), -1)
+    y0 = torch.cat((state0, model.phi_start(eye).flatten(-2), z.new_zeros(b, k, sum(sizes[2:]))), -1)
 
     def func(tau, y):
         q, phi, g, _, _ = torch.split(y, sizes, -1)
@@ -76,8 +76,11 @@ def spatial_tangents(sol: Solution, scene, directions: torch.Tensor, options: So
         dg = a @ g
         dg[..., :3, :] += jri @ du0
         d1, d2 = rot[..., :, 0], rot[..., :, 1]
-        dd3 = torch.stack((-d2, d1, torch.zeros_like(d1)), -1) @ jr  # d d3 / d psi (B, K, 3, 3)
-        return torch.cat((f, (a @ phi).flatten(-2), dg.flatten(-2), (dd3 @ phi[..., :3, :]).flatten(-2),
+        turn = torch.stack((-d2, d1, torch.zeros_like(d1)), -1)  # d d3 / d eps for R -> R exp(eps)
+        dd3 = turn @ jr  # d d3 / d psi (B, K, 3, 3)
+        xphi = dd3 @ phi[..., :3, :]
+        xphi = torch.cat((xphi[..., :3] + turn @ expo.transpose(-1, -2), xphi[..., 3:]), -1)  # the start frame's turn
+        return torch.cat((f, model.variational(q, a, phi).flatten(-2), dg.flatten(-2), xphi.flatten(-2),
                           (dd3 @ g[..., :3, :]).flatten(-2)), -1)
 
     kw = dict(method="rk4") if opts.method == "rk4" else dict(method="dopri5", rtol=opts.rtol, atol=opts.atol)
@@ -87,7 +90,7 @@ def spatial_tangents(sol: Solution, scene, directions: torch.Tensor, options: So
         g = g.unflatten(-1, (d, p))
         xphi, xg = xphi.unflatten(-1, (3, d)), xg.unflatten(-1, (3, p))
         # dR/du0: continuity rows read G at the segment ends through d(residual)/d(end state); the tip reads G at S
-        _, left, _ = model.continuity(q[m, :, :-1], z, frames)
+        _, left, _, _ = model.continuity(q[m, :, :-1], z, frames)
         _, dgrad = model.tip_residual(q[m - sh.pad, :, -1])
         tip = dgrad @ g[m - sh.pad, :, -1]  # (B, d - c, P)
         cont = left @ g[m, :, :-1]

@@ -262,6 +262,8 @@ def test_spatial_tangents_and_adjoint_match_central_differences():
         got = (grad * dirs[:, :, c]).sum()
         want = (fd[..., c] * w).sum()
         assert abs(got - want) <= 1e-6 * abs(want), f"adjoint of u0 component {c}: {got:.10g} vs {want:.10g}"
+        # the two routes are both the derivative of the discrete solve: they agree to round-off
+        assert abs(got - (tan[..., c] * w).sum()) <= 1e-10 * abs(want)
 
 
 # -- Newton's linear algebra by blocks ----------------------------------------------------------------------------
