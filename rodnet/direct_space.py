@@ -12,14 +12,16 @@ has no twist, so u = (-d3'.d2, d3'.d1, 0). For b2 = 1 any other frame on the sam
 natural centreline is the same); for b2 != 1 the frame is part of the design and this is the choice made.
 
 How the target is given (`direct_u0_space`):
-- positions at N uniform nodes over [0, S] (B, N, 3): r, r' and r'' anywhere come from local polynomials of
-  degree `order` through the nearest nodes (order + 1 of them at a node, order at a point inside an interval),
-  applied as fixed stencils (a 1-D convolution in the interior). This is the version for measured data; its
-  accuracy is that of the nodes' derivatives.
+- positions at N uniform nodes over [0, S] (B, N, 3): r' and r'' at the nodes and at the Gauss points come from
+  the polynomial of degree `order` (even; 8 by default) through the order + 1 nearest nodes, applied as fixed
+  stencils (one 1-D convolution in the interior; the windows at the two ends are clipped to the nodes). This is
+  the version for measured data: the nodes must lie at arc length, and be smooth, since r'' amplifies noise
+  by 1/h^2.
 - a smooth callable s (M,) -> (r, r', r''), each (B, M, 3), with n_nodes: the clean version, exact up to the
   quadrature (a curve from a forward solve gives r' = d3 and r'' = omega x d3 from its states).
 Between nodes the transport R' = [omega]x R is stepped by the fourth-order Magnus method with the two Gauss
-points of each interval, and int r dt by the same two-point Gauss rule, so both are O(h^4).
+points of each interval, and int r dt by the corrected trapezoid rule h/2 (r_j + r_j+1) + h^2/12 (r'_j - r'_j+1),
+so both are O(h^4).
 """
 
 from __future__ import annotations
@@ -100,7 +102,8 @@ def _stencils(n: int, half: int) -> tuple:
 def node_curve(positions: torch.Tensor, length: float, order: int = 8) -> tuple[list, list]:
     """The plain-node target's stations: positions (B, N, 3) at N uniform nodes over [0, length] -> [r, r', r'']
     at the nodes and, for each Gauss point, [None, r', r''] at it in every interval, each component first
-    (3, B, N) and (3, B, N - 1), from local polynomials of degree 2 (order // 2) (module note).
+    (3, B, N) and (3, B, N - 1), from local polynomials of degree `order` (even; fewer nodes: N - 1 or N - 2)
+    (module note).
 
     Why one convolution: in the interior every kind's weights are the same at every station, so all six
     (r' and r'' at the nodes and at the two Gauss points) are one pass over the nodes; only the `half`
@@ -111,16 +114,17 @@ def node_curve(positions: torch.Tensor, length: float, order: int = 8) -> tuple[
     width = 2 * half + 1
     x = positions.permute(2, 0, 1).reshape(3 * b, n)
     interior, left, right = _stencils(n, half)
+    per_h = np.array([h**-k for _, k in KINDS])  # the weights of d^k/ds^k, in the nodes' spacing h
     dev = {"dtype": x.dtype, "device": x.device}
-    mid = torch.nn.functional.conv1d(x[:, None, :], torch.as_tensor(interior[:, None, :], **dev))  # (3B, K, L)
-    ends = torch.einsum("cw,kjw->kcj", x[:, :width], torch.as_tensor(left, **dev))  # (K, 3B, half)
+    mid = torch.nn.functional.conv1d(x[:, None, :], torch.as_tensor((per_h[:, None] * interior)[:, None, :], **dev))
+    ends = torch.einsum("cw,kjw->kcj", x[:, :width], torch.as_tensor(per_h[:, None, None] * left, **dev))
     out = []
-    for i, (offset, k) in enumerate(KINDS):
+    for i, (offset, _) in enumerate(KINDS):  # (3B, K, L) in the interior, the clipped windows at the ends
         values = torch.empty(3 * b, n if offset == 0.0 else n - 1, **dev)
         values[:, :half] = ends[i]
         values[:, half:n - half] = mid[:, i]
-        torch.matmul(x[:, n - width:], torch.as_tensor(right[i].T, **dev), out=values[:, n - half:])
-        out.append(values.view(3, b, -1).mul_(h**-k))
+        torch.matmul(x[:, n - width:], torch.as_tensor(per_h[i] * right[i].T, **dev), out=values[:, n - half:])
+        out.append(values.view(3, b, -1))
     return [positions.permute(2, 0, 1), out[0], out[1]], [[None, out[2], out[3]], [None, out[4], out[5]]]
 
 
@@ -220,7 +224,8 @@ def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | N
     """The direct inverse in space (module note; docs/physics.md §8): u0 (B, N, 3) that holds a centreline.
 
     target: positions (B, N, 3) float at N >= 4 uniform nodes over [0, length] (the clamp at node 0), or a
-    smooth callable s (M,) -> (r, r', r'') each (B, M, 3), with n_nodes. eta: the material group rho*A*g/B1;
+    smooth callable s (M,) -> (r, r', r'') each (B, M, 3), with n_nodes (s comes as float64 on the CPU, and the
+    results take the dtype and device of what it returns). eta: the material group rho*A*g/B1;
     b2 = B2/B1, twist_ratio = C/B1; gravity (3,): the distributed dead load w g; tip (3,): a dead tip force;
     follower: a tension along the target's tip tangent; clamp_frame: the clamp's frame (rows d1, d2, d3), whose
     d1 starts the rotation-minimising frame (None: see `_clamp_d1`). order: the local polynomials' degree for
@@ -228,8 +233,8 @@ def direct_u0_space(target, eta: float, length: float = 1.0, *, n_nodes: int | N
     """
     eta, length, b2 = _check("eta", eta, strict=False), _check("length", length), _check("b2", b2)
     twist_ratio, follower = _check("twist_ratio", twist_ratio), _check("follower", follower, -math.inf)
-    if not (isinstance(order, int) and order >= 2):
-        raise ValueError(f"order must be an integer >= 2, got {order!r}")
+    if not (isinstance(order, int) and order >= 2 and order % 2 == 0):
+        raise ValueError(f"order must be an even integer >= 2 (a centred stencil), got {order!r}")
     callable_target = callable(target) and not isinstance(target, torch.Tensor)
     if callable_target:
         if not (isinstance(n_nodes, int) and n_nodes >= 4):
@@ -303,8 +308,10 @@ def _invert(out: dict, rows: slice, s, h, nodes, gauss, eta, stiff, g, f_tip, fo
                                                                          g[:, None, None].expand_as(r))
     frame = out["frame"][:, :, rows]
     frame[0], frame[1], frame[2] = d1, d2, t
-    u = out["u"][:, rows]
-    torch.sum(omega[None] * frame, 1, out=u)  # R^T omega; its twist u[2] is zero to round-off
-    scale = torch.tensor(stiff, dtype=u.dtype, device=u.device)[:, None, None] / eta if eta > 0 else None
-    out["u0"][:, rows] = u if scale is None else u - (m[None] * frame).sum(1) / scale
+    # u = R^T omega: omega = d3 x d3' is normal to d3, so the frame's twist u3 is zero exactly
+    u, u0 = out["u"][:, rows], out["u0"][:, rows]
+    u[0], u[1], u[2] = _dot(omega, d1), _dot(omega, d2), 0.0
+    u0[0] = u[0] - eta / stiff[0] * _dot(m, d1)
+    u0[1] = u[1] - eta / stiff[1] * _dot(m, d2)
+    u0[2] = -eta / stiff[2] * _dot(m, t)
     out["n"][:, rows], out["m"][:, rows] = n, m

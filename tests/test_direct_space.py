@@ -6,6 +6,7 @@ the smooth one (docs/physics.md §8)."""
 import numpy as np
 import pytest
 import torch
+from scipy.integrate import cumulative_simpson
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
@@ -14,7 +15,7 @@ from rodnet.direct_space import direct_u0_space
 from rodnet.reference import bvp_reference_spatial
 
 S_EVAL = np.linspace(0.0, 1.0, 401)
-FAST = {"n_eta": 8, "n_mesh": 201}
+FAST = {"n_eta": 6, "n_mesh": 101}
 CLAMP = Rotation.from_rotvec([0.3, -0.5, 0.2]).as_matrix().T  # rows d1, d2, d3
 
 
@@ -59,7 +60,16 @@ def test_the_design_solved_again_reproduces_its_target(forward):
     assert np.abs(inverse.frame[0, 0].numpy()[0] - CLAMP[0]).max() <= 1e-12  # the clamp's d1 starts the frame
     again = bvp_reference_spatial(spline(inverse), **dict(scene, clamp_frame=inverse.frame[0, 0].numpy()), **FAST)
     assert np.abs(again(S_EVAL)["r"] - sol(S_EVAL)["r"]).max() <= 1e-8
-    assert float(inverse.u[..., 2].abs().max()) <= 1e-12  # the rotation-minimising frame does not twist
+    # the rotation-minimising frame is the forward solve's frame (D1, D2, D3) turned about D3 by minus that
+    # frame's twist integrated from the clamp (Simpson on the reference's u3); the transport is fourth order
+    errors = []
+    for n in (201, 401):
+        fine = direct_u0_space(smooth_target(sol), eta, n_nodes=n, **rest)
+        ref = sol(fine.s.numpy())
+        d1 = fine.frame[0, :, 0].numpy().T
+        angle = np.unwrap(np.arctan2((d1 * ref["d2"]).sum(0), (d1 * ref["d1"]).sum(0)))
+        errors.append(np.abs(angle + cumulative_simpson(ref["u"][2], x=fine.s.numpy(), initial=0.0)).max())
+    assert errors[0] <= 5e-8 and errors[1] <= errors[0] / 10.0, errors
     # and the statics: the reference's internal force and moment along the same curve
     ref = sol(inverse.s.numpy())
     assert np.abs(inverse.n[0].numpy().T - ref["n"]).max() <= 1e-12
@@ -141,6 +151,7 @@ HOLED[0, 2, 1] = float("nan")
     (GOOD, {"clamp_frame": np.eye(3)[:2]}, "clamp_frame"),
     (GOOD, {"gravity": (0.0, np.nan, 0.0)}, "gravity"),
     (lambda s: None, {}, "n_nodes"),
+    (GOOD, {"order": 5}, "order"),
 ])
 def test_bad_input_is_named(target, kwargs, match):
     kwargs = dict({"eta": 1.0}, **kwargs)
@@ -171,3 +182,31 @@ def test_a_planar_target_gives_the_planar_kappa0_in_the_default_frame():
     assert float((out.frame[0, :, 0] - torch.tensor([0.0, 0.0, 1.0])).abs().max()) <= 1e-14
     want = torch.stack([torch.from_numpy(kappa0(out.s.numpy())), torch.zeros(201), torch.zeros(201)], -1)
     assert float((out.u0[0] - want).abs().max()) <= 1e-8
+
+
+def test_node_positions_of_a_longer_planar_rod_off_the_origin_give_its_kappa0():
+    """The plain-node version on the planar reference's positions (S = 1.7, clamp at (0.1, 0.2)): kappa0 to 1e-8."""
+    from rodnet.reference import bvp_reference
+
+    def kappa0(s):
+        return 0.5 + np.sin(np.asarray(s))
+
+    length, eta = 1.7, 2.0
+    ref = bvp_reference(kappa0, eta, length=length, theta0=0.3, tol=1e-10, n_eta=8, n_mesh=201)
+    s = np.linspace(0.0, length, 301)
+    _, _, _, _, x, y = ref(s)
+    pos = torch.from_numpy(np.stack([x + 0.1, y + 0.2, 0 * x], -1))[None]
+    out = direct_u0_space(pos, eta, length=length)
+    assert float((out.u0[0, :, 0] - torch.from_numpy(kappa0(s))).abs().max()) <= 1e-8
+    assert float(out.u0[0, :, 1:].abs().max()) <= 1e-8
+
+
+@pytest.mark.parametrize("forward", ["b2 = 2, twist_ratio 0.5"], indirect=True)
+def test_node_positions_alone_solved_again_reproduce_the_target(forward):
+    """The measured-data version end to end: positions at 201 nodes of the b2 = 2 scene, designed, solved again."""
+    scene, sol = forward
+    eta, rest = scene["eta"], {k: v for k, v in scene.items() if k != "eta"}
+    nodes = torch.from_numpy(np.ascontiguousarray(sol(np.linspace(0.0, 1.0, 201))["r"].T))[None]
+    inverse = direct_u0_space(nodes, eta, **rest)
+    again = bvp_reference_spatial(spline(inverse), **dict(scene, clamp_frame=inverse.frame[0, 0].numpy()), **FAST)
+    assert np.abs(again(S_EVAL)["r"] - sol(S_EVAL)["r"]).max() <= 1e-8
