@@ -47,13 +47,13 @@ def drawn(fig):
 def test_metrics_and_the_figure_title_record_the_loads_values(tmp_path):
     cfg = compose_cfg("train", *FAST, "loads=tip_force", "effects.1.fy=-0.5", "figures=false")
     m = train(cfg, tmp_path, progress=False)
-    assert m["loads"] == [dict(name="gravity", weight=1.0), dict(name="tip_force", fx=0.0, fy=-0.5)]
+    assert m["loads"] == [dict(name="gravity", weight=1.0), dict(name="tip_force", fx=0.0, fy=-0.5, fz=0.0)]
     assert json.loads((tmp_path / "metrics.json").read_text())["loads"] == m["loads"]
     from rodnet import Gravity, TipFollowerForce, TipForce
 
     result = SimpleNamespace(eta=8.0, sigma=0.001, sigma_estimated=None, e=0.001, length=1.0, interrupted=False)
     title = shape_title(result, "letter_a", effects=(Gravity(), TipForce(0.0, -0.5)))
-    assert title.splitlines()[-1] == "loads: gravity, tip_force (fx = 0, fy = -0.5)"
+    assert title.splitlines()[-1] == "loads: gravity, tip_force (fx = 0, fy = -0.5, fz = 0)"
     assert loads_text((Gravity(), TipFollowerForce(0.3))) == "gravity, tip_follower_force (tension = 0.3)"
     assert "loads" not in shape_title(result, "letter_a", effects=(Gravity(),))  # gravity alone goes unsaid
 
@@ -72,7 +72,7 @@ def test_natural_shape_csv_carries_theta0_and_simulate_reproduces_the_design_fro
     summary = simulate(compose_cfg("simulate", "natural.kind=csv", f"natural.path={run / 'natural_shape.csv'}",
                                    f"rod.eta={m['eta']}", "solver.n_nodes=101", *args), sim)
     assert summary["theta0"] == pytest.approx(m["theta0"], abs=1e-15) and summary["theta0_source"] == "natural.path"
-    assert summary["loads"] == [dict(name="gravity", weight=1.0), dict(name="tip_force", fx=0.0, fy=-0.2)]
+    assert summary["loads"] == [dict(name="gravity", weight=1.0), dict(name="tip_force", fx=0.0, fy=-0.2, fz=0.0)]
     assert json.loads((sim / "simulate.json").read_text())["loads"] == summary["loads"]
     rod = np.genfromtxt(sim / "rod.csv", delimiter=",", names=True)
     curve = np.genfromtxt(run / "deformed_curve.csv", delimiter=",", names=True)
