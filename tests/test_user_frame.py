@@ -156,3 +156,40 @@ def test_an_exact_first_point_at_sigma_0_003_converges(tmp_path):
     points[0] = clean[0]
     m, run, path = design_file(tmp_path, points, 15.0, name="first")
     assert m["converged"] and score_run(run, path)["e"] <= 1.0 * sigma
+
+
+def _e_from_written_files(run: Path) -> tuple[float, float]:
+    """The paper's e recomputed from what the run wrote, by plain numpy: deformed_shape.csv holds the designed
+    positions (x, y) at each measured point's placed arc length beside the measured point itself (x_measured,
+    y_measured). Returns (the mean of those distances, that mean / S), S the last s of natural_shape.csv, all in
+    the frame the files are written in."""
+    table = np.genfromtxt(run / "deformed_shape.csv", delimiter=",", names=True)
+    length = np.genfromtxt(run / "natural_shape.csv", delimiter=",", names=True)["s"][-1]
+    mean = float(np.hypot(table["x"] - table["x_measured"], table["y"] - table["y_measured"]).mean())
+    return mean, mean / length
+
+
+def test_the_reported_e_is_the_mean_distance_in_what_the_run_wrote(tmp_path):
+    """metrics.json's e (a mean distance in the user's units), its e_relative (that / S) and the summary line's e
+    are the mean, not an RMS, of the distances the run wrote (docs/physics.md §5.5): for a design of a file in mm
+    with a scale (the engine's e) and for the direct baseline scored as is on a generated target (`assess`, i.e.
+    `curve_errors`). An RMS of Rayleigh-distributed residuals is 1.13x their mean, far outside the tolerances."""
+    from hydra import compose, initialize_config_dir
+    from train import summary_line, train
+
+    clean = 2.0 * random_target(seed=3, n_points=100).points + [5.0, 1.0]
+    points = 1000.0 * noisy(clean, 0.006, seed=1)
+    runs = [design_file(tmp_path, points, 10.0 / 8.0, "target.units=physical", "target.scale=0.001", "max_iter=2",
+                        name="mm")[:2]]
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["method=direct", "tensorboard.enabled=false"])
+    runs.append((train(cfg, tmp_path / "generated", progress=False), tmp_path / "generated"))
+    for _, run in runs:
+        written = json.loads((run / "metrics.json").read_text())
+        mean, relative = _e_from_written_files(run)
+        assert written["e"] == pytest.approx(mean, rel=1e-9), run.name
+        assert written["e_relative"] == pytest.approx(relative, rel=1e-9), run.name
+        assert np.genfromtxt(run / "natural_shape.csv", delimiter=",", names=True)["s"][-1] == pytest.approx(
+            written["length"], rel=1e-9)
+        shown = float(summary_line(written).split(": e = ")[1].split(",")[0].split(";")[0])
+        assert shown == pytest.approx(mean, rel=1e-3), run.name  # printed to 4 significant figures
