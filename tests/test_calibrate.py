@@ -408,3 +408,20 @@ def test_lack_of_fit_sees_a_trend_near_the_clamp():
     measured[:20, 1] += 6 * sigma * np.linspace(1.0, 0.0, 20)
     res = rodnet.calibrate(from_points(measured, units="physical", length=1.0), theta0=0.0)
     assert not res.converged and res.message.startswith("lack of fit: the residuals trend")
+
+
+def test_lack_of_fit_sees_a_residual_well_above_the_noise_without_a_trend():
+    """A wavy wire: a normal ripple of 5 sigma amplitude with a period of 20 points (the trend test's window, so
+    every window's mean of it is zero) on a straight rod's sag, sigma = 0.001. The smooth fit follows the ripple
+    and sees the noise (sigma ~ 0.001); a straight rod under gravity cannot, so its residual sigma is about
+    sqrt(sigma^2 + (5 sigma)^2 / 2) = 3.7 sigma: not converged, by the ratio test alone (docs/calibration.md §2.6)."""
+    pts, _ = sag_points("straight", 10.0, n=201)
+    sigma = 0.001
+    tangent = np.gradient(pts, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+    normal = np.stack((-tangent[:, 1], tangent[:, 0]), 1)
+    ripple = 5 * sigma * np.sin(2 * np.pi * np.arange(len(pts)) / 20)
+    measured = pts + sigma * np.random.default_rng(3).standard_normal(pts.shape) + ripple[:, None] * normal
+    res = rodnet.calibrate(from_points(measured, units="physical", length=1.0), theta0=0.0)
+    assert 3.0 * sigma <= res.sigma_estimated <= 4.5 * sigma
+    assert not res.converged and res.message.startswith("lack of fit: the residual sigma"), res.message
