@@ -305,3 +305,17 @@ def test_a_clean_target_at_the_model_resolution_converges(tmp_path, monkeypatch)
     assert train(cfg, tmp_path / "b", progress=False)["converged"]
     monkeypatch.setattr(result, "resolution", lambda prob, st, rows: torch.zeros(rows.numel(), dtype=st.rss.dtype))
     assert not train(cfg, tmp_path / "c", progress=False)["converged"]
+
+
+def test_unknown_sigma_on_a_generated_target_is_estimated_and_stops_at_the_discrepancy_level(tmp_path):
+    """noise=unknown_sigma: the random target at sigma = 0.001, not told. sigma is estimated by the smooth fit as for
+    a points file, recorded, and the design stops at the discrepancy level, not at a first-order optimum inside
+    the noise (docs/design.md §5): its clean truth within 0.1 sigma, as when sigma is told."""
+    m = train(cfg_for("noise=unknown_sigma", "max_iter=20", "figures=false", "tensorboard.enabled=false"), tmp_path,
+              progress=False)
+    assert m["sigma_source"] == "estimated" and m["sigma_estimated"] == pytest.approx(0.001, rel=0.15)
+    assert m["sigma"] == m["sigma_estimated"]
+    assert m["e_over_floor"] == pytest.approx(m["e"] / (1.2533 * m["sigma_estimated"]), rel=1e-3)
+    assert m["stop_reason"] == "discrepancy" and m["converged"], m["message"]
+    assert m["e_clean"] <= 0.1 * 0.001
+    assert "(estimated)" in summary_line(m)

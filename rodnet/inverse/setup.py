@@ -192,7 +192,7 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
     length_source = "given" if target.length_known else "estimated"
     theta0_source = "given" if target.theta0_known else "estimated"
     key = _measurement(target)
-    if needs_placement or not target.theta0_known:
+    if needs_placement or not target.theta0_known or target.sigma is None:  # sigma unknown: the fit estimates it
         curve_fit = cache.get(("curve", key)) or cache.setdefault(("curve", key), fit_target(target))
         updates = {}
         if not target.length_known:
