@@ -133,28 +133,12 @@ def design(
     """
     t_start = time.perf_counter()
     single = isinstance(targets, Target)
-    tlist = [targets] if single else list(targets) if isinstance(targets, (list, tuple)) else None
-    if not tlist:
-        raise ValueError(f"targets must be a Target or a non-empty sequence of Target, got {type(targets).__name__}")
+    tlist, etas, optimizers, settings, placements, sigmas = _arguments(targets, eta, optimizer, placement,
+                                                                       point_sigma, surrogate)
     b = len(tlist)
-    etas = _per_target("eta", eta, b)
-    optimizers = _per_target("optimizer", optimizer, b, scalar=lambda v: isinstance(v, (str, *OPTIMIZERS.values())))
-    placements = _per_target("placement", placement, b, scalar=lambda v: isinstance(v, str))
-    sigmas = [point_sigma] if single else (list(point_sigma) if point_sigma is not None else [None] * b)
-    if len(sigmas) != b:
-        raise ValueError(f"point_sigma must give one entry per target ({b}), got {len(sigmas)}")
     check_common(surrogate, init, gradient, max_iter, n_nodes, discrepancy, branch)
     levels = continuation_of(continuation, init)
     quadrature = robust_quadrature(eta_uncertainty, robust_points) if robust else (None, None)
-    for o in optimizers:
-        check_optimizer(o)
-    settings = [OPTIMIZERS[o]() if isinstance(o, str) else o for o in optimizers]
-    for i, t in enumerate(tlist):
-        if not isinstance(t, Target):
-            raise ValueError(f"targets[{i}] must be a rodnet.targets.Target, got {type(t).__name__}")
-    if isinstance(surrogate, nn.Module) and getattr(surrogate, "batch", 1) != b:
-        raise ValueError(f"a ready surrogate must have batch = the number of targets ({b}), got "
-                         f"{getattr(surrogate, 'batch', 1)}")
     kw = dict(dtype=dtype, device=torch.device(device))
 
     events = [[] for _ in range(b)]
@@ -200,6 +184,32 @@ def design(
     out = DesignResults(results)
     out.wall_time_s = wall
     return out
+
+
+def _arguments(targets, eta, optimizer, placement, point_sigma, surrogate) -> tuple:
+    """`design`'s per-target arguments, checked and spread over the B targets: the targets (a list), eta, the
+    optimiser names or settings and their settings instances, the placements and the point sigmas, one each."""
+    single = isinstance(targets, Target)
+    tlist = [targets] if single else list(targets) if isinstance(targets, (list, tuple)) else None
+    if not tlist:
+        raise ValueError(f"targets must be a Target or a non-empty sequence of Target, got {type(targets).__name__}")
+    b = len(tlist)
+    etas = _per_target("eta", eta, b)
+    optimizers = _per_target("optimizer", optimizer, b, scalar=lambda v: isinstance(v, (str, *OPTIMIZERS.values())))
+    placements = _per_target("placement", placement, b, scalar=lambda v: isinstance(v, str))
+    sigmas = [point_sigma] if single else (list(point_sigma) if point_sigma is not None else [None] * b)
+    if len(sigmas) != b:
+        raise ValueError(f"point_sigma must give one entry per target ({b}), got {len(sigmas)}")
+    for o in optimizers:
+        check_optimizer(o)
+    settings = [OPTIMIZERS[o]() if isinstance(o, str) else o for o in optimizers]
+    for i, t in enumerate(tlist):
+        if not isinstance(t, Target):
+            raise ValueError(f"targets[{i}] must be a rodnet.targets.Target, got {type(t).__name__}")
+    if isinstance(surrogate, nn.Module) and getattr(surrogate, "batch", 1) != b:
+        raise ValueError(f"a ready surrogate must have batch = the number of targets ({b}), got "
+                         f"{getattr(surrogate, 'batch', 1)}")
+    return tlist, etas, optimizers, settings, placements, sigmas
 
 
 def robust_quadrature(eta_uncertainty: float, points: int) -> tuple[torch.Tensor, torch.Tensor]:
