@@ -51,7 +51,7 @@ tests/test_stability.py compares both checks with the per-rod code path they rep
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -232,6 +232,113 @@ def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityRepo
     return StabilityReport(stable=lam_t > margin, min_eigenvalue=lam_t, morse_index=torch.from_numpy(index),
                            mode=torch.from_numpy(modes), equilibrium_residual=torch.from_numpy(resid))
 
+
+
+# -- a follower load: the linearised dynamics ----------------------------------------------------------------
+def dynamic_stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityReport:
+    """Lyapunov stability of the equilibria theta of B rods under loads that may follow the rod (a tip follower
+    force), from the linearised dynamics (docs/physics.md §3.7). A follower force does no work derivable from a
+    potential, so `stability`'s energy test does not apply: an equilibrium can lose stability by flutter (two
+    vibration frequencies merge and grow complex) with no adjacent equilibrium at all (Beck's column).
+
+    On the solver's N nodes, with u (N-1,) the angle perturbations (u_0 = 0 at the clamp), the small motions
+    obey M u'' + K u = 0 with K = K_dead + K_follow: K_dead the second variation of `stability` with the tip
+    force frozen at its equilibrium value P + F t(S), and K_follow[i, N-1] = -eta F m_i cos(theta(S) - theta_i)
+    the turning of the follower with the tip (not symmetric), m_i the lumped node weights; M the kinetic
+    energy's mass in angle coordinates, M_il = sum_j m_j C_ji C_jl cos(theta_i - theta_l), C_ji = d Gamma_j /
+    d theta_i by the trapezoid rule (rotary inertia neglected). The rod is stable when every eigenvalue mu of
+    K u = mu M u is real and positive (mu = omega^2 rho A / (E I)).
+
+    Args:
+        kappa0: (B, N) or (N,) natural curvature on the nodes of theta, or a callable of s (only the
+            equilibrium check uses it).
+        scene: the rods' `Scene`: dead loads and a tip follower force.
+        theta: (B, N) or (N,) equilibrium angles on N >= 3 uniform nodes over [0, S].
+        margin: a rod is `stable` when every eigenvalue is real and min_eigenvalue > margin.
+
+    Returns:
+        `StabilityReport` with min_eigenvalue (B,) = S^4 min Re mu (the unloaded cantilever's is 1.8751^4 =
+        12.36), morse_index (B,) the number of eigenvalues that are not real and positive, mode (B, N) the
+        real part of the lowest mode, equilibrium_residual as in `stability` with the follower at its
+        equilibrium direction.
+    """
+    th = _as_rows(theta, "theta")
+    b, n = th.shape
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a rodnet.Scene, got {type(scene).__name__}")
+    if scene.batch_size not in (1, b):
+        raise ValueError(f"scene has batch size {scene.batch_size} but the rods have B={b}")
+    loads = scene.load_tensors(b, torch.float64, "cpu")
+    eta, q, follower = loads["eta"].numpy(), loads["q"].numpy(), float(loads["follower"])
+    length = float(scene.length)
+    kap = _kappa_rows(kappa0, n, length, b)
+    h = length / (n - 1)
+    s = np.linspace(0.0, length, n)
+    c, sn = _cos_sin(th)
+    tip = loads["tip"].numpy()[None] + follower * np.stack((c[:, -1], sn[:, -1]), 1)  # (B, 2) at equilibrium
+    fx, fy = (length - s) * q[0] + tip[:, :1], (length - s) * q[1] + tip[:, 1:]
+    diag, off, mass = _operator(fx * c + fy * sn, eta, h)
+    m = n - 1
+    k = np.zeros((b, m, m))
+    k[:, np.arange(m), np.arange(m)] = diag * mass  # _operator's symmetric form times M^1/2 on both sides
+    k[:, np.arange(m - 1), np.arange(1, m)] = k[:, np.arange(1, m), np.arange(m - 1)] = -1.0 / h
+    k[:, :, -1] -= (eta * follower)[:, None] * mass * np.cos(th[:, -1:] - th[:, 1:])
+    weights = np.full(n, h)
+    weights[0] = weights[-1] = h / 2
+    cmat = h * np.tri(n, m, -2) + 0.5 * h * np.eye(n, m, -1)  # d Gamma_j / d theta_i, i = 1..N-1
+    inertia = (cmat.T * weights) @ cmat
+    mmat = inertia * np.cos(th[:, 1:, None] - th[:, None, 1:])
+    chol = np.linalg.cholesky(mmat)
+    a = np.linalg.solve(chol, np.swapaxes(np.linalg.solve(chol, np.swapaxes(k, 1, 2)), 1, 2))  # L^-1 K L^-T
+    mu, vec = np.linalg.eig(a)
+    mu = mu * length**4
+    # LAPACK returns isolated real eigenvalues with a zero imaginary part; a flutter pair's grows as the
+    # square root of the load past its onset, so a relative 1e-6 is far below any pair worth the name
+    bad = (np.abs(mu.imag) > 1e-6 * np.abs(mu)) | (mu.real <= 0.0)
+    low = np.argmin(mu.real, axis=1)
+    lam = mu.real[np.arange(b), low]
+    mode = np.linalg.solve(np.swapaxes(chol, 1, 2), vec[np.arange(b), :, low][..., None].real)[..., 0]
+    modes = np.concatenate((np.zeros((b, 1)), mode), axis=1)
+    modes = modes / np.take_along_axis(modes, np.abs(modes).argmax(axis=1)[:, None], axis=1)
+    resid = _equilibrium_residual(th, kap, eta, h, length, q, (tip[:, :1], tip[:, 1:]))
+    lam_t = torch.from_numpy(lam)
+    return StabilityReport(stable=torch.from_numpy(~bad.any(axis=1)) & (lam_t > margin), min_eigenvalue=lam_t,
+                           morse_index=torch.from_numpy(bad.sum(axis=1)), mode=torch.from_numpy(modes),
+                           equilibrium_residual=torch.from_numpy(resid))
+
+
+def follower_loading(kappa0, scene: Scene, theta_target, tol: float = 1e-2, levels: int = 8) -> LoadingReport:
+    """Whether proportional loading from eta = 0 (every load, the follower too, grown together) ends on the
+    equilibrium theta_target (B, N) while staying stable, for a scene with a follower load (docs/physics.md
+    §3.7). The path is the equilibrium continued in load by the shooting solver (`rodnet.shooting.solve`,
+    each level warm-started from the last) at `levels` equal steps of eta; `dynamic_stability` judges every
+    level. A rod has reached its target when every level converged and is stable and the last ends within
+    tol * S of the target everywhere; snaps counts the levels that were not stable (the rod would have left the
+    path there by flutter or divergence). kappa0: (B, N) or (N,) on theta_target's nodes."""
+    from .shooting import solve  # the solver imports nothing from here; a top-level import would be a cycle risk
+
+    th = _as_rows(theta_target, "theta_target")
+    b, n = th.shape
+    if not tol > 0:
+        raise ValueError(f"tol must be > 0, got {tol!r}")
+    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 1:
+        raise ValueError(f"levels must be an integer >= 1, got {levels!r}")
+    length = float(scene.length)
+    kap = torch.from_numpy(np.array(_kappa_rows(kappa0, n, length, b)))  # a writable copy
+    eta = scene.load_tensors(b, torch.float64, "cpu")["eta"]
+    ok, unstable, sol = torch.ones(b, dtype=torch.bool), torch.zeros(b, dtype=torch.int64), None
+    for k in range(1, levels + 1):
+        level = replace(scene, eta=eta * (k / levels))
+        sol = solve(kap, level, init=sol)
+        stable = dynamic_stability(kap, level, sol.theta).stable
+        ok &= sol.converged
+        unstable += (~stable).long()
+    h = length / (n - 1)
+    (x, y), (xt, yt) = _positions(sol.theta.numpy(), h), _positions(th, h)
+    dist = torch.from_numpy(np.where(ok.numpy(), np.hypot(x - xt, y - yt).max(axis=1), np.inf))
+    return LoadingReport(reached=(dist <= tol * length) & (unstable == 0), distance=dist, theta=sol.theta,
+                         s=torch.linspace(0.0, length, n, dtype=torch.float64), steps=torch.full((b,), levels),
+                         snaps=unstable)
 
 # -- loading path by energy minimisation -------------------------------------------------------------------
 @dataclass
@@ -515,7 +622,8 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
 
     Args:
         kappa0: (B, N) or (N,) the designed natural curvature on the solution's nodes (None: solution.kappa0).
-        scene: the design's `Scene`.
+        scene: the design's `Scene`. With a follower force the energy tests do not apply: `dynamic_stability`
+            and `follower_loading` give the verdicts instead (docs/physics.md §3.7).
         solution: the `rodnet.Solution` of the designed rod (its theta on N nodes is the equilibrium judged).
         tol, margin: as in `reached_by_loading` and `stability`.
 
@@ -526,21 +634,25 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
     """
     kappa0 = solution.kappa0 if kappa0 is None else kappa0
     theta = solution.theta
-    st = stability(kappa0, scene, theta, margin=margin)
-    ld = reached_by_loading(kappa0, scene, theta, tol=tol)
+    follower = scene.needs_general_shooting  # not conservative: the linearised dynamics judge (§3.7)
+    st = (dynamic_stability if follower else stability)(kappa0, scene, theta, margin=margin)
+    ld = (follower_loading if follower else reached_by_loading)(kappa0, scene, theta, tol=tol)
     warnings = []
     for r in range(theta.shape[0]):
         parts = []
         if not bool(solution.converged[r]):
             parts.append(f"the forward solve did not converge (residual {float(solution.residual[r]):.3g})")
         if not bool(st.stable[r]):
-            parts.append(f"the designed equilibrium is unstable (lowest second-variation eigenvalue "
-                         f"{float(st.min_eigenvalue[r]):.3g} <= {margin:g}, {int(st.morse_index[r])} unstable "
-                         "direction(s)): the slightest disturbance moves the rod out of it")
+            test = "eigenvalue of the linearised dynamics" if follower else "second-variation eigenvalue"
+            parts.append(f"the designed equilibrium is unstable (lowest {test} "
+                         f"{float(st.min_eigenvalue[r]):.3g} <= {margin:g}{' or not real' if follower else ''}, "
+                         f"{int(st.morse_index[r])} unstable direction(s)): the slightest disturbance moves the rod "
+                         "out of it")
         if not bool(ld.reached[r]):
             parts.append(f"loading the rod quasi-statically from eta = 0 ends {float(ld.distance[r]):.3g} away "
-                         f"from the designed shape (tolerance {tol * float(scene.length):.3g}): a real rod would "
-                         "hang differently")
+                         f"from the designed shape (tolerance {tol * float(scene.length):.3g})"
+                         + (f", unstable at {int(ld.snaps[r])} of its {int(ld.steps[r])} load levels" if follower
+                            else "") + ": a real rod would hang differently")
         prefix = f"rod {r}: " if theta.shape[0] > 1 else ""
         warnings.append(prefix + "; ".join(parts) if parts else None)
 
@@ -554,4 +666,5 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
                 morse_index=plain(st.morse_index), warning=" | ".join(text) if text else None)
 
 
-__all__ = ["LoadingReport", "StabilityReport", "reached_by_loading", "stability", "verify_design"]
+__all__ = ["LoadingReport", "StabilityReport", "dynamic_stability", "follower_loading", "reached_by_loading",
+           "stability", "verify_design"]

@@ -197,7 +197,7 @@ def _baseline(cfg: DictConfig, target, eta: float, effects, options, n_nodes: in
                     dtype=dtype)
     scene = Scene(eta=eta, length=float(target.length), theta0=float(target.theta0), effects=tuple(effects))
     events = list(result.events)
-    if result.stable is None and not scene.needs_general_shooting:
+    if result.stable is None:
         verdict = verify_design(result.kappa0[None].double().cpu(), scene, result.solution)
         if verdict["warning"]:
             events.append(f"warning: {verdict['warning']}")

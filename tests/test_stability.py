@@ -503,3 +503,71 @@ def test_sturm_count_matches_the_eigenvalues():
     for k in range(5):
         eig = np.linalg.eigvalsh(np.diag(diag[k]) + np.diag(off, 1) + np.diag(off, -1))
         assert counts[k] == int((eig < shift[k]).sum())
+
+
+# -- a follower load: the linearised dynamics (docs/physics.md §3.7) ------------------------------------------
+
+def test_dynamic_stability_of_the_unloaded_cantilever_is_its_first_frequency():
+    """Small motions of a straight unloaded rod are the Euler-Bernoulli cantilever's: S^4 rho A omega_1^2 / (E I)
+    = 1.87510^4 (the root of 1 + cos b cosh b = 0), whatever the length and the direction it points."""
+    from rodnet.stability import dynamic_stability
+
+    for length, theta0 in ((1.0, 0.0), (2.5, 1.2)):
+        n = 201
+        rep = dynamic_stability(np.zeros(n), Scene(eta=3.0, length=length, theta0=theta0, effects=()),
+                                np.full(n, theta0))
+        assert bool(rep.stable[0]) and int(rep.morse_index[0]) == 0
+        assert float(rep.min_eigenvalue[0]) == pytest.approx(brentq(lambda b: 1 + math.cos(b) * math.cosh(b),
+                                                                    1.5, 2.5) ** 4, rel=1e-3)
+
+
+def test_beck_column_flutters_without_an_adjacent_equilibrium():
+    """Beck's column: a straight cantilever under a compressive tip follower force P, no gravity. The static
+    (adjacent-equilibrium) test never fails; the rod flutters at P S^2 / (E I) = 20.05 (Beck 1952). Here
+    P S^2 / (E I) = -eta F S^2 with F the tension in rho A g units."""
+    from rodnet.scene import TipFollowerForce
+    from rodnet.stability import dynamic_stability
+
+    length, n = 2.0, 201
+    for load, stable in ((19.6, True), (20.5, False)):
+        scene = Scene(eta=1.0, length=length, effects=(TipFollowerForce(-load / length**2),))
+        rep = dynamic_stability(np.zeros(n), scene, np.zeros(n))
+        assert bool(rep.stable[0]) is stable, load
+        assert float(rep.min_eigenvalue[0]) > 0  # unstable by flutter (a complex pair), not by divergence
+        assert float(rep.equilibrium_residual[0]) < 1e-12  # the straight rod is an equilibrium of the load
+    pulled = dynamic_stability(np.zeros(n), Scene(eta=1.0, length=length, effects=(TipFollowerForce(25.0),)),
+                               np.zeros(n))
+    assert bool(pulled.stable[0])  # a tension along the tip only stiffens it
+
+
+def test_dynamic_stability_agrees_with_the_energy_test_for_dead_loads():
+    """Greenhill's column (a straight rod clamped pointing up under its own weight) buckles at eta S^3 = 7.837:
+    for a conservative load the linearised dynamics and the second variation give the same verdict."""
+    from rodnet.stability import dynamic_stability
+
+    n = 201
+    for eta in (7.6, 8.1):
+        scene = Scene(eta=eta, theta0=math.pi / 2)
+        theta = np.full(n, math.pi / 2)
+        dyn, energy = dynamic_stability(np.zeros(n), scene, theta), rodnet.stability(np.zeros(n), scene, theta)
+        assert bool(dyn.stable[0]) == bool(energy.stable[0]) == (eta < 7.837)
+        assert np.sign(float(dyn.min_eigenvalue[0])) == np.sign(float(energy.min_eigenvalue[0]))
+
+
+def test_a_follower_design_gets_a_verdict():
+    """verify_design on a hanging rod with a tip follower: both verdicts, from the dynamic test and the load
+    path; a compressive follower far past Beck's load flutters and the warning says why."""
+    from rodnet.scene import Gravity, TipFollowerForce
+
+    n = 101
+    kappa0 = torch.as_tensor(3 * np.sin(4 * np.linspace(0.0, 1.0, n)) - 1)[None]
+    verdicts = []
+    for tension in (-0.2, -3.0):
+        scene = Scene(eta=10.0, effects=(Gravity(), TipFollowerForce(tension)))
+        sol = rodnet.solve(kappa0, scene)
+        verdicts.append(rodnet.verify_design(kappa0, scene, sol))
+    mild, hard = verdicts
+    assert mild["stable"] is True and mild["reached_by_loading"] is True and mild["warning"] is None
+    assert mild["min_eigenvalue"] > 0 and mild["loading_distance"] < 1e-6
+    assert hard["stable"] is False and hard["reached_by_loading"] is False
+    assert "linearised dynamics" in hard["warning"] and "not real" in hard["warning"]

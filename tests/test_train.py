@@ -319,3 +319,12 @@ def test_unknown_sigma_on_a_generated_target_is_estimated_and_stops_at_the_discr
     assert m["stop_reason"] == "discrepancy" and m["converged"], m["message"]
     assert m["e_clean"] <= 0.1 * 0.001
     assert "(estimated)" in summary_line(m)
+
+
+def test_a_follower_load_run_records_its_stability_verdict(tmp_path):
+    """loads=tip_follower: metrics.json holds stable, reached_by_loading and min_eigenvalue from the linearised
+    dynamics and the load path (docs/physics.md §3.7), not nulls; the summary line shows them."""
+    m = train(cfg_for("loads=tip_follower", "figures=false", "tensorboard.enabled=false"), tmp_path, progress=False)
+    assert m["stable"] is True and m["reached_by_loading"] is True and m["min_eigenvalue"] > 0
+    assert m["loading_distance"] is not None and m["warning"] is None
+    assert "stable=True, reached_by_loading=True" in summary_line(m)

@@ -222,7 +222,7 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
     verdict = None
     live = pick.ok.nonzero().flatten()
     nominal = _nominal_solution(pick.solution, prob)  # (B rows) the solve at the nominal eta
-    if verify and not prob.scene(everyone).needs_general_shooting and live.numel():
+    if verify and live.numel():
         scene = Scene(eta=prob.eta[live], length=1.0, theta0=prob.theta0[live], effects=prob.effects)
         verdict = verify_design(pick.kappa[live], scene, take(nominal, live))
     clean_e = _clean_errors(prep, nominal, prob)
