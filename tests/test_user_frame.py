@@ -180,9 +180,9 @@ def test_the_reported_e_is_the_mean_distance_in_what_the_run_wrote(tmp_path):
     clean = 2.0 * random_target(seed=3, n_points=100).points + [5.0, 1.0]
     points = 1000.0 * noisy(clean, 0.006, seed=1)
     runs = [design_file(tmp_path, points, 10.0 / 8.0, "target.units=physical", "target.scale=0.001", "max_iter=2",
-                        name="mm")[:2]]
+                        "figures=false", name="mm")[:2]]
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["method=direct", "tensorboard.enabled=false"])
+        cfg = compose(config_name="train", overrides=["method=direct", "tensorboard.enabled=false", "figures=false"])
     runs.append((train(cfg, tmp_path / "generated", progress=False), tmp_path / "generated"))
     for _, run in runs:
         written = json.loads((run / "metrics.json").read_text())
