@@ -571,3 +571,21 @@ def test_a_follower_design_gets_a_verdict():
     assert mild["min_eigenvalue"] > 0 and mild["loading_distance"] < 1e-6
     assert hard["stable"] is False and hard["reached_by_loading"] is False
     assert "linearised dynamics" in hard["warning"] and "not real" in hard["warning"]
+
+
+def test_a_zero_follower_gets_the_energy_tests_verdict():
+    """With a follower of zero tension the scene is conservative, so the dynamic verdicts must agree with the
+    energy ones, which share no code with them: on a design whose equilibrium is not the one loading from
+    eta = 0 reaches (seed 2, eta = 12 at N = 101: the design follows the target's branch), both say stable and
+    not reached, with end distances within a few per cent."""
+    from rodnet.scene import Gravity, TipFollowerForce
+    from rodnet.targets import make_target, measure
+
+    target = measure(make_target("random", seed=2), sigma=0.001, seed=2)
+    res = rodnet.design(target, 12.0, max_iter=5, n_nodes=101, verify=False)
+    kappa0, sol = res.kappa0[None].double(), res.solution
+    energy = verify_design(kappa0, Scene(eta=12.0), sol)
+    dynamic = verify_design(kappa0, Scene(eta=12.0, effects=(Gravity(), TipFollowerForce(0.0))), sol)
+    assert energy["stable"] is dynamic["stable"] is True
+    assert energy["reached_by_loading"] is dynamic["reached_by_loading"] is False
+    assert dynamic["loading_distance"] == pytest.approx(energy["loading_distance"], rel=0.05)
