@@ -41,6 +41,11 @@ Two questions, two checks (docs/physics.md §3.5-3.6 and §4.5), both for B rods
   minimum disappears (a fold), snaps to another one. A descent method does the same; a root finder may
   follow an unstable branch or stall at the fold.
 
+A follower force (a tip force along the tip tangent) has no potential, so neither check applies to it: for such
+a scene `verify_design` uses `dynamic_stability` (the linearised dynamics: flutter and divergence) and
+`follower_loading` (the equilibrium continued in load by the shooting solver, judged at every level), docs/physics.md
+§3.7.
+
 Batching: the B rods advance together, one Newton iteration of every rod still loading per pass of one loop
 (`_load_paths`); each rod keeps its own load step, iterate, shift, line search and verdict, and leaves the
 batch when it arrives or fails. The tridiagonal systems of all rods go to LAPACK as one block-diagonal system
@@ -198,7 +203,7 @@ def stability(kappa0, scene: Scene, theta, margin: float = 0.0) -> StabilityRepo
     Args:
         kappa0: (B, N) or (N,) natural curvature on the N uniform nodes of theta, or a callable of s. Only the
             equilibrium check uses it: the second variation depends on theta and the loads alone.
-        scene: the rods' `Scene` (dead loads only; a follower force is not conservative).
+        scene: the rods' `Scene` (dead loads only; a follower force is not conservative: `dynamic_stability`).
         theta: (B, N) or (N,) equilibrium angles on N >= 3 uniform nodes over [0, S].
         margin: a rod is `stable` when min_eigenvalue > margin.
 
