@@ -330,3 +330,26 @@ def test_the_coarse_grid_warning_is_printed_once_by_the_summary_line(tmp_path, c
     assert not [r for r in caplog.records if r.levelno >= logging.INFO and "too coarse" in r.getMessage()]
     assert summary_line(m).count("the grid is too coarse") == 1
     assert any("too coarse" in e for e in m["events"])  # the record keeps it
+
+
+def test_unknown_sigma_on_a_generated_target_is_estimated_and_stops_at_the_discrepancy_level(tmp_path):
+    """noise=unknown_sigma: the random target at sigma = 0.001, not told. sigma is estimated by the smooth fit as for
+    a points file, recorded, and the design stops at the discrepancy level, not at a first-order optimum inside
+    the noise (docs/design.md §5): its clean truth within 0.1 sigma, as when sigma is told."""
+    m = train(cfg_for("noise=unknown_sigma", "max_iter=20", "figures=false", "tensorboard.enabled=false"), tmp_path,
+              progress=False)
+    assert m["sigma_source"] == "estimated" and m["sigma_estimated"] == pytest.approx(0.001, rel=0.15)
+    assert m["sigma"] == m["sigma_estimated"]
+    assert m["e_over_floor"] == pytest.approx(m["e"] / (1.2533 * m["sigma_estimated"]), rel=1e-3)
+    assert m["stop_reason"] == "discrepancy" and m["converged"], m["message"]
+    assert m["e_clean"] <= 0.1 * 0.001
+    assert "(estimated)" in summary_line(m)
+
+
+def test_a_follower_load_run_records_its_stability_verdict(tmp_path):
+    """loads=tip_follower: metrics.json holds stable, reached_by_loading and min_eigenvalue from the linearised
+    dynamics and the load path (docs/physics.md §3.7), not nulls; the summary line shows them."""
+    m = train(cfg_for("loads=tip_follower", "figures=false", "tensorboard.enabled=false"), tmp_path, progress=False)
+    assert m["stable"] is True and m["reached_by_loading"] is True and m["min_eigenvalue"] > 0
+    assert m["loading_distance"] is not None and m["warning"] is None
+    assert "stable=True, reached_by_loading=True" in summary_line(m)
