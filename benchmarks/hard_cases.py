@@ -176,7 +176,9 @@ def run_case(name: str, case: Case) -> dict:
     claim = case.claim(sol) if case.claim and finite else (True, "")
     if not claim[0]:
         failures.append(f"claim failed: {claim[1]}")
-    verdict = verify_design(None, scene, sol) if finite else dict(stable=False, reached_by_loading=False)
+    # The planar solver's question: the in-plane equilibrium that loading reaches (out of the plane, these rods
+    # are judged in docs/results/spatial_stability.md).
+    verdict = verify_design(None, scene, sol, space=False) if finite else dict(stable=False, reached_by_loading=False)
     if not (verdict["stable"] and verdict["reached_by_loading"]):
         failures.append(f"verdict: {verdict.get('warning')}")
 

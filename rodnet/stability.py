@@ -649,9 +649,11 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
             is the equilibrium judged).
         tol, margin: as in `reached_by_loading` and `stability`.
         b2, twist_ratio: float or (B,), in place of the scene's.
-        space: check a planar design's out-of-plane modes too (docs/physics.md "Rods in space: stability").
-            None: when the section is given (b2 or twist_ratio here, or a scene whose section is not the default
-            round one). A spatial solution is always checked in space.
+        space: how a planar design is judged out of its plane (docs/physics.md "Rods in space: stability").
+            None (default): its out-of-plane modes always (for the scene's section, by default the round rubber
+            rod b2 = 1, poisson 0.5), and the loading path in space when the section is given (b2 or twist_ratio
+            here, or a scene whose section is not the default); True: both always; False: the plane alone. A
+            spatial solution is always checked in space.
 
     Returns:
         dict(stable, stable_in_plane, reached_by_loading, min_eigenvalue, min_eigenvalue_space, lowest_mode,
@@ -661,9 +663,9 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
         `rodnet.stability_space.out_of_plane`), and lowest_mode says which family is lowest ("in-plane" |
         "out-of-plane"); stable is all modes' verdict and stable_in_plane the in-plane one. loading_distance is
         the planar path's (`reached_by_loading`), loading_distance_space and out_of_plane_distance (max |z|) the
-        path in space with an out-of-plane imperfection (`rodnet.loading_space`); reached_by_loading needs both.
-        Without the check in space the spatial fields are None and stable, reached_by_loading are the planar
-        verdicts. For a spatial design the same keys: min_eigenvalue = min_eigenvalue_space over all modes,
+        path in space with an out-of-plane imperfection (`rodnet.loading_space`); reached_by_loading needs both
+        when the path in space ran (else those two are None). With space=False (and for a follower load) the
+        spatial fields are None and stable, reached_by_loading are the planar verdicts. For a spatial design the same keys: min_eigenvalue = min_eigenvalue_space over all modes,
         lowest_mode the lowest mode's family ("bend-d1" | "bend-d2" | "twist"), stable_in_plane and
         out_of_plane_distance None. warning is None when every check passes, else a sentence that says what fails
         and what a real rod would do.
@@ -689,16 +691,21 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
                min_eigenvalue=_plain(st.min_eigenvalue), min_eigenvalue_space=None, lowest_mode=None,
                loading_distance=_plain(ld.distance), loading_distance_space=None, out_of_plane_distance=None,
                morse_index=_plain(st.morse_index), morse_index_space=None)
-    if follower or not (_section_given(scene, b2, twist_ratio) if space is None else space):
+    if follower or space is False:
         return dict(out, warning=_warnings(solution, scene, st, None, ld, None, tol, margin))
+    # The out-of-plane modes are cheap (2 x 2 blocks) and judged for every planar design: a round rod can fall out
+    # of its plane too (docs/physics.md "Rods in space: stability"). The loading path in space costs seconds a
+    # batch, and runs when the section is given or space=True.
     side = out_of_plane(theta, scene, margin=margin, b2=b2, twist_ratio=twist_ratio)
-    lds = planar_loading_space(kappa0, scene, theta, tol=tol, b2=b2, twist_ratio=twist_ratio)
     family = ["in-plane" if a <= b else "out-of-plane" for a, b in zip(st.min_eigenvalue, side.min_eigenvalue)]
     out.update(stable=_plain(st.stable & side.stable),
                min_eigenvalue_space=_plain(torch.minimum(st.min_eigenvalue, side.min_eigenvalue)),
-               lowest_mode=_plain(family), morse_index_space=_plain(st.morse_index + side.morse_index),
-               reached_by_loading=_plain(ld.reached & lds.reached), loading_distance_space=_plain(lds.distance),
-               out_of_plane_distance=_plain(lds.out_of_plane))
+               lowest_mode=_plain(family), morse_index_space=_plain(st.morse_index + side.morse_index))
+    lds = None
+    if space or _section_given(scene, b2, twist_ratio):
+        lds = planar_loading_space(kappa0, scene, theta, tol=tol, b2=b2, twist_ratio=twist_ratio)
+        out.update(reached_by_loading=_plain(ld.reached & lds.reached), loading_distance_space=_plain(lds.distance),
+                   out_of_plane_distance=_plain(lds.out_of_plane))
     return dict(out, warning=_warnings(solution, scene, st, side, ld, lds, tol, margin))
 
 

@@ -98,7 +98,10 @@ def test_a_planar_rod_keeps_its_columns_and_its_planar_verdict(tmp_path):
     summary, rod = run(tmp_path, "plane", "natural.kind=poly", "natural.coeffs=[0,6]", "rod.eta=15")
     assert summary["dim"] == 2 and summary["model"] == "planar" and summary["stable"] is True
     assert list(rod)[:9] == ["s", "kappa0", "theta", "M", "V", "T", "x", "y", "z"]
-    assert summary["min_eigenvalue_space"] is None  # the default round rod: the planar verdict (docs/physics.md)
+    # the default round rod: the in-plane eigenvalue stays the planar one; the out-of-plane modes are judged too,
+    # but not the loading path in space (no section given; docs/physics.md "Rods in space: stability")
+    assert summary["stable_in_plane"] is True and summary["lowest_mode"] in ("in-plane", "out-of-plane")
+    assert summary["min_eigenvalue_space"] <= summary["min_eigenvalue"] and summary["loading_distance_space"] is None
     scene = rodnet.Scene(eta=15.0)
     sol = rodnet.solve(6.0 * torch.linspace(0, 1, 101)[None], scene)
     ref = float(rodnet.stability(sol.kappa0, scene, sol.theta).min_eigenvalue[0])

@@ -454,7 +454,7 @@ def test_verify_design_of_a_batch_gives_each_rod_its_own_verdict():
 
     sol = Designed()
     sol.theta, sol.kappa0, sol.converged, sol.residual = theta, kappa, torch.ones(9, dtype=torch.bool), [0.0] * 9
-    verdict = verify_design(None, scene, sol)
+    verdict = verify_design(None, scene, sol, space=False)  # the plane alone, against the planar per-rod code
     ref_st, ref_ld = reference_stability(kappa, scene, theta), reference_loading(kappa, scene, theta)
     assert verdict["stable"] == ref_st["stable"].tolist()
     assert verdict["reached_by_loading"] == ref_ld["reached"].tolist()
@@ -463,6 +463,10 @@ def test_verify_design_of_a_batch_gives_each_rod_its_own_verdict():
     parts = verdict["warning"].split(" | ")
     assert [p.split(":")[0] for p in parts] == ["rod 1", "rod 2", "rod 3", "rod 7"]
     assert "unstable" in parts[2] and "unstable" not in parts[0]
+    # by default the out-of-plane modes of the round rod are judged too: the in-plane verdict stays the planar one
+    both = verify_design(None, scene, sol)
+    assert both["stable_in_plane"] == ref_st["stable"].tolist() and both["min_eigenvalue"] == verdict["min_eigenvalue"]
+    assert both["stable"] == [a and b >= 0 for a, b in zip(both["stable_in_plane"], both["min_eigenvalue_space"])]
 
 
 def test_tridiagonal_solve_names_the_indefinite_rods():
@@ -584,7 +588,7 @@ def test_a_zero_follower_gets_the_energy_tests_verdict():
     target = measure(make_target("random", seed=2), sigma=0.001, seed=2)
     res = rodnet.design(target, 12.0, max_iter=5, n_nodes=101, verify=False)
     kappa0, sol = res.kappa0[None].double(), res.solution
-    energy = verify_design(kappa0, Scene(eta=12.0), sol)
+    energy = verify_design(kappa0, Scene(eta=12.0), sol, space=False)  # in the plane, as the dynamic test judges
     dynamic = verify_design(kappa0, Scene(eta=12.0, effects=(Gravity(), TipFollowerForce(0.0))), sol)
     assert energy["stable"] is dynamic["stable"] is True
     assert energy["reached_by_loading"] is dynamic["reached_by_loading"] is False
