@@ -6,10 +6,10 @@ spatial solve at 10 000 rods of 201 nodes (goal: <= 4 GB, linear in the nodes).
 
 The problems: B rods hanging under gravity with kappa0 = a + b s (a in [-2, 2], b in [-3, 3]) and eta in [1, 15],
 solved from the natural shape (continuation included), RK4 on N nodes. Timings are the best of --repeats calls
-(one thread). Memory is the peak resident set of a fresh process (`resource.getrusage`) running one call, minus
-that process's resident set before it: the full solve, or (--memory-step) one Newton evaluation and its block
-solve, which a full solve holds a few times over at its peak (it keeps a few evaluations alive), and optionally
-a full solve at --memory-solve-rods.
+(one thread). Memory is the peak resident set (VmHWM, reset just before the call) of a fresh process running one
+call, minus its resident set then: one Newton step (a shooting evaluation and
+its block solve) at --memory-rods, which a full solve holds a few times over at its peak (it keeps a few
+evaluations alive), and a full solve at --memory-solve-rods.
 
 Writes docs/results/spatial_forward.md. Example (a few minutes on 2 shared cores):
 
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -68,13 +67,31 @@ def run_step(b: int, n: int, model: str):
         solve_newton(ev.blocks, sh.c, -ev.residual[..., None])
 
 
+def status_kb(field: str) -> int:
+    """A /proc/self/status field in kB (VmRSS: resident now; VmHWM: its peak since the last reset)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise RuntimeError(f"no {field} in /proc/self/status")
+
+
+def reset_peak() -> int:
+    """Reset the peak resident set to the current one (Linux: 5 > /proc/self/clear_refs) and return it (kB).
+
+    Why: the imports' own peak would otherwise hide any call that needs less than it.
+    """
+    Path("/proc/self/clear_refs").write_text("5")
+    return status_kb("VmRSS")
+
+
 def memory(kind: str, b: int, n: int, model: str) -> float:
     """Peak RSS growth (GB) of a fresh process running one `run_solve` or `run_step`."""
-    code = (f"import resource, sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
-            f"import torch; torch.set_num_threads(1); import bench_spatial_forward as b; "
-            f"base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
+            f"import torch; torch.set_num_threads(1); import bench_spatial_forward as b; import rodnet.shooting; "
+            f"b.run_{kind}(2, 11, {model!r}); "  # imports and first-call allocations are not the batch's
+            f"base = b.reset_peak(); "
             f"b.run_{kind}({b}, {n}, {model!r}); "
-            f"print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1e6)")
+            f"print((b.status_kb('VmHWM') - base) / 1e6)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
     return float(out.stdout.strip().splitlines()[-1])
@@ -92,7 +109,6 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     torch.set_default_dtype(torch.float64)
-    _ = resource  # the children use it
 
     rows, raw = [], []
     for b in args.rods:
