@@ -4,6 +4,7 @@ of a constant rest Darboux vector, and tabulated section constants."""
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -284,3 +285,25 @@ def test_block_elimination_solves_the_shooting_matrix(options, monkeypatch):
     by_blocks = solve(kappa, scene, options=options)
     assert by_blocks.converged.all()
     assert (by_blocks.positions - sol.positions).abs().max() <= 1e-12
+
+
+# -- against the independent 13-state collocation (rodnet.reference.bvp_reference_spatial) ------------------------
+def _np_u0(s):
+    s = np.asarray(s)
+    return np.vstack((1.0 + s, 2.0 * np.sin(3 * s), 0.5 - s))
+
+
+@pytest.mark.parametrize("name", SPATIAL_SCENES)
+def test_spatial_model_agrees_with_the_13_state_collocation(name):
+    from rodnet.reference import bvp_reference_spatial
+
+    kw = SPATIAL_SCENES[name]
+    scene = Scene(**kw)
+    sol = solve(_spatial_u0, scene, n_nodes=201, options=SPATIAL)
+    assert sol.converged.all()
+    ref = bvp_reference_spatial(_np_u0, kw["eta"], b2=scene.b2, twist_ratio=scene.effective_twist_ratio,
+                                gravity=(0.0, -1.0, 0.0), clamp_frame=scene.frame_tensor(1, torch.float64, "cpu")[0]
+                                .numpy(), tip=kw.get("tip_force", (0.0, 0.0, 0.0)), tol=1e-10, n_eta=8,
+                                n_mesh=201)(sol.s.numpy())
+    err = np.abs(sol.positions[0].numpy() - ref["r"].T).max()
+    assert err <= 1e-8, f"{name}: positions differ from the collocation by {err:.2e}"
