@@ -665,10 +665,10 @@ def verify_design(kappa0, scene: Scene, solution, tol: float = 1e-2, margin: flo
         the planar path's (`reached_by_loading`), loading_distance_space and out_of_plane_distance (max |z|) the
         path in space with an out-of-plane imperfection (`rodnet.loading_space`); reached_by_loading needs both
         when the path in space ran (else those two are None). With space=False (and for a follower load) the
-        spatial fields are None and stable, reached_by_loading are the planar verdicts. For a spatial design the same keys: min_eigenvalue = min_eigenvalue_space over all modes,
-        lowest_mode the lowest mode's family ("bend-d1" | "bend-d2" | "twist"), stable_in_plane and
-        out_of_plane_distance None. warning is None when every check passes, else a sentence that says what fails
-        and what a real rod would do.
+        spatial fields are None and stable, reached_by_loading are the planar verdicts. For a spatial design the
+        same keys: min_eigenvalue = min_eigenvalue_space over all modes, lowest_mode the lowest mode's family
+        ("bend-d1" | "bend-d2" | "twist"), stable_in_plane and out_of_plane_distance None. warning is None when
+        every check passes, else a sentence that says what fails and what a real rod would do.
     """
     from .loading_space import planar_loading_space, spatial_loading  # they build on this module's inputs
     from .stability_space import out_of_plane, stability_space
