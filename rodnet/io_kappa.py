@@ -12,8 +12,6 @@ def read_natural_curvature(path: str | Path, s: np.ndarray) -> np.ndarray:
 
     Cubic spline through the file's rows (linear with fewer than 4 rows). The file must cover [s[0], s[-1]].
     """
-    from scipy.interpolate import CubicSpline
-
     path = Path(path)
     try:
         table = np.genfromtxt(path, delimiter=",", names=True)
@@ -21,14 +19,7 @@ def read_natural_curvature(path: str | Path, s: np.ndarray) -> np.ndarray:
         raise ValueError(f"cannot read natural-curvature file {str(path)!r}: {err}") from None
     if table.dtype.names is None or not {"s", "kappa0"} <= set(table.dtype.names):
         raise ValueError(f"{str(path)!r} must have a header with columns s,kappa0; got {table.dtype.names}")
-    ss, kk = np.atleast_1d(table["s"]), np.atleast_1d(table["kappa0"])
-    if len(ss) < 2 or not (np.isfinite(ss).all() and np.isfinite(kk).all()):
-        raise ValueError(f"{str(path)!r} needs at least 2 finite rows of s,kappa0")
-    if np.any(np.diff(ss) <= 0):
-        raise ValueError(f"{str(path)!r}: s must increase strictly")
-    if ss[0] > s[0] + 1e-9 or ss[-1] < s[-1] - 1e-9:
-        raise ValueError(f"{str(path)!r} covers s in [{ss[0]}, {ss[-1]}] but the rod needs [{s[0]}, {s[-1]}]")
-    return CubicSpline(ss, kk)(s) if len(ss) >= 4 else np.interp(s, ss, kk)
+    return _resample(path, np.atleast_1d(table["s"]), np.atleast_1d(table["kappa0"]), "kappa0", s)
 
 
 def read_natural_theta0(path: str | Path) -> float | None:
