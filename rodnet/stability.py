@@ -105,15 +105,21 @@ class LoadingReport:
 
 
 # -- inputs ---------------------------------------------------------------------------------------------
-def _loads(scene: Scene, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """eta (B,), theta0 (B,), q (2,) distributed dead load, p (2,) dead tip force, as numpy float64."""
+def conservative_loads(scene: Scene, batch: int) -> dict[str, torch.Tensor]:
+    """`Scene.load_tensors` of B rods in float64 on the CPU, for the energy tests (here and in
+    `rodnet.stability_space`): refused for a follower force (no energy) or a scene of another batch size."""
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a rodnet.Scene, got {type(scene).__name__}")
     if scene.needs_general_shooting:
         raise ValueError("scene has a follower force: it is not conservative, so the energy test does not apply")
     if scene.batch_size not in (1, batch):
         raise ValueError(f"scene has batch size {scene.batch_size} but the rods have B={batch}")
-    t = scene.load_tensors(batch, torch.float64, "cpu")
+    return scene.load_tensors(batch, torch.float64, "cpu")
+
+
+def _loads(scene: Scene, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """eta (B,), theta0 (B,), q (2,) distributed dead load, p (2,) dead tip force, as numpy float64."""
+    t = conservative_loads(scene, batch)
     return t["eta"].numpy(), t["theta0"].numpy(), t["q"].numpy(), t["tip"].numpy()
 
 

@@ -38,6 +38,7 @@ import torch
 
 from . import blockband
 from .scene import Scene
+from .stability import conservative_loads
 
 FAMILIES = ("bend-d1", "bend-d2", "twist")
 
@@ -84,13 +85,7 @@ def _numbers(value, name: str, batch: int) -> np.ndarray:
 def space_loads(scene: Scene, batch: int, b2=None, twist_ratio=None) -> SpaceLoads:
     """The scene's dead loads (gravity along `Scene.gravity`, the tip force's three components) and stiffnesses for
     B rods; b2 and twist_ratio, when given, replace the scene's `b2` and `effective_twist_ratio`."""
-    if not isinstance(scene, Scene):
-        raise ValueError(f"scene must be a rodnet.Scene, got {type(scene).__name__}")
-    if scene.needs_general_shooting:
-        raise ValueError("scene has a follower force: it is not conservative, so the energy test does not apply")
-    if scene.batch_size not in (1, batch):
-        raise ValueError(f"scene has batch size {scene.batch_size} but the rods have B={batch}")
-    t = scene.load_tensors(batch, torch.float64, "cpu")
+    t = conservative_loads(scene, batch)
     b2 = scene.b2 if b2 is None else b2
     twist_ratio = scene.effective_twist_ratio if twist_ratio is None else twist_ratio
     b2, twist = _numbers(b2, "b2", batch), _numbers(twist_ratio, "twist_ratio", batch)
