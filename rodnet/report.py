@@ -417,8 +417,9 @@ class TensorBoardCallback(Callback):
     def _write_images(self, wait: bool) -> None:
         """Add the drawn figures to the event file, in order; wait: every one (else those drawn so far)."""
         while self._drawings and (wait or self._drawings[0][2].done):
-            tag, step, drawing = self._drawings.pop(0)
+            tag, step, drawing = self._drawings[0]
             self.writer.add_image(tag, drawing.result(), step, dataformats="HWC")
+            self._drawings.pop(0)  # only once written: a Ctrl-C inside add_image leaves it for close() to write
 
     def on_end(self, result: DesignResult) -> None:
         last = self._last

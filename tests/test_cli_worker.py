@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 
 from rodnet.report import FIGURES, TABLES
 
@@ -79,13 +79,14 @@ def left_behind(pgid: int) -> list[str]:
 
 
 def images(run: Path) -> dict[str, list[int]]:
-    """The steps of every TensorBoard image the run wrote, by tag (over its event files)."""
+    """The steps of every TensorBoard image the run wrote, by tag, read raw from its event files (not through
+    EventAccumulator, which purges events it takes for a restart's)."""
     out: dict[str, list[int]] = {}
     for events in sorted((run / "tensorboard").rglob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(events), size_guidance={"images": 0})
-        acc.Reload()
-        for tag in acc.Tags()["images"]:
-            out.setdefault(tag, []).extend(e.step for e in acc.Images(tag))
+        for event in EventFileLoader(str(events)).Load():
+            for value in event.summary.value:
+                if value.HasField("image") or value.metadata.plugin_data.plugin_name == "images":
+                    out.setdefault(value.tag, []).append(event.step)
     return out
 
 
