@@ -116,6 +116,29 @@ def default_frame(theta0: torch.Tensor) -> torch.Tensor:
     return torch.stack((torch.stack((o, o, one), -1), torch.stack((s, -c, o), -1), torch.stack((c, s, o), -1)), -2)
 
 
+def frame_from_tangent(d3) -> torch.Tensor:
+    """The clamp frame (rows d1, d2, d3) of a clamp whose tangent is d3 (..., 3) (any length > 0): d1 the unit
+    vector normal to d3 nearest ez (ex when d3 is along ez), d2 = d3 x d1 (docs/physics.md §9). It continues the
+    plane: for d3 = (cos theta0, sin theta0, 0) it is `default_frame(theta0)`. A spatial design starts its frame
+    here, so a design's rest Darboux vector is the one for this clamp frame (for a round rod, b2 = 1, another d1
+    about the same d3 only turns (kappa1, kappa2) by a constant angle)."""
+    t = torch.as_tensor(d3, dtype=torch.float64) if not isinstance(d3, torch.Tensor) else d3
+    norm = t.norm(dim=-1, keepdim=True)
+    if not bool(torch.isfinite(t).all()) or bool((norm == 0).any()):
+        raise ValueError(f"a clamp tangent must be finite and of length > 0, got {d3!r}")
+    t = t / norm
+    ez = torch.zeros_like(t)
+    ez[..., 2] = 1.0
+    ex = torch.zeros_like(t)
+    ex[..., 0] = 1.0
+    d1 = ez - (ez * t).sum(-1, keepdim=True) * t
+    small = d1.norm(dim=-1, keepdim=True) < 1e-8
+    d1 = torch.where(small, ex - (ex * t).sum(-1, keepdim=True) * t, d1)
+    d1 = d1 / d1.norm(dim=-1, keepdim=True)
+    d2 = torch.linalg.cross(t, d1)
+    return torch.stack((d1, d2, t), -2)
+
+
 def rect_torsion_constant(a: float, b: float) -> float:
     """Saint-Venant torsion constant J of an a x b rectangle (Timoshenko & Goodier's series, to round-off)."""
     long, short = max(a, b), min(a, b)
