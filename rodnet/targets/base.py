@@ -11,9 +11,17 @@ import numpy as np
 from .geometry import chord_length
 
 MIN_POINTS = 5
+MIN_POINTS_SPACE = 8  # a rod in space: its fit has three coordinates of the clamp and two of its tangent more
 
 
-def _as_array(value, name: str, shape_tail: tuple) -> np.ndarray:
+def _dims(arr: np.ndarray, name: str) -> np.ndarray:
+    """Points of a plane (n, 2) or of space (n, 3)."""
+    if arr.ndim != 2 or arr.shape[1] not in (2, 3):
+        raise ValueError(f"{name} must have shape (n, 2) or (n, 3), got {tuple(arr.shape)}")
+    return arr
+
+
+def _as_array(value, name: str, shape_tail: tuple | None) -> np.ndarray:
     try:
         import torch
 
@@ -22,6 +30,8 @@ def _as_array(value, name: str, shape_tail: tuple) -> np.ndarray:
     except ImportError:  # pragma: no cover - torch is a dependency, but the check need not be
         pass
     arr = np.asarray(value, dtype=np.float64)
+    if shape_tail is None:
+        return _dims(arr, name)
     if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
         want = "(n, " + ", ".join(map(str, shape_tail)) + ")" if shape_tail else "(n,)"
         raise ValueError(f"{name} must have shape {want}, got {tuple(arr.shape)}")
@@ -31,12 +41,13 @@ def _as_array(value, name: str, shape_tail: tuple) -> np.ndarray:
 def check_points(points, s=None, name: str = "points") -> tuple[np.ndarray, np.ndarray | None]:
     """Validate a measured polyline ordered from the clamped end.
 
-    points: (n, 2); s: optional (n,) arc-length positions that travel with the points.
-    Returns float64 (points (m, 2), s (m,) or None). Raises ValueError on a wrong shape, on rows holding NaN
-    or inf (naming the rows) and on fewer than 5 points. Consecutive duplicate points carry no direction and
-    would give zero-length chords: they are dropped (with their s) with a `warnings.warn` saying how many.
+    points: (n, 2) in the plane or (n, 3) in space; s: optional (n,) arc-length positions that travel with the
+    points. Returns float64 (points (m, d), s (m,) or None). Raises ValueError on a wrong shape, on rows holding
+    NaN or inf (naming the rows) and on fewer than 5 points (8 in space). Consecutive duplicate points carry no
+    direction and would give zero-length chords: in the plane they are dropped (with their s) with a
+    `warnings.warn` saying how many; in space they are refused, naming the rows (docs/physics.md §9).
     """
-    pts = _as_array(points, name, (2,))
+    pts = _as_array(points, name, None)
     if s is not None:
         s = _as_array(s, "s", ())
         if s.shape != (len(pts),):
@@ -48,13 +59,19 @@ def check_points(points, s=None, name: str = "points") -> tuple[np.ndarray, np.n
         raise ValueError(f"{name} has NaN or inf in rows {bad[:10].tolist()}{more}")
     if len(pts) >= 2:
         keep = np.concatenate(([True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)))
+        if not keep.all() and pts.shape[1] == 3:
+            rows = np.flatnonzero(~keep)
+            raise ValueError(f"{name} repeats points: rows {rows[:10].tolist()}{' ...' if rows.size > 10 else ''} "
+                             f"equal the row before them; a strand's points must be distinct")
         if not keep.all():
             warnings.warn(f"{name}: dropped {int((~keep).sum())} duplicate consecutive point(s)",
                           stacklevel=2)
             pts = pts[keep]
             s = None if s is None else s[keep]
-    if len(pts) < MIN_POINTS:
-        raise ValueError(f"{name} needs at least {MIN_POINTS} distinct points, got {len(pts)}")
+    least = MIN_POINTS if pts.shape[1] == 2 else MIN_POINTS_SPACE
+    if len(pts) < least:
+        raise ValueError(f"{name} needs at least {least} distinct points{' in space' if least > MIN_POINTS else ''}"
+                         f", got {len(pts)}")
     return pts, s
 
 
@@ -84,16 +101,18 @@ class Target:
     """A measured target curve for a rod clamped at the origin of the target's frame.
 
     Fields:
-        points: (n, 2) float64 measured points Gamma_m,i, ordered from the clamped end (numpy; torch is
-            accepted and converted).
+        points: (n, 2) float64 measured points Gamma_m,i in the plane, or (n, 3) in space, ordered from the
+            clamped end (numpy; torch is accepted and converted). `dim` says which.
         s: (n,) arc-length position assigned to each point. Default: the chord length of `points`; a
             generator that knows the exact s of its samples passes it.
         length: rod length S. Default: the last station of s (the paper's convention).
-        theta0: clamp angle (rad from +x).
+        theta0: clamp angle (rad from +x), in the plane.
+        clamp_tangent: (3,) the clamp's unit tangent d3 in space (None in the plane; default for a rod in space:
+            the first chord's direction, a first guess, `clamp_tangent_known` False).
         length_known, theta0_known: whether length and theta0 are known facts about the rod (a generator's, or
             the user's) or only first guesses from the points (a polyline's length, a fitted angle), which a
             design then estimates from the data (`rodnet.targets.curvefit`).
-        clean: (n, 2) ground-truth points when known (synthetic data), else None.
+        clean: (n, dim) ground-truth points when known (synthetic data), else None.
         sigma: the sensor's known per-axis noise standard deviation, or None when unknown.
         eta: suggested eta = rho*A*g/(E*I) for this target (the paper's value), or None.
         name: a label for reports.
@@ -111,12 +130,15 @@ class Target:
     meta: dict = field(default_factory=dict)
     length_known: bool | None = None
     theta0_known: bool = True
+    clamp_tangent: np.ndarray | None = None
+    clamp_tangent_known: bool | None = None
 
     def __post_init__(self):
-        self.points = _as_array(self.points, "points", (2,))
+        self.points = _as_array(self.points, "points", None)
         n = len(self.points)
-        if n < MIN_POINTS:
-            raise ValueError(f"points needs at least {MIN_POINTS} points, got {n}")
+        least = MIN_POINTS if self.dim == 2 else MIN_POINTS_SPACE
+        if n < least:
+            raise ValueError(f"points needs at least {least} points{' in space' if self.dim == 3 else ''}, got {n}")
         if not np.isfinite(self.points).all():
             raise ValueError("points has NaN or inf; clean it with check_points first")
         self.s = chord_length(self.points) if self.s is None else _as_array(self.s, "s", ())
@@ -131,8 +153,9 @@ class Target:
         self.theta0 = float(self.theta0)
         if not math.isfinite(self.theta0):
             raise ValueError(f"theta0 must be finite, got {self.theta0!r}")
+        self._check_tangent()
         if self.clean is not None:
-            self.clean = _as_array(self.clean, "clean", (2,))
+            self.clean = _as_array(self.clean, "clean", None)
             if self.clean.shape != self.points.shape:
                 raise ValueError(f"clean must have the shape of points {self.points.shape}, "
                                  f"got {self.clean.shape}")
@@ -142,6 +165,28 @@ class Target:
                 raise ValueError(f"{name} must be None or a finite number >= 0, got {value!r}")
             if value is not None:
                 setattr(self, name, float(value))
+
+    def _check_tangent(self) -> None:
+        if self.dim == 2:
+            if self.clamp_tangent is not None:
+                raise ValueError("clamp_tangent is for a rod in space (points (n, 3)); a planar target has theta0")
+            return
+        if self.clamp_tangent is None:
+            chord = self.points[1] - self.points[0]
+            if self.clamp_tangent_known:
+                raise ValueError("clamp_tangent_known is True but no clamp_tangent was given")
+            self.clamp_tangent, self.clamp_tangent_known = chord, False
+        t = _as_array(self.clamp_tangent, "clamp_tangent", ())
+        if t.shape != (3,) or not np.isfinite(t).all() or not np.linalg.norm(t) > 0:
+            raise ValueError(f"clamp_tangent must be three finite numbers of length > 0, got {self.clamp_tangent!r}")
+        self.clamp_tangent = t / np.linalg.norm(t)
+        if self.clamp_tangent_known is None:
+            self.clamp_tangent_known = True
+
+    @property
+    def dim(self) -> int:
+        """2 for a planar target, 3 for a rod in space."""
+        return int(self.points.shape[1])
 
     @property
     def n(self) -> int:

@@ -69,7 +69,7 @@ def positions_from_theta(theta: Callable[[np.ndarray], np.ndarray], s: np.ndarra
 
 
 def chord_length(points: np.ndarray) -> np.ndarray:
-    """Cumulative chord length of a polyline, (n, 2) -> (n,), starting at 0."""
+    """Cumulative chord length of a polyline, (n, 2) or (n, 3) -> (n,), starting at 0."""
     points = np.asarray(points, dtype=np.float64)
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     return np.concatenate(([0.0], np.cumsum(seg)))
