@@ -578,8 +578,10 @@ def solve(
         n_nodes: grid size N when kappa0 is a callable (default 101).
         options: `SolverOptions`.
         init: a previous `Solution` on the same grid to warm-start Newton from (design loops), or a guessed
-            shape theta (B, N) on the grid (its M, V, T from statics). Newton then seeks the equilibrium near
-            it, which need not be the one loading from eta = 0 reaches. Rods where it fails are solved again
+            shape theta (B, N) on the grid (its M, V, T from statics); a spatial rod's guess is (B, N, 12), the
+            frames (columns d1, d2, d3, flattened row by row, as `SpatialRod` holds them) and the moments m at
+            the nodes (`rodnet.direct_space.direct_u0_space` gives both for a shape). Newton then seeks the
+            equilibrium near it, which need not be the one loading from eta = 0 reaches. Rods where it fails are solved again
             by continuation from the natural shape.
         dtype, device: for callables; a tensor kappa0 brings its own.
 
@@ -608,7 +610,12 @@ def solve(
         iters = torch.zeros(b, dtype=torch.long, device=device)
         steps = torch.zeros(b, dtype=torch.long, device=device)
         start = None
-        if isinstance(init, torch.Tensor):
+        if isinstance(init, torch.Tensor) and model.dim == "spatial":
+            if init.shape[-2:] != (n, 12) or not torch.isfinite(init).all():
+                raise ValueError(f"init as a spatial shape guess must be finite frames and moments of shape "
+                                 f"(B, N={n}, 12), got {tuple(init.shape)}")
+            start = init.to(natural).expand(b, n, 12)[:, ::shooter.m][:, :shooter.k].clone()
+        elif isinstance(init, torch.Tensor):
             if init.shape[-1] != n or not torch.isfinite(init).all():
                 raise ValueError(f"init as a shape guess must be finite theta of shape (B, N={n}), got "
                                  f"{tuple(init.shape)}")

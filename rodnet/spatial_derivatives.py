@@ -40,10 +40,13 @@ def _check_u0(u0: torch.Tensor) -> None:
                          f"{getattr(u0, 'shape', type(u0).__name__)}")
 
 
-def spatial_tangents(sol: Solution, scene, directions: torch.Tensor, options: SolverOptions | None = None):
+def spatial_tangents(sol: Solution, scene, directions: torch.Tensor, options: SolverOptions | None = None,
+                     with_starts: bool = False):
     """d positions / d phi at the nodes, (B, N, 3, P), at a converged spatial `Solution` of B rods.
 
     directions: d u0 / d phi on the nodes, (N, 3, P) shared by all rods or (B, N, 3, P) per rod.
+    with_starts: also return d starts / d phi (B, K, 6, P), the segment starts' first-order move in the chart
+    of a Newton step (`SpatialRod.advance`), for a warm start's predictor (docs/design.md §3).
     """
     if sol.model != "spatial":
         raise ValueError("spatial_tangents needs a Solution of the spatial model (solver model 'spatial')")
@@ -102,7 +105,8 @@ def spatial_tangents(sol: Solution, scene, directions: torch.Tensor, options: So
         seg = dxyz[m, :, :-1]  # increments across whole segments
         offsets = torch.cat((seg.new_zeros(b, 1, 3, p), torch.cumsum(seg, 1)), 1).repeat_interleave(m, 1)
         offsets = torch.cat((offsets, offsets[:, -1:]), 1)[:, :n]
-        return torch.cat((body, dxyz[m, :, -1:]), 1)[:, :n] + offsets
+        out = torch.cat((body, dxyz[m, :, -1:]), 1)[:, :n] + offsets
+        return (out, dz) if with_starts else out
 
 
 @dataclass(frozen=True)

@@ -70,10 +70,18 @@ def legendre_features(u: torch.Tensor, degree: int) -> torch.Tensor:
 class _Surrogate(nn.Module):
     """What both surrogates share: the batch, the rod length, and s -> normalised u."""
 
-    def __init__(self, batch: int, length: float):
+    def __init__(self, batch: int, length: float, components: int = 1):
         super().__init__()
         self.batch = _check_positive_int("batch", batch)
         self.length = _check_length(length)
+        if components not in (1, 3):
+            raise ValueError(f"components must be 1 (kappa0 in the plane) or 3 ((kappa1, kappa2, tau) in space), "
+                             f"got {components!r}")
+        self.components = components
+
+    def _shape(self, n: int) -> tuple:
+        """The shape of kappa0 at n positions: (B, n) in the plane, (B, n, 3) in space."""
+        return (self.batch, n) if self.components == 1 else (self.batch, n, 3)
 
     @property
     def n_parameters(self) -> int:
@@ -91,10 +99,11 @@ class _Surrogate(nn.Module):
         ref = next(self.parameters())
         kappa_target = torch.as_tensor(kappa_target, dtype=ref.dtype, device=ref.device)
         s = torch.as_tensor(s, dtype=ref.dtype, device=ref.device)
-        if kappa_target.ndim == 1:
-            kappa_target = kappa_target.expand(self.batch, -1)
-        if s.ndim != 1 or kappa_target.shape != (self.batch, s.shape[0]):
-            raise ValueError(f"fit needs kappa_target (B={self.batch}, N) and s (N,), got "
+        if kappa_target.ndim == (1 if self.components == 1 else 2):
+            kappa_target = kappa_target.expand(self.batch, *kappa_target.shape)
+        if s.ndim != 1 or kappa_target.shape != self._shape(s.shape[0]):
+            want = "N" if self.components == 1 else "N, 3"
+            raise ValueError(f"fit needs kappa_target (B={self.batch}, {want}) and s (N,), got "
                              f"{tuple(kappa_target.shape)} and {tuple(s.shape)}")
         if not torch.isfinite(kappa_target).all():
             raise ValueError("kappa_target contains non-finite values (NaN or inf)")
@@ -104,13 +113,15 @@ class _Surrogate(nn.Module):
 class PolynomialCurvature(_Surrogate):
     """kappa0(s) as a Legendre series of degree `degree` on u = 2 s / S - 1, one coefficient row per rod.
 
-    Parameters: coef (B, degree + 1), zero at construction.
+    Parameters: coef (B, degree + 1), zero at construction; in space (components = 3) one series a component of
+    (kappa1, kappa2, tau), coef (B, 3, degree + 1), and forward gives (B, N, 3).
     """
 
-    def __init__(self, batch: int = 1, degree: int = 14, length: float = 1.0):
-        super().__init__(batch, length)
+    def __init__(self, batch: int = 1, degree: int = 14, length: float = 1.0, components: int = 1):
+        super().__init__(batch, length, components)
         self.degree = _check_positive_int("degree", degree, minimum=0)
-        self.coef = nn.Parameter(torch.zeros(self.batch, self.degree + 1))
+        shape = (self.batch, self.degree + 1) if components == 1 else (self.batch, 3, self.degree + 1)
+        self.coef = nn.Parameter(torch.zeros(shape))
 
     @torch.no_grad()
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
@@ -119,12 +130,25 @@ class PolynomialCurvature(_Surrogate):
                         / math.sqrt(self.degree + 1))
 
     def basis(self, s: torch.Tensor) -> torch.Tensor:
-        """(N, degree + 1) design matrix at s (N,): d kappa0 / d coef for every rod."""
+        """(N, degree + 1) design matrix at s (N,): d kappa0 / d coef for every rod. In space, d u0 / d coef is
+        this basis on each component's own coefficients (`jacobian`)."""
         return legendre_features(self.normalised(s), self.degree)
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
-        """s (N,) -> kappa0 (B, N)."""
+        """s (N,) -> kappa0 (B, N), or u0 (B, N, 3) in space."""
+        if self.components == 3:
+            return (self.coef @ self.basis(s).T).transpose(1, 2)
         return self.coef @ self.basis(s).T
+
+    @torch.no_grad()
+    def jacobian(self, s: torch.Tensor) -> torch.Tensor:
+        """d kappa0 / d phi shared by every rod: (N, P) in the plane (the basis), (N, 3, 3 (degree + 1)) in space
+        (block diagonal: component c reads its own series, the parameters ordered as coef (3, degree + 1))."""
+        a = self.basis(s)
+        if self.components == 1:
+            return a
+        eye = torch.eye(3, dtype=a.dtype, device=a.device)
+        return (eye[None, :, :, None] * a[:, None, None, :]).reshape(a.shape[0], 3, -1)
 
     @torch.no_grad()
     def fit(self, kappa_target: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
@@ -136,9 +160,10 @@ class PolynomialCurvature(_Surrogate):
         if s.shape[0] < self.degree + 1:
             raise ValueError(f"fit needs at least degree + 1 = {self.degree + 1} positions, got {s.shape[0]}")
         a = self.basis(s)
-        coef = torch.linalg.lstsq(a, kappa_target.T).solution.T
-        self.coef.copy_(coef)
-        return (coef @ a.T - kappa_target).pow(2).mean(-1).sqrt()
+        rows = kappa_target if self.components == 1 else kappa_target.transpose(1, 2).reshape(-1, s.shape[0])
+        coef = torch.linalg.lstsq(a, rows.T).solution.T
+        self.coef.copy_(coef.reshape(self.coef.shape))
+        return (self(s) - kappa_target).pow(2).flatten(1).mean(-1).sqrt()
 
 
 def fourier_features(u: torch.Tensor, n_frequencies: int) -> torch.Tensor:
@@ -180,8 +205,8 @@ class MLPCurvature(_Surrogate):
 
     def __init__(self, batch: int = 1, width: int = 32, depth: int = 1, activation: str = "silu",
                  length: float = 1.0, first_layer_scale: float = 3.0, output_scale: float = 1.0, fourier: int = 0,
-                 generator: torch.Generator | None = None):
-        super().__init__(batch, length)
+                 generator: torch.Generator | None = None, components: int = 1):
+        super().__init__(batch, length, components)
         self.width = _check_positive_int("width", width)
         self.depth = _check_positive_int("depth", depth)
         self.fourier = _check_positive_int("fourier", fourier, minimum=0)
@@ -192,7 +217,7 @@ class MLPCurvature(_Surrogate):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         self.activation = activation
         self.first_layer_scale, self.output_scale = float(first_layer_scale), float(output_scale)
-        sizes = [1 + 2 * self.fourier] + [width] * depth + [1]
+        sizes = [1 + 2 * self.fourier] + [width] * depth + [components]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -230,13 +255,21 @@ class MLPCurvature(_Surrogate):
         return h
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
-        """s (N,) -> kappa0 (B, N)."""
-        return self.output_scale * torch.baddbmm(self.biases[-1], self.hidden(s), self.weights[-1])[..., 0]
+        """s (N,) -> kappa0 (B, N), or u0 (B, N, 3) in space (three heads on one trunk)."""
+        out = self.output_scale * torch.baddbmm(self.biases[-1], self.hidden(s), self.weights[-1])
+        return out[..., 0] if self.components == 1 else out
 
     @torch.no_grad()
     def jacobian(self, s: torch.Tensor) -> torch.Tensor:
         """d kappa0(s_j) / d phi of every rod: (B, N, P), columns in the order of `parameters()` (the weights
-        of every layer, then the biases), by backpropagation per position in closed form (no autograd loop)."""
+        of every layer, then the biases), by backpropagation per position in closed form (no autograd loop).
+        In space, (B, N, 3, P): one such backpropagation per head."""
+        if self.components == 3:
+            return torch.stack([self._jacobian(s, c) for c in range(3)], 2)
+        return self._jacobian(s, 0)
+
+    def _jacobian(self, s: torch.Tensor, head: int) -> torch.Tensor:
+        """d (output head) / d phi (B, N, P)."""
         act = ACTIVATIONS[self.activation]
         a = [self.features(s)]
         zs = []
@@ -245,15 +278,17 @@ class MLPCurvature(_Surrogate):
             a.append(act(zs[-1]))
         # delta_l = d out / d z_l per position: (B, N, width)
         delta = [None] * len(zs)
-        upstream = self.weights[-1][:, None, :, 0]  # (B, 1, width): d out / d a_L
+        upstream = self.weights[-1][:, None, :, head]  # (B, 1, width): d out / d a_L
         for layer in reversed(range(len(zs))):
             delta[layer] = upstream * _activation_derivative(self.activation, zs[layer])
             if layer:
                 upstream = delta[layer] @ self.weights[layer].transpose(1, 2)
         b, n = a[0].shape[:2]
         dw = [(a[layer][..., :, None] * delta[layer][..., None, :]).reshape(b, n, -1) for layer in range(len(zs))]
-        dw.append(a[-1])  # output layer weights (width, 1)
-        db = [d for d in delta] + [torch.ones(b, n, 1, dtype=a[0].dtype, device=a[0].device)]
+        one_hot = torch.zeros(self.components, dtype=a[0].dtype, device=a[0].device)
+        one_hot[head] = 1.0
+        dw.append((a[-1][..., :, None] * one_hot).reshape(b, n, -1))  # output layer weights (width, components)
+        db = [d for d in delta] + [one_hot.expand(b, n, -1)]
         return self.output_scale * torch.cat(dw + db, -1)
 
     def fit(self, kappa_target: torch.Tensor, s: torch.Tensor, steps: int = 200, lr: float = 1e-3,
@@ -266,19 +301,21 @@ class MLPCurvature(_Surrogate):
         the best iterate. Returns the residual RMS per rod, shape (B,).
         """
         kappa_target, s = self._check_target(kappa_target, s)
-        scale = kappa_target.abs().amax(-1, keepdim=True).clamp(min=1.0)
+        flat = kappa_target.reshape(self.batch, s.shape[0], -1)  # (B, N, components)
+        scale = flat.abs().amax((1, 2)).clamp(min=1.0).reshape(-1, *[1] * (kappa_target.ndim - 1))
         with torch.no_grad():
-            feats = torch.cat((self.hidden(s), torch.ones_like(kappa_target)[..., None]), dim=-1)
+            h = self.hidden(s)
+            feats = torch.cat((h, torch.ones_like(h[..., :1])), dim=-1)
             gram = feats.transpose(1, 2) @ feats
             lam = ridge * gram.diagonal(dim1=1, dim2=2).mean(-1)[:, None, None]
             eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
-            sol = torch.linalg.solve(gram + lam * eye, feats.transpose(1, 2) @ kappa_target[..., None])
+            sol = torch.linalg.solve(gram + lam * eye, feats.transpose(1, 2) @ flat)
             sol = sol / self.output_scale
             self.weights[-1].copy_(sol[:, :-1])
-            self.biases[-1].copy_(sol[:, -1:].transpose(1, 2))
+            self.biases[-1].copy_(sol[:, -1:])
 
         def loss_fn():
-            return ((self(s) - kappa_target) / scale).pow(2).mean(-1).sum()
+            return ((self(s) - kappa_target) / scale).pow(2).flatten(1).mean(-1).sum()
 
         best = [float(loss_fn().detach()), [p.detach().clone() for p in self.parameters()]]
 
@@ -306,7 +343,7 @@ class MLPCurvature(_Surrogate):
             keep_best(loss_fn())
             for p, b in zip(self.parameters(), best[1]):
                 p.copy_(b)
-            return (self(s) - kappa_target).pow(2).mean(-1).sqrt()
+            return (self(s) - kappa_target).pow(2).flatten(1).mean(-1).sqrt()
 
 
 SURROGATES = {"poly": PolynomialCurvature, "mlp": MLPCurvature}

@@ -11,6 +11,8 @@ from dataclasses import replace
 
 import torch
 
+from .. import curve_space
+from .. import rotations as so3
 from ..curve import hermite_curve
 from .optimizers import AdamMemory
 from .problem import Problem
@@ -52,7 +54,9 @@ class Walk:
         self.memory = None
         if len(self.levels) > 1 and isinstance(run.settings, (Adam, PaperAdam)):
             self.memory = AdamMemory(run.settings, prob, run, max_iter)
-        if factors and self.rods.numel():
+        if factors and self.rods.numel() and prob.dim == 3:
+            self.theta_start = 0.5 * (state0.kappa[:, 1:] + state0.kappa[:, :-1])  # u0 S on the intervals
+        elif factors and self.rods.numel():
             s = prob.s_nodes
             h = s[1:] - s[:-1]
             kap = state0.kappa
@@ -76,6 +80,8 @@ class Walk:
         prob = self.prob
         if prob.guess is None or self.theta_start is None or not self.shape:
             return self.points
+        if prob.dim == 3:
+            return self._level_points_space(t)
         theta = (1.0 - t) * self.theta_start + t * prob.guess
         s = prob.s_nodes
         h = (s[1:] - s[:-1])[None]
@@ -83,6 +89,23 @@ class Walk:
                                                                       1)), 1) for f in (torch.cos, torch.sin)]
         stations = prob.stations[:, :prob.n]
         return hermite_curve(1.0 / (s.numel() - 1), xy[0], xy[1], theta, stations)
+
+    def _level_points_space(self, t: float) -> torch.Tensor:
+        """`level_points` in space: the Darboux vector on each interval between the initial design's (its
+        natural shape) and the shape guess's (the fit's frames, log(F_j^T F_j+1) / h), the frames chained from
+        the clamp by its exponential and d3 summed by trapezoids, read at the stations (`curve_space`)."""
+        prob = self.prob
+        n = prob.s_nodes.numel()
+        h = 1.0 / (n - 1)
+        frames = prob.guess[..., :9].unflatten(-1, (3, 3))  # (B, N, 3, 3) columns d1, d2, d3
+        u_fit = so3.log(frames[:, :-1].transpose(-1, -2) @ frames[:, 1:]) / h
+        steps = so3.exp(h * ((1.0 - t) * self.theta_start + t * u_fit))
+        chain = [frames[:, 0]]
+        for j in range(n - 1):
+            chain.append(chain[-1] @ steps[:, j])
+        d3 = torch.stack(chain, 1)[..., :, 2]
+        pos = torch.cat((torch.zeros_like(d3[:, :1]), torch.cumsum(0.5 * h * (d3[:, 1:] + d3[:, :-1]), 1)), 1)
+        return curve_space.space_curve(pos, prob.stations[:, :prob.n], h)
 
     def enter(self, t: float, it: int) -> None:
         """Level t from iteration it: its load and points, and the walking rods restarted there from their
@@ -103,7 +126,7 @@ class Walk:
             if t == 1.0 and final_lr is not None:  # the problem asked: a schedule of its own (docs/design.md §8)
                 self.memory.sched.restart(rods, self.max_iter - it, final_lr)
             if t == 1.0 and self.function_space():
-                self.memory.to_function_space(prob.s_nodes.numel())
+                self.memory.to_function_space(prob.function_size)
         st = prob.score(rods, with_grad=self.first_order)
         lost = rods[~st.ok]
         if st.ok.any():

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..scene import Gravity, TipFollowerForce, TipForce
+from ..scene import Gravity, Scene, TipFollowerForce, TipForce
 from ..shooting import SolverOptions, default_segments
 from ..surrogates import MLPCurvature, make_surrogate
 from ..targets.base import Target
@@ -78,6 +78,10 @@ def design(
     robust_points: int = 3,
     continuation="auto",
     strict_method: bool = False,
+    gravity: tuple = (0.0, -1.0, 0.0),
+    b2: float = 1.0,
+    twist_ratio: float | None = None,
+    poisson: float = 0.5,
 ):
     """Design kappa0 so that each rod hangs in its target's shape.
 
@@ -124,6 +128,11 @@ def design(
             iterations.
         strict_method: return the optimiser's own best iterate, never a baseline or the initial design, even
             when one scores better; converged then says whether the optimiser converged.
+        gravity, b2, twist_ratio, poisson: a design in space (targets with points (n, 3), docs/physics.md §9):
+            the direction of gravity in the targets' frame, B2/B1, and C/B1 (None: 1/(1 + poisson), a round
+            section). Its surrogate has three outputs (kappa1, kappa2, tau), its clamp frame follows the clamp
+            tangent (`rodnet.scene.frame_from_tangent`), and the result's kappa0 is u0 (N, 3). Planar targets in
+            the same call are designed in the plane, in their own batch.
 
     Returns:
         One target: its `DesignResult`; a sequence: `DesignResults` (a list, one per target, in order).
@@ -152,10 +161,12 @@ def design(
         return note
 
     notes = [noter(i) for i in range(b)]
+    space = _space_keys(gravity, b2, twist_ratio, poisson)
     fits: dict = {}  # one fit per distinct measurement (a grid reuses its points over eta)
     prefit(tlist, etas, init, baselines, branch, theory_degree, n_nodes, fits, effects)
     prepared = [prepare(t, float(etas[i]), init, placements[i], sigmas[i], baselines, theory_degree, n_nodes,
-                        discrepancy, branch, notes[i], optimizers[i], fits, effects) for i, t in enumerate(tlist)]
+                        discrepancy, branch, notes[i], optimizers[i], fits, effects, space)
+                for i, t in enumerate(tlist)]
     if single and prepared[0].error:
         raise RuntimeError(prepared[0].error)
 
@@ -163,16 +174,16 @@ def design(
     scaled_loads = any(isinstance(e, (TipForce, TipFollowerForce)) for e in effects)
     groups: dict = {}
     for i, p in enumerate(prepared):
-        key = (settings[i], p.length if scaled_loads else None)
+        key = (settings[i], p.length if scaled_loads else None, p.target.dim)
         groups.setdefault(key, []).append(i)
     results: list[DesignResult | None] = [None] * b
     state = dict(interrupted=False)
-    for (st, _), idx in groups.items():
+    for (st, _, dim), idx in groups.items():
         sur = surrogate if not isinstance(surrogate, nn.Module) else _rows_of(surrogate, idx, b)
         out = _design_group([prepared[i] for i in idx], idx, st, sur, surrogate_options, seed, gradient,
                             max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes,
                             solver_options, effects, verify, keep_remainder, baselines, init, notes, state,
-                            quadrature, levels, bool(strict_method))
+                            quadrature, levels, bool(strict_method), space if dim == 3 else None)
         for i, r in zip(idx, out):
             r.events = events[i]
             results[i] = r
@@ -212,6 +223,12 @@ def _arguments(targets, eta, optimizer, placement, point_sigma, surrogate) -> tu
         raise ValueError(f"a ready surrogate must have batch = the number of targets ({b}), got "
                          f"{getattr(surrogate, 'batch', 1)}")
     return tlist, etas, optimizers, settings, placements, sigmas
+
+
+def _space_keys(gravity, b2, twist_ratio, poisson) -> dict:
+    """The spatial rod's keys, checked by `Scene` (gravity a direction, b2 > 0, poisson in (-1, 0.5])."""
+    scene = Scene(gravity=tuple(float(v) for v in gravity), b2=b2, twist_ratio=twist_ratio, poisson=poisson)
+    return dict(gravity=scene.gravity_direction, b2=float(scene.b2), twist_ratio=scene.effective_twist_ratio)
 
 
 def robust_quadrature(eta_uncertainty: float, points: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -257,18 +274,25 @@ def _rows_of(module: nn.Module, idx: list[int], b: int) -> nn.Module:
 
 def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: torch.Tensor, s_nodes, kw,
                regress: bool = True):
-    """The batched surrogate, regressed onto kappa (B, N) (unit frame). Returns (module, name, fit RMS).
-    regress False (init="random"): its own seeded initial parameters, the same for every rod."""
+    """The batched surrogate, regressed onto kappa (B, N) (unit frame; in space u0 (B, N, 3), and the surrogate
+    has three outputs). Returns (module, name, fit RMS). regress False (init="random"): its own seeded initial
+    parameters, the same for every rod."""
+    components = 1 if kappa.ndim == 2 else 3
     if isinstance(name_or_module, nn.Module):
+        if getattr(name_or_module, "components", 1) != components:
+            raise ValueError(f"a ready surrogate for {'space' if components == 3 else 'the plane'} must have "
+                             f"components={components}, got {getattr(name_or_module, 'components', 1)}")
         module = name_or_module.to(**kw)
         if hasattr(module, "length"):
             module.length = 1.0
         if not regress and hasattr(module, "reset_parameters"):
             module.reset_parameters(torch.Generator().manual_seed(seed))
-        rms = module.fit(kappa, s_nodes) if regress else (module(s_nodes) - kappa).detach().square().mean(-1).sqrt()
+        rms = module.fit(kappa, s_nodes) if regress else _rms(module(s_nodes) - kappa)
         return module, type(module).__name__, rms
     params = dict(options or {})
     params["length"] = 1.0
+    if components == 3:
+        params["components"] = 3
     if name_or_module == "mlp":
         # every rod starts from the same seeded weights and is regressed alone, so a rod's start does not
         # depend on the batch
@@ -283,8 +307,7 @@ def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: t
         with torch.no_grad():
             for p, parts in zip(module.parameters(), zip(*[list(m.parameters()) for m in singles])):
                 p.copy_(torch.cat(parts))
-        rms = (module(s_nodes) - kappa).detach().square().mean(-1).sqrt()
-        return module, "mlp", rms
+        return module, "mlp", _rms(module(s_nodes) - kappa)
     module = make_surrogate(name_or_module, batch=b, **params).to(**kw)
     if not regress:
         one = make_surrogate(name_or_module, batch=1, **params).to(**kw)
@@ -292,8 +315,13 @@ def _surrogate(name_or_module, b: int, options: dict | None, seed: int, kappa: t
         with torch.no_grad():
             for p, q in zip(module.parameters(), one.parameters()):
                 p.copy_(q.expand_as(p))
-    rms = module.fit(kappa, s_nodes) if regress else (module(s_nodes) - kappa).detach().square().mean(-1).sqrt()
+    rms = module.fit(kappa, s_nodes) if regress else _rms(module(s_nodes) - kappa)
     return module, name_or_module, rms
+
+
+def _rms(diff: torch.Tensor) -> torch.Tensor:
+    """(B,) the RMS of each rod's difference (B, N) or (B, N, 3)."""
+    return diff.detach().square().flatten(1).mean(-1).sqrt()
 
 
 def _scaled_effects(effects, length: float) -> tuple:
@@ -301,7 +329,7 @@ def _scaled_effects(effects, length: float) -> tuple:
     out = []
     for e in effects:
         if isinstance(e, TipForce):
-            e = TipForce(e.fx / length, e.fy / length)
+            e = TipForce(e.fx / length, e.fy / length, e.fz / length)
         elif isinstance(e, TipFollowerForce):
             e = TipFollowerForce(e.tension / length)
         out.append(e)
@@ -311,14 +339,16 @@ def _scaled_effects(effects, length: float) -> tuple:
 def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, surrogate_options, seed, gradient,
                   max_iter, loss_threshold, rel_tol, discrepancy, callbacks, kw, n_nodes, solver_options, effects,
                   verify, keep_remainder, baselines, init, notes, flags, quadrature=(None, None),
-                  continuation: Continuation | None = None, strict_method: bool = False) -> list[DesignResult]:
+                  continuation: Continuation | None = None, strict_method: bool = False,
+                  space: dict | None = None) -> list[DesignResult]:
     t_start = time.perf_counter()
     b = len(prep)
     notes = [notes[r] for r in rods]
     lengths = torch.tensor([p.length for p in prep], **kw)
     s_nodes = torch.linspace(0.0, 1.0, n_nodes, **kw)
     n_max = max(p.target.n for p in prep)
-    points = torch.zeros(b, n_max, 2, **kw)
+    dim = prep[0].target.dim
+    points = torch.zeros(b, n_max, dim, **kw)
     weights = torch.zeros(b, n_max, **kw)
     stations = torch.zeros(b, n_max, **kw)
     for i, p in enumerate(prep):
@@ -329,15 +359,21 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
     failed = torch.tensor([p.error is not None for p in prep])
     for i in failed.nonzero().flatten().tolist():
         notes[i](prep[i].error)
-    kappa_init = torch.stack([(p.base[p.init] if p.error is None else torch.zeros(n_nodes, dtype=torch.float64))
+    tail = () if dim == 2 else (3,)
+    kappa_init = torch.stack([(p.base[p.init] if p.error is None else torch.zeros(n_nodes, *tail,
+                                                                                 dtype=torch.float64))
                               .to(**kw) * p.length for p in prep])
     guess = None
     if all(p.guess is not None for p in prep):
         guess = torch.stack([torch.as_tensor(p.guess, **kw) for p in prep])
+        if dim == 3:  # frames and moments at the nodes: a moment in the unit frame is m / S^2
+            guess[..., 9:] /= lengths[:, None, None] ** 2
     module, sur_name, fit_rms = _surrogate(surrogate, b, surrogate_options, seed, kappa_init, s_nodes, kw,
                                            regress=init != "random")
     n_params = sum(p.numel() for p in module.parameters()) // b
-    too_few = [i for i, p in enumerate(prep) if p.target.n < n_params and isinstance(settings, GaussNewton)]
+    # residuals a point: 2 in the plane (the normal one alone with placement project, counted as 1 x n here as
+    # before), the 2 normal ones in space
+    too_few = [i for i, p in enumerate(prep) if p.target.n * (dim - 1) < n_params and isinstance(settings, GaussNewton)]
     if too_few:
         raise ValueError(f"targets {[rods[i] for i in too_few][:10]} have fewer points than the design's "
                          f"{n_params} parameters ({sur_name}); Levenberg-Marquardt needs at least as many points: "
@@ -354,9 +390,11 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
     if opts.segments is None:  # one segment count for every solve of the batch: warm starts need the same K
         top = float(eta_unit.max()) * (1.0 if quadrature[0] is None else float(quadrature[0].max()))
         opts = replace(opts, segments=default_segments(top, 1.0, n_nodes - 1, batch=b, method=opts.method))
+    frames = None if dim == 2 else torch.stack([torch.as_tensor(p.clamp_frame, **kw) for p in prep])
     prob = Problem(module, s_nodes, points, weights, stations, torch.tensor([p.placement == "project" for p in prep]),
                    eta_unit, torch.tensor([p.target.theta0 for p in prep], **kw),
-                   _scaled_effects(effects, float(lengths[0])), opts, gradient, offset, guess, *quadrature)
+                   _scaled_effects(effects, float(lengths[0])), opts, gradient, offset, guess, *quadrature,
+                   frames=frames, space=space)
     target_rms = torch.tensor([p.target_rms / p.length for p in prep], **kw)
     run = Run(prob, settings, lengths, target_rms, max_iter, loss_threshold, rel_tol, discrepancy, callbacks,
               [p.target.points for p in prep], notes,
@@ -365,7 +403,8 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
         info = dict(target=p.target.name, eta=p.eta, sigma=p.sigma, n_points=p.target.n, surrogate=sur_name,
                     optimizer=settings.name, n_parameters=n_params, init=init, gradient=gradient,
                     placement=p.placement, max_iter=max_iter, s_nodes=(s_nodes * p.length).cpu().numpy(),
-                    points=p.target.points, length=p.length, theta0=float(p.target.theta0), rod=rods[i])
+                    points=p.target.points, length=p.length, theta0=float(p.target.theta0), rod=rods[i], dim=dim,
+                    clamp_frame=None if p.clamp_frame is None else np.asarray(p.clamp_frame))
         for cb in callbacks:
             if hasattr(cb, "on_start"):
                 cb.on_start(info)

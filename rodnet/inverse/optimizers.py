@@ -82,7 +82,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
         st = run.cur.state(idx)
         jac, dz = prob.jacobian(st)  # (b, 2n, P), (b q, K, d, P)
         dz = dz.view(idx.numel(), prob.q, *dz.shape[1:])
-        w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
+        w = prob.residual_weights(idx).repeat_interleave(prob.dim, dim=1)
         r = st.residual.reshape(idx.numel(), -1)
         g = ((jac * w[..., None]).transpose(1, 2) @ r[..., None])[..., 0]  # (b, P)
         run.set_grad_norm(idx, torch.linalg.vector_norm(2.0 * g / prob.n_points[idx, None], dim=1))
@@ -115,7 +115,7 @@ def gauss_newton(settings: GaussNewton, prob: Problem, run: Run, start: int = 0)
         jac = torch.stack([cache[r][0] for r in idx.tolist()])
         g = torch.stack([cache[r][1] for r in idx.tolist()])
         dz = torch.stack([cache[r][3] for r in idx.tolist()])  # (b, q, K, d, P)
-        w = prob.residual_weights(idx).repeat_interleave(2, dim=1)
+        w = prob.residual_weights(idx).repeat_interleave(prob.dim, dim=1)
         hess = jac.transpose(1, 2) @ (jac * w[..., None])
         diag = hess.diagonal(dim1=1, dim2=2)
         diag = torch.maximum(diag, 1e-12 * diag.amax(1, keepdim=True))
@@ -170,7 +170,7 @@ def stationary(prob: Problem, run: Run, rod: int, jac: torch.Tensor, g: torch.Te
     (docs/design.md §5). A stall with a step still worth more than the resolution is not stationary, and stays
     a stall (not converged)."""
     st = run.cur.state(torch.tensor([rod]))
-    w = prob.residual_weights(st.idx).repeat_interleave(2, dim=1)[0]
+    w = prob.residual_weights(st.idx).repeat_interleave(prob.dim, dim=1)[0]
     hess = jac.T @ (jac * w[:, None])
     step = torch.linalg.lstsq(hess, g[:, None], driver="gelsd").solution[:, 0]
     predicted = float(g @ step)  # the decrease of rss the full Gauss-Newton step predicts
@@ -210,10 +210,10 @@ class AdamMemory:
         self.sched.best[:] = float("inf")
         self.sched.waited[:] = 0
 
-    def to_function_space(self, n_nodes: int) -> None:
+    def to_function_space(self, n_values: int) -> None:
         """Adam's steps go on in function space (docs/design.md §8), with fresh moments of d loss / d kappa0."""
         self.space = "function"
-        self.m = self.m.new_zeros(self.m.shape[0], n_nodes)
+        self.m = self.m.new_zeros(self.m.shape[0], n_values)
         self.v = torch.zeros_like(self.m)
         self.origin = self.sched.steps.clone()
 

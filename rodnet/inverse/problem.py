@@ -12,15 +12,18 @@ from __future__ import annotations
 
 import warnings
 from contextlib import contextmanager
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import torch
 from torch import nn
 
+from .. import curve_space
+from .. import rotations as so3
 from ..curve import hermite_curve
 from ..gradients import deformed_curve, project_feet
 from ..scene import Scene
 from ..shooting import Solution, SolverOptions, solve
+from ..spatial_derivatives import spatial_positions, spatial_tangents
 from ..tangent import curve_tangents
 
 
@@ -57,17 +60,17 @@ class State:
     """The scored design of rods idx (b,): one row per rod. ok: converged forward solve and finite loss."""
 
     idx: torch.Tensor
-    kappa: torch.Tensor  # (b, N) unit frame
+    kappa: torch.Tensor  # (b, N) unit frame; in space u0 (b, N, 3)
     solution: Solution
     stations: torch.Tensor  # (b, n) where the points sit
-    curve: torch.Tensor  # (b, n, 2) the rod there
-    residual: torch.Tensor  # (b, n, 2) curve - points (0 on padding)
+    curve: torch.Tensor  # (b, n, d) the rod there (d = 2 in the plane, 3 in space)
+    residual: torch.Tensor  # (b, n, d) curve - points (0 on padding)
     rss: torch.Tensor  # (b,) sum_i w_i |r_i|^2
     loss: torch.Tensor  # (b,) rss / n
     e: torch.Tensor  # (b,) mean_i |r_i| (unit frame = e of the physical frame)
     ok: torch.Tensor  # (b,) bool
     grad: torch.Tensor | None = None  # (b, P) d loss / d phi (first-order optimisers)
-    kgrad: torch.Tensor | None = None  # (b, N) d loss / d (kappa0 S) at the nodes (Adam in function space)
+    kgrad: torch.Tensor | None = None  # (b, N c) d loss / d (kappa0 S) at the nodes (Adam in function space)
     q: int = 1  # solves per design (robust design: one per eta quadrature point; solution rows b * q + k)
 
     def rows(self, sel: torch.Tensor, solution: bool = True) -> State:
@@ -113,9 +116,11 @@ class Problem:
     """B rods in their unit frames, one batched surrogate, the points and where they sit.
 
     Args:
-        surrogate: module with batch B mapping s (N,) in [0, 1] to kappa0 S (B, N).
+        surrogate: module with batch B mapping s (N,) in [0, 1] to kappa0 S (B, N), or in space to the rest
+            Darboux vector u0 S (B, N, 3) (components 3).
         s_nodes: (N,) uniform nodes over [0, 1].
-        points, weights: (B, n, 2) points / S and (B, n) weights (0 on padding, mean 1 on a rod's points).
+        points, weights: (B, n, d) points / S and (B, n) weights (0 on padding, mean 1 on a rod's points);
+            d = 3 is a design in space (the spatial model, docs/physics.md §9).
         stations: (B, n) first positions of the points along the rods (unit frame).
         project: (B,) bool, placement "project" for that rod (stations re-projected after every solve).
         eta: (B,) eta S^3; theta0: (B,) clamp angles; effects: the loads (shared; tip loads already / S).
@@ -124,10 +129,18 @@ class Problem:
         gradient: how first-order optimisers get d Gamma / d kappa0 (`rodnet.deformed_curve`).
         factors, qweights: robust design (docs/design.md §7): each design is solved at eta x factors[k] (Q,),
             and its loss is the qweights-weighted mean over them (the expected loss); None: one solve at eta.
+        frames: (B, 3, 3) the clamp frames (rows d1, d2, d3) of a design in space; space: the scene's keys a
+            spatial rod adds (gravity, b2, twist_ratio), one set for the batch.
     """
 
     def __init__(self, surrogate: nn.Module, s_nodes, points, weights, stations, project, eta, theta0, effects,
-                 options: SolverOptions, gradient: str, offset, guess, factors=None, qweights=None):
+                 options: SolverOptions, gradient: str, offset, guess, factors=None, qweights=None, frames=None,
+                 space: dict | None = None):
+        self.dim = int(points.shape[-1])
+        self.frames, self.space = frames, dict(space or {})
+        if self.dim == 3:
+            options = replace(options, model="spatial")
+        self.components = 1 if self.dim == 2 else 3
         self.surrogate, self.s_nodes = surrogate, s_nodes
         self.q = 1 if factors is None else int(factors.numel())
         self.factors = torch.ones(1, dtype=points.dtype) if factors is None else factors
@@ -139,7 +152,8 @@ class Problem:
         self.project, self.eta, self.theta0, self.effects = project, eta, theta0, tuple(effects)
         self.options, self.gradient, self.offset, self.guess = options, gradient, offset, guess
         self.n_points = (weights > 0).sum(1).to(points.dtype)  # (B,)
-        self.per_point = torch.where(project, 1.0, 2.0).to(points.dtype)  # residual components per point
+        # residual components per point: the normal ones with placement "project"
+        self.per_point = (torch.where(project, 1.0, 2.0) + (self.dim - 2)).to(points.dtype)
         self.solution: Solution | None = None  # last accepted solve of every rod (warm starts)
         self.params = list(surrogate.parameters())
         self.sizes = [p[0].numel() for p in self.params]
@@ -150,6 +164,11 @@ class Problem:
     def linear(self) -> bool:
         """Whether kappa0 is linear in the parameters through one shared basis (the Legendre surrogate)."""
         return hasattr(self.surrogate, "basis") and len(self.params) == 1
+
+    @property
+    def function_size(self) -> int:
+        """Values of kappa0 on the nodes of one rod: N, or 3 N in space (Adam in function space)."""
+        return self.s_nodes.numel() * self.components
 
     def vectors(self, idx: torch.Tensor) -> torch.Tensor:
         """(b, P) the parameters of rods idx."""
@@ -170,10 +189,25 @@ class Problem:
 
     def scene(self, idx: torch.Tensor) -> Scene:
         """The scene of the solves of designs idx (q per design)."""
+        space = {} if self.frames is None else dict(self.space, clamp_frame=self.expand(self.frames[idx]))
         if self.q == 1:
-            return Scene(eta=self.eta[idx], length=1.0, theta0=self.theta0[idx], effects=self.effects)
+            return Scene(eta=self.eta[idx], length=1.0, theta0=self.theta0[idx], effects=self.effects, **space)
         eta = (self.eta[idx, None] * self.factors).flatten()
-        return Scene(eta=eta, length=1.0, theta0=self.theta0[idx].repeat_interleave(self.q), effects=self.effects)
+        return Scene(eta=eta, length=1.0, theta0=self.theta0[idx].repeat_interleave(self.q), effects=self.effects,
+                     **space)
+
+    def nominal_scene(self, idx: torch.Tensor) -> Scene:
+        """The scene of designs idx at their nominal eta (one solve a design), for the verdicts."""
+        space = {} if self.frames is None else dict(self.space, clamp_frame=self.frames[idx])
+        return Scene(eta=self.eta[idx], length=1.0, theta0=self.theta0[idx], effects=self.effects, **space)
+
+    @property
+    def gravity(self) -> tuple:
+        return tuple(float(v) for v in Scene(gravity=self.space.get("gravity", (0.0, -1.0, 0.0))).gravity_direction)
+
+    @property
+    def twist_ratio(self) -> float:
+        return Scene(**{k: v for k, v in self.space.items() if k in ("twist_ratio", "poisson")}).effective_twist_ratio
 
     def expand(self, v: torch.Tensor) -> torch.Tensor:
         """Rows per design -> rows per solve."""
@@ -194,7 +228,11 @@ class Problem:
         first-order predictor of its trial step, docs/design.md §3)."""
         if self.solution is not None:
             init = take(self.solution, solve_rows(idx, self.q))
-            if shift is not None:
+            if shift is not None and self.dim == 3:  # the chart of a Newton step (`SpatialRod.advance`)
+                shift = shift.to(init.starts)
+                frames = init.starts[..., :9].unflatten(-1, (3, 3)) @ so3.exp(shift[..., :3])
+                init.starts = torch.cat((frames.flatten(-2), init.starts[..., 9:] + shift[..., 3:]), -1)
+            elif shift is not None:
                 init.starts = init.starts + shift.to(init.starts)
             return init
         return None if self.guess is None else self.expand(self.guess[idx])
@@ -216,10 +254,10 @@ class Problem:
                 kappa = self.kappa(idx)
         kap = kappa.detach()
         scene = self.scene(idx)
-        b, q, n = idx.numel(), self.q, self.n
-        bad = ~torch.isfinite(kap).all(1)
+        b, q, n, d = idx.numel(), self.q, self.n, self.dim
+        bad = ~torch.isfinite(kap).flatten(1).all(1)
         if bad.any():
-            kap = torch.where(bad[:, None], 0.0, kap)
+            kap = torch.where(bad.view(-1, *[1] * (kap.ndim - 1)), 0.0, kap)
         if init is None:
             init = self.start(idx)
         elif isinstance(init, torch.Tensor):
@@ -231,14 +269,16 @@ class Problem:
         stations = self.stations[idx].reshape(b * q, n)
         points = self.expand(self.points[idx])
         project = self.expand(self.project[idx])
-        if bool(project.any()):
-            feet = project_feet(sol, scene.eta, points, stations)
-            stations = torch.where(project[:, None], feet, stations)
         h = 1.0 / (self.s_nodes.numel() - 1)
-        curve = hermite_curve(h, sol.x, sol.y, sol.theta, stations).reshape(b, q * n, 2)
+        if bool(project.any()):
+            feet = (project_feet(sol, scene.eta, points, stations) if d == 2 else
+                    curve_space.project_feet(sol.positions, points, stations, h))
+            stations = torch.where(project[:, None], feet, stations)
+        curve = (hermite_curve(h, sol.x, sol.y, sol.theta, stations) if d == 2 else
+                 curve_space.space_curve(sol.positions, stations, h)).reshape(b, q * n, d)
         stations = stations.reshape(b, q * n)
         w = self.residual_weights(idx)
-        residual = (curve - points.reshape(b, q * n, 2)) * (w > 0)[..., None]
+        residual = (curve - points.reshape(b, q * n, d)) * (w > 0)[..., None]
         rss = (w[..., None] * residual.square()).sum((1, 2))
         loss = rss / self.n_points[idx]
         e = self.nominal(residual).norm(dim=-1).sum(1) / self.n_points[idx]
@@ -247,28 +287,41 @@ class Problem:
         state = State(idx, kap, sol, stations, curve, residual, rss, loss, e, ok, q=q)
         if with_grad:
             state.grad = torch.zeros(b, self.n_parameters, dtype=kap.dtype, device=kap.device)
-            state.kgrad = torch.zeros_like(kap)
+            state.kgrad = torch.zeros_like(kap).flatten(1)
             j = ok.nonzero().flatten()
             if j.numel():
                 if kappa.requires_grad and kappa.grad_fn is not None:
                     kappa.retain_grad()
                 rows = solve_rows(j, q)
                 with quiet_grid():
-                    cg = deformed_curve(self.expand(kappa[j]), self.scene(idx[j]), stations[j].reshape(-1, n),
-                                        gradient=self.gradient, options=self.options, solution=take(sol, rows))
-                r = cg.reshape(j.numel(), q * n, 2) - points.reshape(b, q * n, 2)[j]
+                    cg = self._differentiable_curve(self.expand(kappa[j]), self.scene(idx[j]),
+                                                    stations[j].reshape(-1, n), take(sol, rows))
+                r = cg.reshape(j.numel(), q * n, d) - points.reshape(b, q * n, d)[j]
                 lg = (w[j, :, None] * r.square()).sum((1, 2)) / self.n_points[idx[j]]
                 scale = torch.ones_like(lg) if loss_scale is None else loss_scale[j]
                 (lg / scale).sum().backward()
                 state.grad[j] = self.grads(idx[j]) * scale[:, None]
                 if kappa.grad is not None:
-                    state.kgrad[j] = kappa.grad[j] * scale[:, None]
+                    state.kgrad[j] = kappa.grad[j].flatten(1) * scale[:, None]
         return state
+
+    def _differentiable_curve(self, kappa: torch.Tensor, scene: Scene, stations: torch.Tensor, sol: Solution):
+        """The curve at stations with the graph to kappa: the method `gradient` names in the plane, the
+        discrete adjoint of the spatial solve (`rodnet.spatial_positions`) through the node stencil in space."""
+        if self.dim == 2:
+            return deformed_curve(kappa, scene, stations, gradient=self.gradient, options=self.options,
+                                  solution=sol)
+        nodes = spatial_positions(kappa, scene, options=self.options, init=sol)
+        return curve_space.space_curve(nodes, stations, 1.0 / (self.s_nodes.numel() - 1))
 
     # -- Jacobian -------------------------------------------------------------------------------
     def surrogate_jacobian(self, idx: torch.Tensor) -> torch.Tensor:
-        """d (kappa0 S)(s_nodes) / d phi: (N, P) when linear and shared (Legendre), else (b, N, P)."""
+        """d (kappa0 S)(s_nodes) / d phi: (N, P) when linear and shared (Legendre), else (b, N, P); in space
+        (N, 3, P) or (b, N, 3, P)."""
         sur = self.surrogate
+        if self.dim == 3:
+            jac = sur.jacobian(self.s_nodes).detach()
+            return jac if jac.ndim == 3 else jac[idx]
         if self.linear:
             return sur.basis(self.s_nodes).detach()
         if hasattr(sur, "jacobian"):  # closed form (MLPCurvature)
@@ -290,6 +343,8 @@ class Problem:
         directions that barely move kappa0. With more parameters than nodes the same step is solved in the
         nodes' dimension, Jk^T (Jk Jk^T + lambda I)^-1 dkappa."""
         jk = self.surrogate_jacobian(idx)
+        if self.dim == 3:  # u0 on the nodes, component by component: (N 3, P) rows
+            jk = jk.flatten(-3, -2)
         if jk.ndim == 2:
             jk = jk.expand(idx.numel(), -1, -1)
         n, p = jk.shape[1:]
@@ -307,6 +362,8 @@ class Problem:
         (b q, K, d, P), which the same pass gives, for `start`'s predictor."""
         idx = state.idx
         b, q, n = idx.numel(), self.q, self.n
+        if self.dim == 3:
+            return self._space_jacobian(state)
         jphi = self.surrogate_jacobian(idx)
         if jphi.ndim == 3:
             jphi = self.expand(jphi)
@@ -321,6 +378,29 @@ class Problem:
             proj = nrm[..., :, None] * (nrm[..., :, None] * t).sum(2, keepdim=True)
             t = torch.where(project[:, None, None, None], proj, t)
         t = t.reshape(b, q * n, 2, -1) * (self.residual_weights(idx) > 0)[..., None, None]
+        return t.reshape(b, -1, t.shape[-1]), dz
+
+    def _space_jacobian(self, state: State) -> tuple[torch.Tensor, torch.Tensor]:
+        """`jacobian` in space: the nodes' sensitivities (`rodnet.spatial_tangents`) through the node stencil
+        at the stations; with placement "project" each point's rows keep their part normal to the curve."""
+        idx = state.idx
+        b, q, n = idx.numel(), self.q, self.n
+        jphi = self.surrogate_jacobian(idx)
+        if jphi.ndim == 4:
+            jphi = self.expand(jphi)
+        stations = state.stations.reshape(b * q, n)
+        h = 1.0 / (self.s_nodes.numel() - 1)
+        with quiet_grid():
+            nodes, dz = spatial_tangents(state.solution, self.scene(idx), jphi, self.options, with_starts=True)
+        pos = state.solution.positions
+        sten, w, _, _ = curve_space.stencil(stations, h, pos.shape[1])
+        t = curve_space.gather(nodes, sten, w)  # (b q, n, 3, P)
+        project = self.expand(self.project[idx])
+        if bool(project.any()):
+            tan = curve_space.curve_tangent(pos, stations, h)[..., None]  # (b q, n, 3, 1)
+            proj = t - tan * (tan * t).sum(2, keepdim=True)
+            t = torch.where(project[:, None, None, None], proj, t)
+        t = t.reshape(b, q * n, 3, -1) * (self.residual_weights(idx) > 0)[..., None, None]
         return t.reshape(b, -1, t.shape[-1]), dz
 
 

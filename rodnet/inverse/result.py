@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
+from .. import curve_space
 from ..curvature import GridCurvature
 from ..curve import hermite_curve
 from ..gradients import project_feet
@@ -119,6 +120,11 @@ class DesignResult:
     n_parameters: int = 0
     failed: bool = False  # the rod never had a converged forward solve (its initial design failed)
     rod: int = 0  # its index in the batch
+    dim: int = 2  # 3: a design in space, kappa0 the rest Darboux vector u0 (N, 3), curve (n, 3)
+    clamp_frame: torch.Tensor | None = None  # (3, 3) rows d1, d2, d3 of the clamp (in space)
+    gravity: tuple = (0.0, -1.0, 0.0)  # the unit direction of gravity the design was made for
+    b2: float = 1.0  # B2 / B1 (in space)
+    twist_ratio: float = 2.0 / 3.0  # C / B1 (in space)
 
 
 
@@ -224,8 +230,7 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
     live = pick.ok.nonzero().flatten()
     nominal = _nominal_solution(pick.solution, prob)  # (B rows) the solve at the nominal eta
     if verify and live.numel():
-        scene = Scene(eta=prob.eta[live], length=1.0, theta0=prob.theta0[live], effects=prob.effects)
-        verdict = verify_design(pick.kappa[live], scene, take(nominal, live))
+        verdict = verify_design(pick.kappa[live], prob.nominal_scene(live), take(nominal, live))
     clean_e = _clean_errors(prep, nominal, prob)
     rows_of = {rod: row for row, rod in enumerate(live.tolist())}  # rod -> its row among the verified
     warnings_of = _warnings_of(None if verdict is None else verdict["warning"], live.numel())
@@ -242,8 +247,8 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
             v["warning"] = warnings_of.get(row)
             if v["warning"]:
                 run.notes[i](f"warning: {v['warning']}", echo=False)
-        coarse = check_resolution(float(pick.kappa[i].abs().max()) / length, length, prob.s_nodes.numel(),
-                                  prob.options.method)
+        kmax = pick.kappa[i].reshape(prob.s_nodes.numel(), -1).norm(dim=-1).max()
+        coarse = check_resolution(float(kmax) / length, length, prob.s_nodes.numel(), prob.options.method)
         if coarse and ok:
             v["warning"] = coarse if not v["warning"] else f"{v['warning']}; {coarse}"
             run.notes[i](f"warning: {coarse}", echo=False)  # in the result's warning: no UserWarning as well
@@ -272,7 +277,9 @@ def finish(prep, rods, prob: Problem, run: Run, settings, sur_name, n_params, gu
             eta=p.eta, sigma=p.sigma, n_points=n, n_parameters=n_params, sigma_estimated=p.sigma_estimated,
             length=length, length_source=p.length_source, theta0=float(p.target.theta0),
             theta0_source=p.theta0_source, chosen=chosen[i], failed=failed, rod=rods[i], strict_method=strict,
-            continuation_stages=stages))
+            continuation_stages=stages, dim=prob.dim,
+            clamp_frame=None if p.clamp_frame is None else torch.as_tensor(p.clamp_frame).clone(),
+            gravity=prob.gravity, b2=prob.space.get("b2", 1.0), twist_ratio=prob.twist_ratio))
     for r in results:
         for cb in run.all_callbacks:
             if hasattr(cb, "on_end"):
@@ -294,7 +301,8 @@ def _candidates(prep, prob: Problem, run: Run, guess, baselines, init, keep_rema
             candidates[kind] = initial  # the initial design is this baseline itself
             continue
         kap = torch.stack([(p.base[kind] if p.base.get(kind) is not None
-                            else torch.zeros(prob.s_nodes.numel(), dtype=torch.float64)).to(prob.points) * p.length
+                            else torch.zeros(prob.s_nodes.numel(), *(() if prob.dim == 2 else (3,)),
+                                             dtype=torch.float64)).to(prob.points) * p.length
                            for p in prep])
         sel = have.nonzero().flatten()
         if sel.numel() == 0:
@@ -360,6 +368,8 @@ def resolution(prob: Problem, st: State, rows: torch.Tensor) -> torch.Tensor:
     pos = torch.tensor([at[rod] for rod in rows.tolist()], dtype=torch.long, device=st.idx.device)
     kappa = st.kappa[pos]
     sol = take(st.solution, solve_rows(pos, st.q))
+    if prob.dim == 3:
+        return _resolution_space(prob, st, rows, pos, kappa, sol)
     u = torch.linspace(0.0, 1.0, fine, dtype=kappa.dtype)
     guess = torch.stack([torch.from_numpy(np.interp(u.numpy(), prob.s_nodes.cpu().numpy(), th.cpu().numpy()))
                          for th in sol.theta]).to(kappa)
@@ -371,6 +381,28 @@ def resolution(prob: Problem, st: State, rows: torch.Tensor) -> torch.Tensor:
     curve = hermite_curve(1.0 / (fine - 1), again.x, again.y, again.theta, stations).reshape(rows.numel(), -1, 2)
     w = prob.residual_weights(rows) > 0
     diff = ((curve - st.curve[pos]).square().sum(-1) * w).sum(1) / (2.0 * w.sum(1))
+    res = 2.0 * diff.sqrt()
+    return torch.where(again.converged.view(rows.numel(), -1).all(1), res.clamp(min=EXACT_RMS),
+                       torch.full_like(res, EXACT_RMS))
+
+
+def _resolution_space(prob: Problem, st: State, rows, pos, kappa, sol: Solution) -> torch.Tensor:
+    """`resolution` in space: the same re-solve on 2N - 1 nodes, u0 read off the same cubic between nodes
+    (`GridCurvature`, as the solve reads it), started from the coarse solve's frames and moments."""
+    n = prob.s_nodes.numel()
+    fine = 2 * n - 1
+    u = torch.linspace(0.0, 1.0, fine, dtype=kappa.dtype)
+    rows_u = prob.expand(kappa)
+    grid = GridCurvature(rows_u.transpose(1, 2).reshape(-1, n), 1.0)(u).reshape(rows_u.shape[0], 3, fine)
+    grid = grid.transpose(1, 2)
+    coarse = torch.cat((sol.frame.transpose(-1, -2).flatten(-2), sol.m), -1)  # (r, N, 12)
+    guess = coarse[:, torch.arange(fine) // 2]
+    with quiet_grid():
+        again = solve(grid, prob.scene(rows), options=replace(prob.options, segments=None), init=guess)
+    stations = st.stations[pos].reshape(rows.numel() * st.q, -1)
+    curve = curve_space.space_curve(again.positions, stations, 1.0 / (fine - 1)).reshape(rows.numel(), -1, 3)
+    w = prob.residual_weights(rows) > 0
+    diff = ((curve - st.curve[pos]).square().sum(-1) * w).sum(1) / (3.0 * w.sum(1))
     res = 2.0 * diff.sqrt()
     return torch.where(again.converged.view(rows.numel(), -1).all(1), res.clamp(min=EXACT_RMS),
                        torch.full_like(res, EXACT_RMS))
@@ -402,13 +434,15 @@ def _clean_errors(prep, nominal: Solution, prob: Problem) -> torch.Tensor:
         return out
     idx = torch.tensor(have)
     n_max = max(prep[i].target.n for i in have)
-    clean = torch.zeros(len(have), n_max, 2, dtype=prob.points.dtype)
+    clean = torch.zeros(len(have), n_max, prob.dim, dtype=prob.points.dtype)
     mask = torch.zeros(len(have), n_max, dtype=torch.bool)
     for row, i in enumerate(have):
         n = prep[i].target.n
         clean[row, :n] = torch.as_tensor(prep[i].target.clean, dtype=clean.dtype) / prep[i].length
         mask[row, :n] = True
-    out[idx] = clean_distance(take(nominal, idx), prob.eta[idx], clean, mask)
+    sol = take(nominal, idx)
+    out[idx] = (clean_distance(sol, prob.eta[idx], clean, mask) if prob.dim == 2 else
+                curve_space.clean_distance(sol.positions, clean, mask, 1.0 / (prob.s_nodes.numel() - 1)))
     return out
 
 
@@ -430,6 +464,12 @@ def _physical(sol: Solution, length: float) -> Solution:
     """A unit-frame solution in the target's units (s, x, y times S; M times S^2; V, T times S; kappa0 / S)."""
     if length == 1.0:
         return sol
+    if sol.model == "spatial":  # frames unchanged; m times S^2, n times S; u0 / S
+        starts = sol.starts.clone()
+        starts[..., 9:] *= length**2
+        return replace(sol, s=sol.s * length, M=sol.M * length**2, V=sol.V * length, T=sol.T * length,
+                       x=sol.x * length, y=sol.y * length, z=sol.z * length, kappa0=sol.kappa0 / length,
+                       starts=starts, m=sol.m * length**2, n=sol.n * length)
     starts = sol.starts.clone()
     starts[..., 1] *= length**2
     if starts.shape[-1] == 4:

@@ -18,10 +18,12 @@ from torch import nn
 
 from ..baselines import direct_kappa0, direct_kappa0_batch, theory_kappa0, theory_kappa0_batch
 from ..gradients import GRADIENTS
-from ..scene import Gravity
+from ..direct_space import direct_u0_space
+from ..scene import Gravity, frame_from_tangent
 from ..surrogates import SURROGATES
 from ..targets.base import Target
 from ..targets.curvefit import fit_target, fit_targets, fit_thetas, in_order
+from ..targets.curvefit_space import fit_target_space
 from ..targets.fit import fit_theta_tangent, fit_theta_tangents
 from ..targets.frame import frame_of
 from .settings import INITS, OPTIMIZERS, PLACEMENTS
@@ -45,6 +47,7 @@ class Prepared:
     theta0_source: str = "given"
     error: str | None = None  # why the rod cannot be designed (its init failed)
     events: list = field(default_factory=list)
+    clamp_frame: np.ndarray | None = None  # (3, 3) rows d1, d2, d3: a design in space (docs/physics.md §9)
 
     @property
     def length(self) -> float:
@@ -126,7 +129,7 @@ def prefit(targets: list[Target], etas, init: str, baselines: bool, branch: str,
     - the direct baseline and the first shape from those fits (`direct_kappa0_batch`), and, where the clamp
       angle is known too, the theory baseline (`fit_theta_tangents`, `theory_kappa0_batch`), in `cache`,
       each the one alone to round-off. A group whose batch fails is left to `prepare`, which says why."""
-    fixed = [i for i, t in enumerate(targets) if np.isfinite(t.points).all() and np.isfinite(t.s).all()
+    fixed = [i for i, t in enumerate(targets) if t.dim == 2 and np.isfinite(t.points).all() and np.isfinite(t.s).all()
              and not t.needs_placement]
     kinds = {init, "theory", "direct"} if baselines else {init}
     if not ("direct" in kinds or branch == "target"):
@@ -179,13 +182,17 @@ def _theory_batch(rows, targets, keys, etas, theory_degree, n_nodes, cache, effe
 
 def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, baselines: bool,
             theory_degree: int, n_nodes: int, discrepancy, branch: str, note, optimizer="gauss_newton",
-            cache: dict | None = None, effects=(Gravity(),)) -> Prepared:
+            cache: dict | None = None, effects=(Gravity(),), space: dict | None = None) -> Prepared:
     """Fit the target once, fill in what it leaves open, compute the baselines and the first shape.
 
     cache: fits by measurement, shared over the targets of one design call. effects: the scene's loads, in the
-    target's units; both baselines carry them (`rodnet.baselines`, a follower along the fit's tip tangent)."""
+    target's units; both baselines carry them (`rodnet.baselines`, a follower along the fit's tip tangent).
+    A target in space (points (n, 3)) goes to `prepare_space`; space: its rod's gravity, b2 and twist_ratio."""
     cache = {} if cache is None else cache
     check_target(target, optimizer, placement, point_sigma)
+    if target.dim == 3:
+        return prepare_space(target, eta, init, placement, point_sigma, n_nodes, discrepancy, branch, note, cache,
+                             effects, space or {})
     needs_placement = target.needs_placement
     if placement == "auto":
         placement = "project" if needs_placement else "fixed"
@@ -262,4 +269,87 @@ def prepare(target: Target, eta: float, init: str, placement: str, point_sigma, 
                     length_source=length_source, theta0_source=theta0_source, error=error)
 
 
-__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prefit", "prepare"]
+def _weights(target: Target, point_sigma) -> np.ndarray:
+    if point_sigma is None:
+        return np.ones(target.n)
+    ps = np.asarray(point_sigma, dtype=float)
+    return np.mean(ps**2) / ps**2
+
+
+def _tip_force(effects) -> tuple:
+    """The dead tip force (3,) of the effects, in rod weights (target units)."""
+    tip = [0.0, 0.0, 0.0]
+    for e in effects:
+        if hasattr(e, "tip_dead"):
+            tip = [a + b for a, b in zip(tip, e.tip_dead())]
+    return tuple(tip)
+
+
+def prepare_space(target: Target, eta: float, init: str, placement: str, point_sigma, n_nodes: int, discrepancy,
+                  branch: str, note, cache: dict, effects, space: dict) -> Prepared:
+    """`prepare` for a target in space (docs/physics.md §9): one smooth fit in space
+    (`rodnet.targets.fit_target_space`) estimates the length, the clamp tangent and sigma where they are
+    unknown and places every point; the direct inverse in space (`rodnet.direct_space.direct_u0_space`) on
+    that fit is the direct baseline and, with its frames and moments, the shape the first solve starts from.
+    The paper's theory baseline is planar: a design in space has none (init="theory" is refused)."""
+    if init == "theory":
+        raise ValueError("init='theory' is the paper's planar baseline; a target in space (points (n, 3)) starts "
+                         "from init='direct', 'zero' or 'random'")
+    needs_placement = target.needs_placement
+    if placement == "auto":
+        placement = "project" if needs_placement else "fixed"
+    length_source = "given" if target.length_known else "estimated"
+    tangent_source = "given" if target.clamp_tangent_known else "estimated"
+    key = ("space",) + _measurement(target) + (target.clamp_tangent.tobytes(), target.clamp_tangent_known)
+    fit = cache.get(("curve", key)) or cache.setdefault(("curve", key), fit_target_space(target))
+    frame = frame_of(target)
+    updates, sigma_estimated = {}, None
+    if not target.length_known:
+        updates.update(length=fit.length, length_known=True)
+        note(f"rod length estimated from the points: {frame.label(fit.length)} (the polyline is "
+             f"{frame.label(float(target.s[-1]))} long); give the length to fix it")
+    if not target.clamp_tangent_known:
+        updates.update(clamp_tangent=np.asarray(fit.tangent, dtype=float), clamp_tangent_known=True)
+        note(f"clamp tangent estimated from the points: ({', '.join(f'{v:.4f}' for v in fit.tangent)})")
+    if target.sigma is None:
+        sigma_estimated = float(fit.sigma)
+        note(f"sigma estimated from the fit residuals: {frame.length(sigma_estimated):.3g} {frame.unit}")
+    if placement == "project":
+        stations = in_order(fit.stations / fit.length) * fit.length
+        updates.update(s=np.minimum(np.maximum.accumulate(stations), fit.length))
+    target = replace(target, **updates)
+    length = float(target.length)
+    clamp_frame = frame_from_tangent(torch.as_tensor(target.clamp_tangent, dtype=torch.float64)).numpy()
+    sigma = target.sigma if target.sigma is not None else sigma_estimated
+    base, error, guess = {}, None, None
+    try:
+        inv = direct_u0_space(lambda q: tuple(torch.as_tensor(v)[None] for v in fit.derivatives(q.numpy())), eta,
+                              length, n_nodes=n_nodes, b2=space.get("b2", 1.0),
+                              twist_ratio=space.get("twist_ratio", 2.0 / 3.0),
+                              gravity=space.get("gravity", (0.0, -1.0, 0.0)), tip=_tip_force(effects),
+                              clamp_frame=torch.as_tensor(clamp_frame))
+        base["direct"] = inv.u0[0].to(torch.float64)
+        if branch == "target":
+            guess = torch.cat((inv.frame[0].transpose(-1, -2).flatten(-2), inv.m[0]), -1).numpy()
+    except (ValueError, np.linalg.LinAlgError) as err:
+        note(f"baseline direct failed: {err}")
+        base["direct"] = None
+    if base["direct"] is not None and not bool(torch.isfinite(base["direct"]).all()):
+        note("baseline direct failed: it is not finite")
+        base["direct"], guess = None, None
+    if init == "zero":
+        base["zero"] = torch.zeros(n_nodes, 3, dtype=torch.float64)
+    elif init == "random":
+        base["random"] = torch.zeros(n_nodes, 3, dtype=torch.float64)
+    if base.get(init) is None:
+        error = f"init={init!r}: the direct inverse in space gave no finite u0; try init='zero'"
+    target_rms = (discrepancy or 0.0) * (sigma or 0.0)
+    if sigma_estimated is not None and placement == "project":  # as in the plane: where the smooth fit stands
+        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(fit.rss / max(2 * fit.n_obs, 1))
+    return Prepared(target=target, eta=float(eta), placement=placement, init=init, base=base,
+                    weights=_weights(target, point_sigma), sigma=sigma, sigma_estimated=sigma_estimated,
+                    target_rms=target_rms, guess=guess, length_source=length_source, theta0_source=tangent_source,
+                    error=error, clamp_frame=clamp_frame)
+
+
+__all__ = ["Prepared", "check_common", "check_optimizer", "check_target", "prefit", "prepare", "prepare_space"]
