@@ -1,8 +1,10 @@
-"""Plane-curve geometry shared by the target generators and the fits: arc length and tangent quadrature.
+"""Curve geometry shared by the target generators and the fits: arc length and tangent quadrature.
 
-A curve is a tangent angle theta(s) on [0, S]; its points are Gamma(s) = Gamma(0) + int_0^s (cos, sin)(theta).
-The integrals use composite Gauss-Legendre on panels no longer than S / `panels`, split at every requested
-station, so they are accurate to ~1e-14 for smooth theta however coarse the stations are.
+A curve is a tangent field t(s) on [0, S], in the plane or in space; its points are
+Gamma(s) = Gamma(0) + int_0^s t (`positions_from_tangent`). A plane curve is a tangent angle theta(s),
+t = (cos, sin)(theta) (`positions_from_theta`). The integrals use composite Gauss-Legendre on panels no longer
+than S / `panels`, split at every requested station, so they are accurate to ~1e-14 for a smooth tangent however
+coarse the stations are.
 """
 
 from __future__ import annotations
@@ -52,20 +54,38 @@ class Quadrature:
         return total[..., self.panel_of_station + 1]
 
 
-def positions_from_theta(theta: Callable[[np.ndarray], np.ndarray], s: np.ndarray, length: float,
-                         origin=(0.0, 0.0)) -> np.ndarray:
-    """Points Gamma(s_i) of the curve with tangent angle theta(s), clamped at `origin`.
+def positions_from_tangent(tangent: Callable[[np.ndarray], np.ndarray], s: np.ndarray, length: float,
+                           origin=None) -> np.ndarray:
+    """Points Gamma(s_i) = origin + int_0^{s_i} t of the curve with tangent field t(s), in the plane or in space.
 
-    theta: vectorised callable of s (Q,) -> (Q,). s: (m,) stations in [0, S], any order. Returns (m, 2).
+    tangent: vectorised callable of s (Q,) -> (d, Q), d = 2 or 3 (a unit vector for an arc-length
+    parametrisation; any field is integrated as given). s: (m,) stations in [0, S], any order.
+    origin: (d,) the point at s = 0 (None: the origin). Returns (m, d).
     """
     s = np.asarray(s, dtype=np.float64)
     order = np.argsort(s, kind="stable")
     quad = Quadrature(s[order], length)
-    th = theta(quad.nodes)
-    xy = quad.cumulative(np.stack((np.cos(th), np.sin(th))))
-    out = np.empty((s.size, 2))
-    out[order] = xy.T + np.asarray(origin, dtype=np.float64)
+    field = np.asarray(tangent(quad.nodes), dtype=np.float64)
+    if field.ndim != 2 or field.shape[0] not in (2, 3) or field.shape[1] != quad.nodes.size:
+        raise ValueError(f"tangent must return shape (2, Q) or (3, Q) for Q = {quad.nodes.size} nodes, "
+                         f"got {field.shape}")
+    xy = quad.cumulative(field)
+    out = np.empty((s.size, field.shape[0]))
+    out[order] = xy.T + (np.zeros(field.shape[0]) if origin is None else np.asarray(origin, dtype=np.float64))
     return out
+
+
+def positions_from_theta(theta: Callable[[np.ndarray], np.ndarray], s: np.ndarray, length: float,
+                         origin=(0.0, 0.0)) -> np.ndarray:
+    """Points Gamma(s_i) of the plane curve with tangent angle theta(s), clamped at `origin`.
+
+    theta: vectorised callable of s (Q,) -> (Q,). s: (m,) stations in [0, S], any order. Returns (m, 2).
+    """
+    def tangent(nodes):
+        th = theta(nodes)
+        return np.stack((np.cos(th), np.sin(th)))
+
+    return positions_from_tangent(tangent, s, length, origin=origin)
 
 
 def chord_length(points: np.ndarray) -> np.ndarray:
