@@ -204,19 +204,19 @@ def test_unreadable_files_are_refused(tmp_path):
     with pytest.raises(ValueError, match="cannot read"):
         load_points(binary)
     cloud = tmp_path / "cloud.xyz"
-    cloud.write_text("".join(f"{i} {i} {0.1 * i}\n" for i in range(6)))
-    with pytest.raises(ValueError, match="third column"):
+    cloud.write_text("".join(f"{i} {i} {0.1 * i} 1\n" for i in range(6)))
+    with pytest.raises(ValueError, match="columns of unknown meaning"):
         load_points(cloud)
 
 
 def test_a_csv_with_a_z_column_is_planar_only_when_z_is_zero(tmp_path):
-    """A header naming x, y, z once let z be dropped without a word (issue 30 §1)."""
+    """A header naming x, y, z once let z be dropped without a word (issue 30 §1): a non-zero z is a rod in space."""
     s = np.linspace(0.0, 1.0, 8)
     rows = "".join(f"{a},{b},{c}\n" for a, b, c in zip(s, -s**2, 0.2 * s))
     spatial = tmp_path / "scan.csv"
     spatial.write_text("x,y,z\n" + rows)
-    with pytest.raises(ValueError, match="z column must be 0.*rod in space"):
-        load_points(spatial)
+    points, arc = load_points(spatial)
+    assert np.allclose(points, np.c_[s, -s**2, 0.2 * s]) and arc is None
     flat = tmp_path / "flat.csv"
     flat.write_text("x,y,z\n" + "".join(f"{a},{b},0\n" for a, b in zip(s, -s**2)))
     points, arc = load_points(flat)
