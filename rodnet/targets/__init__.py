@@ -1,7 +1,8 @@
 """Target curves for the inverse design: generators, loaders, measurement effects and the `Target` record.
 
 `make_target(kind, **params)` builds any of them by name:
-random, circle, spiral, cross, letter_u, letter_c, letter_l, letter_a, file (path=...), image (path=...).
+random, circle, spiral, cross, letter_u, letter_c, letter_l, letter_a, file (path=...), image (path=...) in the
+plane; helix and random3d in space (points (n, 3)).
 Measurement effects (noise, quantisation, rotation, units) are applied separately with `measure`.
 """
 
@@ -16,12 +17,13 @@ from .base import Target, check_order, check_points
 from .curvefit import CurveFit, cache_fit, fit_curve, fit_target
 from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent
 from .frame import Frame, frame_of, user_points
-from .geometry import chord_length, positions_from_theta
+from .geometry import chord_length, positions_from_tangent, positions_from_theta
+from .helix import helix
 from .image import trace_image
 from .io import load_points, save_points
 from .measure import measure
 from .patterns import PATTERNS, circle, cross, letter_a, letter_c, letter_l, letter_u, spiral
-from .random import random_target
+from .random import random3d, random_target
 
 UNITS = ("unit", "physical")
 log = logging.getLogger(__name__)
@@ -31,7 +33,8 @@ UPSIDE_DOWN = 0.02  # of the points' height: a first point this near the bottom,
 def warn_if_tip_first(points: np.ndarray, name: str = "points") -> str | None:
     """The warning (also logged) when the first point, where the rod is clamped, is the lowest of the points
     and the last the highest: a hanging rod listed from its free end. Such a file is designed as given, clamped
-    at its bottom end; the warning says so and how to turn it round. None when the points hang from the first."""
+    at its bottom end; the warning says so and how to turn it round. None when the points hang from the first.
+    points: (n, 2) or (n, 3); low and high are along y, the gravity axis, in the plane and in space alike."""
     y = np.asarray(points, dtype=np.float64)[:, 1]
     height = float(np.ptp(y))
     if height <= 0 or y[0] > y.min() + UPSIDE_DOWN * height or y[-1] < y.max() - UPSIDE_DOWN * height:
@@ -147,7 +150,8 @@ def from_image(path, px_to_m: float | None = None, clamp=None, n_points: int = 1
     return dataclasses.replace(target, meta={**target.meta, "trace": info, "frame": frame})
 
 
-KINDS = {"random": random_target, **PATTERNS, "file": from_file, "image": from_image}
+KINDS = {"random": random_target, **PATTERNS, "file": from_file, "image": from_image, "helix": helix,
+         "random3d": random3d}
 
 
 def make_target(kind: str, **params) -> Target:
@@ -178,6 +182,7 @@ __all__ = [
     "fit_theta_auto",
     "fit_theta_positions",
     "fit_theta_tangent",
+    "helix",
     "from_file",
     "from_image",
     "from_points",
@@ -188,7 +193,9 @@ __all__ = [
     "load_points",
     "make_target",
     "measure",
+    "positions_from_tangent",
     "positions_from_theta",
+    "random3d",
     "random_target",
     "save_points",
     "spiral",

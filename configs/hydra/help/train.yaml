@@ -16,7 +16,8 @@ template: |-
     target          what to design for: random (the paper's; target.seed follows seed unless set), circle,
                     spiral, cross (the paper's patterns, with their eta), letter_u, letter_c, letter_l, letter_a,
                     file (target.path=points.csv), image (target.path=photo.png); a glob, a folder or a
-                    list of files ("target.path=scans/*.txt") designs them all in one batch: results.csv
+                    list of files ("target.path=scans/*.txt") designs them all in one batch: results.csv;
+                    in space: helix (a hanging coil), random3d (the paper's random protocol in 3D)
     loads           what acts on the rod: gravity, tip_force (a dead tip load too), tip_follower (a tendon too)
     noise           noise added to the target: gaussian (sigma 0.001), pattern (0.002), none,
                     unknown_sigma (0.001, not told to the design: it estimates sigma)
