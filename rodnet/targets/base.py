@@ -81,7 +81,7 @@ def check_order(points: np.ndarray, name: str = "points") -> None:
     Along an ordered curve, points k apart are much farther apart than neighbours; in a shuffled set every
     pair is as far apart as any other. The test: the median distance between neighbours must stay below half
     the median distance between points n/8 apart. (Dense noisy points pass: their neighbours are about
-    sigma apart.)
+    sigma apart.) points: (n, 2) or (n, 3); the distances are Euclidean norms in either.
     """
     pts = np.asarray(points, dtype=np.float64)
     n = len(pts)

@@ -1,4 +1,5 @@
-"""Measurement effects, applied to a target only when asked: rotation, units, noise, pixel quantisation.
+"""Measurement effects, applied to a target only when asked: rotation, units, noise, pixel quantisation; in the
+plane (points (n, 2)) and in space ((n, 3)) alike, each coordinate of each point seen by the same sensor.
 
 The order is that of a real measurement: the shape is placed (rotated about the clamp, scaled), then seen by
 a sensor (Gaussian noise `eq:noise_gamma`, then rounding to the pixel grid), then arc lengths are assigned.
@@ -33,8 +34,11 @@ UNITS = ("keep", "unit")
 
 
 def rotate_points(points: np.ndarray, angle: float) -> np.ndarray:
-    """Rotate (n, 2) points by `angle` (rad, counter-clockwise) about the origin (the clamp)."""
+    """Rotate (n, 2) points by `angle` (rad, counter-clockwise) about the origin (the clamp); (n, 3) points about
+    the z axis through it (x and y turn as in the plane, z stays)."""
     c, s = math.cos(angle), math.sin(angle)
+    if points.shape[-1] == 3:
+        return points @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     return points @ np.array([[c, s], [-s, c]])
 
 
@@ -54,11 +58,14 @@ def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quanti
     """A measured copy of `target`.
 
     Args:
-        sigma: per-axis standard deviation of the added Gaussian noise (0: none).
+        sigma: per-axis standard deviation of the added Gaussian noise (0: none), on every coordinate of every
+            point (two in the plane, three in space).
         known_sigma: whether the returned target reports its noise level (sqrt(sigma0^2 + sigma^2 + q^2/12),
             sigma0 the input's own, 0 if unknown) in `sigma`, or None (unknown to the design).
         quantize: pixel size q in the target's units, or None for no rounding.
-        rotate: angle (rad) by which the true shape is turned about the clamp; theta0 turns with it.
+        rotate: angle (rad) by which the true shape is turned about the clamp; theta0 turns with it. In space
+            the turn is about the z axis through the clamp (the normal of the plane of gravity), and a known
+            clamp_tangent turns with it.
         seed: seed of the `numpy.random.default_rng` that draws the noise.
         units: "keep" (physical units) or "unit": scale the shape to unit rod length (the paper's convention;
             the clamp stays at the origin, which is the first point).
@@ -70,7 +77,9 @@ def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quanti
         A new `Target`: points measured, clean the true points (the input's clean if it has them, else its
         points when noise or rounding was added, else None: a file's points are not a truth), and
         meta["measure"] recording the arguments. sigma stays None (unknown) when the input's is unknown and
-        nothing was added. With arc_length="chord" the length is no longer known (length_known=False).
+        nothing was added. With arc_length="chord" the length is no longer known (length_known=False). In space, a
+        clamp_tangent that was only the first chord's guess (clamp_tangent_known False) is guessed again from the
+        measured points; a known one stays known.
     """
     if not (math.isfinite(sigma) and sigma >= 0):
         raise ValueError(f"sigma must be a finite number >= 0, got {sigma!r}")
@@ -110,5 +119,10 @@ def measure(target: Target, sigma: float = 0.0, known_sigma: bool = True, quanti
         meta.pop("curve_fit", None)
         if isinstance(meta.get("frame"), Frame):  # the points are no longer the user's as read
             meta["frame"] = replace(meta["frame"], points=None)
+    tangent = {}
+    if target.dim == 3:
+        known = bool(target.clamp_tangent_known)
+        tangent = dict(clamp_tangent=rotate_points(target.clamp_tangent, rotate) if known else None,
+                       clamp_tangent_known=known)
     return replace(target, points=points, s=s, length=length, theta0=target.theta0 + rotate, clean=truth,
-                   sigma=reported, meta=meta, length_known=length_known)
+                   sigma=reported, meta=meta, length_known=length_known, **tangent)
