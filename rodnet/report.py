@@ -20,11 +20,12 @@ import numpy as np
 from . import Callback, DesignResult, IterationRecord
 from .figures import FLOOR, _figure, kappa_figure, loss_figure, natural_figure, save_figure, shape_figure, submit
 from .targets.base import Target
-from .targets.frame import Frame, frame_of, user_points
+from .targets.frame import Frame, frame_of
+from .user_design import UserDesign, floor_factor, natural_shape, to_user
 
 METRIC_KEYS = ("e", "e_clean", "e_init", "e_theory", "e_direct", "iterations", "converged", "wall_time_s", "eta",
                "sigma", "n_points", "surrogate", "optimizer", "stop_reason", "interrupted")
-FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")
+FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")  # kappa0.png: kappa1, kappa2, tau in space
 TABLES = ("natural_shape.csv", "deformed_shape.csv", "deformed_curve.csv")
 
 
@@ -39,15 +40,6 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray]) -> Path:
         w.writerow(names)
         w.writerows([[f"{v:.17g}" for v in row] for row in data])
     return path
-
-
-def natural_shape(s: np.ndarray, kappa0: np.ndarray, theta0: float, origin=(0.0, 0.0)) -> np.ndarray:
-    """(N, 2) unloaded centre line from kappa0 (N,) on s (N,) by trapezoid quadrature."""
-    from scipy.integrate import cumulative_trapezoid
-
-    theta = theta0 + cumulative_trapezoid(kappa0, s, initial=0.0)
-    return np.column_stack((origin[0] + cumulative_trapezoid(np.cos(theta), s, initial=0.0),
-                            origin[1] + cumulative_trapezoid(np.sin(theta), s, initial=0.0)))
 
 
 def _clean(v):
@@ -79,6 +71,8 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
     to_user = frame.length
     d = result.length  # internal e's are mean distances / S
     sigma = _sigma(result)
+    dim = getattr(result, "dim", 2)
+    floor = floor_factor(dim, getattr(result, "placement", "fixed"))
     m = dict(e=to_user(result.e * d), e_clean=to_user(None if result.e_clean is None else result.e_clean * d),
              e_init=to_user(result.e_init * d),
              e_theory=to_user(None if result.e_theory is None else result.e_theory * d),
@@ -92,14 +86,15 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
              n_parameters=result.n_parameters, stable=result.stable, reached_by_loading=result.reached,
              loading_distance=to_user(result.reach_distance), min_eigenvalue=result.min_eigenvalue,
              warning=result.warning,
-             e_over_floor=(result.e * d / (FLOOR * sigma)) if sigma else None,
+             e_over_floor=(result.e * d / (floor * sigma)) if sigma else None, floor=floor,
              sigma_estimated=to_user(result.sigma_estimated), sigma_source="estimated"
              if result.sigma_estimated is not None else ("given" if result.sigma is not None else None),
              length=to_user(result.length), length_source=result.length_source,
-             clamp=[float(v) for v in frame.origin], clamp_source=frame.clamp_source,
-             theta0=result.theta0, theta0_source=result.theta0_source,
+             clamp=[float(v) for v in frame.origin] + ([0.0] * (3 - len(frame.origin)) if dim == 3 else []),
+             clamp_source=frame.clamp_source, theta0=result.theta0, theta0_source=result.theta0_source, dim=dim,
+             gravity=[float(v) for v in getattr(result, "gravity", (0.0, -1.0, 0.0))],
              chosen=result.chosen, learned_converged=getattr(result, "learned_converged", result.converged),
-             **_learned(result, to_user, sigma),
+             **_learned(result, to_user, sigma, floor),
              strict_method=getattr(result, "strict_method", False),
              continuation_stages=getattr(result, "continuation_stages", 0),
              events=[*([target.meta["warning"]] if target is not None and target.meta.get("warning") else []),
@@ -108,11 +103,16 @@ def metrics(result: DesignResult, target: Target | None = None, **extra) -> dict
     trace = {} if target is None else target.meta.get("trace") or {}
     if trace:  # an image: how it was traced (the traced clamp in pixels, clamp_px, among it)
         m["trace"] = {k: v for k, v in trace.items() if isinstance(v, (int, float, str, bool, list, tuple))}
+    if dim == 3:  # the spatial rod's keys (docs/physics.md §9): the clamp's frame is the design's
+        m.update(clamp_frame=result.clamp_frame.tolist(), b2=float(result.b2), twist_ratio=float(result.twist_ratio),
+                 clamp_tangent_source=result.theta0_source)
+        m.pop("theta0")
+        m.pop("theta0_source")
     m.update(extra)
     return {k: _clean(v) for k, v in m.items()}
 
 
-def _learned(result: DesignResult, to_user, sigma: float | None) -> dict:
+def _learned(result: DesignResult, to_user, sigma: float | None, floor: float = FLOOR) -> dict:
     """The optimiser's own best iterate's e, e_over_floor and stop reason (`e_learned`, `e_over_floor_learned`,
     `stop_reason_learned`): the design a baseline replaced, when `chosen` is one (equal to e, e_over_floor and
     stop_reason when the iterate itself was returned; None for a baseline scored alone)."""
@@ -120,7 +120,7 @@ def _learned(result: DesignResult, to_user, sigma: float | None) -> dict:
     if e is None:
         return dict(e_learned=None, e_over_floor_learned=None, stop_reason_learned=None)
     e = e * result.length
-    return dict(e_learned=to_user(e), e_over_floor_learned=e / (FLOOR * sigma) if sigma and math.isfinite(e) else None,
+    return dict(e_learned=to_user(e), e_over_floor_learned=e / (floor * sigma) if sigma and math.isfinite(e) else None,
                 stop_reason_learned=result.stop_reason)
 
 
@@ -142,7 +142,7 @@ def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, fig
     m = metrics(result, target, **extra)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     try:
-        _write_tables(result, target, out)
+        _write_tables(to_user(result, target), out)
         for d in drawings if figures else ():
             d.result()
     except KeyboardInterrupt:  # the metrics must not claim a complete, converged run
@@ -153,47 +153,25 @@ def write_outputs(result: DesignResult, target: Target, out_dir: str | Path, fig
     return m
 
 
-def dense_curve(result: DesignResult, per_interval: int = 8) -> np.ndarray:
-    """(M, 4) s, x, y, theta of the deformed curve at per_interval points per node interval (design frame),
-    read off the solver's cubic Hermite interpolant (exact tangent at the nodes)."""
-    import torch
-
-    from .curve import hermite_curve
-
-    sol = result.solution
-    n = sol.theta.shape[1]
-    length = float(result.length)
-    s = torch.linspace(0.0, length, per_interval * (n - 1) + 1, dtype=sol.theta.dtype, device=sol.theta.device)
-    xy = hermite_curve(length / (n - 1), sol.x[:1], sol.y[:1], sol.theta[:1], s[None])[0]
-    theta = np.interp(s.cpu().numpy(), np.linspace(0.0, length, n), sol.theta[0].cpu().numpy())
-    return np.column_stack((s.cpu().numpy(), xy.cpu().numpy(), theta))
-
-
-def _shapes(result: DesignResult, target: Target):
-    """The design's shapes in the user's frame: frame, s, kappa0 (design units), deformed (N, 2), natural (N, 2)
-    and the measured points exactly as given."""
-    frame = frame_of(target)
-    s = result.s.numpy()
-    kappa = result.kappa0.numpy()
-    sol = result.solution
-    deformed = frame.to_user(np.stack((sol.x[0].cpu().numpy(), sol.y[0].cpu().numpy()), 1))
-    natural = natural_shape(s / frame.factor, kappa * frame.factor, float(sol.theta[0, 0]), tuple(deformed[0]))
-    return frame, s, kappa, deformed, natural, user_points(target)
-
-
-def _write_tables(result: DesignResult, target: Target, out: Path) -> None:
-    frame, s, kappa, _, natural, measured = _shapes(result, target)
-    theta0 = np.full(len(s), float(result.solution.theta[0, 0]))  # the clamp angle: the file alone is the design
-    write_csv(out / "natural_shape.csv", {"s": s / frame.factor, "kappa0": kappa * frame.factor,
-                                          "x": natural[:, 0], "y": natural[:, 1], "theta0": theta0})
-    curve = frame.to_user(result.curve.numpy())
-    write_csv(out / "deformed_shape.csv", {"s": result.s_points.numpy() / frame.factor, "x": curve[:, 0],
-                                           "y": curve[:, 1], "x_measured": measured[:, 0],
-                                           "y_measured": measured[:, 1]})
-    dense = dense_curve(result)
-    xy = frame.to_user(dense[:, 1:3])
-    write_csv(out / "deformed_curve.csv", {"s": dense[:, 0] / frame.factor, "x": xy[:, 0], "y": xy[:, 1],
-                                           "theta": dense[:, 3]})
+def _write_tables(user: UserDesign, out: Path) -> None:
+    """The three TABLES of a design in the user's frame (`write_outputs`)."""
+    cols = ("x", "y", "z")[:user.dim]
+    if user.dim == 2:
+        theta0 = np.full(len(user.s), user.theta0)  # the clamp angle: the file alone is the design
+        write_csv(out / "natural_shape.csv", {"s": user.s, "kappa0": user.kappa0, "x": user.natural[:, 0],
+                                              "y": user.natural[:, 1], "theta0": theta0})
+    else:
+        d1 = user.natural_frames[:, 0]
+        write_csv(out / "natural_shape.csv", {"s": user.s, **{c: user.natural[:, k] for k, c in enumerate(cols)},
+                                              "kappa1": user.kappa0[:, 0], "kappa2": user.kappa0[:, 1],
+                                              "tau": user.kappa0[:, 2], "d1x": d1[:, 0], "d1y": d1[:, 1],
+                                              "d1z": d1[:, 2]})
+    write_csv(out / "deformed_shape.csv", {"s": user.s_points, **{c: user.curve[:, k] for k, c in enumerate(cols)},
+                                           **{f"{c}_measured": user.measured[:, k] for k, c in enumerate(cols)}})
+    dense = {"s": user.dense[:, 0], **{c: user.dense[:, 1 + k] for k, c in enumerate(cols)}}
+    if user.dense_theta is not None:
+        dense["theta"] = user.dense_theta
+    write_csv(out / "deformed_curve.csv", dense)
 
 
 def draw_figures(result: DesignResult, target: Target, out_dir: str | Path,
@@ -206,18 +184,21 @@ def draw_figures(result: DesignResult, target: Target, out_dir: str | Path,
     the shape figure's title (`loads_text`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    frame, s, kappa, deformed, natural, measured = _shapes(result, target)
-    clean = None if target.clean is None else frame.to_user(target.clean)
+    user = to_user(result, target)
+    frame, unit = user.frame, user.unit
     history = {k: np.asarray(result.history[k], dtype=float) for k in ("iteration", "loss", "e")}
     if "level" in result.history:
         history["level"] = np.asarray(result.history["level"], dtype=float)
     keep = tensorboard is not None
+    space = user.dim == 3
     drawings = [
-        submit("shape", out / "deformed_shape.png", keep=keep, deformed=deformed, measured=measured, clean=clean,
-               title=shape_title(result, target.name, frame, effects), unit=frame.unit),
-        submit("natural", out / "natural_shape.png", natural=natural, deformed=deformed, unit=frame.unit),
-        submit("kappa", out / "kappa0.png", keep=keep, s=s / frame.factor, kappa=kappa * frame.factor,
-               unit=frame.unit),
+        submit("shape3d" if space else "shape", out / "deformed_shape.png", keep=keep, deformed=user.deformed,
+               measured=user.measured, clean=user.clean, title=shape_title(result, target.name, frame, effects),
+               unit=unit),
+        submit("natural3d" if space else "natural", out / "natural_shape.png", natural=user.natural,
+               deformed=user.deformed, unit=unit),
+        submit("darboux", out / "kappa0.png", keep=keep, s=user.s, u0=user.kappa0, unit=unit) if space else
+        submit("kappa", out / "kappa0.png", keep=keep, s=user.s, kappa=user.kappa0, unit=unit),
         submit("loss", out / "loss.png", history=history, sigma=_sigma(result), length=result.length,
                title=_loss_title(result, frame))]
     if keep:
@@ -266,7 +247,8 @@ def shape_title(result: DesignResult, name: str, frame: Frame | None = None, eff
     sigma = _sigma(result)
     source = "estimated" if result.sigma_estimated is not None else "given"
     sig = "unknown" if sigma is None else (f"{frame.length(sigma):.3g} ({source})" if sigma else "0 (no noise)")
-    floor = f", e/floor = {result.e * result.length / (FLOOR * sigma):.2f}" if sigma else ""
+    factor = floor_factor(getattr(result, "dim", 2), getattr(result, "placement", "fixed"))
+    floor = f", e/floor = {result.e * result.length / (factor * sigma):.2f}" if sigma else ""
     loads = loads_text(effects)
     stopped = " (interrupted)" if result.interrupted else ""
     return (f"{short_name(name)}: eta = {result.eta:g}, sigma = {sig}\n"
@@ -406,12 +388,14 @@ class TensorBoardCallback(Callback):
         """Submit the step's two figures (rodnet.figures: drawn in the figure worker when one runs); each is
         written once drawn, and close() waits for the last."""
         f = self.frame
+        space = np.asarray(curve).shape[-1] == 3
+        kappa = dict(u0=np.asarray(kappa0) * f.factor) if space else dict(kappa=np.asarray(kappa0) * f.factor)
         self._drawings += [
-            ("shape/deformed", step, submit("shape", deformed=f.to_user(np.asarray(curve)),
+            ("shape/deformed", step, submit("shape3d" if space else "shape", deformed=f.to_user(np.asarray(curve)),
                                             measured=f.to_user(np.asarray(points)), clean=None,
                                             title=f"iteration {step}: e = {e:.3g}", unit=f.unit)),
-            ("shape/kappa0", step, submit("kappa", s=np.asarray(s_nodes) / f.factor,
-                                          kappa=np.asarray(kappa0) * f.factor, unit=f.unit))]
+            ("shape/kappa0", step, submit("darboux" if space else "kappa", s=np.asarray(s_nodes) / f.factor,
+                                          unit=f.unit, **kappa))]
         self._write_images(wait=False)
 
     def _write_images(self, wait: bool) -> None:
