@@ -1,7 +1,9 @@
 """The run's figures (matplotlib's Figure, never pyplot), drawn in this process or in a second one.
 
 What is drawn: `shape_figure` (measured points against the deformed design), `natural_figure`, `kappa_figure` and
-`loss_figure`, each a function of plain arrays and numbers, so that any process can draw it.
+`loss_figure`, and for a rod in space `shape3d_figure` (two orthogonal views and a 3D one), `natural3d_figure` and
+`darboux_figure` (kappa1, kappa2, tau along s); each a function of plain arrays and numbers, so that any process
+can draw it.
 
 Why a second process (docs/architecture.md, "Figures"): a default run's figures cost about as much as its design,
 importing matplotlib (about 0.5 s) and drawing its small figures (50-120 ms each), and Python threads would not
@@ -180,6 +182,132 @@ def loss_figure(history: dict, sigma: float | None = None, length: float = 1.0, 
 
 
 
+# -- rods in space -----------------------------------------------------------------------------------------------
+def _xyz(name: str, a, rows: int | None = None) -> np.ndarray:
+    """a as a finite (n, 3) float array (n >= 1, or n = rows), else ValueError naming it."""
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) < 1 or (rows is not None and len(arr) != rows):
+        want = "(n, 3)" if rows is None else f"({rows}, 3)"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+VIEWS = ((0, 1, "front (x-y)"), (2, 1, "side (z-y)"))  # the two orthogonal views: (horizontal, vertical, name)
+
+
+def _space_panels(fig, title: str, width_3d: bool = True):
+    """The axes of a figure in space: the front and side views and, with width_3d, a 3D view, in one row."""
+    grid = fig.add_gridspec(1, 3 if width_3d else 2, wspace=0.35)
+    axes = [fig.add_subplot(grid[0, k]) for k in range(2)]
+    if width_3d:
+        axes.append(fig.add_subplot(grid[0, 2], projection="3d"))
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return axes
+
+
+def _view_axes(ax, h: int, v: int, name: str, clamp, unit: str, box) -> None:
+    """One orthogonal view: the clamp marked, equal aspect over the common box (lo (3,), hi (3,))."""
+    ax.plot([clamp[h]], [clamp[v]], "ks", ms=6)
+    ax.set_aspect("equal", adjustable="box")
+    lo, hi = box
+    pad = 0.05 * float((hi - lo).max() or 1.0)
+    ax.set_xlim(lo[h] - pad, hi[h] + pad)
+    ax.set_ylim(lo[v] - pad, hi[v] + pad)
+    length, _ = _labels(unit)
+    ax.set_xlabel(f"{'xyz'[h]} {length}")
+    ax.set_ylabel(f"{'xyz'[v]} {length}")
+    ax.set_title(name, fontsize=8)
+
+
+def _axes_3d(ax, clamp, unit: str, box) -> None:
+    """The 3D view: the clamp marked, equal aspect (a box as long as the data on each axis)."""
+    ax.plot([clamp[0]], [clamp[1]], [clamp[2]], "ks", ms=5)
+    lo, hi = box
+    ax.set_box_aspect(np.maximum(hi - lo, 1e-3 * float((hi - lo).max() or 1.0)))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    length, _ = _labels(unit)
+    for axis, name in zip((ax.set_xlabel, ax.set_ylabel, ax.set_zlabel), "xyz"):
+        axis(f"{name} {length}", fontsize=7, labelpad=-2)
+    ax.tick_params(labelsize=6, pad=0)
+    ax.view_init(elev=20, azim=-60, vertical_axis="y")  # y up, as in the two views (a hanging rod hangs down)
+    ax.set_title("3D", fontsize=8)
+
+
+def _box(*arrays) -> tuple[np.ndarray, np.ndarray]:
+    pts = np.concatenate(arrays, 0)
+    return pts.min(0), pts.max(0)
+
+
+def shape3d_figure(deformed: np.ndarray, measured: np.ndarray, clean: np.ndarray | None = None, title: str = "",
+                   unit: str = "m"):
+    """Measured points (n, 3) against the designed rod's deformed shape (N, 3), in a front (x-y) and a side (z-y)
+    view at equal aspect and in 3D, axes in `unit`.
+
+    clean: the noise-free points (n, 3), drawn as a grey curve when known and unlike the measured ones (as in
+    `shape_figure`). The legend sits below the panels.
+    """
+    deformed, measured = _xyz("deformed", deformed), _xyz("measured", measured)
+    clean = None if clean is None else _xyz("clean", clean)
+    if clean is not None and clean.shape == measured.shape and np.array_equal(clean, measured):
+        clean = None
+    fig = _figure((13.0, 4.4 + LEGEND_IN), top=_title_top(title) + 0.25, bottom=0.55 + LEGEND_IN, left=0.7,
+                  right=0.3)
+    axes = _space_panels(fig, title)
+    box = _box(deformed, measured, *(() if clean is None else (clean,)))
+    for ax, (h, v, name) in zip(axes[:2], VIEWS):
+        ax.plot(measured[:, h], measured[:, v], ".", color="k", ms=3, label="measured")
+        if clean is not None:
+            ax.plot(clean[:, h], clean[:, v], "-", color="0.6", lw=1, label="clean target (before noise)")
+        ax.plot(deformed[:, h], deformed[:, v], "-", color="tab:green", lw=1.5, label="designed, deformed")
+        _view_axes(ax, h, v, name, deformed[0], unit, box)
+    ax3 = axes[2]
+    ax3.plot(measured[:, 0], measured[:, 1], measured[:, 2], ".", color="k", ms=2)
+    if clean is not None:
+        ax3.plot(clean[:, 0], clean[:, 1], clean[:, 2], "-", color="0.6", lw=1)
+    ax3.plot(deformed[:, 0], deformed[:, 1], deformed[:, 2], "-", color="tab:green", lw=1.5)
+    _axes_3d(ax3, deformed[0], unit, box)
+    outside_legend(axes[0])
+    return fig
+
+
+def natural3d_figure(natural: np.ndarray, deformed: np.ndarray, unit: str = "m"):
+    """The natural shape (N, 3) and the deformed one (M, 3), as `natural_figure`, in the front (x-y) and the side
+    (z-y) views at equal aspect."""
+    natural, deformed = _xyz("natural", natural), _xyz("deformed", deformed)
+    fig = _figure((9.0, 4.3 + LEGEND_IN), top=0.35, bottom=0.55 + LEGEND_IN)
+    axes = _space_panels(fig, "", width_3d=False)
+    box = _box(natural, deformed)
+    for ax, (h, v, name) in zip(axes, VIEWS):
+        ax.plot(natural[:, h], natural[:, v], "--", color="tab:blue", label="natural shape (unloaded)")
+        ax.plot(deformed[:, h], deformed[:, v], "-", color="tab:green", alpha=0.6, label="deformed under its loads")
+        _view_axes(ax, h, v, name, natural[0], unit, box)
+    outside_legend(axes[0])
+    return fig
+
+
+def darboux_figure(s: np.ndarray, u0: np.ndarray, unit: str = "m"):
+    """The rest Darboux vector u0 (N, 3) = (kappa1, kappa2, tau) along s (N,), in 1/unit."""
+    s = np.asarray(s, dtype=np.float64)
+    if s.ndim != 1 or len(s) < 1:
+        raise ValueError(f"s must have shape (N,), got {s.shape}")
+    u0 = _xyz("u0", u0, rows=len(s))
+    fig = _figure((5.5, 3.5 + LEGEND_IN), bottom=0.55 + LEGEND_IN)
+    ax = fig.subplots()
+    for k, (name, color) in enumerate((("kappa1", "tab:red"), ("kappa2", "tab:blue"), ("tau", "tab:purple"))):
+        ax.plot(s, u0[:, k], color=color, label=name)
+    length, curvature = _labels(unit)
+    ax.set_xlabel(f"s {length}")
+    ax.set_ylabel(f"rest Darboux vector u0 {curvature}")
+    ax.grid(alpha=0.3)
+    outside_legend(ax)
+    return fig
+
+
 def _mark_levels(ax, iteration: np.ndarray, level) -> None:
     """A vertical line at the first iteration of each continuation level after the first, labelled t = level."""
     if level is None or len(level) != len(iteration) or len(iteration) < 2:
@@ -198,7 +326,8 @@ def _mark_levels(ax, iteration: np.ndarray, level) -> None:
 
 
 # -- drawing here or in the worker -------------------------------------------------------------------------
-KINDS = {"shape": shape_figure, "natural": natural_figure, "kappa": kappa_figure, "loss": loss_figure}
+KINDS = {"shape": shape_figure, "natural": natural_figure, "kappa": kappa_figure, "loss": loss_figure,
+         "shape3d": shape3d_figure, "natural3d": natural3d_figure, "darboux": darboux_figure}
 
 
 def draw(kind: str, kwargs: dict, path: str | None = None, dpi: int | None = None, keep: bool = False):
