@@ -54,7 +54,7 @@ def test_a_straight_tube_has_the_volume_and_the_box_of_a_cylinder_and_its_stub(t
     path = write_stl(tmp_path / "rod.stl", p, None, r)
     assert path.read_bytes()[80:84] == np.uint32(len(trimesh.load(path).faces)).tobytes()  # binary STL
     mesh = trimesh.load(path)  # read back: float32 vertices
-    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0 and mesh.is_volume
     assert mesh.volume == pytest.approx(math.pi * r**2 * length + stub_volume(r), rel=1e-6)
     assert tube_mesh(p, None, r).volume == pytest.approx(math.pi * r**2 * length + stub_volume(r), rel=1e-12)
     lo, hi = mesh.bounds
