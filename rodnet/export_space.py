@@ -29,6 +29,7 @@ between nodes), or where the rod runs back into the stub.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from collections.abc import Sequence
@@ -336,5 +337,53 @@ def _write_dxf3d(path: Path, p: np.ndarray, lines: list[str], props: dict) -> Pa
     return path
 
 
-__all__ = ["STUB_LENGTH_FACTOR", "STUB_RADIUS_FACTOR", "bend_radii", "ring_radius", "rotation_minimising_frames",
-           "tube_mesh", "write_dxf_polyline3d", "write_stl"]
+
+# -- a design --------------------------------------------------------------------------------------------------
+SPACE_FORMATS = ("stl", "dxf")
+
+
+def export_space_design(user, directory, formats=("stl",), *, eta: float, eta_uncertainty: float,
+                        radius: float | None, b2: float = 1.0, twist_ratio: float = 2.0 / 3.0, effects=(),
+                        mm_per_unit: float = 1000.0, options=None, name: str = "natural_shape") -> dict:
+    """A design in space for making it, in `directory` (docs/fabrication.md §4): natural_shape.stl (the tube of
+    `radius`, user units, around the natural shape, with its clamp stub), natural_shape.dxf (the 3D polyline)
+    and tolerance.md / tolerance.json (`rodnet.sensitivity_space.tolerance_space`, formatted as in the plane).
+
+    user: the design in the user's frame (`rodnet.user_design.to_user`); lengths go out in mm (mm_per_unit);
+    eta in the user's units. Returns {"stl": path, "dxf": path, "tolerance_json": ..., "tolerance_md": ...}."""
+    from .export import tolerance_report
+    from .sensitivity_space import tolerance_space
+
+    formats = (formats,) if isinstance(formats, str) else tuple(formats)
+    unknown = [f for f in formats if f not in SPACE_FORMATS]
+    if unknown:
+        raise ValueError(f"a design in space exports as {list(SPACE_FORMATS)}; {unknown} are planar (svg) or not "
+                         "yet spatial (pyelastica)")
+    if "stl" in formats and (radius is None or not (math.isfinite(radius) and radius > 0)):
+        raise ValueError("export=[stl] needs the tube's radius: rod.si.radius (metres) or export_radius (the user's "
+                         f"units), got {radius!r}")
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    mm = float(mm_per_unit)
+    pos_mm = user.natural * mm
+    written: dict[str, Path] = {}
+    report = tolerance_space(user.kappa0, user.s, eta, eta_uncertainty, clamp_frame=user.natural_frames[0],
+                             b2=b2, twist_ratio=twist_ratio, gravity=user.gravity, effects=effects, options=options)
+    if "stl" in formats:
+        written["stl"] = write_stl(out / f"{name}.stl", pos_mm, user.natural_frames, radius * mm)
+    if "dxf" in formats:
+        info = [f"rodnet natural shape in space: L = {user.length * mm:.6g} mm, eta = {eta:.6g}",
+                f"smallest bend radius {report['min_bend_radius'] * mm:.4g} mm" if report["min_bend_radius"]
+                else "straight rod"]
+        written["dxf"] = write_dxf_polyline3d(out / f"{name}.dxf", pos_mm, info,
+                                              {"rodnet_eta": float(eta), "rodnet_length_mm": user.length * mm})
+    data, text = tolerance_report(report, mm)
+    written["tolerance_json"] = out / "tolerance.json"
+    written["tolerance_json"].write_text(json.dumps(data, indent=2))
+    written["tolerance_md"] = out / "tolerance.md"
+    written["tolerance_md"].write_text(text)
+    return written
+
+
+__all__ = ["SPACE_FORMATS", "STUB_LENGTH_FACTOR", "STUB_RADIUS_FACTOR", "bend_radii", "export_space_design",
+           "ring_radius", "rotation_minimising_frames", "tube_mesh", "write_dxf_polyline3d", "write_stl"]

@@ -25,7 +25,8 @@ from .user_design import UserDesign, floor_factor, natural_shape, to_user
 
 METRIC_KEYS = ("e", "e_clean", "e_init", "e_theory", "e_direct", "iterations", "converged", "wall_time_s", "eta",
                "sigma", "n_points", "surrogate", "optimizer", "stop_reason", "interrupted")
-FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")  # kappa0.png: kappa1, kappa2, tau in space
+FIGURES = ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png")  # kappa0.png: kappa1, kappa2, tau
+                                                                                 # in space
 TABLES = ("natural_shape.csv", "deformed_shape.csv", "deformed_curve.csv")
 
 

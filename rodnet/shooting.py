@@ -581,8 +581,8 @@ def solve(
             shape theta (B, N) on the grid (its M, V, T from statics); a spatial rod's guess is (B, N, 12), the
             frames (columns d1, d2, d3, flattened row by row, as `SpatialRod` holds them) and the moments m at
             the nodes (`rodnet.direct_space.direct_u0_space` gives both for a shape). Newton then seeks the
-            equilibrium near it, which need not be the one loading from eta = 0 reaches. Rods where it fails are solved again
-            by continuation from the natural shape.
+            equilibrium near it, which need not be the one loading from eta = 0 reaches. Rods where it fails are
+            solved again by continuation from the natural shape.
         dtype, device: for callables; a tensor kappa0 brings its own.
 
     Returns:

@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from ..baselines import direct_kappa0, direct_kappa0_batch, theory_kappa0, theory_kappa0_batch
-from ..gradients import GRADIENTS
 from ..direct_space import direct_u0_space
+from ..gradients import GRADIENTS
 from ..scene import Gravity, frame_from_tangent
 from ..surrogates import SURROGATES
 from ..targets.base import Target
