@@ -35,8 +35,10 @@ device: cpu        # cpu | cuda
 dtype: float64     # float64 | float32
 threads: 1         # torch intra-op threads: the tensors are small, and more threads only contend
 overwrite: false   # true: reuse a run directory that holds a previous run's outputs (they are deleted first)
-export: []         # [dxf, svg, pyelastica]: natural_shape.dxf / .svg (mm), rod_pyelastica.npz + build_rod.py
-                   # (SI, docs/pyelastica.md) and tolerance.md / .json in the run dir; []: none
+export: []         # [dxf, svg, pyelastica, stl]: natural_shape.dxf / .svg (mm), rod_pyelastica.npz + build_rod.py
+                   # (SI, docs/pyelastica.md), natural_shape.stl (a printable tube, mm) and tolerance.md / .json in
+                   # the run dir; []: none. In space: [stl, dxf] (dxf a 3D polyline)
+export_radius: null  # the STL tube's radius in the user's units; null: rod.si.radius (metres)
 
 figures: true      # false: no PNG figures (metrics.json and the CSV tables only: many targets cost less)
 

@@ -63,7 +63,7 @@ def tolerance_space(u0, s_nodes, eta: float, eta_uncertainty: float, *, clamp_fr
         cases += [(f"eta -{100 * eta_uncertainty:g}%", "eta", -eta_uncertainty, 1.0, lo),
                   (f"eta +{100 * eta_uncertainty:g}%", "eta", eta_uncertainty, 1.0, hi)]
     batch = torch.stack([u * f for _, _, _, f, _ in cases])
-    scene = _scene([e for *_, e in cases], length, np.broadcast_to(clamp_frame, (len(cases), 3, 3)), b2,
+    scene = _scene([e for *_, e in cases], length, np.tile(clamp_frame, (len(cases), 1, 1)), b2,
                    twist_ratio, gravity, effects)
     sol = _solve(batch, scene, options, "tolerance")
     move = (sol.positions - sol.positions[:1]).norm(dim=-1)
@@ -94,7 +94,7 @@ def sensitivity_space(u0, s_nodes, points, eta: float, eta_uncertainty: float, *
     step = 1e-6 * max(float(eta), 1.0)
     etas += [float(eta) - step, float(eta) + step]
     k = len(etas)
-    scene = _scene(etas, length, np.broadcast_to(clamp_frame, (k, 3, 3)), b2, twist_ratio, gravity, effects)
+    scene = _scene(etas, length, np.tile(clamp_frame, (k, 1, 1)), b2, twist_ratio, gravity, effects)
     sol = _solve(u.expand(k, -1, -1).contiguous(), scene, options, "sensitivity")
     h = length / (u.shape[0] - 1)
     p = torch.as_tensor(pts).expand(k, -1, -1)

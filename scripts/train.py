@@ -76,11 +76,14 @@ from rodnet import Callback, Scene, assess, design, verify_design  # noqa: E402
 from rodnet.baselines import direct_inverse, theory_inverse  # noqa: E402
 from rodnet.export import FORMATS as EXPORT_FORMATS  # noqa: E402
 from rodnet.export import export_design  # noqa: E402
+from rodnet.export_space import export_space_design, write_stl  # noqa: E402
 from rodnet.inverse.settings import CONTINUATION_AUTO_INITS, Continuation  # noqa: E402
 from rodnet.report import TensorBoardCallback, draw_figures, loads_record, write_outputs  # noqa: E402
 from rodnet.sensitivity import eta_interval, sensitivity  # noqa: E402
+from rodnet.sensitivity_space import sensitivity_space  # noqa: E402
 from rodnet.surrogates import SURROGATES  # noqa: E402
 from rodnet.targets import frame_of, make_target, measure  # noqa: E402
+from rodnet.user_design import to_user  # noqa: E402
 
 log = logging.getLogger(__name__)
 METHODS = ("learn", "theory", "direct")
@@ -137,8 +140,14 @@ def fabrication_settings(cfg: DictConfig) -> tuple[float, tuple[str, ...]]:
     eta_interval(1.0, uncertainty)  # ValueError naming eta_uncertainty unless in [0, 1)
     exports = cfg.get("export") or ()
     exports = (exports,) if isinstance(exports, str) else tuple(exports)
-    if any(f not in EXPORT_FORMATS for f in exports):
-        raise ValueError(f"export must be a list from {list(EXPORT_FORMATS)}, got {list(exports)}")
+    if any(f not in (*EXPORT_FORMATS, "stl") for f in exports):
+        raise ValueError(f"export must be a list from {[*EXPORT_FORMATS, 'stl']}, got {list(exports)}")
+    radius = cfg.get("export_radius")
+    if radius is not None and not (isinstance(radius, (int, float)) and float(radius) > 0):
+        raise ValueError(f"export_radius must be the STL tube's radius > 0 (the user's units) or null, got {radius!r}")
+    EXPORT_RADIUS["value"] = radius
+    if "stl" in exports and export_radius(OmegaConf.to_container(cfg.rod.si) if cfg.rod.get("si") else None) is None:
+        raise ValueError("export=[stl] needs the tube's radius: export_radius=R (the user's units) or rod.si.radius")
     return uncertainty, exports
 
 
@@ -148,6 +157,9 @@ def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, ex
     files and tolerance report in the run directory (rodnet.export_design; material: rod.si for pyelastica)."""
     if result.interrupted or getattr(result, "failed", False) or not bool(result.solution.converged.all()):
         return dict(sensitivity=None)
+    if getattr(result, "dim", 2) == 3:
+        return _sensitivity_and_export_space(result, target, out_dir, uncertainty, exports, effects, options,
+                                             material)
     try:
         sens = sensitivity(result.kappa0, result.s, target.points, result.eta, uncertainty, s_points=result.s_points,
                            project=result.placement == "project", theta0=result.theta0, effects=effects,
@@ -158,10 +170,49 @@ def sensitivity_and_export(result, target, out_dir: Path, uncertainty: float, ex
             f"; export {list(exports)} skipped: its tolerance report needs the same solves" if exports else "")
         log.warning(why)
         return dict(sensitivity=None, sensitivity_warning=why, eta_uncertainty=uncertainty, export=[])
-    if exports:
-        export_design(result, out_dir, formats=exports, eta_uncertainty=uncertainty, effects=effects, options=options,
+    planar = tuple(f for f in exports if f != "stl")
+    if planar:
+        export_design(result, out_dir, formats=planar, eta_uncertainty=uncertainty, effects=effects, options=options,
                       material=material, frame=frame_of(target))
+    if "stl" in exports:  # the planar natural shape as a printable tube too (rodnet.export_space)
+        user = to_user(result, target)
+        natural = np.column_stack((user.natural, np.zeros(len(user.natural))))
+        write_stl(out_dir / "natural_shape.stl", natural * 1000.0, None, export_radius(material) * 1000.0)
     return dict(sensitivity=_sensitivity_in_user_frame(sens, frame_of(target)), eta_uncertainty=uncertainty,
+                export=list(exports))
+
+
+EXPORT_RADIUS: dict = {"value": None}  # export_radius from the config, for the STL tube (the user's units)
+
+
+def export_radius(material: dict | None) -> float | None:
+    """The STL tube's radius in the user's units: export_radius, else rod.si's radius (metres)."""
+    if EXPORT_RADIUS["value"] is not None:
+        return float(EXPORT_RADIUS["value"])
+    return None if not material or material.get("radius") is None else float(material["radius"])
+
+
+def _sensitivity_and_export_space(result, target, out_dir: Path, uncertainty: float, exports, effects, options,
+                                  material: dict | None) -> dict:
+    """`sensitivity_and_export` for a design in space: e over the eta interval (rodnet.sensitivity_space) and the
+    STL tube, the 3D DXF polyline and the tolerance report (rodnet.export_space.export_space_design)."""
+    frame = frame_of(target)
+    clamp_frame = result.clamp_frame.numpy()
+    keys = dict(clamp_frame=clamp_frame, b2=result.b2, twist_ratio=result.twist_ratio, gravity=result.gravity,
+                effects=effects, options=options)
+    try:
+        sens = sensitivity_space(result.kappa0.numpy(), result.s.numpy(), target.points, result.eta, uncertainty,
+                                 s_points=result.s_points.numpy(), project=result.placement == "project", **keys)
+    except RuntimeError as err:
+        why = f"sensitivity over eta (1 +- {uncertainty:g}) not computed: {err}" + (
+            f"; export {list(exports)} skipped: its tolerance report needs the same solves" if exports else "")
+        log.warning(why)
+        return dict(sensitivity=None, sensitivity_warning=why, eta_uncertainty=uncertainty, export=[])
+    if exports:
+        export_space_design(to_user(result, target), out_dir, exports, eta=result.eta * frame.factor**3,
+                            eta_uncertainty=uncertainty, radius=export_radius(material), b2=result.b2,
+                            twist_ratio=result.twist_ratio, effects=effects, options=options)
+    return dict(sensitivity=_sensitivity_in_user_frame(sens, frame), eta_uncertainty=uncertainty,
                 export=list(exports))
 
 
@@ -226,7 +277,8 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
     if learn:
         continuation = continuation_from_cfg(cfg)
         torch.manual_seed(int(cfg.seed))  # the MLP's initial weights
-        surrogate = hydra.utils.instantiate(cfg.surrogate, length=float(target.length))
+        heads = {"components": 3} if target.dim == 3 else {}  # kappa1, kappa2, tau in space
+        surrogate = hydra.utils.instantiate(cfg.surrogate, length=float(target.length), **heads)
         optimizer = hydra.utils.instantiate(cfg.optimizer)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -247,6 +299,13 @@ def train(cfg: DictConfig, out_dir: str | Path | None = None, progress: bool = T
             callbacks = [ProgressBar(int(cfg.max_iter), enabled=progress), *([tb] if tb else [])]
             result = design(target, eta, surrogate=surrogate, optimizer=optimizer, callbacks=callbacks,
                             **design_options(cfg, device, dtype, n_nodes, options, effects))
+        elif target.dim == 3:  # a baseline in space: the direct inverse, scored by the engine without iterations
+            if cfg.method == "theory":
+                raise ValueError("method=theory is the paper's planar baseline; a target in space has method=direct "
+                                 "or learn")
+            callbacks = [*([tb] if tb else [])]
+            result = design(target, eta, callbacks=callbacks, **dict(
+                design_options(cfg, device, dtype, n_nodes, options, effects), init="direct", max_iter=0))
         else:
             result = _baseline(cfg, target, eta, effects, options, n_nodes, device, dtype)
             if tb is not None:
@@ -280,7 +339,9 @@ def design_options(cfg: DictConfig, device, dtype, n_nodes: int, options, effect
     """rodnet.design's keywords from cfg, the same for one target or many (all but the targets, eta, the
     surrogate, the optimiser and the callbacks)."""
     st = cfg.stopping
-    return dict(init=cfg.init, gradient=cfg.gradient, max_iter=int(cfg.max_iter),
+    scene = scene_from_cfg(cfg)
+    return dict(gravity=scene.gravity_direction, b2=scene.b2, twist_ratio=scene.effective_twist_ratio,
+                init=cfg.init, gradient=cfg.gradient, max_iter=int(cfg.max_iter),
                 loss_threshold=float(st.loss_threshold), rel_tol=float(st.rel_tol),
                 discrepancy=None if st.discrepancy is None else float(st.discrepancy), placement=cfg.placement,
                 device=device, dtype=dtype, n_nodes=n_nodes, solver_options=options, effects=effects,

@@ -162,6 +162,9 @@ def design(
 
     notes = [noter(i) for i in range(b)]
     space = _space_keys(gravity, b2, twist_ratio, poisson)
+    if space["gravity"] != (0.0, -1.0, 0.0) and any(t.dim == 2 for t in tlist):
+        raise ValueError(f"gravity {space['gravity']} is for targets in space: a planar target is designed with "
+                         "gravity along -y (its baselines assume it); give its points in three coordinates")
     fits: dict = {}  # one fit per distinct measurement (a grid reuses its points over eta)
     prefit(tlist, etas, init, baselines, branch, theory_degree, n_nodes, fits, effects)
     prepared = [prepare(t, float(etas[i]), init, placements[i], sigmas[i], baselines, theory_degree, n_nodes,

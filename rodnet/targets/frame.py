@@ -42,13 +42,20 @@ class Frame:
     def is_identity(self) -> bool:
         return self.factor == 1.0 and not any(self.origin)
 
+    def origin_in(self, dim: int) -> np.ndarray:
+        """The clamp (dim,) in the user's frame: a planar origin is z = 0 in space."""
+        origin = np.asarray(self.origin, dtype=np.float64)
+        return np.concatenate((origin, np.zeros(dim - origin.size))) if dim > origin.size else origin[:dim]
+
     def to_user(self, xy) -> np.ndarray:
-        """(..., 2) internal positions in the user's frame."""
-        return np.asarray(xy, dtype=np.float64) / self.factor + np.asarray(self.origin)
+        """(..., d) internal positions in the user's frame (d = 2 or 3)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return xy / self.factor + self.origin_in(xy.shape[-1])
 
     def to_internal(self, xy) -> np.ndarray:
-        """(..., 2) user positions in the design's frame."""
-        return (np.asarray(xy, dtype=np.float64) - np.asarray(self.origin)) * self.factor
+        """(..., d) user positions in the design's frame (d = 2 or 3)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return (xy - self.origin_in(xy.shape[-1])) * self.factor
 
     def length(self, value):
         """A length (arc length, distance, sigma) in the user's units; None stays None."""
