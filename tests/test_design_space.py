@@ -1,0 +1,154 @@
+"""Design in space from measured 3D points (docs/physics.md §9, docs/results/design_space.md): the pipeline run as
+users run it, scored from what it wrote, re-simulated by the independent reference, the plane as its special
+case, and bad input refused before anything is written."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import rodnet
+from rodnet.curvature import GridCurvature
+from rodnet.reference import bvp_reference_spatial
+from rodnet.score import score_run
+from rodnet.targets import make_target, measure, save_points
+from rodnet.user_design import to_user
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+from train import train  # noqa: E402
+
+FLOOR_NEAREST = math.sqrt(math.pi / 2.0)  # docs/physics.md §6.2: the mean distance of 3D noise to a curve / sigma
+
+
+def cfg_for(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        return compose(config_name="train", overrides=["tensorboard.enabled=false", *overrides])
+
+
+def read(path: Path) -> dict:
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {k: data[k] for k in data.dtype.names}
+
+
+def scan_file(tmp_path: Path, seed: int = 3, sigma: float = 0.002, shift=(0.4, 1.2, -0.3)) -> tuple[Path, object]:
+    """A random3d rod measured with noise on every coordinate, written as a points file (x, y, z) in the user's
+    own coordinates (the clamp at `shift`), with the clean points."""
+    clean = make_target("random3d", seed=seed)
+    noisy = measure(clean, sigma=sigma, seed=seed)
+    path = tmp_path / "scan.csv"
+    save_points(path, noisy.points + np.asarray(shift))
+    return path, clean
+
+
+def test_a_3d_file_is_designed_with_no_other_key_and_scored_where_it_was_measured(tmp_path):
+    """`python scripts/train.py target=file target.path=scan.csv rod.eta=10`, as a user runs it: the length, the
+    clamp, its tangent and sigma estimated, every output in the file's coordinates, scored by rodnet.score (a
+    scorer that is not the design code) from what the run wrote, at the noise floor of 3D points."""
+    path, clean = scan_file(tmp_path)
+    run = tmp_path / "run"
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), "target=file", f"target.path={path}",
+                          "rod.eta=10", f"hydra.run.dir={run}"], capture_output=True, text=True, timeout=600,
+                         cwd=str(tmp_path))
+    assert out.returncode == 0, out.stderr[-3000:]
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["dim"] == 3 and m["converged"] and m["sigma_source"] == "estimated"
+    assert len(m["clamp"]) == 3 and np.shape(m["clamp_frame"]) == (3, 3)
+    np.testing.assert_allclose(m["clamp"], [0.4, 1.2, -0.3], atol=0.01)
+    shape = read(run / "deformed_shape.csv")
+    assert {"x", "y", "z", "x_measured", "y_measured", "z_measured"} <= set(shape)
+    np.testing.assert_array_equal(np.column_stack((shape["x_measured"], shape["y_measured"], shape["z_measured"])),
+                                  np.loadtxt(path, delimiter=",", skiprows=1))
+    scores = score_run(run, np.loadtxt(path, delimiter=",", skiprows=1), clean=clean.points + [0.4, 1.2, -0.3])
+    assert scores["e"] / (FLOOR_NEAREST * 0.002) <= 1.1, scores
+    assert scores["truth"] <= 0.5 * 0.002, scores
+    for png in ("deformed_shape.png", "natural_shape.png", "kappa0.png", "loss.png"):
+        assert (run / png).stat().st_size > 10_000
+
+
+def test_the_written_natural_shape_resimulated_by_the_reference_gives_the_written_curve(tmp_path):
+    """natural_shape.csv (u0 on its s) with clamp_frame, eta, b2 and twist_ratio from metrics.json, solved by the
+    independent 13-state collocation (rodnet.reference, which shares no code with the shooting), reproduces
+    deformed_curve.csv to 1e-6 S."""
+    m = train(cfg_for("target=random3d", "target.seed=5", "noise.sigma=0.002", "rod.eta=8", "max_iter=30",
+                      "figures=false"), tmp_path / "run", progress=False)
+    nat, curve = read(tmp_path / "run" / "natural_shape.csv"), read(tmp_path / "run" / "deformed_curve.csv")
+    s = nat["s"]
+    u0 = torch.as_tensor(np.column_stack((nat["kappa1"], nat["kappa2"], nat["tau"])))
+    grid = GridCurvature(u0.T.contiguous(), float(s[-1]))  # the solver's own reading of u0 between nodes
+
+    def rest(q):
+        return grid(torch.as_tensor(np.atleast_1d(q), dtype=torch.float64)).numpy()
+
+    ref = bvp_reference_spatial(rest, m["eta"], length=float(s[-1]), b2=m["b2"], twist_ratio=m["twist_ratio"],
+                                gravity=m["gravity"], origin=m["clamp"], clamp_frame=np.asarray(m["clamp_frame"]))
+    r = ref(curve["s"])["r"].T
+    xyz = np.column_stack((curve["x"], curve["y"], curve["z"]))
+    assert np.abs(r - xyz).max() <= 1e-6 * m["length"], np.abs(r - xyz).max()
+    np.testing.assert_allclose(np.column_stack((nat["d1x"], nat["d1y"], nat["d1z"]))[0], m["clamp_frame"][0],
+                               atol=1e-12)
+
+
+def rotation(axis, angle: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def test_the_plane_is_a_special_case(tmp_path):
+    """A planar file with z = 0 is the planar run (dim 2, the same e to 1e-9); the same exact planar points
+    rotated into space, with gravity rotated alike, give the planar natural shape rotated to 1e-6 S."""
+    clean = make_target("random", seed=2)
+    flat = tmp_path / "flat.xyz"
+    save_points(flat, clean.points)  # x y 0
+    plane = tmp_path / "plane.xy"
+    save_points(plane, clean.points)
+    keys = ("rod.eta=10", "noise.sigma=0", "max_iter=20", "figures=false", "rod.length=1.0")
+    a = train(cfg_for("target=file", f"target.path={flat}", *keys), tmp_path / "a", progress=False)
+    b = train(cfg_for("target=file", f"target.path={plane}", *keys), tmp_path / "b", progress=False)
+    assert a["dim"] == 2 and abs(a["e"] - b["e"]) <= 1e-9
+    rot = rotation((0.3, -0.5, 0.8), 0.9)
+    target = rodnet.targets.Target(points=clean.points, s=clean.s, length=1.0, theta0=clean.theta0, sigma=0.0)
+    lifted = rodnet.targets.Target(points=np.column_stack((clean.points, np.zeros(clean.n))) @ rot.T, s=clean.s,
+                                   length=1.0, clamp_tangent=rot @ [math.cos(clean.theta0), math.sin(clean.theta0), 0],
+                                   sigma=0.0)
+    flat_design = rodnet.design(target, 10.0, max_iter=20, verify=False)
+    space_design = rodnet.design(lifted, 10.0, max_iter=20, verify=False, gravity=tuple(rot @ [0.0, -1.0, 0.0]))
+    assert space_design.dim == 3 and flat_design.dim == 2
+    user_flat = to_user(flat_design, target)
+    user_space = to_user(space_design, lifted)
+    natural = np.column_stack((user_flat.natural, np.zeros(len(user_flat.natural)))) @ rot.T
+    assert np.abs(user_space.natural - natural).max() <= 1e-6, np.abs(user_space.natural - natural).max()
+
+
+def test_planar_and_spatial_targets_share_one_call():
+    """rodnet.design takes targets in the plane and in space in one call; each is designed by its own model."""
+    flat = measure(make_target("random", seed=1), sigma=0.002, seed=1)
+    space = measure(make_target("random3d", seed=1), sigma=0.002, seed=1)
+    alone = rodnet.design(space, 10.0, max_iter=5, verify=False)
+    both = rodnet.design([flat, space], 10.0, max_iter=5, verify=False)
+    assert [r.dim for r in both] == [2, 3] and both[1].kappa0.shape == (201, 3)
+    torch.testing.assert_close(both[1].kappa0, alone.kappa0, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("1 2 3 4\n" * 12, "columns of unknown meaning"),
+    ("x,y,z\n" + "".join(f"{k},{-k * 0.1},{k * 0.01}\n" for k in range(6)), "at least 8"),
+    ("x,y,z\n" + "".join(f"{k},{-k * 0.1},{'nan' if k == 4 else k * 0.01}\n" for k in range(12)), "NaN"),
+    ("x,y,z\n" + "".join(f"{k // 2},{-(k // 2) * 0.1},{(k // 2) * 0.01}\n" for k in range(20)), "repeats points"),
+    ("x,y,z\n" + "".join(f"{math.cos(7.1 * k)},{math.sin(3.3 * k)},{math.cos(5.7 * k)}\n" for k in range(40)),
+     "not in order"),
+])
+def test_bad_input_is_refused_by_name_and_nothing_is_written(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        train(cfg_for("target=file", f"target.path={path}", "rod.eta=10"), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "metrics.json").exists()
+    assert not list((tmp_path / "run").glob("*.csv")) if (tmp_path / "run").exists() else True
