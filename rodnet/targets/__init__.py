@@ -14,6 +14,7 @@ import numpy as np
 
 from .base import Target, check_order, check_points
 from .curvefit import CurveFit, cache_fit, fit_curve, fit_target
+from .curvefit_space import SpaceFit, cache_fit_space, fit_curve_space, fit_target_space, frame_from_tangent
 from .fit import ThetaFit, fit_theta_auto, fit_theta_positions, fit_theta_tangent
 from .frame import Frame, frame_of, user_points
 from .geometry import chord_length, positions_from_theta
@@ -45,8 +46,9 @@ def warn_if_tip_first(points: np.ndarray, name: str = "points") -> str | None:
 
 def from_points(points, s=None, length: float | None = None, theta0: float | None = None,
                 eta: float | None = None, sigma: float | None = None, units: str = "unit", scale: float = 1.0,
-                clamp=None, name: str = "points") -> Target:
-    """A `Target` from a measured polyline (n, 2) ordered from the clamped end (docs/physics.md §5.5).
+                clamp=None, name: str = "points", tangent=None) -> Target:
+    """A `Target` from a measured polyline (n, 2), or (n, 3) in space, ordered from the clamped end
+    (docs/physics.md §5.5).
 
     The user's frame is the file's coordinates times `scale`; every point is a measurement, the first too.
     One fit (`fit_curve`) estimates what is not given: the clamp's position (`clamp`, in the file's units, when
@@ -57,6 +59,10 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
     `Frame` that maps it back: every output of a run is written in the user's frame.
     s: given arc lengths from the clamp (in the file's units; None: unknown, the points are placed by the fit).
     sigma: the sensor's noise level in the file's units, when known.
+    Points in space (n, 3) go through the spatial fit (`fit_curve_space`): `clamp` is then [x, y, z], the
+    clamp tangent d3 is estimated unless `tangent` (3,) is given (theta0 is refused), and the target carries
+    the fit's tangent as `clamp_tangent` (clamp_tangent_known only when given, as theta0_known in the plane)
+    and a `Frame` whose origin has three components.
     """
     if units not in UNITS:
         raise ValueError(f"units must be one of {UNITS}, got {units!r}")
@@ -67,6 +73,11 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
     pts, s = check_points(points, s=s, name=name)
     check_order(pts, name=name)
     upside_down = warn_if_tip_first(pts, name)
+    if pts.shape[1] == 3:
+        return _from_points_space(pts, s, length, theta0, tangent, eta, sigma, units, scale, clamp, name,
+                                  upside_down)
+    if tangent is not None:
+        raise ValueError("tangent is the clamp tangent of points in space (n, 3); planar points take theta0")
     user = pts * scale
     s = None if s is None else s * scale
     sigma = None if sigma is None else float(sigma) * scale
@@ -91,6 +102,40 @@ def from_points(points, s=None, length: float | None = None, theta0: float | Non
                                               **({"warning": upside_down} if upside_down else {})},
                     length_known=length is not None, theta0_known=theta0 is not None)
     cache_fit(target, fit.scaled(factor))
+    return target
+
+
+def _from_points_space(pts, s, length, theta0, tangent, eta, sigma, units, scale, clamp, name,
+                       upside_down) -> Target:
+    """`from_points` for points in space (n, 3), checked already: the plane's contract with the spatial fit."""
+    if theta0 is not None:
+        raise ValueError("theta0 is the clamp angle of planar points; points in space (n, 3) take "
+                         "tangent=[tx, ty, tz] (the clamp's d3)")
+    user = pts * scale
+    s = None if s is None else s * scale
+    sigma = None if sigma is None else float(sigma) * scale
+    if clamp is not None:
+        c = np.asarray(clamp, dtype=np.float64)
+        if c.shape != (3,) or not np.isfinite(c).all():
+            raise ValueError(f"clamp must be None or a finite [x, y, z] in the file's units, got {clamp!r}")
+        clamp = c * scale
+    if tangent is not None:
+        tangent = frame_from_tangent(tangent)[2]
+    probe = Target(points=user, s=s, length=length, sigma=sigma, length_known=length is not None,
+                   clamp_tangent=tangent, clamp_tangent_known=tangent is not None)
+    fit = fit_curve_space(user, s=probe.s, length=length, clamp=clamp, tangent=tangent,
+                          sigma=sigma if sigma else None, placement="project" if probe.needs_placement else "fixed")
+    factor = 1.0 / fit.length if units == "unit" else 1.0
+    unit = "m" if units == "physical" or scale != 1.0 else "file units"
+    frame = Frame(origin=tuple(float(v) for v in fit.origin), factor=factor, units=units, scale=float(scale),
+                  clamp_source="estimated" if clamp is None else "given", points=user, unit=unit)
+    target = Target(points=frame.to_internal(user), s=None if s is None else s * factor,
+                    length=fit.length * factor, clamp_tangent=fit.tangent, clamp_tangent_known=tangent is not None,
+                    sigma=None if sigma is None else sigma * factor, eta=eta, name=name,
+                    meta={"units": {"units": units, "factor": factor}, "frame": frame,
+                          **({"warning": upside_down} if upside_down else {})},
+                    length_known=length is not None)
+    cache_fit_space(target, fit.scaled(factor))
     return target
 
 
@@ -169,6 +214,9 @@ __all__ = [
     "CurveFit",
     "fit_curve",
     "fit_target",
+    "SpaceFit",
+    "fit_curve_space",
+    "fit_target_space",
     "Frame",
     "frame_of",
     "user_points",

@@ -6,7 +6,8 @@ coordinates times `scale`. A `Frame` maps between the two,
 
     internal = (user - origin) * factor,        user = internal / factor + origin,
 
-origin the clamp in the user's frame (given, or estimated by the fit) and factor 1 / L (units="unit", L the rod
+origin the clamp in the user's frame (given, or estimated by the fit; (x, y) in the plane, (x, y, z) in space)
+and factor 1 / L (units="unit", L the rod
 length in the user's frame, given or estimated) or 1 (units="physical"). Lengths scale by 1 / factor on the way
 out, curvatures by factor, eta (1 / length^3) by factor^3.
 """
@@ -22,7 +23,8 @@ import numpy as np
 class Frame:
     """internal = (user - origin) * factor.
 
-    origin: (2,) the clamp in the user's frame; factor: internal units per user unit; units, scale: how the
+    origin: (2,) the clamp in the user's frame, (3,) for a rod in space (an all-zero origin serves either);
+    factor: internal units per user unit; units, scale: how the
     user's frame was made from the file ("unit" | "physical", the file units' size); clamp_source: "given",
     "estimated" (by the fit) or "frame" (the target's own origin, for generated targets); points: (n, 2) the
     user's points exactly as measured (None when a later measurement changed them); unit: what the user's
@@ -42,13 +44,31 @@ class Frame:
     def is_identity(self) -> bool:
         return self.factor == 1.0 and not any(self.origin)
 
+    def _origin(self, xy: np.ndarray) -> np.ndarray:
+        """The origin as an array for positions xy (..., d): its own components, or zeros of d components when
+        it is all zero (the identity's origin serves the plane and space)."""
+        o = np.asarray(self.origin, dtype=np.float64)
+        if xy.ndim and xy.shape[-1] != o.shape[-1]:
+            if o.any():
+                raise ValueError(f"the frame's origin has {o.shape[-1]} components but the positions have "
+                                 f"{xy.shape[-1]}")
+            return np.zeros(xy.shape[-1])
+        return o
+
+    @property
+    def dim(self) -> int:
+        """2 for a planar frame's origin, 3 for one in space."""
+        return len(self.origin)
+
     def to_user(self, xy) -> np.ndarray:
-        """(..., 2) internal positions in the user's frame."""
-        return np.asarray(xy, dtype=np.float64) / self.factor + np.asarray(self.origin)
+        """(..., 2) or (..., 3) internal positions in the user's frame."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return xy / self.factor + self._origin(xy)
 
     def to_internal(self, xy) -> np.ndarray:
-        """(..., 2) user positions in the design's frame."""
-        return (np.asarray(xy, dtype=np.float64) - np.asarray(self.origin)) * self.factor
+        """(..., 2) or (..., 3) user positions in the design's frame."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return (xy - self._origin(xy)) * self.factor
 
     def length(self, value):
         """A length (arc length, distance, sigma) in the user's units; None stays None."""
@@ -72,7 +92,8 @@ def frame_of(target) -> Frame:
 
 
 def user_points(target) -> np.ndarray:
-    """(n, 2) the target's measured points in the user's frame (exactly as read, when nothing changed them)."""
+    """(n, 2) or (n, 3) the target's measured points in the user's frame (exactly as read, when nothing
+    changed them)."""
     frame = frame_of(target)
     if frame.points is not None and frame.points.shape == target.points.shape:
         return frame.points
