@@ -137,15 +137,38 @@ def test_frame_from_tangent_twins_the_scene():
         frame_from_tangent([0.0, 0.0, 0.0])
 
 
-def test_a_looped_fit_loses():
-    s, clean, _ = space_curve(8)
-    pts = clean + np.random.default_rng(8).normal(0.0, 0.002, clean.shape)
-    fits = [fit_curve_space(pts, starts=(st,), knots=50) for st in ("smooth", "segments")]
-    assert not any(f.looped for f in fits)
+def curled_tip(seed: int, n: int = 101):
+    """A curve whose tip curls (the azimuth's u^4 term turns it by 8-14 rad), a little out of its plane."""
+    rng = np.random.default_rng(seed)
+    b4, a1, c = rng.uniform(8.0, 14.0), rng.uniform(-1.0, 1.0), rng.normal(0.0, 0.5, 3)
+
+    def tangent(s):
+        phi, psi = -0.5 + a1 * s + b4 * s**4, c[0] * s + c[1] * s**2 + c[2] * s**4
+        return np.stack((np.cos(psi) * np.cos(phi), np.cos(psi) * np.sin(phi), np.sin(psi)), -1)
+
+    s = np.linspace(0.0, 1.0, n)
+    x, w = np.polynomial.legendre.leggauss(20)
+    nodes = 0.5 * (s[1:] - s[:-1])[:, None] * x + 0.5 * (s[1:] + s[:-1])[:, None]
+    inc = (tangent(nodes) * (0.5 * (s[1:] - s[:-1])[:, None, None] * w[None, :, None])).sum(1)
+    return np.concatenate((np.zeros((1, 3)), np.cumsum(inc, 0)))
+
+
+@pytest.mark.parametrize("seed,fails,wins", [(6, "segments", "smooth"), (7, "smooth", "segments")])
+def test_two_starts_and_a_looped_fit_loses(seed, fails, wins):
+    """A curled tip at sigma = 0.003: from one start Gauss-Newton loops (seed 6: the segment directions give a
+    curve 27 % too long) or stalls (seed 7: sigma 1.7x, 19 % too long); the other start's fit is kept."""
+    clean = curled_tip(seed)
+    pts = clean + np.random.default_rng(seed + 7).normal(0.0, 0.003, clean.shape)
+    bad = fit_curve_space(pts, starts=(fails,), knots=50)
+    assert bad.length > 1.15 and (bad.looped or bad.sigma > 1.5 * 0.003)
+    fit = fit_curve_space(pts, knots=50)  # both starts
+    assert fit.start == wins and not fit.looped
+    assert abs(fit.length - 1.0) < 0.01 and abs(fit.sigma / 0.003 - 1.0) < 0.15
+    assert distance_to(fit, clean).mean() < 0.6 * 0.003
     from dataclasses import replace
 
-    looped = replace(fits[0], sigma=0.5 * fits[0].sigma, looped=True)  # better residuals, but it looped
-    assert _best_fit_space([looped, fits[1]]) is fits[1]
+    looped = replace(fit, sigma=0.5 * fit.sigma, looped=True)  # better residuals, but it looped
+    assert _best_fit_space([looped, fit]) is fit
     assert _best_fit_space([looped]) is looped  # all looped: the best of them still
 
 
