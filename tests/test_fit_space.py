@@ -42,7 +42,7 @@ def test_noisy_points_chord_length_everything_estimated(seed, sigma):
     pts = clean + offset + rng.normal(0.0, sigma, clean.shape)
     fit = fit_curve_space(pts)  # chord-length s, length, clamp, tangent and sigma unknown
     assert fit.placement == "project" and fit.length_estimated and fit.origin_estimated and fit.tangent_estimated
-    assert abs(fit.length - 1.0) < 4.0 * sigma  # each end rests on one point's tangential noise
+    assert abs(fit.length - 1.0) < 5.0 * sigma  # each end rests on one point's tangential noise (sd sqrt 2 sigma)
     assert np.linalg.norm(fit.origin - offset) < 4.0 * sigma
     # the clamp tangent: within sigma / (S / n) rad (measured 0.4-4 deg at sigma 0.001-0.003, mostly bias)
     assert np.arccos(min(1.0, float(fit.tangent @ tangent(0.0)))) < sigma * 100
