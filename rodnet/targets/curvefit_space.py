@@ -197,11 +197,14 @@ class _SpaceGrid:
         g, d3 = ev["g"], ev["d3"]
         pos = h00[:, None] * g[k] + h10[:, None] * d3[k] + h01[:, None] * g[k + 1] + h11[:, None] * d3[k + 1]
         du = u - self.nodes[k]
-        wa, wb = (self.basis.matrix(self.nodes[k] + c * du) @ coef for c in GAUSS2)
+        n = len(u)
+        # the curvatures at the two Gauss points of [u_k, u] and at u, from one basis matrix
+        wa, wb, kap = np.split(self.basis.matrix(np.concatenate((self.nodes[k] + GAUSS2[0] * du,
+                                                                  self.nodes[k] + GAUSS2[1] * du, u))) @ coef,
+                               (n, 2 * n))
         omega = np.stack((0.5 * du * (wa[:, 0] + wb[:, 0]), 0.5 * du * (wa[:, 1] + wb[:, 1]),
                           SQRT3_12 * du * du * (wa[:, 0] * wb[:, 1] - wa[:, 1] * wb[:, 0])), axis=1)
         rot = ev["rot"][k] @ _expm(omega)
-        kap = self.basis.matrix(u) @ coef
         if not jacobian:
             return pos, rot, kap, None
         dg, dd3 = ev["dg"], ev["dd3"]
