@@ -200,6 +200,8 @@ def test_from_points_in_space():
     fit = fit_target_space(target)  # the one from_points cached, in the design's frame
     assert fit.origin_estimated and np.array_equal(fit.origin, np.zeros(3))
     assert np.allclose(target.clamp_tangent, fit.tangent) and fit.length == pytest.approx(1.0)
+    resid = np.linalg.norm(fit.positions(fit.stations) - target.points, axis=1)  # at the feet, in the design frame
+    assert np.sqrt(np.mean(resid**2) / 2.0) == pytest.approx(fit.sigma, rel=0.2) and fit.sigma < 1.3 * sigma
     given = from_points(pts, scale=scale, clamp=offset / scale, tangent=tangent(0.0), units="physical")
     assert given.meta["frame"].origin == tuple(offset) and given.clamp_tangent_known
     assert np.allclose(given.clamp_tangent, tangent(0.0), atol=1e-15)
