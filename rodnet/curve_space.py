@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import torch
 
+from .curve import hermite_basis
+
 
 def stencil(s: torch.Tensor, h: float, n_nodes: int):
     """The four nodes (B, n, 4) of each query s (B, n) and the cubic's weights for the value, the first and
@@ -44,6 +46,20 @@ def space_curve(positions: torch.Tensor, s: torch.Tensor, h: float) -> torch.Ten
     """Positions (B, n, 3) at s (B, n) of the curves through node positions (B, N, 3) spaced h apart."""
     nodes, w, _, _ = stencil(s, h, positions.shape[1])
     return gather(positions, nodes, w)
+
+
+def hermite_space(positions: torch.Tensor, tangents: torch.Tensor, s: torch.Tensor, h: float) -> torch.Tensor:
+    """Positions (B, n, 3) at s (B, n) of the cubic Hermite curves through the node positions (B, N, 3) with the
+    node tangents d3 (B, N, 3): the written dense curve (`rodnet.user_design.dense_curve`), with about a
+    sixteenth of the stencil's error between nodes where the rod bends sharply (h^4 / 384 against h^4 / 24
+    times the fourth derivative)."""
+    j, h00, h10, h01, h11 = hermite_basis(s, h, positions.shape[1])
+
+    def at(v, idx):
+        return torch.gather(v, 1, idx[..., None].expand(-1, -1, 3))
+
+    return (h00[..., None] * at(positions, j) + h01[..., None] * at(positions, j + 1)
+            + h * (h10[..., None] * at(tangents, j) + h11[..., None] * at(tangents, j + 1)))
 
 
 def curve_tangent(positions: torch.Tensor, s: torch.Tensor, h: float) -> torch.Tensor:
@@ -94,4 +110,4 @@ def clean_distance(positions: torch.Tensor, clean: torch.Tensor, mask: torch.Ten
     return (dist * mask).sum(1) / mask.sum(1)
 
 
-__all__ = ["clean_distance", "curve_tangent", "gather", "nearest_nodes", "project_feet", "space_curve", "stencil"]
+__all__ = ["clean_distance", "curve_tangent", "gather", "hermite_space", "nearest_nodes", "project_feet", "space_curve", "stencil"]

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from .curve import hermite_curve
-from .curve_space import space_curve
+from .curve_space import hermite_space
 from .scene import Scene
 from .shooting import SolverOptions, solve
 from .targets.frame import Frame, frame_of, user_points
@@ -89,6 +89,13 @@ def natural_shape(s: np.ndarray, kappa0: np.ndarray, theta0: float, origin=(0.0,
                             origin[1] + cumulative_trapezoid(np.sin(theta), s, initial=0.0)))
 
 
+def natural_plane(kappa0: torch.Tensor, length: float, theta0: float) -> np.ndarray:
+    """The natural shape in the plane of kappa0 (N,) over [0, length], (N, 2) from the clamp at the origin at
+    angle theta0, by the solver's own integration (eta = 0; fourth order, as the deformed shape)."""
+    sol = solve(kappa0[None], Scene(eta=0.0, length=float(length), theta0=float(theta0)))
+    return sol.positions[0].cpu().numpy()
+
+
 def natural_space(u0: torch.Tensor, length: float, clamp_frame, b2: float, twist_ratio: float):
     """The natural shape in space of u0 (N, 3) over [0, length]: positions (N, 3) and frames (N, 3, 3) (rows d1,
     d2, d3) from the clamp at the origin with gravity off, by the solver's own integration (eta = 0), so that it
@@ -101,15 +108,15 @@ def natural_space(u0: torch.Tensor, length: float, clamp_frame, b2: float, twist
 
 def dense_curve(result, per_interval: int = 8) -> tuple[np.ndarray, np.ndarray | None]:
     """s and the deformed curve (M, 1 + d) at per_interval points per node interval (design frame), and the
-    tangent angle (M,) in the plane: the solver's cubic Hermite interpolant in the plane, the node stencil in
-    space (`rodnet.curve_space`)."""
+    tangent angle (M,) in the plane: the solver's cubic Hermite interpolant of the node positions and tangents
+    (`rodnet.curve.hermite_curve`, in space `rodnet.curve_space.hermite_space`)."""
     sol = result.solution
     n = sol.x.shape[1]
     length = float(result.length)
     s = torch.linspace(0.0, length, per_interval * (n - 1) + 1, dtype=sol.x.dtype, device=sol.x.device)
     h = length / (n - 1)
     if getattr(result, "dim", 2) == 3:
-        xyz = space_curve(sol.positions[:1], s[None], h)[0]
+        xyz = hermite_space(sol.positions[:1], sol.frame[:1, :, 2], s[None], h)[0]
         return np.column_stack((s.cpu().numpy(), xyz.cpu().numpy())), None
     xy = hermite_curve(h, sol.x[:1], sol.y[:1], sol.theta[:1], s[None])[0]
     theta = np.interp(s.cpu().numpy(), np.linspace(0.0, length, n), sol.theta[0].cpu().numpy())
@@ -138,7 +145,7 @@ def to_user(result, target) -> UserDesign:
         theta0, natural_frames = None, frames
     else:
         theta0 = float(sol.theta[0, 0])
-        natural = natural_shape(s / frame.factor, kappa * frame.factor, theta0, tuple(deformed[0]))
+        natural = frame.to_user(natural_plane(result.kappa0.to(torch.float64), float(result.length), theta0))
         clamp_frame, natural_frames = None, None
     return UserDesign(dim=dim, frame=frame, s=s / frame.factor, kappa0=kappa * frame.factor, deformed=deformed,
                       natural=natural, natural_frames=natural_frames, curve=frame.to_user(result.curve.numpy()),
@@ -148,4 +155,4 @@ def to_user(result, target) -> UserDesign:
 
 
 __all__ = ["FLOOR_PLANE", "FLOOR_SPACE_INDEX", "FLOOR_SPACE_NEAREST", "UserDesign", "dense_curve", "floor_factor",
-           "natural_shape", "natural_space", "to_user"]
+           "natural_plane", "natural_shape", "natural_space", "to_user"]

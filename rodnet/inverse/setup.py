@@ -345,7 +345,7 @@ def prepare_space(target: Target, eta: float, init: str, placement: str, point_s
         error = f"init={init!r}: the direct inverse in space gave no finite u0; try init='zero'"
     target_rms = (discrepancy or 0.0) * (sigma or 0.0)
     if sigma_estimated is not None and placement == "project":  # as in the plane: where the smooth fit stands
-        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(fit.rss / max(2 * fit.n_obs, 1))
+        target_rms = (discrepancy or 0.0) * 1.05 * math.sqrt(fit.rss / max(fit.n_obs, 1))
     return Prepared(target=target, eta=float(eta), placement=placement, init=init, base=base,
                     weights=_weights(target, point_sigma), sigma=sigma, sigma_estimated=sigma_estimated,
                     target_rms=target_rms, guess=guess, length_source=length_source, theta0_source=tangent_source,
