@@ -110,4 +110,5 @@ def clean_distance(positions: torch.Tensor, clean: torch.Tensor, mask: torch.Ten
     return (dist * mask).sum(1) / mask.sum(1)
 
 
-__all__ = ["clean_distance", "curve_tangent", "gather", "hermite_space", "nearest_nodes", "project_feet", "space_curve", "stencil"]
+__all__ = ["clean_distance", "curve_tangent", "gather", "hermite_space", "nearest_nodes", "project_feet", "space_curve",
+           "stencil"]
