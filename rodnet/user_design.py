@@ -11,6 +11,8 @@ the figures, TensorBoard's images, the exporters and metrics.json take the `User
 from __future__ import annotations
 
 import math
+import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,10 +91,18 @@ def natural_shape(s: np.ndarray, kappa0: np.ndarray, theta0: float, origin=(0.0,
                             origin[1] + cumulative_trapezoid(np.sin(theta), s, initial=0.0)))
 
 
+@contextmanager
+def _quiet_grid():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="the grid is too coarse")
+        yield
+
+
 def natural_plane(kappa0: torch.Tensor, length: float, theta0: float) -> np.ndarray:
     """The natural shape in the plane of kappa0 (N,) over [0, length], (N, 2) from the clamp at the origin at
     angle theta0, by the solver's own integration (eta = 0; fourth order, as the deformed shape)."""
-    sol = solve(kappa0[None], Scene(eta=0.0, length=float(length), theta0=float(theta0)))
+    with _quiet_grid():  # a design too sharp for its grid is warned about once, in its result
+        sol = solve(kappa0[None], Scene(eta=0.0, length=float(length), theta0=float(theta0)))
     return sol.positions[0].cpu().numpy()
 
 
@@ -102,7 +112,8 @@ def natural_space(u0: torch.Tensor, length: float, clamp_frame, b2: float, twist
     is the shape the rod is made in, to the solver's accuracy."""
     scene = Scene(eta=0.0, length=float(length), clamp_frame=torch.as_tensor(clamp_frame, dtype=u0.dtype),
                   b2=float(b2), twist_ratio=float(twist_ratio))
-    sol = solve(u0[None], scene, options=SolverOptions(model="spatial"))
+    with _quiet_grid():
+        sol = solve(u0[None], scene, options=SolverOptions(model="spatial"))
     return sol.positions[0].cpu().numpy(), sol.frame[0].cpu().numpy()
 
 
