@@ -392,7 +392,13 @@ def _design_group(prep: list[Prepared], rods: list[int], settings, surrogate, su
     opts = solver_options or SolverOptions()
     if opts.segments is None:  # one segment count for every solve of the batch: warm starts need the same K
         top = float(eta_unit.max()) * (1.0 if quadrature[0] is None else float(quadrature[0].max()))
-        opts = replace(opts, segments=default_segments(top, 1.0, n_nodes - 1, batch=b, method=opts.method))
+        segments = default_segments(top, 1.0, n_nodes - 1, batch=b, method=opts.method)
+        if dim == 3 and opts.method == "rk4":
+            # the spatial right-hand side is some forty small tensor operations, so a solve is bound by the RK4
+            # steps a segment runs in series: two a segment halve a design's time against the plane's layout
+            # (docs/results/design_space.md)
+            segments = max(segments, math.ceil((n_nodes - 1) / 2))
+        opts = replace(opts, segments=segments)
     frames = None if dim == 2 else torch.stack([torch.as_tensor(p.clamp_frame, **kw) for p in prep])
     prob = Problem(module, s_nodes, points, weights, stations, torch.tensor([p.placement == "project" for p in prep]),
                    eta_unit, torch.tensor([p.target.theta0 for p in prep], **kw),
