@@ -65,9 +65,10 @@ def space_vs_plane(n_targets: int) -> list[list]:
             wall, r = best_time(lambda t=t: rodnet.design(t, ETA), 1)
             out.append((wall, r))
         (tp, rp), (ts, rs) = out
+        # the noise is planar (none on z), so both designs are read against the plane's floor
         rows.append([k, fmt(tp, ".2f"), fmt(ts, ".2f"), fmt(ts / tp, ".1f"), fmt(rp.e / (FLOOR_PLANE * SIGMA), ".3f"),
-                     fmt(rs.e / (floor_factor(3, rs.placement) * SIGMA), ".3f"), rp.iterations, rs.iterations,
-                     f"{rp.converged}/{rs.converged}"])
+                     fmt(rs.e / (FLOOR_PLANE * SIGMA), ".3f"), fmt(abs(rs.e - rp.e) / rp.e, ".1e"), rp.iterations,
+                     rs.iterations, f"{rp.converged}/{rs.converged}"])
     return rows
 
 
@@ -124,7 +125,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     rodnet.design(measure(make_target("random3d", seed=0), sigma=SIGMA, seed=0), ETA, max_iter=2)  # warm-up
     t1 = markdown_table(["seed", "plane s", "space s", "space / plane", "e/floor plane", "e/floor space",
-                         "iterations plane", "iterations space", "converged"], space_vs_plane(args.targets))
+                         "e: relative difference", "iterations plane", "iterations space", "converged"],
+                        space_vs_plane(args.targets))
     print(t1, flush=True)
     t3 = markdown_table(["sigma", "data", "median e/floor", "median truth/sigma", "converged", "median s"],
                         noise(args.targets))
@@ -141,8 +143,9 @@ one thread; load average at the end of the run: {load}.
 ## 1. A design in space against a planar design of the same points
 
 The paper's random targets (sigma {SIGMA} on x and y, exact s, eta {ETA:g}), designed by the planar model and,
-as (x, y, 0), by the spatial model, each alone with `rodnet.design`'s defaults. Both reach the same floor; the
-spatial model solves three curvatures and a frame per node instead of one angle.
+as (x, y, 0), by the spatial model, each alone with `rodnet.design`'s defaults (baselines and verification on).
+The noise has no z part, so both are read against the plane's floor 1.2533 sigma. The spatial model solves three
+curvatures and a frame per node instead of one angle; its fit and direct inverse are its own.
 
 {t1}
 

@@ -248,28 +248,42 @@ def tolerance(kappa0, s_nodes, eta: float, eta_uncertainty: float = DEFAULT_ETA_
     {name, kind ("kappa0" or "eta"), change (relative), max_move, mean_move, tip_move}.
     """
     kap, length = _as_nodes(kappa0, s_nodes)
-    lo, hi = eta_interval(float(eta), float(eta_uncertainty))
-    errs = [float(c) for c in curvature_errors]
-    if any(not (math.isfinite(c) and 0 < c < 1) for c in errs):
-        raise ValueError(f"curvature_errors must be relative errors in (0, 1), got {curvature_errors!r}")
-    cases = [("nominal", "nominal", 0.0, 1.0, eta)]
-    for c in errs:
-        cases += [(f"kappa0 -{100 * c:g}%", "kappa0", -c, 1 - c, eta),
-                  (f"kappa0 +{100 * c:g}%", "kappa0", c, 1 + c, eta)]
-    if eta_uncertainty > 0:
-        cases += [(f"eta -{100 * eta_uncertainty:g}%", "eta", -eta_uncertainty, 1.0, lo),
-                  (f"eta +{100 * eta_uncertainty:g}%", "eta", eta_uncertainty, 1.0, hi)]
+    cases = tolerance_cases(eta, eta_uncertainty, curvature_errors)
     kb = torch.stack([kap * f for _, _, _, f, _ in cases])
     scene = Scene(eta=torch.tensor([e for *_, e in cases], dtype=torch.float64), length=length,
                   theta0=float(theta0), effects=effects)
     sol = _solve_checked(kb, scene, options, "tolerance")
     xy = torch.stack((sol.x, sol.y), -1)
     move = (xy - xy[:1]).norm(dim=-1)
-    kmax = float(kap.abs().max())
-    jmax = int(kap.abs().argmax())
+    return tolerance_record(cases, move, kap.abs(), length, eta, eta_uncertainty)
+
+
+def tolerance_cases(eta: float, eta_uncertainty: float, curvature_errors, name: str = "kappa0") -> list[tuple]:
+    """The cases of a tolerance report, (name, kind, change, curvature factor, eta) each: the nominal rod, the
+    natural curvature `name` off by -c and +c for every c, eta at both ends of its interval."""
+    lo, hi = eta_interval(float(eta), float(eta_uncertainty))
+    errs = [float(c) for c in curvature_errors]
+    if any(not (math.isfinite(c) and 0 < c < 1) for c in errs):
+        raise ValueError(f"curvature_errors must be relative errors in (0, 1), got {curvature_errors!r}")
+    cases = [("nominal", "nominal", 0.0, 1.0, eta)]
+    for c in errs:
+        cases += [(f"{name} -{100 * c:g}%", "kappa0", -c, 1 - c, eta),
+                  (f"{name} +{100 * c:g}%", "kappa0", c, 1 + c, eta)]
+    if eta_uncertainty > 0:
+        cases += [(f"eta -{100 * eta_uncertainty:g}%", "eta", -eta_uncertainty, 1.0, lo),
+                  (f"eta +{100 * eta_uncertainty:g}%", "eta", eta_uncertainty, 1.0, hi)]
+    return cases
+
+
+def tolerance_record(cases, move: torch.Tensor, bend: torch.Tensor, length: float, eta: float,
+                     eta_uncertainty: float) -> dict:
+    """`tolerance`'s dict from its cases and each case's move (cases, N) from the nominal shape at the nodes;
+    bend (N,) the bending curvature whose largest value sets the smallest bend radius."""
+    kmax, jmax = float(bend.max()), int(bend.argmax())
     out = dict(length=length, eta=float(eta), eta_L3=float(eta) * length**3, eta_uncertainty=float(eta_uncertainty),
-               eta_interval=[lo, hi], kappa0_max_abs=kmax, s_at_max=float(length * jmax / (kap.shape[0] - 1)),
-               min_bend_radius=(1.0 / kmax) if kmax > 0 else None, cases=[])
+               eta_interval=list(eta_interval(float(eta), float(eta_uncertainty))), kappa0_max_abs=kmax,
+               s_at_max=float(length * jmax / (bend.shape[0] - 1)), min_bend_radius=(1.0 / kmax) if kmax > 0 else None,
+               cases=[])
     for i, (name, kind, change, _, _) in enumerate(cases[1:], start=1):
         out["cases"].append(dict(name=name, kind=kind, change=change, max_move=float(move[i].max()),
                                  mean_move=float(move[i].mean()), tip_move=float(move[i, -1])))
@@ -277,4 +291,4 @@ def tolerance(kappa0, s_nodes, eta: float, eta_uncertainty: float = DEFAULT_ETA_
 
 
 __all__ = ["DEFAULT_ETA_UNCERTAINTY", "eta_interval", "eta_quadrature", "parameter_jacobian", "sensitivity",
-           "tolerance"]
+           "tolerance", "tolerance_cases", "tolerance_record"]

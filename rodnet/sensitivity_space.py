@@ -9,14 +9,12 @@ points on the interval's Gauss-Lobatto nodes, each point at its foot (placement 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 
 from . import curve_space
 from .scene import Scene
-from .sensitivity import eta_interval, eta_quadrature
+from .sensitivity import eta_interval, eta_quadrature, tolerance_cases, tolerance_record
 from .shooting import SolverOptions, solve
 
 
@@ -52,30 +50,13 @@ def tolerance_space(u0, s_nodes, eta: float, eta_uncertainty: float, *, clamp_fr
     """The keys of `rodnet.sensitivity.tolerance` for a design in space: kappa0_max_abs is the largest bending
     curvature |(kappa1, kappa2)|, and the cases change u0 = (kappa1, kappa2, tau) as a whole."""
     u, length = _nodes(u0, s_nodes)
-    lo, hi = eta_interval(float(eta), float(eta_uncertainty))
-    errs = [float(c) for c in curvature_errors]
-    if any(not (math.isfinite(c) and 0 < c < 1) for c in errs):
-        raise ValueError(f"curvature_errors must be relative errors in (0, 1), got {curvature_errors!r}")
-    cases = [("nominal", "nominal", 0.0, 1.0, eta)]
-    for c in errs:
-        cases += [(f"u0 -{100 * c:g}%", "kappa0", -c, 1 - c, eta), (f"u0 +{100 * c:g}%", "kappa0", c, 1 + c, eta)]
-    if eta_uncertainty > 0:
-        cases += [(f"eta -{100 * eta_uncertainty:g}%", "eta", -eta_uncertainty, 1.0, lo),
-                  (f"eta +{100 * eta_uncertainty:g}%", "eta", eta_uncertainty, 1.0, hi)]
+    cases = tolerance_cases(eta, eta_uncertainty, curvature_errors, name="u0")
     batch = torch.stack([u * f for _, _, _, f, _ in cases])
     scene = _scene([e for *_, e in cases], length, np.tile(clamp_frame, (len(cases), 1, 1)), b2,
                    twist_ratio, gravity, effects)
     sol = _solve(batch, scene, options, "tolerance")
     move = (sol.positions - sol.positions[:1]).norm(dim=-1)
-    bend = u[:, :2].norm(dim=-1)
-    kmax, jmax = float(bend.max()), int(bend.argmax())
-    out = dict(length=length, eta=float(eta), eta_L3=float(eta) * length**3, eta_uncertainty=float(eta_uncertainty),
-               eta_interval=[lo, hi], kappa0_max_abs=kmax, s_at_max=float(length * jmax / (u.shape[0] - 1)),
-               min_bend_radius=(1.0 / kmax) if kmax > 0 else None, cases=[])
-    for i, (name, kind, change, _, _) in enumerate(cases[1:], start=1):
-        out["cases"].append(dict(name=name, kind=kind, change=change, max_move=float(move[i].max()),
-                                 mean_move=float(move[i].mean()), tip_move=float(move[i, -1])))
-    return out
+    return tolerance_record(cases, move, u[:, :2].norm(dim=-1), length, eta, eta_uncertainty)
 
 
 def sensitivity_space(u0, s_nodes, points, eta: float, eta_uncertainty: float, *, s_points, project: bool,

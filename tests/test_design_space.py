@@ -186,3 +186,38 @@ def test_twenty_random3d_scans_reach_the_floor_scored_from_what_train_wrote(tmp_
         converged += bool(m["converged"])
     assert np.median(ratios) <= 1.0 and np.median(truths) <= 0.45, (ratios, truths)
     assert converged == 20, converged
+
+
+@pytest.mark.parametrize("optimizer", ["gauss_newton", "adam", "lbfgs", "adam_lbfgs", "paper"])
+def test_every_optimiser_designs_in_space_batched(optimizer):
+    """Each optimiser takes two targets in space in one call, each rod on its own: a few iterations from the
+    direct design never return a design worse than that start, and the rods' results match their own calls."""
+    ts = [measure(make_target("random3d", seed=k), sigma=0.002, seed=k) for k in (1, 2)]
+    kw = dict(optimizer=optimizer, max_iter=3, discrepancy=None, verify=False, continuation=None)
+    both = rodnet.design(ts, 10.0, **kw)
+    for t, r in zip(ts, both):
+        assert r.dim == 3 and math.isfinite(r.e) and r.e <= r.e_init * (1 + 1e-9)
+    alone = rodnet.design(ts[1], 10.0, **kw)
+    assert abs(alone.e - both[1].e) <= 1e-8 * alone.e
+
+
+def test_robust_design_in_space_solves_every_eta_of_its_quadrature():
+    t = measure(make_target("random3d", seed=3), sigma=0.002, seed=3)
+    r = rodnet.design(t, 10.0, robust=True, eta_uncertainty=0.1, max_iter=2, verify=False)
+    plain = rodnet.design(t, 10.0, max_iter=0, verify=False)
+    assert r.dim == 3 and math.isfinite(r.loss) and r.loss >= plain.loss * (1 - 1e-9)  # the expected loss
+
+
+def test_a_design_in_space_exports_a_watertight_tube_and_a_3d_polyline(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    ezdxf = pytest.importorskip("ezdxf")
+    m = train(cfg_for("target=random3d", "noise.sigma=0.002", "export=[stl,dxf]", "export_radius=0.004",
+                      "figures=false"), tmp_path, progress=False)
+    assert m["export"] == ["stl", "dxf"] and m["sensitivity"]["e_worst"] >= m["sensitivity"]["e_nominal"]
+    mesh = trimesh.load(tmp_path / "natural_shape.stl")
+    assert mesh.is_watertight and mesh.volume > math.pi * 4.0**2 * 1000.0 * 0.98  # mm: the tube alone, 1 m long
+    nat = read(tmp_path / "natural_shape.csv")
+    poly = list(ezdxf.readfile(tmp_path / "natural_shape.dxf").modelspace().query("POLYLINE"))[0]
+    xyz = np.array([v.dxf.location for v in poly.vertices])
+    np.testing.assert_allclose(xyz, np.column_stack((nat["x"], nat["y"], nat["z"])) * 1000.0, atol=1e-6)
+    assert (tmp_path / "tolerance.md").exists() and json.loads((tmp_path / "tolerance.json").read_text())["cases"]

@@ -326,7 +326,13 @@ def lbfgs(settings: LBFGS, prob: Problem, run: Run, start: int = 0) -> int:
         if first.any():  # no curvature pairs yet (or a non-descent direction): a scaled gradient step
             valid[idx[first]] = False
             g1 = g[first]
-            d[first] = -g1 * torch.clamp(1.0 / g1.abs().sum(-1, keepdim=True).clamp(min=1e-300), max=1.0)
+            # torch's first step (1 / |g|_1, at most 1), capped by Polyak's step to a zero loss, f0 / |g|^2 (the
+            # loss here is over its start, f0 = 1): a step that would more than empty a loss with a floor above
+            # zero is at least that much too long, and each halving of it costs a solve that starts far from the
+            # accepted one (a cold solve, in space, costs a design's worth of warm ones)
+            length = torch.minimum(1.0 / g1.abs().sum(-1, keepdim=True).clamp(min=1e-300),
+                                   1.0 / g1.square().sum(-1, keepdim=True).clamp(min=1e-300))
+            d[first] = -g1 * torch.clamp(length, max=1.0)
             gtd = (g * d).sum(-1)
         d = d * settings.lr
         gtd = gtd * settings.lr
