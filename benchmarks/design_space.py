@@ -82,18 +82,22 @@ def cold_solve_time() -> float:
     return wall
 
 
-def many(sizes: list[int]) -> list[list]:
+def many(sizes: list[int], verified: int) -> list[list]:
+    """Lean calls (verify=False: the verdicts' loading path in space costs about 3 s a rod, and is batched only
+    as far as its energy minimisations are) at every size, and one call with the defaults at `verified`."""
     cold = cold_solve_time()
     rows = []
-    for b in sizes:
+    for b, verify in [(verified, True)] + [(b, False) for b in sizes]:
         targets = [measure(make_target("random3d", seed=k), sigma=SIGMA, seed=k) for k in range(b)]
         t0 = time.perf_counter()
-        out = rodnet.design(targets, ETA)
+        out = rodnet.design(targets, ETA, verify=verify)
         wall = time.perf_counter() - t0
         conv = sum(r.converged for r in out)
         ratio = [r.e / (floor_factor(3, r.placement) * SIGMA) for r in out if math.isfinite(r.e)]
-        rows.append([b, fmt(wall, ".1f"), fmt(wall / b, ".3f"), fmt(cold, ".3f"), fmt(wall / b / cold, ".2f"),
-                     f"{conv}/{b}", fmt(statistics.median(ratio), ".3f")])
+        rows.append([b, "defaults" if verify else "verify=False", fmt(wall, ".1f"), fmt(wall / b, ".3f"),
+                     fmt(cold, ".3f"), fmt(wall / b / cold, ".2f"), f"{conv}/{b}",
+                     fmt(statistics.median(ratio), ".3f")])
+        print(rows[-1], flush=True)
     return rows
 
 
@@ -120,10 +124,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--many", default="10,100,1000", help="batch sizes of question 2 (comma-separated)")
     ap.add_argument("--targets", type=int, default=5, help="targets per row of questions 1 and 3")
+    ap.add_argument("--verified", type=int, default=10, help="targets of question 2's one call with the defaults")
+    ap.add_argument("--only-many", action="store_true", help="question 2 alone (the page is not written)")
     ap.add_argument("--no-write", action="store_true", help="print the tables, leave the page alone")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     rodnet.design(measure(make_target("random3d", seed=0), sigma=SIGMA, seed=0), ETA, max_iter=2)  # warm-up
+    if args.only_many:
+        print(markdown_table(["targets", "call", "wall s", "s / target", "cold solve s", "cold solves / target",
+                              "converged", "median e/floor"], many([int(v) for v in args.many.split(",")],
+                                                                    args.verified)))
+        return 0
     t1 = markdown_table(["seed", "plane s", "space s", "space / plane", "e/floor plane", "e/floor space",
                          "e: relative difference", "iterations plane", "iterations space", "converged"],
                         space_vs_plane(args.targets))
@@ -131,8 +142,8 @@ def main(argv=None) -> int:
     t3 = markdown_table(["sigma", "data", "median e/floor", "median truth/sigma", "converged", "median s"],
                         noise(args.targets))
     print(t3, flush=True)
-    t2 = markdown_table(["targets", "wall s", "s / target", "cold solve s", "cold solves / target", "converged",
-                         "median e/floor"], many([int(v) for v in args.many.split(",")]))
+    t2 = markdown_table(["targets", "call", "wall s", "s / target", "cold solve s", "cold solves / target", "converged",
+                         "median e/floor"], many([int(v) for v in args.many.split(",")], args.verified))
     print(t2, flush=True)
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     page = f"""# Design in space: cost and accuracy
@@ -152,7 +163,8 @@ curvatures and a frame per node instead of one angle; its fit and direct inverse
 ## 2. Many targets in one call
 
 B random3d targets (sigma {SIGMA} on every coordinate, exact s, sigma given) in one `rodnet.design` call,
-against one cold spatial forward solve of one rod. The goal was <= 0.5 cold solves a target.
+against one cold spatial forward solve of one rod. The goal was <= 0.5 cold solves a target. The spatial verdicts'
+loading path (`verify`, physics.md §10) costs about 3 s a rod, so the large calls are lean (`verify=False`).
 
 {t2}
 

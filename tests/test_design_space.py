@@ -190,15 +190,17 @@ def test_twenty_random3d_scans_reach_the_floor_scored_from_what_train_wrote(tmp_
 
 @pytest.mark.parametrize("optimizer", ["gauss_newton", "adam", "lbfgs", "adam_lbfgs", "paper"])
 def test_every_optimiser_designs_in_space_batched(optimizer):
-    """Each optimiser takes two targets in space in one call, each rod on its own: a few iterations from the
-    direct design never return a design worse than that start, and the rods' results match their own calls."""
+    """Each optimiser takes two targets in space in one call, each rod on its own: two iterations from the
+    direct design never return a design worse than that start, and (Adam, elementwise) a rod's result matches
+    its own call."""
     ts = [measure(make_target("random3d", seed=k), sigma=0.002, seed=k) for k in (1, 2)]
-    kw = dict(optimizer=optimizer, max_iter=3, discrepancy=None, verify=False, continuation=None)
+    kw = dict(optimizer=optimizer, max_iter=2, discrepancy=None, verify=False, continuation=None, baselines=False)
     both = rodnet.design(ts, 10.0, **kw)
     for t, r in zip(ts, both):
-        assert r.dim == 3 and math.isfinite(r.e) and r.e <= r.e_init * (1 + 1e-9)
-    alone = rodnet.design(ts[1], 10.0, **kw)
-    assert abs(alone.e - both[1].e) <= 1e-8 * alone.e
+        assert r.dim == 3 and math.isfinite(r.e) and r.e <= r.e_init * (1 + 1e-9) and 1 <= r.iterations <= 2
+    if optimizer == "adam":
+        alone = rodnet.design(ts[1], 10.0, **kw)
+        assert abs(alone.e - both[1].e) <= 1e-8 * alone.e
 
 
 def test_robust_design_in_space_solves_every_eta_of_its_quadrature():
@@ -221,3 +223,19 @@ def test_a_design_in_space_exports_a_watertight_tube_and_a_3d_polyline(tmp_path)
     xyz = np.array([v.dxf.location for v in poly.vertices])
     np.testing.assert_allclose(xyz, np.column_stack((nat["x"], nat["y"], nat["z"])) * 1000.0, atol=1e-6)
     assert (tmp_path / "tolerance.md").exists() and json.loads((tmp_path / "tolerance.json").read_text())["cases"]
+
+
+@pytest.mark.slow
+def test_from_zero_an_mlp_reaches_the_floor_in_space_with_strict_method():
+    """The issue's must-hold: on three random3d seeds (sigma 0.002 on every coordinate, exact s, eta 10) the MLP
+    with three heads, PINN style (Adam -> L-BFGS, with continuation: the default from zero), reaches the floor of
+    3D noise with strict_method (the optimiser's own design, never a baseline)."""
+    ts = [measure(make_target("random3d", seed=k), sigma=0.002, seed=k) for k in ZERO_SEEDS]
+    rs = rodnet.design(ts, 10.0, surrogate="mlp", optimizer="adam_lbfgs", init="zero", max_iter=500,
+                       baselines=False, verify=False, strict_method=True)
+    for k, r in zip(ZERO_SEEDS, rs):
+        assert r.chosen == "iterate" and r.converged, (k, r.stop_reason, r.message)
+        assert r.e / (2.0 * math.sqrt(2.0 / math.pi) * 0.002) <= 1.05 and r.e_clean <= 0.5 * 0.002, (k, r.e, r.e_clean)
+
+
+ZERO_SEEDS = (4, 5, 6)

@@ -55,6 +55,9 @@ def put(sol: Solution, idx: torch.Tensor, sub: Solution, rows: torch.Tensor | No
             getattr(sol, f.name)[idx] = new.to(getattr(sol, f.name).dtype)
 
 
+SPACE_CHUNK = 32  # designs a spatial Jacobian pass takes at once (`Problem._space_jacobian`)
+
+
 @dataclass
 class State:
     """The scored design of rods idx (b,): one row per rod. ok: converged forward solve and finite loss."""
@@ -382,9 +385,15 @@ class Problem:
 
     def _space_jacobian(self, state: State) -> tuple[torch.Tensor, torch.Tensor]:
         """`jacobian` in space: the nodes' sensitivities (`rodnet.spatial_tangents`) through the node stencil
-        at the stations; with placement "project" each point's rows keep their part normal to the curve."""
+        at the stations; with placement "project" each point's rows keep their part normal to the curve. In
+        chunks of SPACE_CHUNK designs: the tangent-linear pass carries 6 (1 + 6 + P) + 3 (6 + P) numbers a
+        segment, which for a thousand rods at once is gigabytes."""
         idx = state.idx
         b, q, n = idx.numel(), self.q, self.n
+        if b > SPACE_CHUNK:
+            parts = [self._space_jacobian(state.rows(torch.arange(lo, min(lo + SPACE_CHUNK, b))))
+                     for lo in range(0, b, SPACE_CHUNK)]
+            return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
         jphi = self.surrogate_jacobian(idx)
         if jphi.ndim == 4:
             jphi = self.expand(jphi)
