@@ -334,9 +334,12 @@ def _verdicts(prep, prob: Problem, run: Run, st: State, own: list[bool],
         meets = level > 0 and r <= level
         loop = own[i] and run.reason[i] in CONVERGED_STOPS
         exact = ok and not meets and r <= EXACT_RMS
-        if ok and resolve and not (meets or loop or exact):  # resolve=False: no re-solve (EXACT_RMS alone)
-            exact = r <= float(resolution(prob, st, torch.tensor([i]))[0])
         sigma = (p.sigma or 0.0) / p.length
+        if ok and resolve and not (meets or loop or exact) and not (sigma and r > LACK_OF_FIT * sigma):
+            # resolve=False: no re-solve (EXACT_RMS alone). A residual over LACK_OF_FIT sigma is never excused by
+            # the resolution: a design the grid cannot resolve (a large N vs 2N - 1 difference) has not met data
+            # whose noise is known
+            exact = r <= float(resolution(prob, st, torch.tensor([i]))[0])
         length = p.length
         if not ok:
             out.append((False, None))
