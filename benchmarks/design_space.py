@@ -164,7 +164,10 @@ curvatures and a frame per node instead of one angle; its fit and direct inverse
 
 B random3d targets (sigma {SIGMA} on every coordinate, exact s, sigma given) in one `rodnet.design` call,
 against one cold spatial forward solve of one rod. The goal was <= 0.5 cold solves a target. The spatial verdicts'
-loading path (`verify`, physics.md §10) costs about 3 s a rod, so the large calls are lean (`verify=False`).
+loading path (`verify`, physics.md §10) costs about 3 s a rod, so the large calls are lean (`verify=False`). A
+call lasts as long as its slowest rods: a rod whose residual stalls just above the discrepancy level (RMS a hair
+over sigma, e/floor about 1.0) runs Levenberg-Marquardt to max_iter (100), about a second an iteration, and
+among 100 targets a few do; a rod whose direct design has no converged solve is `failed`.
 
 {t2}
 

@@ -221,7 +221,10 @@ def tube_mesh(positions, frames, radius: float, stub_length: float | None = None
 
     Raises ValueError for bad input and for a tube that would cross itself (naming the smallest bend radius).
     """
-    import trimesh
+    try:
+        import trimesh
+    except ImportError:
+        raise ImportError("the STL tube needs trimesh: pip install -e '.[mesh]'") from None
 
     p = _positions(positions)
     r = _positive("radius", radius)
