@@ -188,7 +188,8 @@ def test_twenty_random3d_scans_reach_the_floor_scored_from_what_train_wrote(tmp_
     assert converged == 20, converged
 
 
-@pytest.mark.parametrize("optimizer", ["gauss_newton", "adam", "lbfgs", "adam_lbfgs", "paper"])
+@pytest.mark.parametrize("optimizer", ["gauss_newton", "adam", *(pytest.param(o, marks=pytest.mark.slow)
+                                                                  for o in ("lbfgs", "adam_lbfgs", "paper"))])
 def test_every_optimiser_designs_in_space_batched(optimizer):
     """Each optimiser takes two targets in space in one call, each rod on its own: two iterations from the
     direct design never return a design worse than that start, and (Adam, elementwise) a rod's result matches

@@ -153,7 +153,8 @@ def curled_tip(seed: int, n: int = 101):
     return np.concatenate((np.zeros((1, 3)), np.cumsum(inc, 0)))
 
 
-@pytest.mark.parametrize("seed,fails,wins", [(6, "segments", "smooth"), (7, "smooth", "segments")])
+@pytest.mark.parametrize("seed,fails,wins", [(6, "segments", "smooth"),
+                                             pytest.param(7, "smooth", "segments", marks=pytest.mark.slow)])
 def test_two_starts_and_a_looped_fit_loses(seed, fails, wins):
     """A curled tip at sigma = 0.003: from one start Gauss-Newton loops (seed 6: the segment directions give a
     curve 27 % too long) or stalls (seed 7: sigma 1.7x, 19 % too long); the other start's fit is kept."""
